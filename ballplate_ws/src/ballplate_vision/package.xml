@@ -7,6 +7,7 @@
   <maintainer email="dev@ballplate.invalid">ballplate developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>ballplate_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>

@@ -28,7 +28,7 @@ from typing import Any, Mapping
 
 import yaml
 
-#: Named parameter sets shipped with the package (``ballplate_sim/config/plant_<name>.yaml``).
+#: Named parameter sets shipped with the package (``ballplate_common/config/plant_<name>.yaml``).
 NAMED_SETS = ('paper', 'printed', 'hardware')
 
 
@@ -114,7 +114,7 @@ class PlantParams:
 
 
 def named_set_path(name: str) -> Path:
-    return Path(str(resources.files('ballplate_sim') / 'config' / f'plant_{name}.yaml'))
+    return Path(str(resources.files('ballplate_common') / 'config' / f'plant_{name}.yaml'))
 
 
 def extract_plant_mapping(doc: Any, where: str = '<yaml>') -> Mapping[str, Any]:

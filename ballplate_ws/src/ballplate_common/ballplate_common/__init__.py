@@ -1,0 +1,1 @@
+"""What every ballplate package shares: plant parameters, the actuation chain, the topic contract."""
