@@ -1,0 +1,1 @@
+"""Recording runs to MCAP, replaying them, and analysing them offline."""
