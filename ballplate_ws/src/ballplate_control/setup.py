@@ -22,6 +22,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'controller = ballplate_control.controller_node:main',
+            'reference = ballplate_control.reference_node:main',
         ],
     },
 )

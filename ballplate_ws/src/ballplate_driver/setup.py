@@ -22,6 +22,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'driver = ballplate_driver.driver_node:main',
+            'xm430_emulator = ballplate_driver.emulator:main',
         ],
     },
 )

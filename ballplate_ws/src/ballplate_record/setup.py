@@ -22,6 +22,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'recorder = ballplate_record.recorder_node:main',
+            'analyze = ballplate_record.analyze:main',
         ],
     },
 )

@@ -18,6 +18,7 @@
   <exec_depend>python3-sympy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>ballplate_control</exec_depend>
+  <exec_depend>ballplate_record</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -22,6 +22,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'sim = ballplate_sim.sim_node:main',
+            'experiment = ballplate_sim.experiment:main',
         ],
     },
 )

@@ -22,6 +22,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'vision = ballplate_vision.vision_node:main',
+            'calibrate = ballplate_vision.calibrate:main',
         ],
     },
 )

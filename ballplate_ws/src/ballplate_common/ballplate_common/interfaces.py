@@ -17,3 +17,20 @@ TOPIC_CAMERA_INFO = 'camera/camera_info'
 
 #: Which plate joint each ball axis's controller commands (the x-ball controller tilts about y).
 JOINT_FOR_AXIS = {'x': JOINT_Y, 'y': JOINT_X}
+
+# --- Array layouts (the one place they are defined) ---------------------------------------
+#: Reference of one ball axis, on ``reference/<axis>`` as sensor_msgs/JointState: header.stamp
+#: is the time the reference is for, frame 'plate', ``name`` = these labels and ``position`` the
+#: values: x_d and its first four time derivatives (m, m/s, ..., m/s^4).
+TOPIC_REFERENCE = 'reference/{axis}'
+REFERENCE_NAMES = ('d0', 'd1', 'd2', 'd3', 'd4')
+#: Retarget the reference node to a fixed point (geometry_msgs/PointStamped, plate frame, m).
+TOPIC_REFERENCE_GOAL = 'reference/goal'
+
+#: A controller's internals on ``controller/<axis>/internals`` as sensor_msgs/JointState, stamped
+#: with the sample they answer: ``name`` = these labels, ``position`` the values (N m for torques,
+#: the gains of eq. 28, nn_active 1.0 or 0.0).
+TOPIC_INTERNALS = 'controller/{axis}/internals'
+INTERNALS_NAMES = ('tau', 'tau_afl', 'tau_nn', 'kp', 'ki', 'kd', 'nn_active')
+
+AXES = ('x', 'y')

@@ -1,0 +1,146 @@
+"""Small rclpy glue shared by every node: parameter declaration, stamps, and the spin pattern.
+
+This is the only ballplate_common module that imports rclpy (lazily, inside functions that need
+it), so the pure modules stay importable without ROS.
+"""
+from __future__ import annotations
+
+import math
+import signal
+from typing import Any, Callable, Optional, Sequence
+
+
+def declare(node, name: str, default: Any, description: str,
+            value_range: Optional[Sequence[float]] = None, read_only: bool = False,
+            choices: Optional[Sequence[str]] = None):
+    """Declare a parameter with a descriptor (description, range, read-only) and return its value.
+
+    ``value_range`` is (lo, hi[, step]) for ints and floats; ``choices`` is documented in the
+    description (rcl has no enum constraint) and enforced by ``check_choice``.
+    """
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    desc = description
+    if choices:
+        desc += ' One of: ' + ', '.join(choices) + '.'
+    descriptor = ParameterDescriptor(description=desc, read_only=read_only)
+    if value_range is not None:
+        lo, hi = value_range[0], value_range[1]
+        step = value_range[2] if len(value_range) > 2 else 0
+        if isinstance(default, bool):
+            pass
+        elif isinstance(default, int):
+            descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=int(step))]
+        elif isinstance(default, float):
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=float(step))]
+    value = node.declare_parameter(name, default, descriptor).value
+    if choices and value not in choices:
+        raise ValueError(f'parameter {name!r} = {value!r}: must be one of {", ".join(choices)}')
+    return value
+
+
+def declare_plant_params(node, prefix: str = 'plant'):
+    """Declare every PlantParams field as ``<prefix>.<field>`` on top of the named ``profile``.
+
+    The simulator reads its "true" plant this way and a controller its design model, from the
+    same YAML files (``--params-file .../plant_hardware.yaml``).
+    """
+    from dataclasses import fields
+
+    from ballplate_common.params import NAMED_SETS, PlantParams
+
+    profile = declare(node, 'profile', 'paper', 'Named plant parameter set used as the base; '
+                      f'individual {prefix}.* parameters override it.', choices=NAMED_SETS, read_only=True)
+    base = PlantParams.named(profile)
+    values = {}
+    for f in fields(PlantParams):
+        default = getattr(base, f.name)
+        if isinstance(default, int) and not isinstance(default, bool):
+            default = float(default)
+        values[f.name] = declare(node, f'{prefix}.{f.name}', default,
+                                 f'Plant parameter {f.name} (SI units; docs/plant.md).', read_only=True)
+    return PlantParams.from_mapping(values)
+
+
+def params_with_prefix(node, prefix: str) -> dict:
+    """Current values of every declared parameter named ``prefix.<name>`` as {name: value}."""
+    out = {}
+    for name, param in node.get_parameters_by_prefix(prefix).items():
+        out[name] = param.value
+    return out
+
+
+def to_stamp(seconds: float):
+    from builtin_interfaces.msg import Time
+    sec = math.floor(seconds)
+    nanosec = int(round((seconds - sec) * 1e9))
+    if nanosec >= 1_000_000_000:
+        sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return Time(sec=int(sec), nanosec=nanosec)
+
+
+def stamp_to_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int):
+    from builtin_interfaces.msg import Time
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def all_finite(values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def run_node(make_node: Callable[[], Any], args=None, executor_kind: str = 'single',
+             on_exit: Optional[Callable[[Any], None]] = None) -> int:
+    """The Jazzy spin pattern (ros2/demos talker): init, spin in try, destroy, try_shutdown.
+
+    SIGTERM is turned into the same orderly shutdown as Ctrl-C. ``on_exit(node)`` runs before the
+    node is destroyed whatever ended the spin (used to zero motors, finish files). Returns the
+    process exit code: ``node.exit_code`` if the node set one, else 0.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    previous_term = signal.getsignal(signal.SIGTERM)
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _term)
+    try:
+        node = make_node()
+        if executor_kind == 'events':
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            while rclpy.ok() and not getattr(node, 'done', False):
+                executor.spin_once(timeout_sec=0.1)
+        finally:
+            executor.remove_node(node)
+        code = int(getattr(node, 'exit_code', 0) or 0)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = int(getattr(node, 'exit_code', 0) or 0) if node is not None else 0
+    except Exception as exc:  # noqa: BLE001 - a node must end in a safe, visible state
+        import traceback
+        traceback.print_exc()
+        print(f'fatal: {type(exc).__name__}: {exc}', flush=True)
+        code = 1
+    finally:
+        if node is not None:
+            if on_exit is not None:
+                try:
+                    on_exit(node)
+                except Exception as exc:  # noqa: BLE001
+                    print(f'error during shutdown: {exc}', flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+        signal.signal(signal.SIGTERM, previous_term)
+    return code

@@ -1,0 +1,232 @@
+"""Controller node: one ball axis's AFL (+ NN-PID) law, one process per axis (``axis`` parameter).
+
+Event-driven on ``plate/joint_states``: for each sample it takes the ball state and reference that
+ballplate_control.inputs selects, calls the pure AxisController, and publishes the command on
+``plate/effort_command`` stamped with the sample it answers, plus its internals on
+``controller/<axis>/internals``. Any bad input -- stale or missing, NaN/inf, a state out of range,
+an exception in the law -- gives zero torque for that sample, a rate-limited error and an ERROR
+diagnostic; the node keeps running. A repeated sample stamp (the lockstep simulator re-sends an
+unanswered sample) is answered with the cached command without running the law again.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+
+from ballplate_common import interfaces as itf
+from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns
+from ballplate_control.axis_controller import AxisConfig, AxisController
+from ballplate_control.inputs import READY, STALE, WAIT, InputBuffer
+from ballplate_control.scenarios import axis_seed
+
+COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+REFERENCE_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+def flatten(mapping, prefix=''):
+    out = {}
+    for key, value in mapping.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            out.update(flatten(value, name + '.'))
+        else:
+            out[name] = value
+    return out
+
+
+def ros_value(value):
+    """A declarable parameter default (ROS has no tuples or None)."""
+    if isinstance(value, tuple):
+        value = list(value)
+    if isinstance(value, list) and value and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        return [float(v) for v in value]
+    return value
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__('controller')
+        self.axis = declare(self, 'axis', 'x', 'Ball axis this process controls (x tilts plate_y, '
+                            'y tilts plate_x).', choices=itf.AXES, read_only=True)
+        self.mode = declare(self, 'mode', 'aflnn', 'afl (base controller alone) or aflnn (with the '
+                            'NN-PID compensator, eq. 33).', choices=('afl', 'aflnn'), read_only=True)
+        seed = declare(self, 'seed', 0, 'Run seed; the axis derives its NN weight seed from it.', (0, 2**31 - 1),
+                       read_only=True)
+        self.joint = itf.JOINT_FOR_AXIS[self.axis]
+        self.axis_index = itf.AXES.index(self.axis)
+        sync = declare(self, 'sync_inputs', 'auto', 'Input policy: synchronised (lockstep stamps), latest, '
+                       'or auto (synchronised when use_sim_time).', choices=('auto', 'synchronised', 'latest'),
+                       read_only=True)
+        use_sim_time = self.get_parameter('use_sim_time').value
+        synchronised = sync == 'synchronised' or (sync == 'auto' and use_sim_time)
+        ball_timeout = declare(self, 'ball_timeout', 0.1, 'Ball state older than this (s) vs the joint '
+                               'sample is stale: zero torque.', (0.001, 10.0))
+        ref_timeout = declare(self, 'reference_timeout', 0.5, 'Reference older than this (s) is stale.',
+                              (0.001, 60.0))
+        self.wait_timeout = declare(self, 'sync_timeout', 2.0, 'Synchronised policy: wall seconds to wait '
+                                    'for a sample\'s inputs before answering it with zero torque.', (0.001, 600.0))
+        self.position_limit = declare(self, 'position_limit', 0.2, 'A ball beyond this (m) from the centre '
+                                      'is out of range: zero torque.', (0.0, 10.0))
+        self.angle_limit = declare(self, 'angle_limit', 0.35, 'A plate angle beyond this (rad) is out of '
+                                   'range: zero torque.', (0.0, 3.2))
+        design = declare_plant_params(self)
+        config_defaults = flatten(dataclasses.asdict(AxisConfig()))
+        config_values = {name: declare(self, f'controller.{name}', ros_value(default),
+                                       f'AxisConfig.{name} (docs/controller.md).', read_only=True)
+                         for name, default in config_defaults.items() if ros_value(default) is not None}
+        self.law = AxisController(axis=self.axis, mode=self.mode, config=AxisConfig.from_mapping(config_values),
+                                  design=design, seed=axis_seed(seed, self.axis))
+        self.inputs = InputBuffer(synchronised, ball_timeout, ref_timeout)
+
+        self.pub_cmd = self.create_publisher(JointState, itf.TOPIC_EFFORT_COMMAND, COMMAND_QOS)
+        self.pub_internals = self.create_publisher(JointState, itf.TOPIC_INTERNALS.format(axis=self.axis), 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Odometry, itf.TOPIC_BALL_STATE, self._on_ball, qos_profile_sensor_data)
+        self.create_subscription(JointState, itf.TOPIC_REFERENCE.format(axis=self.axis), self._on_reference,
+                                 REFERENCE_QOS)
+        self.create_subscription(JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data)
+        self.create_timer(0.005, self._retry_pending)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+        self.pending = None               # (stamp_ns, angle, rate, first wall time) awaiting inputs
+        self.last_answer = None           # (stamp_ns, tau)
+        self.status = (DiagnosticStatus.OK, 'waiting for samples')
+        self.counts = {'samples': 0, 'zero_torque': 0, 'rejected_inputs': 0, 'repeats': 0}
+        self.get_logger().info(f'controller axis={self.axis} mode={self.mode} joint={self.joint} '
+                               f'inputs={"synchronised" if synchronised else "latest"}')
+
+    # ------------------------------------------------------------------ inputs
+    def _error(self, text: str) -> None:
+        self.get_logger().error(text, throttle_duration_sec=2.0)
+        self.status = (DiagnosticStatus.ERROR, text)
+
+    def _on_ball(self, msg: Odometry) -> None:
+        pos = (msg.pose.pose.position.x, msg.pose.pose.position.y)[self.axis_index]
+        vel = (msg.twist.twist.linear.x, msg.twist.twist.linear.y)[self.axis_index]
+        try:
+            self.inputs.add_ball(stamp_to_ns(msg.header.stamp), pos, vel)
+        except ValueError as exc:
+            self.counts['rejected_inputs'] += 1
+            self._error(f'ball state rejected: {exc}')
+
+    def _on_reference(self, msg: JointState) -> None:
+        try:
+            if tuple(msg.name) != itf.REFERENCE_NAMES:
+                raise ValueError(f'reference names {list(msg.name)} != {list(itf.REFERENCE_NAMES)}')
+            self.inputs.add_reference(stamp_to_ns(msg.header.stamp), list(msg.position))
+        except ValueError as exc:
+            self.counts['rejected_inputs'] += 1
+            self._error(f'reference rejected: {exc}')
+
+    def _on_joints(self, msg: JointState) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if self.last_answer is not None and self.last_answer[0] == stamp_ns:
+            self.counts['repeats'] += 1
+            self._publish_command(stamp_ns, self.last_answer[1])
+            return
+        if self.pending is not None and self.pending[0] == stamp_ns:
+            return
+        try:
+            index = list(msg.name).index(self.joint)
+            angle, rate = float(msg.position[index]), float(msg.velocity[index])
+        except (ValueError, IndexError):
+            self.pending = None
+            self._answer_zero(stamp_ns, f'joint_states lacks position/velocity of {self.joint}')
+            return
+        self.pending = (stamp_ns, angle, rate, time.monotonic())
+        self._try_answer()
+
+    def _retry_pending(self) -> None:
+        if self.pending is not None:
+            self._try_answer()
+
+    # ------------------------------------------------------------------ the law
+    def _try_answer(self) -> None:
+        stamp_ns, angle, rate, since = self.pending
+        selection = self.inputs.select(stamp_ns)
+        if selection.status == WAIT:
+            if time.monotonic() - since > self.wait_timeout:
+                self.pending = None
+                self._answer_zero(stamp_ns, f'{selection.reason} for {self.wait_timeout} s')
+            return
+        self.pending = None
+        if selection.status == STALE:
+            self._answer_zero(stamp_ns, selection.reason)
+            return
+        ball = selection.ball
+        problem = None
+        if not (math.isfinite(angle) and math.isfinite(rate)):
+            problem = f'joint {self.joint} not finite: angle={angle}, rate={rate}'
+        elif abs(angle) > self.angle_limit:
+            problem = f'plate angle {angle:.3f} rad beyond {self.angle_limit} rad'
+        elif abs(ball.position) > self.position_limit:
+            problem = f'ball at {ball.position:.3f} m beyond {self.position_limit} m'
+        if problem:
+            self._answer_zero(stamp_ns, problem)
+            return
+        try:
+            out = self.law.update(stamp_ns * 1e-9, ball.position, ball.velocity, angle, rate, selection.reference)
+        except Exception as exc:  # noqa: BLE001 - any failure of the law is a zero-torque sample
+            self._answer_zero(stamp_ns, f'control law failed: {type(exc).__name__}: {exc}')
+            return
+        if not math.isfinite(out.tau):
+            self._answer_zero(stamp_ns, f'control law gave a non-finite torque {out.tau}')
+            return
+        if out.message:
+            self.get_logger().warning(out.message, throttle_duration_sec=5.0)
+        level = DiagnosticStatus.WARN if (out.diverged or out.saturated or out.beta_guarded) else DiagnosticStatus.OK
+        self.status = (level, out.message or ('saturated' if out.saturated else 'running'))
+        self.last_answer = (stamp_ns, out.tau)
+        self.counts['samples'] += 1
+        self._publish_command(stamp_ns, out.tau)
+        internals = JointState()
+        internals.header.stamp = ns_to_stamp(stamp_ns)
+        internals.header.frame_id = itf.PLATE_FRAME
+        internals.name = list(itf.INTERNALS_NAMES)
+        internals.position = [float(out.tau), float(out.tau_afl), float(out.tau_nn), float(out.kp),
+                              float(out.ki), float(out.kd), 1.0 if out.nn_active else 0.0]
+        self.pub_internals.publish(internals)
+
+    def _answer_zero(self, stamp_ns: int, reason: str) -> None:
+        self.counts['zero_torque'] += 1
+        self._error(f'zero torque at t={stamp_ns * 1e-9:.3f}s: {reason}')
+        self.last_answer = (stamp_ns, 0.0)
+        self._publish_command(stamp_ns, 0.0)
+
+    def _publish_command(self, stamp_ns: int, tau: float) -> None:
+        msg = JointState()
+        msg.header.stamp = ns_to_stamp(stamp_ns)
+        msg.header.frame_id = itf.PLATE_FRAME
+        msg.name = [self.joint]
+        msg.effort = [float(tau)]
+        self.pub_cmd.publish(msg)
+
+    def _publish_diagnostics(self) -> None:
+        level, text = self.status
+        status = DiagnosticStatus(level=level, name=f'ballplate/controller_{self.axis}', message=text,
+                                  hardware_id=f'controller_{self.axis}')
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in self.counts.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(array)
+
+
+def zero_on_exit(node: ControllerNode) -> None:
+    """Leave a zero command behind, so a driver holding the last command holds nothing."""
+    if node.last_answer is not None:
+        node._publish_command(node.last_answer[0], 0.0)
+
+
+def main(args=None) -> int:
+    return run_node(ControllerNode, args, on_exit=zero_on_exit)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

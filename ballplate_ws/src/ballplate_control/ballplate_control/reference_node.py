@@ -1,0 +1,127 @@
+"""Reference node: each ball axis's x_d and its first four derivatives on ``reference/<axis>``.
+
+Selectable by scenario or trajectory kind; retargetable while running by a parameter change
+(``ros2 param set /reference target_x 0.05``) or by a goal on ``reference/goal``
+(geometry_msgs/PointStamped), always through the smooth blend of ballplate_control.reference.
+It publishes on a timer of the node clock, so with ``use_sim_time`` it follows ``/clock``; it
+also publishes once at start-up so the first sample (t = 0) has its reference.
+"""
+from __future__ import annotations
+
+import math
+
+from geometry_msgs.msg import PointStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from ballplate_common import interfaces as itf
+from ballplate_common.rosutil import declare, ns_to_stamp, run_node
+from ballplate_control.reference import ReferenceGenerator
+from ballplate_control.scenarios import SCENARIOS, get_scenario
+from ballplate_control.trajectories import make_trajectory
+
+REFERENCE_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+TRAJECTORY_KINDS = ('fixed', 'circle', 'figure8')
+#: Parameters that shape the trajectory; changing any of them at run time retargets.
+SHAPE_PARAMS = ('trajectory', 'target_x', 'target_y', 'radius', 'omega', 'transition_s')
+
+
+def trajectory_from_values(values: dict):
+    """Build a trajectory from the node's shape parameters (raises ValueError on bad values)."""
+    kind = values['trajectory']
+    if kind == 'fixed':
+        return make_trajectory('fixed', target=(values['target_x'], values['target_y']),
+                               transition_s=values['transition_s'])
+    if kind == 'circle':
+        return make_trajectory('circle', radius=values['radius'], omega=values['omega'])
+    if kind == 'figure8':
+        return make_trajectory('figure8', radius=values['radius'], omega=values['omega'])
+    raise ValueError(f'unknown trajectory {kind!r}; known: {", ".join(TRAJECTORY_KINDS)}')
+
+
+class ReferenceNode(Node):
+    def __init__(self) -> None:
+        super().__init__('reference')
+        scenario_name = declare(self, 'scenario', 'circle', 'Scenario whose trajectory is the default.',
+                                choices=tuple(SCENARIOS), read_only=True)
+        scenario = get_scenario(scenario_name)
+        tp = scenario.trajectory_params
+        target = tp.get('target', (0.0, 0.0))
+        self.values = {
+            'trajectory': declare(self, 'trajectory', scenario.trajectory, 'Trajectory kind.',
+                                  choices=TRAJECTORY_KINDS),
+            'target_x': declare(self, 'target_x', float(target[0]), 'Fixed point x, m.', (-0.15, 0.15)),
+            'target_y': declare(self, 'target_y', float(target[1]), 'Fixed point y, m.', (-0.15, 0.15)),
+            'radius': declare(self, 'radius', float(tp.get('radius', 0.06)), 'Circle/figure-eight radius, m.',
+                              (0.0, 0.15)),
+            'omega': declare(self, 'omega', float(tp.get('omega', 6.0)), 'Angular rate, rad/s.', (0.0, 50.0)),
+            'transition_s': declare(self, 'transition_s', float(tp.get('transition_s', 0.0)),
+                                    'Fixed point: smooth transition time from the start, s (0: a step).',
+                                    (0.0, 60.0)),
+        }
+        self.blend_s = declare(self, 'blend_s', 1.0, 'Blend time when retargeting at run time, s.', (0.0, 60.0))
+        rate = declare(self, 'rate', 100.0, 'Publishing rate, Hz (node clock).', (1.0, 2000.0), read_only=True)
+        self.generator = ReferenceGenerator(trajectory_from_values(self.values), t0=0.0)
+        self.publishers_ = {axis: self.create_publisher(JointState, itf.TOPIC_REFERENCE.format(axis=axis),
+                                                        REFERENCE_QOS) for axis in itf.AXES}
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_subscription(PointStamped, itf.TOPIC_REFERENCE_GOAL, self._on_goal, 10)
+        self.create_timer(1.0 / rate, self._publish)
+        self._publish()
+        self.get_logger().info(f'reference: scenario {scenario_name}, {self.values}')
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _publish(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        ref = self.generator.sample(now_ns * 1e-9)
+        for row, axis in enumerate(itf.AXES):
+            msg = JointState()
+            msg.header.stamp = ns_to_stamp(now_ns)
+            msg.header.frame_id = itf.PLATE_FRAME
+            msg.name = list(itf.REFERENCE_NAMES)
+            msg.position = [float(v) for v in ref[row]]
+            self.publishers_[axis].publish(msg)
+
+    def _retarget(self, values: dict) -> None:
+        trajectory = trajectory_from_values(values)
+        self.generator.retarget(trajectory, self._now(), self.blend_s)
+        self.values = values
+        self.get_logger().info(f'retargeted to {values} (blend {self.blend_s} s)')
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        values = dict(self.values)
+        for p in params:
+            if p.name == 'blend_s':
+                self.blend_s = float(p.value)
+            elif p.name in SHAPE_PARAMS:
+                values[p.name] = p.value
+        if values == self.values:
+            return SetParametersResult(successful=True)
+        try:
+            self._retarget(values)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _on_goal(self, msg: PointStamped) -> None:
+        x, y = msg.point.x, msg.point.y
+        if not (math.isfinite(x) and math.isfinite(y)):
+            self.get_logger().error(f'goal ({x}, {y}) rejected: not finite', throttle_duration_sec=2.0)
+            return
+        values = dict(self.values, trajectory='fixed', target_x=float(x), target_y=float(y), transition_s=0.0)
+        try:
+            self._retarget(values)
+        except ValueError as exc:
+            self.get_logger().error(f'goal ({x}, {y}) rejected: {exc}', throttle_duration_sec=2.0)
+
+
+def main(args=None) -> int:
+    return run_node(ReferenceNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,65 @@
+"""The paper's experiments as named scenarios, shared by the headless runner, the run scripts'
+reference node and the bag analysis, so all three mean the same thing by "circle".
+
+Durations and steady-state windows are this project's choice (the paper prints neither):
+long enough for the NN compensator, switched on at 1 s, to settle.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Dict
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    trajectory: str                      #: kind for ballplate_control.trajectories.make_trajectory
+    trajectory_params: Dict[str, Any] = field(default_factory=dict)
+    duration_s: float = 20.0
+    steady_state_from_s: float = 10.0
+    metric_kind: str = 'circle'          #: 'stabilize' or 'circle' (ballplate_common.metrics)
+    description: str = ''
+
+    def with_overrides(self, **overrides: Any) -> 'Scenario':
+        """Change trajectory parameters (target, radius, omega, ...) or top-level fields."""
+        top = {k: v for k, v in overrides.items() if k in self.__dataclass_fields__ and v is not None}
+        traj = dict(self.trajectory_params)
+        for key, value in overrides.items():
+            if key not in self.__dataclass_fields__ and value is not None:
+                traj[key] = value
+        return replace(self, trajectory_params=traj, **top)
+
+    def make_trajectory(self):
+        from ballplate_control.trajectories import make_trajectory
+        return make_trajectory(self.trajectory, **self.trajectory_params)
+
+
+SCENARIOS: Dict[str, Scenario] = {
+    'stabilize': Scenario(
+        name='stabilize', trajectory='fixed',
+        trajectory_params={'target': (0.1, -0.1), 'transition_s': 0.0},
+        duration_s=10.0, steady_state_from_s=6.0, metric_kind='stabilize',
+        description='Fig. 6: hold the ball at (0.1, -0.1) m from a zero initial state'),
+    'circle': Scenario(
+        name='circle', trajectory='circle',
+        trajectory_params={'radius': 0.06, 'omega': 6.0},
+        duration_s=20.0, steady_state_from_s=10.0, metric_kind='circle',
+        description='Figs. 7-8: x = R sin wt, y = R cos wt, R = 0.06 m, w = 6 rad/s'),
+    'circle-slow': Scenario(
+        name='circle-slow', trajectory='circle',
+        trajectory_params={'radius': 0.08, 'omega': 2.0},
+        duration_s=30.0, steady_state_from_s=15.0, metric_kind='circle',
+        description="Fig. 11: the paper's hardware circle, R = 0.08 m, w = 2 rad/s"),
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ValueError(f'unknown scenario {name!r}; known: {", ".join(SCENARIOS)}') from None
+
+
+def axis_seed(seed: int, axis: str) -> int:
+    """The NN weight seed of one axis's controller, so runner and nodes initialise alike."""
+    return int(seed) * 2 + (0 if axis == 'x' else 1)

@@ -1,0 +1,183 @@
+"""Headless closed-loop runner: the paper's simulations (Sect. 5) without ROS.
+
+    python -m ballplate_sim.experiment SCENARIO --controller {afl,aflnn} [--profile {ideal,hardware}]
+        [--duration S] [--seed N] [--json] [--out DIR] [--target X Y] [--radius R] [--omega W]
+        [--control-period T] [--set controller.KEY=VALUE ...]
+
+The loop is the one the lockstep node graph runs: at t_k = k T the ball is measured
+(ballplate_sim.sensors), each axis's AxisController answers with the reference of t_k, and the
+plant integrates T under the held torques (zero-order hold over the plant's 1 ms steps). With
+``--json`` the last line on stdout is the metrics object (ballplate_common.metrics).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+import numpy as np
+
+from ballplate_common import interfaces as itf
+from ballplate_common.metrics import compute_metrics
+from ballplate_common.params import PlantParams
+from ballplate_control.axis_controller import AxisConfig, AxisController
+from ballplate_control.scenarios import SCENARIOS, Scenario, axis_seed, get_scenario
+from ballplate_sim.integrator import PlantSim
+from ballplate_sim.sensors import BallSensor
+
+PROFILES = {'ideal': 'paper', 'hardware': 'hardware'}
+
+
+@dataclass
+class RunResult:
+    """Time series of one run, one row per control sample. Per-axis arrays are indexed by ball
+    axis (x, y); ``plate_angle`` and ``tau`` by joint (theta_x, theta_y)."""
+    series: Dict[str, np.ndarray]
+    metrics: Dict[str, Any]
+
+
+def plant_for_profile(profile: str) -> PlantParams:
+    try:
+        return PlantParams.named(PROFILES[profile])
+    except KeyError:
+        raise ValueError(f'unknown profile {profile!r}; known: {", ".join(PROFILES)}') from None
+
+
+def run(scenario: Scenario, controller: str = 'aflnn', profile: str = 'ideal', seed: int = 0,
+        control_period: float = 0.01, dt: float = 1e-3, plant: Optional[PlantParams] = None,
+        design: Optional[PlantParams] = None, config: Optional[AxisConfig] = None,
+        progress: bool = False) -> RunResult:
+    plant = plant if plant is not None else plant_for_profile(profile)
+    design = design if design is not None else PlantParams.paper()
+    config = config if config is not None else AxisConfig()
+    n_sub = int(round(control_period / dt))
+    if n_sub < 1 or abs(n_sub * dt - control_period) > 1e-9:
+        raise ValueError(f'control period {control_period} s must be a whole multiple of dt {dt} s')
+    trajectory = scenario.make_trajectory()
+    sim = PlantSim(plant, dt=dt)
+    sensor = BallSensor.from_params(plant, control_period, np.random.default_rng(seed))
+    laws = {axis: AxisController(axis=axis, mode=controller, config=config, design=design,
+                                 seed=axis_seed(seed, axis)) for axis in itf.AXES}
+    n = int(round(scenario.duration_s / control_period)) + 1
+    s = {'t': np.zeros(n), 'position': np.full((n, 2), np.nan), 'velocity': np.full((n, 2), np.nan),
+         'reference': np.zeros((n, 2)), 'plate_angle': np.zeros((n, 2)), 'tau': np.zeros((n, 2)),
+         'tau_afl': np.zeros((n, 2)), 'tau_nn': np.zeros((n, 2)), 'gains': np.zeros((n, 2, 3)),
+         'nn_active': np.zeros((n, 2), bool)}
+    diverged_at = None
+    last_report = time.monotonic()
+    for k in range(n):
+        t = k * control_period
+        q, qd = sim.q, sim.qd
+        _, pos, vel = sensor.measure(t, q[:2], qd[:2])
+        ref = trajectory.sample(t)
+        s['t'][k], s['position'][k], s['velocity'][k] = t, q[:2], qd[:2]
+        s['reference'][k], s['plate_angle'][k] = ref[:, 0], q[2:]
+        if not np.all(np.isfinite(q)) or np.any(np.abs(q[:2]) > 1.0):
+            diverged_at = k
+            break
+        # The x-ball law tilts about y (theta_y = q[3]); the y-ball law about x (q[2]).
+        joint_index = {'x': 3, 'y': 2}
+        tau = np.zeros(2)
+        for i, axis in enumerate(itf.AXES):
+            j = joint_index[axis]
+            out = laws[axis].update(t, pos[i], vel[i], q[j], qd[j], ref[i])
+            tau[j - 2] = out.tau
+            s['tau_afl'][k, i], s['tau_nn'][k, i] = out.tau_afl, out.tau_nn
+            s['gains'][k, i] = (out.kp, out.ki, out.kd)
+            s['nn_active'][k, i] = out.nn_active
+        s['tau'][k] = tau
+        if k < n - 1:
+            sim.run((tau[0], tau[1]), n_sub)
+        if progress and time.monotonic() - last_report > 2.0:
+            last_report = time.monotonic()
+            print(f'  {scenario.name}/{controller}: t = {t:.1f} / {scenario.duration_s:.1f} s',
+                  file=sys.stderr, flush=True)
+    if diverged_at is not None:
+        s = {key: value[:diverged_at + 1] for key, value in s.items()}
+    metrics = compute_metrics(s['t'], s['position'], s['reference'], scenario.metric_kind,
+                              scenario.steady_state_from_s,
+                              radius=scenario.trajectory_params.get('radius'),
+                              target=scenario.trajectory_params.get('target'))
+    metrics.update(scenario=scenario.name, controller=controller, profile=profile, seed=seed,
+                   control_period_s=control_period, duration_s=scenario.duration_s)
+    if diverged_at is not None:
+        metrics['diverged'] = True
+    return RunResult(s, metrics)
+
+
+def parse_set(items) -> Dict[str, Any]:
+    out = {}
+    for item in items or ():
+        if '=' not in item:
+            raise ValueError(f'--set expects KEY=VALUE, got {item!r}')
+        key, value = item.split('=', 1)
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='experiment', description=__doc__.split('\n\n')[0])
+    p.add_argument('scenario', choices=sorted(SCENARIOS))
+    p.add_argument('--controller', choices=('afl', 'aflnn'), default='aflnn')
+    p.add_argument('--profile', choices=sorted(PROFILES), default='ideal')
+    p.add_argument('--duration', type=float, help='simulated seconds (scenario default otherwise)')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--target', type=float, nargs=2, metavar=('X', 'Y'), help='stabilize target, m')
+    p.add_argument('--radius', type=float, help='circle radius, m')
+    p.add_argument('--omega', type=float, help='circle angular rate, rad/s')
+    p.add_argument('--control-period', type=float, default=0.01, help='s (zero-order hold)')
+    p.add_argument('--steady-state-from', type=float, help='start of the steady-state window, s')
+    p.add_argument('--plant-params', help='YAML plant parameter file (overrides --profile)')
+    p.add_argument('--design-params', help="YAML file of the controllers' design model (default: paper)")
+    p.add_argument('--set', action='append', metavar='KEY=VALUE', help='controller parameter (AxisConfig)')
+    p.add_argument('--json', action='store_true', help='print the metrics as JSON (last line)')
+    p.add_argument('--out', help='directory for metrics.json and figures')
+    p.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        scenario = get_scenario(args.scenario).with_overrides(
+            duration_s=args.duration, steady_state_from_s=args.steady_state_from,
+            target=tuple(args.target) if args.target else None, radius=args.radius, omega=args.omega)
+        scenario.make_trajectory()       # validate trajectory parameters before running
+        plant = PlantParams.from_yaml(args.plant_params) if args.plant_params else None
+        design = PlantParams.from_yaml(args.design_params) if args.design_params else None
+        config = AxisConfig.from_mapping(parse_set(args.set)) if args.set else None
+    except (ValueError, OSError) as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    started = time.monotonic()
+    result = run(scenario, args.controller, args.profile, args.seed, args.control_period,
+                 plant=plant, design=design, config=config, progress=not args.quiet)
+    result.metrics['wall_time_s'] = round(time.monotonic() - started, 3)
+    m = result.metrics
+    if not args.json:
+        print(f'{scenario.name} / {args.controller} / {args.profile}: ' + ', '.join(
+            f'{k} = {m[k]:.4g}' if isinstance(m.get(k), float) else f'{k} = {m.get(k)}'
+            for k in ('rms_tracking_m', 'rms_radial_m', 'steady_state_error_m', 'final_position_m', 'diverged')
+            if k in m))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / 'metrics.json').write_text(json.dumps(m, indent=2) + '\n')
+        np.savez_compressed(out / 'series.npz', **result.series)
+        from ballplate_record.figures import plot_run
+        for path in plot_run(result.series, m, out):
+            print(f'wrote {path}', file=sys.stderr)
+    if args.json:
+        print(json.dumps(m))
+    return 1 if m.get('diverged') else 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

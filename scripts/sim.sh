@@ -1,0 +1,136 @@
+#!/usr/bin/env bash
+# A simulated run of the whole node graph: simulator, reference, one controller per axis and the
+# recorder, each its own process, on DDS over loopback. Records DIR/run.mcap, then writes
+# DIR/metrics.json and figures from the bag alone.
+#
+#   scripts/sim.sh [--scenario stabilize|circle|circle-slow] [--controller afl|aflnn]
+#                  [--duration S] [--realtime] [--profile ideal|hardware] [--seed N]
+#                  [--params FILE] [--out DIR] [--dry-run]
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+
+usage() { sed -n '2,10p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+die() { echo "sim.sh: error: $*" >&2; exit 2; }
+
+scenario=circle controller=aflnn duration="" realtime=0 profile=ideal seed=0 params="" out="" dry_run=0
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --scenario) scenario="${2:?--scenario needs a value}"; shift 2;;
+    --controller) controller="${2:?--controller needs a value}"; shift 2;;
+    --duration) duration="${2:?--duration needs a value}"; shift 2;;
+    --realtime) realtime=1; shift;;
+    --profile) profile="${2:?--profile needs a value}"; shift 2;;
+    --seed) seed="${2:?--seed needs a value}"; shift 2;;
+    --params) params="${2:?--params needs a file}"; shift 2;;
+    --out) out="${2:?--out needs a directory}"; shift 2;;
+    --dry-run) dry_run=1; shift;;
+    -h|--help) usage; exit 0;;
+    *) usage >&2; die "unknown option '$1'";;
+  esac
+done
+case "$scenario" in stabilize|circle|circle-slow) ;; *) die "unknown scenario '$scenario' (stabilize, circle, circle-slow)";; esac
+case "$controller" in afl|aflnn) ;; *) die "unknown controller '$controller' (afl, aflnn)";; esac
+case "$profile" in ideal) plant_set=paper;; hardware) plant_set=hardware;; *) die "unknown profile '$profile' (ideal, hardware)";; esac
+[[ "$seed" =~ ^[0-9]+$ ]] || die "--seed must be a non-negative integer"
+[ -z "$duration" ] || [[ "$duration" =~ ^[0-9]+([.][0-9]+)?$ ]] || die "--duration must be a number of seconds"
+[ -z "$params" ] || [ -f "$params" ] || die "parameter file '$params' not found"
+[ -n "$params" ] && params="$(cd "$(dirname "$params")" && pwd)/$(basename "$params")"
+
+"$repo/scripts/setup.sh"
+# shellcheck disable=SC1091
+source "$repo/scripts/env.sh"
+
+if [ -z "$duration" ]; then
+  duration="$("$BALLPLATE_PYTHON" -c "from ballplate_control.scenarios import get_scenario; print(get_scenario('$scenario').duration_s)")"
+fi
+out="${out:-$repo/out/$scenario-$controller-$profile-$(date +%Y%m%d-%H%M%S)}"
+mkdir -p "$out/logs"
+out="$(cd "$out" && pwd)"
+rm -f "$out/run.mcap"
+
+if [ "$realtime" = 1 ]; then time_args=(-p time_mode:=realtime); sim_time=false; else time_args=(-p time_mode:=lockstep); sim_time=true; fi
+common=(-p "use_sim_time:=$sim_time")
+[ -n "$params" ] && common+=(--params-file "$params")
+
+# name  package  executable  arguments...
+graph=(
+  "recorder|ballplate_record|recorder|-p output:=$out/run.mcap -p metadata.scenario:=$scenario -p metadata.controller:=$controller -p metadata.profile:=$profile -p metadata.seed:=$seed"
+  "reference|ballplate_control|reference|-p scenario:=$scenario"
+  "controller_x|ballplate_control|controller|-r __node:=controller_x -p axis:=x -p mode:=$controller -p seed:=$seed"
+  "controller_y|ballplate_control|controller|-r __node:=controller_y -p axis:=y -p mode:=$controller -p seed:=$seed"
+  "sim|ballplate_sim|sim|-p profile:=$plant_set -p duration:=$duration -p seed:=$seed -p wait_for_subscribers:=3 ${time_args[*]}"
+)
+
+echo "ballplate: $scenario / $controller / $profile, $duration s $([ "$realtime" = 1 ] && echo real-time || echo lockstep)," \
+     "ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($BALLPLATE_ROS ROS), output in $out"
+
+pids=() names=()
+cleanup() {
+  local code=$?
+  trap - INT TERM EXIT
+  for i in "${!pids[@]}"; do kill -INT -- "-${pids[$i]}" 2>/dev/null || true; done
+  for _ in $(seq 50); do
+    alive=0; for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && alive=1; done
+    [ "$alive" = 0 ] && break; sleep 0.1
+  done
+  for i in "${!pids[@]}"; do
+    if kill -0 "${pids[$i]}" 2>/dev/null; then
+      echo "sim.sh: ${names[$i]} ignored SIGINT; killing it" >&2
+      kill -KILL -- "-${pids[$i]}" 2>/dev/null || true
+    fi
+  done
+  wait 2>/dev/null || true
+  exit "$code"
+}
+trap cleanup EXIT
+trap 'echo "sim.sh: interrupted" >&2; exit 130' INT TERM
+
+for entry in "${graph[@]}"; do
+  IFS='|' read -r name pkg exe args <<<"$entry"
+  # shellcheck disable=SC2206
+  cmd=($(bp_exe "$pkg" "$exe") --ros-args ${args} "${common[@]}")
+  if [ "$dry_run" = 1 ]; then echo "${cmd[*]}"; continue; fi
+  setsid "${cmd[@]}" >"$out/logs/$name.log" 2>&1 &
+  pids+=($!) names+=("$name")
+done
+[ "$dry_run" = 1 ] && exit 0
+
+sim_pid="${pids[-1]}"
+status=0
+while kill -0 "$sim_pid" 2>/dev/null; do
+  for i in "${!pids[@]}"; do
+    if [ "${pids[$i]}" != "$sim_pid" ] && ! kill -0 "${pids[$i]}" 2>/dev/null; then
+      wait "${pids[$i]}" 2>/dev/null && rc=0 || rc=$?
+      [ "${died[$i]:-}" ] || echo "sim.sh: ${names[$i]} exited early (code $rc): see $out/logs/${names[$i]}.log" >&2
+      died[$i]=1
+    fi
+  done
+  sleep 0.2
+done
+wait "$sim_pid" && status=0 || status=$?
+if [ "$status" != 0 ]; then
+  echo "sim.sh: error: the simulator stopped with code $status:" >&2
+  grep -E 'ERROR|error|fatal' "$out/logs/sim.log" | tail -n 5 >&2 || true
+fi
+
+# Stop the rest (the recorder finishes run.mcap on SIGINT) before analysing the bag.
+for i in "${!pids[@]}"; do [ "${pids[$i]}" = "$sim_pid" ] || kill -INT -- "-${pids[$i]}" 2>/dev/null || true; done
+for i in "${!pids[@]}"; do wait "${pids[$i]}" 2>/dev/null || true; done
+pids=()
+
+[ -s "$out/run.mcap" ] || { echo "sim.sh: error: no bag was recorded (see $out/logs/recorder.log)" >&2; exit 1; }
+"$BALLPLATE_PYTHON" -m ballplate_record.analyze "$out/run.mcap" --scenario "$scenario" --out "$out" --json \
+    >"$out/logs/analyze.log" 2>&1 || { cat "$out/logs/analyze.log" >&2; echo "sim.sh: error: analysis failed" >&2; exit 1; }
+tail -n 1 "$out/logs/analyze.log" > "$out/metrics.json"
+"$BALLPLATE_PYTHON" - "$out" <<'EOF'
+import json, sys, pathlib
+out = pathlib.Path(sys.argv[1])
+m = json.loads((out / 'metrics.json').read_text())
+keys = ('rms_tracking_m', 'rms_radial_m', 'steady_state_error_m', 'final_position_m', 'diverged')
+print('metrics: ' + ', '.join(f'{k} = {m[k]}' for k in keys if k in m))
+print(f'bag:     {out / "run.mcap"}')
+print(f'metrics: {out / "metrics.json"}')
+print('figures: ' + ', '.join(str(p) for p in sorted(out.glob('*.png'))))
+print(f'logs:    {out / "logs"}')
+EOF
+exit "$status"
