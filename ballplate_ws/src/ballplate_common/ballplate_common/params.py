@@ -14,7 +14,7 @@ same names under the ``plant.`` prefix.
 
 Why the default is not Table 2 as printed: I_b = 4.077e-3 kg m^2 for a 67 g, 13 mm steel ball is
 900x a solid sphere's 2/5 m r^2 = 4.5e-6, and I_px = 4.315e-6 is 1000x too small for a ~0.5 kg,
-0.3 m acrylic plate. The exponents are swapped (see ``docs/parameters.md``); the printed values
+0.3 m acrylic plate. The exponents are swapped (see ``docs/plant.md``); the printed values
 stay available as ``PlantParams.printed()``.
 """
 from __future__ import annotations
@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
+
+from ballplate_common.actuation import CURRENT_UNIT_A, Actuation
 
 #: Named parameter sets shipped with the package (``ballplate_common/config/plant_<name>.yaml``).
 NAMED_SETS = ('paper', 'printed', 'hardware')
@@ -49,12 +51,31 @@ class PlantParams:
     I_pz: float = 8.630e-3    #: plate inertia about its z axis, kg m^2 (printed: 8.630e-6)
     g: float = 9.81           #: gravitational acceleration, m/s^2
 
+    # --- non-ideal effects ("hardware" profile; all off here and in plant_paper.yaml) ---
+    # Why each value in plant_hardware.yaml: docs/plant.md.
+    rolling_resistance: float = 0.0        #: ball rolling-resistance coefficient (force / normal force), -
+    rolling_resistance_speed: float = 2e-4  #: ball speed at which the smoothed Coulomb law saturates, m/s
+    joint_viscous_friction: float = 0.0    #: plate joint viscous friction, N m s/rad (both axes)
+    joint_coulomb_friction: float = 0.0    #: plate joint Coulomb friction, N m (both axes)
+    joint_friction_speed: float = 2e-3     #: plate rate at which the smoothed Coulomb law saturates, rad/s
+    level_offset_x: float = 0.0            #: true theta_x minus its reading at the level plate, rad
+    level_offset_y: float = 0.0            #: true theta_y minus its reading, rad
+    actuator_time_constant: float = 0.0    #: first-order lag of the delivered plate torque, s (0 = none)
+    torque_limit: float = math.inf         #: saturation of the commanded plate torque, N m
+    motor_chain: bool = False              #: plate torque -> linkage -> eq. 53 current (2.69 mA units, clamped) -> torque
+    current_limit: float = 1193 * CURRENT_UNIT_A  #: motor current limit used by the chain, A
+    angle_limit: float = math.inf          #: hard stop of |theta_x|, |theta_y| (readings), rad
+    # --- sensor model (stored for the simulator node; the integrator does not use them) ---
+    ball_position_noise_std: float = 0.0   #: ball position measurement noise, m (1 sigma, per axis)
+    ball_velocity_noise_std: float = 0.0   #: ball velocity measurement noise, m/s (1 sigma, per axis)
+    measurement_delay: float = 0.0         #: ball measurement latency, s
+
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool):
+            if f.name == 'motor_chain':     # the one switch; checked below
                 continue
-            if not isinstance(value, (int, float)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise TypeError(f'plant parameter {f.name!r} must be a number, got {value!r}')
             if math.isnan(value):
                 raise ValueError(f'plant parameter {f.name!r} is NaN')
@@ -62,6 +83,25 @@ class PlantParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'plant parameter {name!r} must be finite and > 0, got {value!r}')
+        for name in ('rolling_resistance', 'joint_viscous_friction', 'joint_coulomb_friction',
+                     'actuator_time_constant', 'ball_position_noise_std', 'ball_velocity_noise_std',
+                     'measurement_delay'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'plant parameter {name!r} must be finite and >= 0, got {value!r}')
+        for name in ('rolling_resistance_speed', 'joint_friction_speed', 'current_limit'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f'plant parameter {name!r} must be finite and > 0, got {value!r}')
+        for name in ('torque_limit', 'angle_limit'):   # inf means "no limit"
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f'plant parameter {name!r} must be > 0 (inf: off), got {getattr(self, name)!r}')
+        for name in ('level_offset_x', 'level_offset_y'):
+            if not abs(getattr(self, name)) < 0.2:
+                raise ValueError(f'plant parameter {name!r} must be a small angle (|.| < 0.2 rad), '
+                                 f'got {getattr(self, name)!r}')
+        if not isinstance(self.motor_chain, bool):
+            raise TypeError(f'plant parameter motor_chain must be true/false, got {self.motor_chain!r}')
 
     # ---------------------------------------------------------------- named sets
     @classmethod
@@ -107,6 +147,19 @@ class PlantParams:
         return dataclasses.replace(self, **changes)
 
     # ---------------------------------------------------------------- derived
+    def actuation(self) -> Actuation:
+        """The linkage/eq. 53 chain the "motor_chain" effect runs through (its current limit from here)."""
+        return Actuation(current_limit=self.current_limit)
+
+    @property
+    def ideal(self) -> bool:
+        """True when every non-ideal plant effect is off (sensor fields are not plant effects)."""
+        return (self.rolling_resistance == 0.0 and self.joint_viscous_friction == 0.0
+                and self.joint_coulomb_friction == 0.0 and self.level_offset_x == 0.0
+                and self.level_offset_y == 0.0 and self.actuator_time_constant == 0.0
+                and math.isinf(self.torque_limit) and not self.motor_chain
+                and math.isinf(self.angle_limit))
+
     @property
     def A_x(self) -> float:
         """1/(m_b + I_b/r^2) of the Appendix (5/7 g is A_x m_b g for a solid sphere)."""
