@@ -1,0 +1,210 @@
+"""Recorder node: every topic of a run, raw, into one MCAP file (rosbag2-compatible).
+
+Parameters:
+  output (string, required)      the .mcap file to write (parent directory must exist)
+  topics (string[], default [])  topics to record; empty = discover all (see below)
+  include_hidden (bool, false)   with discovery, also record /rosout and /parameter_events
+  discovery_period_s (0.1)       how often the graph is polled for new topics/publishers
+  chunk_interval_s (0.5)         a chunk is closed and flushed at least this often
+                                 (bounds what SIGKILL loses; see docs/recording.md)
+  chunk_size (1048576)           ... or when it reaches this many bytes
+  compression ('zstd')           zstd | lz4 | none
+  qos_depth (1000)               subscription history depth (KEEP_LAST)
+  run_metadata (string[], [])    'key=value' items written as the MCAP metadata record
+                                 'ballplate' (scenario, controller, profile, seed, ...)
+
+Timestamps: log_time = receive time on the node clock (sim time under use_sim_time);
+publish_time = the message's header stamp if its first field is a std_msgs/Header with a
+non-zero stamp, else the receive time; sequence = the publisher's sequence number (mod 2^32).
+
+A topic is subscribed once it has a publisher, with the QoS rosbag2 would request: reliable only
+if every publisher offers reliable, transient-local only if every publisher does (a reliable
+subscription does not hear a best-effort publisher).
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .mcap_rosbag import (BagWriter, DefinitionNotFound, cdr_header_stamp_ns,
+                          full_message_definition, qos_profile_dict, qos_profiles_yaml,
+                          starts_with_header)
+
+HIDDEN_TOPICS = ('/rosout', '/parameter_events')
+
+
+def message_class(type_name: str):
+    """'pkg/msg/Type' -> the generated Python class."""
+    pkg, ns, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{ns}'), name)
+
+
+def _policy_str(policy) -> str:
+    try:
+        return policy.short_key
+    except AttributeError:
+        return 'unknown'
+
+
+def endpoint_qos_dict(qos: QoSProfile) -> dict:
+    return qos_profile_dict(
+        history=_policy_str(qos.history), depth=qos.depth,
+        reliability=_policy_str(qos.reliability), durability=_policy_str(qos.durability),
+        deadline_ns=qos.deadline.nanoseconds, lifespan_ns=qos.lifespan.nanoseconds,
+        liveliness=_policy_str(qos.liveliness),
+        liveliness_lease_duration_ns=qos.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions)
+
+
+def parse_run_metadata(items) -> dict[str, str]:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition('=')
+        if not sep or not key.strip():
+            raise ValueError(f"run_metadata item {item!r} is not 'key=value'")
+        out[key.strip()] = value.strip()
+    return out
+
+
+class Recorder(Node):
+    def __init__(self):
+        super().__init__('recorder')
+        output = self.declare_parameter('output', '').value
+        if not output:
+            raise ValueError("parameter 'output' (the .mcap file) is required")
+        self._topics = list(self.declare_parameter('topics', Parameter.Type.STRING_ARRAY).value or [])
+        self._include_hidden = bool(self.declare_parameter('include_hidden', False).value)
+        period = float(self.declare_parameter('discovery_period_s', 0.1).value)
+        interval = float(self.declare_parameter('chunk_interval_s', 0.5).value)
+        chunk_size = int(self.declare_parameter('chunk_size', 1024 * 1024).value)
+        compression = str(self.declare_parameter('compression', 'zstd').value)
+        self._depth = int(self.declare_parameter('qos_depth', 1000).value)
+        run_metadata = parse_run_metadata(
+            self.declare_parameter('run_metadata', Parameter.Type.STRING_ARRAY).value or [])
+        self.bag = BagWriter(output, compression=compression, chunk_size=chunk_size,
+                             chunk_interval_s=interval)
+        if run_metadata:
+            self.bag.add_metadata('ballplate', run_metadata)
+        self._subs: dict[str, tuple] = {}       # topic -> (subscription, reliability, durability)
+        self._callbacks: dict[str, tuple] = {}
+        self._skipped: set[str] = set()
+        self._discover()
+        self.create_timer(period, self._discover)
+        # closes an aging chunk when no message arrives to do it
+        self.create_timer(min(interval / 2.0, 0.1), self.bag.maybe_flush)
+        self.get_logger().info(f'recording to {output}'
+                               + (f' topics {self._topics}' if self._topics else ' (all topics)'))
+
+    def _wanted(self, topic: str) -> bool:
+        if self._topics:
+            return topic in self._topics or topic.lstrip('/') in self._topics
+        return self._include_hidden or topic not in HIDDEN_TOPICS
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._skipped or not self._wanted(topic):
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue        # wait for an offer to adapt the QoS to
+            if topic not in self._subs:
+                self._subscribe(topic, types[0], publishers)
+            else:
+                self._maybe_downgrade(topic, publishers)
+
+    @staticmethod
+    def _request_for(offers) -> tuple[ReliabilityPolicy, DurabilityPolicy]:
+        """rosbag2's adapt_request_to_offers: the strictest QoS every publisher satisfies."""
+        reliability = (ReliabilityPolicy.RELIABLE
+                       if all(o.reliability == ReliabilityPolicy.RELIABLE for o in offers)
+                       else ReliabilityPolicy.BEST_EFFORT)
+        durability = (DurabilityPolicy.TRANSIENT_LOCAL
+                      if all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
+                      else DurabilityPolicy.VOLATILE)
+        return reliability, durability
+
+    def _subscribe(self, topic: str, type_name: str, publishers) -> None:
+        try:
+            msg_type = message_class(type_name)
+            definition = full_message_definition(type_name)
+            stamped = starts_with_header(type_name)
+        except (ImportError, AttributeError, ValueError, DefinitionNotFound) as exc:
+            self.get_logger().warning(f'not recording {topic} ({type_name}): {exc}')
+            self._skipped.add(topic)
+            return
+        offers = [p.qos_profile for p in publishers]
+        type_hash = str(publishers[0].topic_type_hash)
+        channel = self.bag.add_topic(
+            topic, type_name, definition,
+            offered_qos_profiles=qos_profiles_yaml(endpoint_qos_dict(o) for o in offers),
+            topic_type_hash='' if type_hash == 'INVALID' else type_hash)
+        clock, bag = self.get_clock(), self.bag
+
+        def on_message(data: bytes, info) -> None:
+            now = clock.now().nanoseconds
+            stamp = cdr_header_stamp_ns(data) if stamped else None
+            bag.write(channel, data, now, now if stamp is None else stamp,
+                      info.get('publication_sequence_number', 0) if info else 0)
+
+        self._callbacks[topic] = (msg_type, on_message)
+        self._create(topic, *self._request_for(offers))
+
+    def _create(self, topic: str, reliability, durability) -> None:
+        msg_type, on_message = self._callbacks[topic]
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self._depth,
+                         reliability=reliability, durability=durability)
+        self._subs[topic] = (self.create_subscription(msg_type, topic, on_message, qos, raw=True),
+                             reliability, durability)
+        self.get_logger().info(f'recording {topic} {reliability.short_key}/{durability.short_key}')
+
+    def _maybe_downgrade(self, topic: str, publishers) -> None:
+        """A publisher that joins later with a weaker QoS would not be heard: resubscribe."""
+        sub, reliability, durability = self._subs[topic]
+        want_rel, want_dur = self._request_for([p.qos_profile for p in publishers])
+        weaker_rel = (reliability == ReliabilityPolicy.RELIABLE
+                      and want_rel == ReliabilityPolicy.BEST_EFFORT)
+        weaker_dur = (durability == DurabilityPolicy.TRANSIENT_LOCAL
+                      and want_dur == DurabilityPolicy.VOLATILE)
+        if weaker_rel or weaker_dur:
+            self.get_logger().warning(f'{topic}: a publisher offers weaker QoS; resubscribing as '
+                                      f'{want_rel.short_key}/{want_dur.short_key}')
+            self.destroy_subscription(sub)
+            self._create(topic, want_rel if weaker_rel else reliability,
+                         want_dur if weaker_dur else durability)
+
+    def close(self) -> None:
+        self.bag.finish()
+
+
+def main(args=None) -> int:
+    # rclpy's default signal handlers (SignalHandlerOptions.ALL) turn SIGINT *and* SIGTERM into a
+    # context shutdown, which ends spin() with ExternalShutdownException; the file is finished in
+    # `finally`. A SIGTERM that arrives before rclpy.init() would kill the process before the
+    # file exists, so nothing is lost there.
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = Recorder()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            # further signals must not interrupt writing the summary
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

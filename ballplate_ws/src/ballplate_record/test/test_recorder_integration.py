@@ -1,0 +1,163 @@
+"""The recorder node against a publisher process over real DDS on loopback (seconds each)."""
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from ballplate_record import analyze
+from ballplate_record.bag import load_run, read_records
+from ballplate_record.synthetic import COUNT_TOPICS
+
+pytestmark = pytest.mark.integration
+
+
+def ros_env():
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = str(random.randint(100, 200))   # never a neighbour's domain
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+class Procs:
+    """Children started by a test; every one is stopped (by its pid) when the test ends."""
+
+    def __init__(self):
+        self.env = ros_env()
+        self.children = []
+
+    def recorder(self, output, *params):
+        args = [sys.executable, '-m', 'ballplate_record.recorder_node', '--ros-args',
+                '-p', f'output:={output}']
+        for p in params:
+            args += ['-p', p]
+        return self._start(args)
+
+    def publisher(self, *args):
+        return self._start([sys.executable, '-m', 'ballplate_record.synthetic', *args])
+
+    def _start(self, args):
+        proc = subprocess.Popen(args, env=self.env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        self.children.append(proc)
+        return proc
+
+    def close(self):
+        for proc in self.children:
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate(timeout=10)
+
+
+@pytest.fixture
+def procs():
+    p = Procs()
+    yield p
+    p.close()
+
+
+def published_counts(pub, timeout=60):
+    out, err = pub.communicate(timeout=timeout)
+    lines = [json.loads(line) for line in out.splitlines() if line.startswith('{')]
+    assert pub.returncode == 0 and lines and 'error' not in lines[-1], (out, err)
+    return lines[-1]
+
+
+def stop(proc, sig, timeout=15):
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, err
+
+
+def test_counts_schemas_metadata_and_sigterm(procs, tmp_path):
+    bag = tmp_path / 'count.mcap'
+    rec = procs.recorder(bag, 'run_metadata:=[scenario=circle, controller=afl]')
+    counts = published_counts(procs.publisher('--mode', 'count', '--rate', '1000',
+                                              '--duration', '3', '--linger', '1'))
+    code, err = stop(rec, signal.SIGTERM)
+    assert code == 0, err
+    assert counts == {topic: 3000 for topic in COUNT_TOPICS}
+
+    reader = make_reader(open(bag, 'rb'))
+    summary = reader.get_summary()                   # SIGTERM finished the file: summary present
+    assert summary is not None and summary.chunk_indexes
+    recorded = {summary.channels[cid].topic: n
+                for cid, n in summary.statistics.channel_message_counts.items()}
+    assert recorded == {'/' + topic: 3000 for topic in COUNT_TOPICS}
+    for schema in summary.schemas.values():
+        assert schema.encoding == 'ros2msg' and '/msg/' in schema.name
+    odom = next(s for s in summary.schemas.values() if s.name == 'nav_msgs/msg/Odometry')
+    assert b'MSG: geometry_msgs/Pose\n' in odom.data and b'MSG: std_msgs/Header\n' in odom.data
+    for channel in summary.channels.values():
+        assert channel.message_encoding == 'cdr'
+        assert 'reliability:' in channel.metadata['offered_qos_profiles']
+        assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
+    best_effort = next(c for c in summary.channels.values() if c.topic == '/count/best_effort')
+    assert 'reliability: best_effort' in best_effort.metadata['offered_qos_profiles']
+    meta = {m.name: m.metadata for m in make_reader(open(bag, 'rb')).iter_metadata()}
+    assert meta['ballplate'] == {'scenario': 'circle', 'controller': 'afl'}
+    assert 'ros_distro:' in meta['rosbag2']['serialized_metadata']
+    # every message decodes with its schema, in order, with nothing missing
+    seen = Counter()
+    factory = DecoderFactory()
+    for schema, channel, message in make_reader(open(bag, 'rb')).iter_messages():
+        decoded = factory.decoder_for(channel.message_encoding, schema)(message.data)
+        if channel.topic == '/count/odometry':
+            assert decoded.pose.pose.position.z == seen[channel.topic]   # publish order kept
+        assert message.publish_time == (decoded.header.stamp.sec * 10 ** 9
+                                         + decoded.header.stamp.nanosec)
+        assert message.log_time >= message.publish_time
+        seen[channel.topic] += 1
+    assert sum(seen.values()) == 9000
+
+
+def test_sigkill_loses_at_most_the_last_second(procs, tmp_path):
+    bag = tmp_path / 'killed.mcap'
+    rec = procs.recorder(bag)
+    pub = procs.publisher('--mode', 'count', '--rate', '1000', '--duration', '10', '--linger', '0')
+    started = json.loads(pub.stdout.readline())
+    assert 'started_ns' in started
+    time.sleep(3.0)
+    kill_ns = time.time_ns()
+    rec.send_signal(signal.SIGKILL)
+    rec.communicate(timeout=10)
+    raw, messages = read_records(bag)
+    assert raw.truncated
+    by_topic = {}
+    for channel, message in messages:
+        by_topic.setdefault(channel.topic, []).append(message)
+    assert set(by_topic) == {'/' + t for t in COUNT_TOPICS}
+    for topic, msgs in by_topic.items():
+        seqs = [m.sequence for m in msgs]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), f'{topic}: a gap'
+        newest = max(m.log_time for m in msgs)
+        assert newest >= kill_ns - 10 ** 9, f'{topic}: lost {(kill_ns - newest) / 1e9:.2f} s'
+        assert len(msgs) >= 1500   # ~3 s at 1 kHz minus the last second at most
+
+
+def test_recorded_run_analysis_matches_hand_computation(procs, tmp_path):
+    bag = tmp_path / 'run.mcap'
+    rec = procs.recorder(bag, 'run_metadata:=[scenario=circle, controller=aflnn, profile=paper, '
+                              'seed=7]')
+    counts = published_counts(procs.publisher('--mode', 'run', '--rate', '200', '--duration', '3',
+                                              '--delta', '0.002', '--radius', '0.06'))
+    code, err = stop(rec, signal.SIGINT)
+    assert code == 0, err
+    run = load_run(bag)
+    assert len(run.get('ball/state')) == counts['ball/state'] == 600
+    assert len(run.get('controller/y/internals')) == 600
+    result, _ = analyze.analyse(run, radius_m=0.06)
+    # the ball runs on radius R + delta whatever the timing: rms radial error = delta exactly
+    assert result['rms_radial_m'] == pytest.approx(0.002, abs=1e-9)
+    assert result['mean_radial_error_m'] == pytest.approx(0.002, abs=1e-9)
+    assert (result['scenario'], result['controller'], result['profile'], result['seed']) == \
+        ('circle', 'aflnn', 'paper', '7')
+    assert not result['diverged'] and not run.truncated
