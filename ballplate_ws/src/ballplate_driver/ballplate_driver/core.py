@@ -1,0 +1,472 @@
+"""The driver's decisions, without ROS: unit conversions through the linkage and eq. 53, the
+state machine, safety checks and the per-cycle sequence (sync read -> joint states -> latest
+commands -> sync write). ``driver_node`` only moves messages in and out of ``DriverCore``.
+
+States::
+
+    disconnected --start-up ok--> running --hardware alert--> hardware_fault --reset ok--> running
+         ^                          |  \\--N consecutive bus errors--> comm_fault --reconnect ok--^
+         +---- (port reopened every reconnect_period) --------------------+
+    any --shutdown()--> stopped (torque off)
+
+Joint conventions: the plate angle of joint j is (d/l) * theta_m with theta_m = sign_j *
+(ticks - zero_offset_j) * 2 pi / 4096; a plate torque tau_j asks the motor for
+tau_m = (d/l) tau_j / (cos theta_m cos theta_cross) (Sect. 4.1), then eq. 53 inverted per sign
+and rounded to 2.69 mA units within Current Limit (ballplate_common.actuation.Actuation), then
+times sign_j on the wire.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+from ballplate_common.actuation import Actuation
+from ballplate_common.interfaces import JOINT_X, JOINT_Y
+
+from . import control_table as ct
+from .bus import BusError, Feedback, HardwareFault
+
+JOINTS = (JOINT_X, JOINT_Y)
+
+DISCONNECTED = 'disconnected'
+RUNNING = 'running'
+COMM_FAULT = 'comm_fault'
+HARDWARE_FAULT = 'hardware_fault'
+STOPPED = 'stopped'
+
+# diagnostic levels (the numbers of diagnostic_msgs/DiagnosticStatus)
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Everything the driver is told; ``driver_node`` fills it from ROS parameters."""
+    port: str = '/dev/ttyUSB0'
+    baud_rate: int = 1_000_000
+    motor_ids: tuple[int, int] = (1, 2)          #: the motor turning plate_x, then plate_y
+    mounting_signs: tuple[int, int] = (1, 1)
+    zero_offsets: tuple[int, int] = (ct.CENTRE_TICKS, ct.CENTRE_TICKS)
+    actuation: Actuation = field(default_factory=lambda: Actuation(current_limit=1.0))
+    angle_limits: tuple[float, float] = (0.25, 0.25)   #: |plate angle| limit per joint, rad
+    command_timeout: float = 0.1                 #: s without a command -> zero current
+    rate: float = 100.0                          #: Hz
+    bus_watchdog: float = 0.1                    #: s (20 ms units on the motor)
+    return_delay_us: float = 0.0                 #: Return Delay Time, us (2 us units)
+    max_consecutive_errors: int = 3              #: failed cycles before comm_fault
+    reconnect_period: float = 1.0                #: s between reconnection attempts
+    usb_latency_ms: float = 4.0
+    expected_model: int | None = ct.XM430_W210_MODEL_NUMBER
+    watchdog_check_period: float = 0.1           #: s between Bus Watchdog(98) reads
+
+    def __post_init__(self) -> None:
+        if len(self.motor_ids) != 2 or len(set(self.motor_ids)) != 2:
+            raise ValueError(f'motor_ids must be two different IDs, got {self.motor_ids!r}')
+        for dxl_id in self.motor_ids:
+            if not 0 <= dxl_id <= 252:
+                raise ValueError(f'motor ID {dxl_id} outside 0..252')
+        if len(self.mounting_signs) != 2 or any(s not in (-1, 1) for s in self.mounting_signs):
+            raise ValueError(f'mounting_signs must be two of +1/-1, got {self.mounting_signs!r}')
+        if len(self.zero_offsets) != 2 or any(not 0 <= z < ct.TICKS_PER_REV for z in self.zero_offsets):
+            raise ValueError(f'zero_offsets must be two tick values in 0..4095, got {self.zero_offsets!r}')
+        if len(self.angle_limits) != 2 or any(not (math.isfinite(a) and 0 < a < math.pi / 2)
+                                              for a in self.angle_limits):
+            raise ValueError(f'angle_limits must be two values in (0, pi/2) rad, got {self.angle_limits!r}')
+        limit_motor = max(self.angle_limits) / self.actuation.ratio
+        if limit_motor >= math.pi / 2:
+            raise ValueError(f'angle limit {max(self.angle_limits)} rad needs a motor angle of {limit_motor:.2f} '
+                             'rad >= pi/2, where the linkage torque cos(theta_m) vanishes')
+        for name in ('command_timeout', 'rate', 'reconnect_period', 'usb_latency_ms', 'watchdog_check_period'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be finite and > 0, got {value!r}')
+        ct.watchdog_units(self.bus_watchdog)   # raises if out of 20 ms .. 2.54 s
+        if self.bus_watchdog <= 1.0 / self.rate:
+            raise ValueError(f'bus_watchdog {self.bus_watchdog} s must exceed one cycle (1/rate)')
+        if not 0 <= self.return_delay_us <= 508:
+            raise ValueError(f'return_delay_us must be in 0..508, got {self.return_delay_us!r}')
+        if self.max_consecutive_errors < 1:
+            raise ValueError('max_consecutive_errors must be >= 1')
+        if self.actuation.current_limit > ct.REGISTERS['current_limit'].maximum * ct.CURRENT_UNIT_A + 1e-12:
+            raise ValueError(f'current limit {self.actuation.current_limit} A exceeds the XM430-W210 maximum '
+                             f'{ct.REGISTERS["current_limit"].maximum * ct.CURRENT_UNIT_A:.3f} A')
+
+    @property
+    def current_limit_units(self) -> int:
+        # the same rounding as Actuation.current_to_units, so the register and the clamp agree
+        return int(self.actuation.current_limit / ct.CURRENT_UNIT_A + 1e-9)
+
+    @property
+    def watchdog_units(self) -> int:
+        return ct.watchdog_units(self.bus_watchdog)
+
+    @property
+    def return_delay_units(self) -> int:
+        return int(round(self.return_delay_us / 2.0))
+
+
+class Bus(Protocol):
+    """What DriverCore needs of the bus (``bus.DynamixelBus``, or a fake in unit tests)."""
+    motor_ids: tuple[int, ...]
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    @property
+    def is_open(self) -> bool: ...
+    def start_up(self, current_limit_units: int, watchdog_units: int, return_delay_units: int,
+                 expected_model: int | None = ...) -> dict[int, int]: ...
+    def read_feedback(self) -> dict[int, Feedback]: ...
+    def write_goal_currents(self, units: dict[int, int]) -> None: ...
+    def read(self, dxl_id: int, name: str) -> int: ...
+    def reboot(self, dxl_id: int) -> None: ...
+    def rearm_watchdog(self, watchdog_units: int) -> None: ...
+    def torque_off(self, attempts: int = 2) -> list[str]: ...
+
+
+@dataclass(frozen=True)
+class JointSample:
+    names: tuple[str, str]
+    position: tuple[float, float]     #: plate angles, rad
+    velocity: tuple[float, float]     #: rad/s
+    effort: tuple[float, float]       #: applied plate torque estimate from Present Current, N m
+
+
+@dataclass
+class _Command:
+    effort: float
+    received: float
+
+
+@dataclass
+class DiagnosticEntry:
+    name: str
+    level: int
+    message: str
+    values: dict[str, str]
+
+
+class Conversions:
+    """Register values <-> plate quantities for the two channels (pure, stateless)."""
+
+    def __init__(self, config: DriverConfig) -> None:
+        self.config = config
+        self.act = config.actuation
+
+    def motor_angles(self, positions: Sequence[int]) -> tuple[float, float]:
+        c = self.config
+        return tuple(ct.ticks_to_rad(positions[j], c.zero_offsets[j], c.mounting_signs[j]) for j in range(2))
+
+    def joint_sample(self, feedback: Sequence[Feedback]) -> JointSample:
+        c = self.config
+        theta_m = self.motor_angles([fb.position for fb in feedback])
+        plate = tuple(self.act.plate_angle(t) for t in theta_m)
+        velocity = tuple(self.act.plate_angle(c.mounting_signs[j] * ct.velocity_units_to_rad_s(feedback[j].velocity))
+                         for j in range(2))
+        effort = []
+        for j in range(2):
+            tau_m = self.act.torque_for_current(c.mounting_signs[j] * ct.units_to_amps(feedback[j].current))
+            effort.append(self.act.plate_torque(tau_m, theta_m[j], plate[1 - j]))
+        return JointSample(JOINTS, plate, velocity, tuple(effort))
+
+    def goal_units(self, plate_torque: float, joint: int, theta_m: Sequence[float]) -> int:
+        """Register value (with the mounting sign) for a plate torque on ``joint`` (0: x, 1: y)."""
+        cross_plate = self.act.plate_angle(theta_m[1 - joint])
+        units = self.act.units_for_plate_torque(plate_torque, theta_m[joint], cross_plate)
+        return self.config.mounting_signs[joint] * units
+
+
+class _Stats:
+    def __init__(self, size: int = 1000) -> None:
+        self.samples: deque[float] = deque(maxlen=size)
+
+    def add(self, value: float) -> None:
+        self.samples.append(value)
+
+    def percentile(self, q: float) -> float:
+        if not self.samples:
+            return float('nan')
+        ordered = sorted(self.samples)
+        return ordered[min(len(ordered) - 1, int(round(q / 100.0 * (len(ordered) - 1))))]
+
+
+class DriverCore:
+    """State machine and cycle of the driver. ``now`` is a monotonic time in s."""
+
+    def __init__(self, config: DriverConfig, bus: Bus) -> None:
+        self.config = config
+        self.bus = bus
+        self.conv = Conversions(config)
+        self.state = DISCONNECTED
+        self.state_reason = 'not started'
+        self.log: list[tuple[int, str]] = []           #: (level, text) for the node to print
+        self._commands: dict[str, _Command] = {}
+        self._theta_m: tuple[float, float] | None = None
+        self.last_feedback: dict[int, Feedback] = {}
+        self.last_goal: dict[int, int] = {i: 0 for i in config.motor_ids}
+        self.joint_flags: dict[str, str] = {j: 'no command yet' for j in JOINTS}
+        self.hardware_errors: dict[int, int] = {}
+        self.rtt = _Stats()
+        self.cycle_cost = _Stats()
+        self.counts = dict(bus_errors=0, consecutive_errors=0, reconnects=0, watchdog_trips=0,
+                           rejected_commands=0, unknown_joints=0, stale_cycles=0, limit_cycles=0,
+                           cycles=0, hardware_faults=0)
+        self._last_attempt = -math.inf
+        self._last_watchdog_check = -math.inf
+        self._last_cycle: float | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _note(self, level: int, text: str) -> None:
+        self.log.append((level, text))
+
+    def drain_log(self) -> list[tuple[int, str]]:
+        out, self.log = self.log, []
+        return out
+
+    def _enter(self, state: str, reason: str, level: int = OK) -> None:
+        if state != self.state or reason != self.state_reason:
+            self._note(level, f'{self.state} -> {state}: {reason}')
+        self.state, self.state_reason = state, reason
+
+    # ------------------------------------------------------------------ commands
+    def set_command(self, joint: str, effort: float, now: float) -> None:
+        """Store the latest plate torque for ``joint``; bad input raises ValueError."""
+        if joint not in JOINTS:
+            self.counts['unknown_joints'] += 1
+            raise ValueError(f'unknown joint {joint!r}; expected one of {JOINTS}')
+        if not isinstance(effort, (int, float)) or not math.isfinite(effort):
+            self.counts['rejected_commands'] += 1
+            self._commands.pop(joint, None)   # a NaN/inf command voids the previous one
+            self.joint_flags[joint] = f'rejected non-finite command {effort!r}'
+            raise ValueError(f'effort for {joint} must be finite, got {effort!r}')
+        self._commands[joint] = _Command(float(effort), now)
+
+    def _safe_torque(self, joint_index: int, now: float) -> float:
+        """The command to apply to one joint now, or 0 with the reason recorded."""
+        joint = JOINTS[joint_index]
+        command = self._commands.get(joint)
+        plate_angle = self.config.actuation.plate_angle(self._theta_m[joint_index])
+        if abs(plate_angle) > self.config.angle_limits[joint_index]:
+            self.counts['limit_cycles'] += 1
+            self.joint_flags[joint] = (f'angle {plate_angle:+.3f} rad beyond limit '
+                                       f'{self.config.angle_limits[joint_index]:.3f}: zero current')
+            return 0.0
+        if command is None:
+            if not self.joint_flags[joint].startswith('rejected'):
+                self.joint_flags[joint] = 'no command yet'
+            return 0.0
+        age = now - command.received
+        if age > self.config.command_timeout:
+            self.counts['stale_cycles'] += 1
+            self.joint_flags[joint] = f'command stale ({age:.3f} s > {self.config.command_timeout} s): zero current'
+            return 0.0
+        self.joint_flags[joint] = 'ok'
+        return command.effort
+
+    def goal_units(self, now: float) -> dict[int, int]:
+        """Goal Current per motor ID for the latest commands (zero where unsafe)."""
+        ids = self.config.motor_ids
+        if self.state != RUNNING or self._theta_m is None:
+            return {i: 0 for i in ids}
+        return {ids[j]: self.conv.goal_units(self._safe_torque(j, now), j, self._theta_m) for j in range(2)}
+
+    # ------------------------------------------------------------------ connection
+    def connect(self, now: float) -> bool:
+        """Open the port and run the start-up sequence; True when running."""
+        self._last_attempt = now
+        c = self.config
+        try:
+            if not self.bus.is_open:
+                self.bus.open()
+            self.bus.start_up(c.current_limit_units, c.watchdog_units, c.return_delay_units, c.expected_model)
+        except HardwareFault as exc:
+            self._hardware_fault(exc.errors, str(exc))
+            return False
+        except BusError as exc:
+            self.bus.close()
+            self._enter(COMM_FAULT if self.state != DISCONNECTED else DISCONNECTED,
+                        f'start-up failed: {exc}', WARN)
+            return False
+        if self.state in (COMM_FAULT, DISCONNECTED) and self.counts['cycles']:
+            self.counts['reconnects'] += 1
+        self.counts['consecutive_errors'] = 0
+        self.hardware_errors = {}
+        self._enter(RUNNING, f'motors {list(c.motor_ids)} in current mode, torque on, '
+                             f'watchdog {c.watchdog_units * 20} ms')
+        return True
+
+    def _hardware_fault(self, errors: dict[int, int], text: str) -> None:
+        self.hardware_errors = dict(errors)
+        self.counts['hardware_faults'] += 1
+        failures = self.bus.torque_off() if self.bus.is_open else ['port closed']
+        extra = f'; torque-off failed: {failures}' if failures else '; torque off'
+        self._enter(HARDWARE_FAULT, text + extra + '; call ~/reset to reboot the motors', ERROR)
+
+    def reset(self, now: float) -> tuple[bool, str]:
+        """Explicit reset (the ~/reset service): reboot faulted motors, run start-up again."""
+        if self.state == STOPPED:
+            return False, 'driver is stopped'
+        if self.state == RUNNING:
+            return True, 'running; nothing to reset'
+        try:
+            if not self.bus.is_open:
+                self.bus.open()
+            for dxl_id in (self.hardware_errors or {}):
+                self.bus.reboot(dxl_id)
+        except BusError as exc:
+            return False, f'reset failed: {exc}'
+        if self.state == HARDWARE_FAULT:
+            self._enter(DISCONNECTED, 'reset requested')
+        # commands received before the fault do not survive it
+        self._commands.clear()
+        ok = self.connect(now)
+        return ok, self.state_reason
+
+    # ------------------------------------------------------------------ the cycle
+    def cycle(self, now: float) -> JointSample | None:
+        """One control period: returns the joint sample to publish, if the bus gave one."""
+        if self.state == STOPPED:
+            return None
+        if self.state in (DISCONNECTED, COMM_FAULT):
+            if now - self._last_attempt >= self.config.reconnect_period:
+                self.connect(now)
+            if self.state != RUNNING:
+                return None
+        gap = None if self._last_cycle is None else now - self._last_cycle
+        self._last_cycle = now
+        self.counts['cycles'] += 1
+        ids = self.config.motor_ids
+        try:
+            t0 = _perf()
+            feedback = self.bus.read_feedback()
+            self.rtt.add(_perf() - t0)
+        except BusError as exc:
+            self._bus_error(f'sync read failed: {exc}')
+            return None
+        self.last_feedback = feedback
+        ordered = [feedback[i] for i in ids]
+        self._theta_m = self.conv.motor_angles([fb.position for fb in ordered])
+        sample = self.conv.joint_sample(ordered)
+
+        if self.state == RUNNING:
+            alerts = [fb.dxl_id for fb in ordered if fb.alert]
+            if alerts:
+                self._on_alert(alerts)
+        if self.state == RUNNING:
+            # a cycle gap longer than the watchdog means the motors have stopped: look at once
+            stalled_for = gap if gap is not None and gap > self.config.bus_watchdog else None
+            if stalled_for or now - self._last_watchdog_check >= self.config.watchdog_check_period:
+                if not self._check_watchdog(now, stalled_for):
+                    return sample
+        if self.state == RUNNING:
+            goal = self.goal_units(now)
+            try:
+                self.bus.write_goal_currents(goal)
+            except BusError as exc:
+                self._bus_error(f'sync write failed: {exc}')
+                return sample
+            self.last_goal = goal
+        self.counts['consecutive_errors'] = 0
+        return sample
+
+    def _on_alert(self, alert_ids: list[int]) -> None:
+        errors = {}
+        for dxl_id in alert_ids:
+            try:
+                errors[dxl_id] = self.bus.read(dxl_id, 'hardware_error_status')
+            except BusError as exc:
+                errors[dxl_id] = -1
+                self._note(WARN, f'ID {dxl_id}: alert bit set, status read failed: {exc}')
+        text = '; '.join(f'ID {i}: {ct.describe_hardware_error(e) if e >= 0 else "unreadable"}'
+                         for i, e in errors.items())
+        self._hardware_fault(errors, f'hardware error: {text}')
+
+    def _check_watchdog(self, now: float, stalled_for: float | None) -> bool:
+        """Read Bus Watchdog(98); after an expiry clear and re-arm it. False on a bus error."""
+        self._last_watchdog_check = now
+        tripped = []
+        for dxl_id in self.config.motor_ids:
+            try:
+                if self.bus.read(dxl_id, 'bus_watchdog') == ct.WATCHDOG_ERROR:
+                    tripped.append(dxl_id)
+            except BusError as exc:
+                self._bus_error(f'watchdog read failed: {exc}')
+                return False
+        if tripped:
+            self.counts['watchdog_trips'] += 1
+            cause = f'driver cycle gap {stalled_for:.3f} s' if stalled_for else 'no instruction in time'
+            self._note(WARN, f'bus watchdog expired on IDs {tripped} ({cause}); the motors stopped; '
+                             'clearing and re-arming it')
+            try:
+                self.bus.rearm_watchdog(self.config.watchdog_units)
+            except BusError as exc:
+                self._bus_error(f're-arming the watchdog failed: {exc}')
+                return False
+        return True
+
+    def _bus_error(self, text: str) -> None:
+        self.counts['bus_errors'] += 1
+        self.counts['consecutive_errors'] += 1
+        n = self.counts['consecutive_errors']
+        if n < self.config.max_consecutive_errors:
+            self._note(WARN, f'{text} ({n}/{self.config.max_consecutive_errors})')
+            return None
+        failures = self.bus.torque_off(attempts=1) if self.bus.is_open else ['port closed']
+        self.bus.close()
+        self._theta_m = None
+        self._enter(COMM_FAULT, f'{text}; {n} consecutive bus errors; torque-off '
+                                f'{"failed" if failures else "sent"}; reconnecting every '
+                                f'{self.config.reconnect_period} s', ERROR)
+        self._last_attempt = self._last_cycle or 0.0   # next reconnection one period from now
+
+    def shutdown(self) -> list[str]:
+        """Torque off and stop; returns what could not be done."""
+        failures = []
+        if self.bus.is_open:
+            try:
+                self.bus.write_goal_currents({i: 0 for i in self.config.motor_ids})
+            except BusError as exc:
+                failures.append(str(exc))
+            failures += self.bus.torque_off()
+            self.bus.close()
+        self._enter(STOPPED, 'shut down, torque off' if not failures else f'shut down; {failures}')
+        return failures
+
+    # ------------------------------------------------------------------ diagnostics
+    def diagnostics(self, now: float) -> list[DiagnosticEntry]:
+        c = self.config
+        level = {RUNNING: OK, DISCONNECTED: WARN, COMM_FAULT: ERROR, HARDWARE_FAULT: ERROR, STOPPED: WARN}[self.state]
+        p50, p99 = self.rtt.percentile(50), self.rtt.percentile(99)
+        entries = [DiagnosticEntry('ballplate_driver: bus', level, f'{self.state}: {self.state_reason}', {
+            'port': c.port, 'baud_rate': str(c.baud_rate), 'state': self.state,
+            'round_trip_p50_ms': f'{p50 * 1e3:.3f}', 'round_trip_p99_ms': f'{p99 * 1e3:.3f}',
+            'round_trip_max_ms': f'{max(self.rtt.samples, default=float("nan")) * 1e3:.3f}',
+            'cycle_cost_p99_ms': f'{self.cycle_cost.percentile(99) * 1e3:.3f}',
+            **{k: str(v) for k, v in self.counts.items()}})]
+        for j, joint in enumerate(JOINTS):
+            dxl_id = c.motor_ids[j]
+            fb = self.last_feedback.get(dxl_id)
+            hw = self.hardware_errors.get(dxl_id, 0)
+            flag = self.joint_flags[joint]
+            if hw:
+                lvl, msg = ERROR, f'hardware error: {ct.describe_hardware_error(hw) if hw > 0 else "unreadable"}'
+            elif self.state != RUNNING:
+                lvl, msg = WARN, f'not driven ({self.state})'
+            elif flag == 'ok':
+                lvl, msg = OK, 'driven'
+            else:
+                lvl, msg = WARN, flag
+            cmd = self._commands.get(joint)
+            values = {'joint': joint, 'motor_id': str(dxl_id),
+                      'goal_current_units': str(self.last_goal.get(dxl_id, 0)),
+                      'hardware_error_status': f'0x{max(hw, 0):02x}',
+                      'command_age_s': f'{now - cmd.received:.3f}' if cmd else 'none'}
+            if fb is not None:
+                values.update(temperature_c=str(fb.temperature), input_voltage_v=f'{fb.voltage * ct.VOLTAGE_UNIT_V:.1f}',
+                              present_current_a=f'{ct.units_to_amps(fb.current):.4f}',
+                              present_position_ticks=str(fb.position))
+            entries.append(DiagnosticEntry(f'ballplate_driver: motor {dxl_id} ({joint})', lvl, msg, values))
+        return entries
+
+
+_perf = time.perf_counter

@@ -1,0 +1,213 @@
+"""ROS 2 glue of the XM430 current-mode driver: parameters, topics, the ~/reset service.
+
+Every decision is made in ``core.DriverCore``; this node only converts messages.
+
+  publishes   plate/joint_states  sensor_msgs/JointState  plate_x, plate_y: rad, rad/s, N m
+              /diagnostics        diagnostic_msgs/DiagnosticArray
+  subscribes  plate/effort_command sensor_msgs/JointState  one joint name + effort (N m)
+  service     ~/reset             std_srvs/Trigger  reboot faulted motors, start up again
+
+    python -m ballplate_driver.driver_node --ros-args -p port:=/dev/ttyUSB0 \
+        --params-file ballplate_driver/config/driver.yaml
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from ballplate_common.actuation import Actuation
+from ballplate_common.interfaces import PLATE_FRAME, TOPIC_EFFORT_COMMAND, TOPIC_JOINT_STATES
+
+from . import control_table as ct
+from .bus import DynamixelBus
+from .core import DriverConfig, DriverCore, ERROR, OK, WARN
+
+#: Samples go out reliable (a reliable writer also serves best-effort readers, e.g. controllers
+#: reading with qos_profile_sensor_data, and a recorder asking for reliable); commands are read
+#: best effort: only the latest matters and a best-effort reader matches either kind of writer.
+SAMPLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+_DEFAULT = DriverConfig()
+_ACT = _DEFAULT.actuation
+
+
+def _float(desc: str, lo: float, hi: float) -> ParameterDescriptor:
+    return ParameterDescriptor(description=desc, floating_point_range=[FloatingPointRange(
+        from_value=float(lo), to_value=float(hi), step=0.0)])
+
+
+def _int(desc: str, lo: int, hi: int) -> ParameterDescriptor:
+    return ParameterDescriptor(description=desc, integer_range=[IntegerRange(
+        from_value=int(lo), to_value=int(hi), step=1)])
+
+
+#: name -> (default, descriptor). Arrays carry no range in ROS: DriverConfig checks them.
+PARAMETERS = {
+    'port': (_DEFAULT.port, ParameterDescriptor(description='serial device of the U2D2 (or the emulator pty)')),
+    'baud_rate': (_DEFAULT.baud_rate, _int('bit/s; the motors must be set to the same (Baud Rate(8) = 3 '
+                                           'for 1 Mbps; factory default is 57600, too slow for 100 Hz)',
+                                           9600, 4_500_000)),
+    'motor_ids': (list(_DEFAULT.motor_ids), ParameterDescriptor(
+        description='[ID of the motor turning plate_x, ID of the motor turning plate_y]')),
+    'mounting_signs': (list(_DEFAULT.mounting_signs), ParameterDescriptor(
+        description='+1/-1 per motor: sign from motor ticks to the plate angle (REP 103)')),
+    'zero_offsets': (list(_DEFAULT.zero_offsets), ParameterDescriptor(
+        description='Present Position (ticks) of each motor with the plate level')),
+    'link_d': (_ACT.link_d, _float('lower link on the motor shaft, m (Table 2)', 1e-3, 1.0)),
+    'link_l': (_ACT.link_l, _float('plate centre to the upper link joint, m (Table 2)', 1e-3, 1.0)),
+    'torque_per_amp': (_ACT.torque_per_amp, _float('eq. 53 slope, N m/A', 0.01, 10.0)),
+    'torque_offset': (_ACT.torque_offset, _float('eq. 53 offset (dead band), N m', 0.0, 5.0)),
+    'current_limit': (_ACT.current_limit, _float('A; written to Current Limit(38), clamps Goal Current',
+                                                 ct.CURRENT_UNIT_A, 1193 * ct.CURRENT_UNIT_A)),
+    'angle_limits': (list(_DEFAULT.angle_limits), ParameterDescriptor(
+        description='|plate angle| limit per joint [plate_x, plate_y], rad: beyond it the joint gets zero current')),
+    'command_timeout': (_DEFAULT.command_timeout, _float('s without a fresh command -> zero current', 0.01, 0.5)),
+    'rate': (_DEFAULT.rate, _float('bus cycle rate, Hz', 1.0, 330.0)),
+    'bus_watchdog': (_DEFAULT.bus_watchdog, _float('s; Bus Watchdog(98) on the motors (20 ms units)',
+                                                   0.02, 2.54)),
+    'return_delay_us': (_DEFAULT.return_delay_us, _float('Return Delay Time(9), us (2 us units)', 0.0, 508.0)),
+    'max_consecutive_errors': (_DEFAULT.max_consecutive_errors, _int('failed cycles before comm fault', 1, 100)),
+    'reconnect_period': (_DEFAULT.reconnect_period, _float('s between reconnection attempts', 0.05, 60.0)),
+    'usb_latency_ms': (_DEFAULT.usb_latency_ms, _float('USB latency allowed in the reply timeout, ms', 0.0, 32.0)),
+    'diagnostics_period': (1.0, _float('s between /diagnostics messages', 0.05, 60.0)),
+}
+
+
+class DriverNode(Node):
+    def __init__(self) -> None:
+        super().__init__('ballplate_driver')
+        for name, (default, descriptor) in PARAMETERS.items():
+            self.declare_parameter(name, default, descriptor)
+        self.config = self._read_config()
+        c = self.config
+        self.bus = DynamixelBus(c.port, c.baud_rate, c.motor_ids, c.usb_latency_ms)
+        self.core = DriverCore(c, self.bus)
+        self.pub_joints = self.create_publisher(JointState, TOPIC_JOINT_STATES, SAMPLE_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.sub_cmd = self.create_subscription(JointState, TOPIC_EFFORT_COMMAND, self._on_command,
+                                                qos_profile_sensor_data)
+        self.srv_reset = self.create_service(Trigger, '~/reset', self._on_reset)
+        self.timer = self.create_timer(1.0 / c.rate, self._on_timer)
+        self.diag_timer = self.create_timer(self.get_parameter('diagnostics_period').value, self._on_diagnostics)
+        self.get_logger().info(
+            f'driver on {c.port} at {c.baud_rate} bit/s, IDs {list(c.motor_ids)} (plate_x, plate_y), '
+            f'signs {list(c.mounting_signs)}, zero offsets {list(c.zero_offsets)}, {c.rate} Hz, '
+            f'current limit {c.current_limit_units} units ({c.current_limit_units * ct.CURRENT_UNIT_A:.3f} A)')
+
+    def _read_config(self) -> DriverConfig:
+        v = {name: self.get_parameter(name).value for name in PARAMETERS}
+        actuation = Actuation(link_d=v['link_d'], link_l=v['link_l'], torque_per_amp=v['torque_per_amp'],
+                              torque_offset=v['torque_offset'], current_limit=v['current_limit'])
+        return DriverConfig(
+            port=v['port'], baud_rate=int(v['baud_rate']), motor_ids=tuple(int(i) for i in v['motor_ids']),
+            mounting_signs=tuple(int(s) for s in v['mounting_signs']),
+            zero_offsets=tuple(int(z) for z in v['zero_offsets']), actuation=actuation,
+            angle_limits=tuple(float(a) for a in v['angle_limits']), command_timeout=v['command_timeout'],
+            rate=v['rate'], bus_watchdog=v['bus_watchdog'], return_delay_us=v['return_delay_us'],
+            max_consecutive_errors=int(v['max_consecutive_errors']), reconnect_period=v['reconnect_period'],
+            usb_latency_ms=v['usb_latency_ms'])
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_command(self, msg: JointState) -> None:
+        now = time.monotonic()
+        if len(msg.name) != len(msg.effort) or not msg.name:
+            self.core.counts['rejected_commands'] += 1
+            self.get_logger().warn(f'effort command with {len(msg.name)} names and {len(msg.effort)} efforts '
+                                   'ignored', throttle_duration_sec=1.0)
+            return
+        for name, effort in zip(msg.name, msg.effort):
+            try:
+                self.core.set_command(name, effort, now)
+            except ValueError as exc:
+                self.get_logger().warn(str(exc), throttle_duration_sec=1.0)
+
+    def _on_timer(self) -> None:
+        t0 = time.perf_counter()
+        stamp = self.get_clock().now().to_msg()
+        sample = self.core.cycle(time.monotonic())
+        if sample is not None:
+            msg = JointState()
+            msg.header.stamp = stamp
+            msg.header.frame_id = PLATE_FRAME
+            msg.name = list(sample.names)
+            msg.position = [float(x) for x in sample.position]
+            msg.velocity = [float(x) for x in sample.velocity]
+            msg.effort = [float(x) for x in sample.effort]
+            if self.context.ok():   # a signal may shut the context down mid-callback
+                self.pub_joints.publish(msg)
+        self.core.cycle_cost.add(time.perf_counter() - t0)
+        self._flush_log()
+
+    def _flush_log(self) -> None:
+        log = self.get_logger()
+        for level, text in self.core.drain_log():
+            # one call site per severity: rclpy refuses a severity change at one site
+            if level == ERROR:
+                log.error(text)
+            elif level == WARN:
+                log.warning(text)
+            else:
+                log.info(text)
+
+    def _on_diagnostics(self) -> None:
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        for entry in self.core.diagnostics(time.monotonic()):
+            array.status.append(DiagnosticStatus(
+                level=bytes([entry.level]), name=entry.name, message=entry.message,
+                hardware_id=f'{self.config.port}', values=[KeyValue(key=k, value=v) for k, v in entry.values.items()]))
+        if self.context.ok():
+            self.pub_diag.publish(array)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self.core.reset(time.monotonic())
+        self._flush_log()
+        return response
+
+    def shutdown_motors(self) -> None:
+        failures = self.core.shutdown()
+        text = f'torque off incomplete: {failures}' if failures else 'torque off'
+        if self.context.ok() and failures:
+            self.get_logger().error(text)
+        elif self.context.ok():
+            self.get_logger().info(text)
+        else:   # after a signal the context is gone and /rosout with it
+            print(f'[ballplate_driver] {text}', file=sys.stderr, flush=True)
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = DriverNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # any failure: torque off below, then report
+        if node is not None and not node.context.ok():
+            pass   # a callback raced the shutdown of the context (SIGINT/SIGTERM): a normal exit
+        else:
+            code = 1
+            print(f'ballplate_driver: {type(exc).__name__}: {exc}', file=sys.stderr)
+            raise
+    finally:
+        if node is not None:
+            node.shutdown_motors()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,206 @@
+"""The real driver node as a process, on the emulated bus, with the real dynamixel_sdk.
+
+DDS stays on loopback in a random domain of the test's own (set for the child and for the
+in-process rclpy context that publishes commands and listens)."""
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from ballplate_driver.emulator import EmulatedBus  # noqa: E402
+
+pytestmark = pytest.mark.integration
+TICK = 2 * math.pi / 4096
+
+
+def wait_for(predicate, timeout=5.0, spin=None):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if spin is not None:
+            spin()
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.01)
+    raise AssertionError('condition not met within %.1f s' % timeout)
+
+
+class Harness:
+    def __init__(self, tmp_path, **params):
+        self.domain = random.randint(120, 230)
+        self.emu = EmulatedBus((1, 2), link_path=str(tmp_path / 'ttyXM430')).start()
+        for motor in self.emu.motors.values():
+            motor.couple()          # positions set by the test
+            motor.set_position_ticks(2048)
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(self.domain),
+                   PYTHONUNBUFFERED='1')
+        args = [sys.executable, '-m', 'ballplate_driver.driver_node', '--ros-args',
+                '-p', f'port:={self.emu.port}', '-p', 'diagnostics_period:=0.2', '-p', 'reconnect_period:=0.2',
+                # the SDK's own 16 ms allowance: the emulator thread shares this process's GIL
+                '-p', 'usb_latency_ms:=16.0']
+        for key, value in params.items():
+            args += ['-p', f'{key}:={value}']
+        self.proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=self.domain)
+        self.node = rclpy.create_node('driver_test', context=self.ctx)
+        self.pub = self.node.create_publisher(JointState, 'plate/effort_command', 10)
+        self.joints, self.diags = [], []
+        self.node.create_subscription(JointState, 'plate/joint_states', self.joints.append, qos_profile_sensor_data)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, 10)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        wait_for(lambda: all(m.get('torque_enable') == 1 for m in self.emu.motors.values()), 10.0)
+        wait_for(lambda: self.pub.get_subscription_count() > 0, 10.0)   # discovery done
+
+    def spin(self):
+        self.executor.spin_once(timeout_sec=0.01)
+
+    def command(self, joint, effort):
+        msg = JointState()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.name, msg.effort = [joint], [effort]
+        self.pub.publish(msg)
+
+    def hold_until(self, joint, effort, predicate, timeout=3.0):
+        """Command at ~100 Hz until ``predicate()`` holds, then for 0.1 s more."""
+        end = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > end:
+                raise AssertionError(f'commanding {joint}={effort}: condition not met in {timeout} s')
+            self.command(joint, effort)
+            self.spin()
+            time.sleep(0.01)
+        self.hold(joint, effort, 0.1)
+
+    def hold(self, joint, effort, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.command(joint, effort)
+            self.spin()
+            time.sleep(0.01)
+
+    def stop(self, sig=signal.SIGTERM):
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+    def close(self):
+        self.stop(signal.SIGKILL)
+        print('--- driver output ---\n' + (self.proc.stdout.read() if self.proc.stdout else ''))
+        self.node.destroy_node()
+        self.executor.shutdown()
+        rclpy.try_shutdown(context=self.ctx)
+        self.emu.stop()
+
+    def torque(self):
+        return [self.emu.motor(i).get('torque_enable') for i in (1, 2)]
+
+
+@pytest.fixture
+def harness(tmp_path):
+    h = Harness(tmp_path)
+    yield h
+    h.close()
+
+
+def test_start_up_commands_joint_states_safety_and_sigterm(harness):
+    h, emu = harness, harness.emu
+    for dxl_id in (1, 2):
+        m = emu.motor(dxl_id)
+        assert (m.get('operating_mode'), m.get('current_limit'), m.get('bus_watchdog'),
+                m.get('goal_current'), m.get('return_delay_time')) == (0, 371, 5, 0, 0)
+    # joint states are the emulated positions through the linkage (d/l = 0.4)
+    emu.motor(1).set_position_ticks(2048 + 100)
+    emu.motor(2).set_position_ticks(2048 - 50)
+    msg = wait_for(lambda: next((m for m in reversed(h.joints)
+                                 if abs(m.position[0] - 0.4 * 100 * TICK) < 1e-9), None), spin=h.spin)
+    assert list(msg.name) == ['plate_x', 'plate_y'] and msg.header.frame_id == 'plate'
+    assert msg.position[1] == pytest.approx(-0.4 * 50 * TICK)
+    # 0.1 N m on plate_y: 0.04/(cos(theta_m = -50 ticks) cos(plate_x)) N m -> 103 units
+    tau_m = 0.04 / (math.cos(50 * TICK) * math.cos(0.4 * 100 * TICK))
+    expected = round((tau_m + 0.32) / 1.3 / 2.69e-3)
+    assert expected == 103
+    h.hold_until('plate_y', 0.1, lambda: emu.motor(2).get('goal_current') != 0)
+    assert emu.motor(2).get('goal_current') == expected and emu.motor(1).get('goal_current') == 0
+    # stale: commands stop -> zero within command_timeout (0.1 s) + a cycle
+    time.sleep(0.3)
+    assert emu.motor(2).get('goal_current') == 0
+    # NaN: refused, zero current
+    h.hold_until('plate_y', 0.1, lambda: emu.motor(2).get('goal_current') == 103)
+    h.hold('plate_y', float('nan'), 0.2)
+    assert emu.motor(2).get('goal_current') == 0
+    # beyond the angle limit (0.25 rad plate = 0.625 rad motor): zero current on that joint
+    emu.motor(1).set_position_ticks(2048 + 0.7 / TICK)
+    h.hold('plate_x', 0.1, 0.3)
+    assert emu.motor(1).get('goal_current') == 0
+    # diagnostics carry round trip, error counts, temperature
+    wait_for(lambda: h.diags, spin=h.spin)
+    status = {s.name: {kv.key: kv.value for kv in s.values} for s in h.diags[-1].status}
+    assert float(status['ballplate_driver: bus']['round_trip_p50_ms']) > 0
+    assert 'bus_errors' in status['ballplate_driver: bus']
+    assert status['ballplate_driver: motor 1 (plate_x)']['temperature_c'] == '35'
+    assert h.torque() == [1, 1]
+    assert h.stop(signal.SIGTERM) == 0
+    assert h.torque() == [0, 0]
+
+
+def test_hardware_error_turns_torque_off_until_reset(harness):
+    h, emu = harness, harness.emu
+    emu.motor(2).inject_hardware_error(0x20)   # overload on the plate_y motor
+    wait_for(lambda: emu.motor(1).get('torque_enable') == 0)   # the driver turns the healthy one off too
+    time.sleep(0.3)
+    assert h.torque() == [0, 0]                # no restart on its own
+    client = h.node.create_client(Trigger, 'ballplate_driver/reset')
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    wait_for(future.done, spin=h.spin)
+    assert future.result().success, future.result().message
+    assert emu.motor(2).reboots == 1 and h.torque() == [1, 1]
+    assert h.stop(signal.SIGINT) == 0
+    assert h.torque() == [0, 0]
+
+
+def test_watchdog_trips_when_the_driver_stalls(harness):
+    h, emu = harness, harness.emu
+    h.hold_until('plate_y', 0.1, lambda: emu.motor(2).get('goal_current') == 103)
+    os.kill(h.proc.pid, signal.SIGSTOP)
+    try:
+        time.sleep(0.4)                        # > 100 ms watchdog
+        assert emu.motor(2).get('bus_watchdog') == -1
+        assert emu.motor(2).goal_current_a() == 0.0   # the motor stopped itself
+    finally:
+        os.kill(h.proc.pid, signal.SIGCONT)
+    wait_for(lambda: all(emu.motor(i).get('bus_watchdog') == 5 for i in (1, 2)))   # cleared, re-armed
+    assert h.stop() == 0
+    assert h.torque() == [0, 0]
+
+
+def test_port_disappears_then_driver_reconnects(harness):
+    h, emu = harness, harness.emu
+    emu.disconnect()
+    time.sleep(0.5)
+    for motor in emu.motors.values():          # as if power-cycled with the cable
+        motor.write(64, bytes([0]))
+    emu.reconnect()
+    wait_for(lambda: h.torque() == [1, 1], 5.0)
+    wait_for(lambda: h.diags and any(kv.key == 'reconnects' and kv.value == '1'
+                                     for s in h.diags[-1].status for kv in s.values), spin=h.spin)
+    assert h.stop() == 0
+    assert h.torque() == [0, 0]
