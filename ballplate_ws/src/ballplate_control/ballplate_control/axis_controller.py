@@ -1,0 +1,265 @@
+"""One axis of the paper's controller: AFL base law (Sect. 3.1) + NN-tuned PID compensator (Sect. 3.2).
+
+    from ballplate_control.axis_controller import AxisController, AxisConfig
+    ctrl = AxisController(axis='x', mode='aflnn', config=AxisConfig(), design=PlantParams.paper(), seed=0)
+    out = ctrl.update(t, pos, vel, joint_angle, joint_rate, ref)
+
+Coordinates. ``pos``/``vel`` are the ball's coordinate along this axis in the plate frame (x for
+'x', y for 'y'); ``joint_angle``/``joint_rate`` are the raw joint this axis commands (theta_y for
+'x', theta_x for 'y'); every torque in the output is in that raw joint's convention. Inside, the
+law runs in "law coordinates" where eq. 17 holds: for 'x' they are the raw ones; for 'y' the
+angle and rate are negated and so is the torque (a positive theta_x rolls the ball towards -y,
+so y obeys eq. 17 with theta = -theta_x and tau = -tau_x). In law coordinates a positive torque
+increases the ball coordinate, for both axes; the NN's Jacobian (eq. 44) is taken there.
+
+One ``update`` call = one control period: AFL torque, NN gains and tau_NN, the sum (eq. 33)
+clamped to the torque limit, then one NN learning step (forward, command, learn, in that order:
+eq. 44 uses x(n) and tau(n), both known once the command is formed).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from ballplate_common.params import PlantParams
+
+from .afl import AflLaw
+from .config import AxisConfig
+from .nnpid import PidNetwork, momentum_step
+
+__all__ = ['AxisController', 'AxisConfig', 'AxisOutput', 'AXES', 'MODES']
+
+AXES = ('x', 'y')
+MODES = ('afl', 'aflnn')
+
+#: (seed, network shape, pretrain settings) -> pretrained parameters. Pre-training is a pure
+#: function of these, and a sweep builds many controllers.
+_PRETRAIN_CACHE: dict = {}
+
+
+@dataclass(slots=True)
+class AxisOutput:
+    tau: float            #: joint torque to command, N m, raw joint convention (= tau_afl + tau_nn, clamped)
+    tau_afl: float        #: AFL share (eq. 26 solved for tau), raw joint convention, unclamped
+    tau_nn: float         #: NN-PID share (eq. 28), raw joint convention; 0 when the NN is off
+    kp: float             #: gains of eq. 28 after the clamp (0 in mode 'afl' or after divergence)
+    ki: float
+    kd: float
+    nn_active: bool       #: the compensator contributed to this command
+    saturated: bool       #: |tau_afl + tau_nn| exceeded limits.tau_max and was clamped
+    beta_guarded: bool    #: |beta| was raised to its minimum this step
+    diverged: bool        #: the NN has been shut off (latched until reset)
+    message: str          #: '' or what happened (divergence reason, saturation, beta guard)
+    zeta: tuple           #: (zeta_1..zeta_4), eqs. 21-24, law coordinates (= the ball's x, x', ~x'', ~x''')
+    jacobian_sign: float  #: sgn(dx/dtau) used by this step's learning (eq. 44), 0 if no step
+
+
+class AxisController:
+    """AFL (+ NN-PID) controller of one plate joint. See the module doc for conventions."""
+
+    def __init__(self, axis: str = 'x', mode: str = 'aflnn', config: AxisConfig | None = None,
+                 design: PlantParams | None = None, seed: int = 0) -> None:
+        if axis not in AXES:
+            raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
+        if mode not in MODES:
+            raise ValueError(f"mode must be 'afl' or 'aflnn', got {mode!r}")
+        if config is None:
+            config = AxisConfig()
+        elif not isinstance(config, AxisConfig):
+            config = AxisConfig.from_mapping(config)
+        if design is None:
+            design = PlantParams.paper()
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ValueError(f'seed must be an int, got {seed!r}')
+        self.axis, self.mode, self.config, self.design, self.seed = axis, mode, config, design, seed
+        self._sign = 1.0 if axis == 'x' else -1.0
+        self.law = AflLaw.for_axis(design, axis, config.afl.complex_poles, config.afl.beta_min_fraction)
+        nn = config.nn
+        self.network: PidNetwork | None = None
+        self.pretrain_error = math.nan
+        if mode == 'aflnn':
+            self.network = PidNetwork(nn.hidden, nn.init_scale, seed, nn.input_scale)
+            pre = config.pretrain
+            if pre.enabled:
+                key = (seed, nn.hidden, nn.init_scale, nn.input_scale, pre)
+                cached = _PRETRAIN_CACHE.get(key)
+                if cached is None:
+                    err = self.network.pretrain(pre.gains, pre.input_range, pre.samples, pre.epochs,
+                                                pre.learning_rate, 0.9, pre.tolerance, seed)
+                    cached = (tuple(self.network.params), err)
+                    if len(_PRETRAIN_CACHE) > 256:
+                        _PRETRAIN_CACHE.clear()
+                    _PRETRAIN_CACHE[key] = cached
+                self.network.params = list(cached[0])
+                self.pretrain_error = cached[1]
+            self._initial_params = tuple(self.network.params)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the state right after construction (pre-trained weights, no history)."""
+        if self.network is not None:
+            self.network.params = list(self._initial_params)
+            self._memory = [0.0] * len(self.network.params)
+        self._t_start: float | None = None
+        self._t_prev: float | None = None
+        self._integral = 0.0
+        self._x_prev: float | None = None
+        self._tau_hist: list = []             # law torques commanded, newest last (<= 3 kept)
+        self._jac_prev = self.config.jacobian.initial_sign
+        self._calls = 0
+        self.diverged = False
+        self.divergence_reason = ''
+        #: counts of the signs eq. 44 produced in learning steps: {+1: n, -1: n, 0: n}
+        self.jacobian_counts = {1.0: 0, -1.0: 0, 0.0: 0}
+
+    # ------------------------------------------------------------------ the step
+    def update(self, t: float, pos: float, vel: float, joint_angle: float, joint_rate: float,
+               ref: Sequence[float]) -> AxisOutput:
+        t, pos, vel = float(t), float(pos), float(vel)
+        joint_angle, joint_rate = float(joint_angle), float(joint_rate)
+        try:
+            r = ref.tolist() if isinstance(ref, np.ndarray) else [float(v) for v in ref]
+        except (TypeError, ValueError):
+            raise ValueError(f'ref must be a sequence of 5 numbers, got {ref!r}') from None
+        if len(r) != 5 or not all(isinstance(v, float) for v in r):
+            raise ValueError(f'ref must hold 5 numbers (x_d and 4 derivatives), got {ref!r}')
+        # one test for all ten inputs: nan/inf propagate through the sum (an overflow of finite
+        # values near 1e308 is rejected too, which is just as well)
+        if not math.isfinite(t + pos + vel + joint_angle + joint_rate + r[0] + r[1] + r[2] + r[3] + r[4]):
+            raise ValueError(f'non-finite controller input: t={t}, pos={pos}, vel={vel}, '
+                             f'joint_angle={joint_angle}, joint_rate={joint_rate}, ref={r}')
+        if self._t_prev is None:
+            self._t_start = self._t_prev = t
+        elif t < self._t_prev:
+            raise ValueError(f'time went backwards: {t} < {self._t_prev}')
+        dt = t - self._t_prev
+        self._t_prev = t
+
+        sign = self._sign
+        cfg = self.config
+        afl = self.law.compute(pos, vel, sign * joint_angle, sign * joint_rate, r)
+        tau_afl = afl.tau
+        messages = []
+        if afl.beta_guarded:
+            messages.append('beta guarded')
+
+        e = r[0] - pos
+        de = r[1] - vel
+        tau_nn = 0.0
+        kp = ki = kd = 0.0
+        active = False
+        net = self.network
+        if net is not None and cfg.divergence.enabled and not self.diverged:
+            self._check_weights()     # before use, so that a diverged net never adds to a command
+        if net is not None and not self.diverged:
+            nn = cfg.nn
+            active = (t - self._t_start) >= nn.activation_delay
+            if active or nn.integrator_start == 'start':
+                ie = self._integral
+                if nn.integral_leak > 0.0:
+                    ie *= math.exp(-nn.integral_leak * dt)
+                ie += e * dt
+                lim = nn.integral_limit
+                self._integral = lim if ie > lim else (-lim if ie < -lim else ie)
+            ie = self._integral
+            phi = net.forward(e, ie, de)
+            lo, hi = nn.gain_min, nn.gain_max
+            kp = min(max(phi[0], lo[0]), hi[0])
+            ki = min(max(phi[1], lo[1]), hi[1])
+            kd = min(max(phi[2], lo[2]), hi[2])
+            if not (math.isfinite(kp) and math.isfinite(ki) and math.isfinite(kd)):
+                self._diverge('non-finite NN output (weights)')
+                active = False
+                kp = ki = kd = 0.0
+            elif active:
+                tau_nn = kp * e + ki * ie + kd * de                       # eq. 28
+                dv = cfg.divergence
+                if dv.enabled:
+                    if not math.isfinite(tau_nn) or abs(tau_nn) > dv.tau_nn_max:
+                        self._diverge(f'|tau_NN| = {abs(tau_nn):.3g} N m beyond {dv.tau_nn_max:g}')
+                    elif abs(e) > dv.error_limit:
+                        self._diverge(f'|e| = {abs(e):.3g} m beyond {dv.error_limit:g} with the NN on')
+                    if self.diverged:
+                        tau_nn = 0.0
+                        active = False
+                        kp = ki = kd = 0.0
+
+        tau_total = tau_afl + tau_nn                                       # eq. 33
+        tmax = cfg.limits.tau_max
+        saturated = abs(tau_total) > tmax
+        tau_cmd = max(-tmax, min(tmax, tau_total))
+        if saturated:
+            messages.append('torque saturated')
+
+        jac = self._jacobian(pos, tau_cmd)
+        used_jac = 0.0
+        if active:
+            self._calls += 1
+            if self._calls % cfg.nn.learn_every == 0:
+                used_jac = jac
+                self.jacobian_counts[jac] += 1
+                self._learn(e, self._integral, de, phi, jac)
+        if self.diverged:
+            messages.append(f'NN diverged ({self.divergence_reason}); AFL only')
+        return AxisOutput(sign * tau_cmd, sign * tau_afl, sign * tau_nn, kp, ki, kd, active,
+                          saturated, afl.beta_guarded, self.diverged, '; '.join(messages),
+                          afl.zeta, used_jac)
+
+    # ------------------------------------------------------------------ pieces
+    def _jacobian(self, x: float, tau: float) -> float:
+        """sgn(dx/dtau) of eq. 44 in law coordinates; updates the history every call."""
+        jc = self.config.jacobian
+        hist = self._tau_hist
+        hist.append(tau)
+        if len(hist) > 3:
+            del hist[0]
+        x_prev, self._x_prev = self._x_prev, x
+        if jc.mode == 'constant':
+            return jc.constant_sign
+        lag = jc.tau_lag
+        if x_prev is None or len(hist) < 2 + lag:
+            return self._jac_prev
+        dx = x - x_prev
+        dtau = hist[-1 - lag] - hist[-2 - lag]
+        if abs(dtau) <= jc.dtau_eps:
+            if jc.zero_dtau == 'keep':
+                return self._jac_prev
+            return 0.0 if jc.zero_dtau == 'zero' else jc.constant_sign
+        q = dx / dtau
+        s = 1.0 if q > 0.0 else (-1.0 if q < 0.0 else 0.0)
+        self._jac_prev = s if s != 0.0 else self._jac_prev
+        return s
+
+    def _learn(self, e: float, ie: float, de: float, phi: list, jac: float) -> None:
+        """One gradient step on E = 1/2 e^2 (eqs. 34-52); health is checked before the next use."""
+        nn = self.config.nn
+        # dE/dphi_k = dE/dx * dx/dtau * dtau/dtau_NN * dtau_NN/dphi_k = -e * J * 1 * [e, ie, de]_k
+        g = -e * jac
+        seeds = [g * e, g * ie, g * de]
+        lo, hi = nn.gain_min, nn.gain_max
+        for k in range(3):
+            # through the gain clamp: no gradient that would push a clamped output further out
+            if (phi[k] > hi[k] and seeds[k] < 0.0) or (phi[k] < lo[k] and seeds[k] > 0.0):
+                seeds[k] = 0.0
+        grads = self.network.backprop(seeds)
+        momentum_step(self.network.params, grads, self._memory, nn.eta, nn.momentum, nn.momentum_rule)
+
+    def _check_weights(self) -> None:
+        norm = self.network.weight_norm()
+        if not math.isfinite(norm):
+            self._diverge('non-finite NN weights')
+        elif norm > self.config.divergence.max_weight_norm:
+            self._diverge(f'NN weight norm {norm:.3g} beyond {self.config.divergence.max_weight_norm:g}')
+
+    def _diverge(self, reason: str) -> None:
+        self.diverged = True
+        self.divergence_reason = reason
+
+    # ------------------------------------------------------------------ introspection
+    @property
+    def gains_afl(self) -> tuple:
+        """[K1, K2, K3, K4] of eq. 27 from the configured poles."""
+        return self.law.gains

@@ -1,0 +1,251 @@
+"""Reference trajectories with analytic derivatives up to 4th order (the AFL needs x_d'''').
+
+``traj.sample(t)`` returns an array of shape (2, 5): row 0 the x axis [x_d, x_d', x_d'', x_d''',
+x_d''''], row 1 the y axis. ``make_trajectory(kind, **params)`` builds one of:
+
+* ``'fixed'``  -- go from (x0, y0) to (x, y) (or ``target=(x, y)``), starting at t0, along the
+  rest-to-rest 7th-order polynomial s(u) = 35u^4 - 84u^5 + 70u^6 - 20u^7 (zero velocity,
+  acceleration and jerk at both ends; the minimum-snap rest-to-rest profile) over ``duration``
+  (alias ``transition_s``) s. duration = 0 is a step, which is what the paper's stabilisation
+  uses (target (0.1, -0.1) from a ball at rest at the centre).
+* ``'circle'`` -- x = cx + R sin(w t + phase), y = cy + R cos(w t + phase) (eqs. 54-55); with
+  ``ramp_duration`` > 0 the radius grows from 0 to R along the same polynomial (smooth start).
+* ``'figure8'`` -- Lissajous x = cx + ax sin(w t), y = cy + ay sin(2 w t), optional radius ramp;
+  ``radius=R`` is short for ax = ay = R.
+* ``'square'`` -- the corners of a square of side ``side`` visited in turn, each side a
+  rest-to-rest polynomial of ``period``/4 s (the ball stops at each corner).
+
+Every point must stay within ``half_width`` (default 0.15 m, the plate's half-width) of the centre
+on each axis; bad parameters raise ValueError.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+PLATE_HALF_WIDTH = 0.15   #: m; default bound on |x_d|, |y_d|
+KINDS = ('fixed', 'circle', 'figure8', 'square')
+
+
+def _num(name: str, value, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ValueError(f'trajectory parameter {name} must be a number, got {value!r}')
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f'trajectory parameter {name} must be finite, got {value!r}')
+    if positive and not value > 0.0:
+        raise ValueError(f'trajectory parameter {name} must be > 0, got {value!r}')
+    if nonneg and not value >= 0.0:
+        raise ValueError(f'trajectory parameter {name} must be >= 0, got {value!r}')
+    return value
+
+
+def _time(t) -> float:
+    t = float(t)
+    if not math.isfinite(t):
+        raise ValueError(f'trajectory time must be finite, got {t!r}')
+    return t
+
+
+def smoothstep7(u: float) -> tuple:
+    """s(u) = 35u^4 - 84u^5 + 70u^6 - 20u^7 and its derivatives d^k s/du^k, k = 0..4, u clipped to [0, 1]."""
+    if u <= 0.0:
+        return (0.0, 0.0, 0.0, 0.0, 0.0)
+    if u >= 1.0:
+        return (1.0, 0.0, 0.0, 0.0, 0.0)
+    u2 = u * u
+    u3 = u2 * u
+    u4 = u3 * u
+    return (35 * u4 - 84 * u4 * u + 70 * u4 * u2 - 20 * u4 * u3,
+            140 * u3 - 420 * u4 + 420 * u4 * u - 140 * u4 * u2,
+            420 * u2 - 1680 * u3 + 2100 * u4 - 840 * u4 * u,
+            840 * u - 5040 * u2 + 8400 * u3 - 4200 * u4,
+            840 - 10080 * u + 25200 * u2 - 16800 * u3)
+
+
+def _ramp(t: float, t0: float, duration: float) -> tuple:
+    """A 0 -> 1 transition starting at t0, derivatives in time (duration 0 = step at t0)."""
+    if duration <= 0.0:
+        return (1.0 if t >= t0 else 0.0, 0.0, 0.0, 0.0, 0.0)
+    s = smoothstep7((t - t0) / duration)
+    inv = 1.0 / duration
+    return (s[0], s[1] * inv, s[2] * inv ** 2, s[3] * inv ** 3, s[4] * inv ** 4)
+
+
+def _sin_derivs(amplitude: float, omega: float, phase: float, t: float) -> tuple:
+    """d^k/dt^k of amplitude sin(omega t + phase), k = 0..4."""
+    a = omega * t + phase
+    s, c = math.sin(a), math.cos(a)
+    w = omega
+    return (amplitude * s, amplitude * w * c, -amplitude * w ** 2 * s, -amplitude * w ** 3 * c,
+            amplitude * w ** 4 * s)
+
+
+_BINOM4 = ((1,), (1, 1), (1, 2, 1), (1, 3, 3, 1), (1, 4, 6, 4, 1))
+
+
+def _product(f: tuple, g: tuple) -> tuple:
+    """Leibniz: derivatives of f*g up to 4th order."""
+    return tuple(sum(_BINOM4[n][k] * f[k] * g[n - k] for k in range(n + 1)) for n in range(5))
+
+
+class Trajectory:
+    """Base: ``sample(t)`` -> (2, 5) array; ``kind`` and ``params`` describe it."""
+
+    kind = ''
+
+    def __init__(self, params: dict, half_width: float) -> None:
+        self.params = dict(params)
+        self.half_width = half_width
+
+    def _rows(self, t: float) -> tuple:     # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def sample(self, t: float) -> np.ndarray:
+        rx, ry = self._rows(_time(t))
+        return np.array((rx, ry), dtype=float)
+
+    def _check_bound(self, extent_x: float, extent_y: float) -> None:
+        hw = self.half_width
+        if extent_x > hw + 1e-12 or extent_y > hw + 1e-12:
+            raise ValueError(f'{self.kind} trajectory reaches (|x|, |y|) = ({extent_x:.4g}, {extent_y:.4g}) m, '
+                             f'beyond the plate half-width {hw:g} m')
+
+    def __repr__(self) -> str:
+        args = ', '.join(f'{k}={v!r}' for k, v in self.params.items())
+        return f'make_trajectory({self.kind!r}, {args})'
+
+
+class FixedPoint(Trajectory):
+    kind = 'fixed'
+
+    def __init__(self, x: float | None = None, y: float | None = None, x0: float = 0.0, y0: float = 0.0,
+                 duration: float | None = None, t0: float = 0.0, half_width: float = PLATE_HALF_WIDTH,
+                 target=None, transition_s: float | None = None) -> None:
+        # aliases: target=(x, y), transition_s=duration (the names the scenarios use)
+        if target is not None:
+            if x is not None or y is not None:
+                raise ValueError("give the fixed point as target=(x, y) or as x=, y=, not both")
+            try:
+                x, y = target
+            except (TypeError, ValueError):
+                raise ValueError(f'target must be a pair (x, y), got {target!r}') from None
+        if transition_s is not None:
+            if duration is not None:
+                raise ValueError('give the transition time as duration= or transition_s=, not both')
+            duration = transition_s
+        x = 0.1 if x is None else x
+        y = -0.1 if y is None else y
+        duration = 0.0 if duration is None else duration
+        vals = {'x': _num('x', x), 'y': _num('y', y), 'x0': _num('x0', x0), 'y0': _num('y0', y0),
+                'duration': _num('duration', duration, nonneg=True), 't0': _num('t0', t0)}
+        super().__init__(vals, half_width)
+        self.x, self.y, self.x0, self.y0 = vals['x'], vals['y'], vals['x0'], vals['y0']
+        self.duration, self.t0 = vals['duration'], vals['t0']
+        self._check_bound(max(abs(self.x), abs(self.x0)), max(abs(self.y), abs(self.y0)))
+
+    def _rows(self, t: float) -> tuple:
+        s = _ramp(t, self.t0, self.duration)
+        dx, dy = self.x - self.x0, self.y - self.y0
+        return ((self.x0 + dx * s[0],) + tuple(dx * v for v in s[1:]),
+                (self.y0 + dy * s[0],) + tuple(dy * v for v in s[1:]))
+
+
+class Circle(Trajectory):
+    kind = 'circle'
+
+    def __init__(self, radius: float = 0.06, omega: float = 6.0, phase: float = 0.0,
+                 cx: float = 0.0, cy: float = 0.0, ramp_duration: float = 0.0, t0: float = 0.0,
+                 half_width: float = PLATE_HALF_WIDTH) -> None:
+        vals = {'radius': _num('radius', radius, nonneg=True), 'omega': _num('omega', omega, nonneg=True),
+                'phase': _num('phase', phase), 'cx': _num('cx', cx), 'cy': _num('cy', cy),
+                'ramp_duration': _num('ramp_duration', ramp_duration, nonneg=True), 't0': _num('t0', t0)}
+        super().__init__(vals, half_width)
+        for k, v in vals.items():
+            setattr(self, k, v)
+        self._check_bound(abs(self.cx) + self.radius, abs(self.cy) + self.radius)
+
+    def _rows(self, t: float) -> tuple:
+        tr = t - self.t0
+        sx = _sin_derivs(self.radius, self.omega, self.phase, tr)
+        sy = _sin_derivs(self.radius, self.omega, self.phase + math.pi / 2, tr)   # R cos(.)
+        if self.ramp_duration > 0.0:
+            ramp = _ramp(t, self.t0, self.ramp_duration)
+            sx, sy = _product(ramp, sx), _product(ramp, sy)
+        return ((self.cx + sx[0],) + sx[1:], (self.cy + sy[0],) + sy[1:])
+
+
+class FigureEight(Trajectory):
+    kind = 'figure8'
+
+    def __init__(self, ax: float | None = None, ay: float | None = None, omega: float = 1.0, cx: float = 0.0,
+                 cy: float = 0.0, ramp_duration: float = 0.0, t0: float = 0.0,
+                 half_width: float = PLATE_HALF_WIDTH, radius: float | None = None) -> None:
+        # alias: radius=R means ax = ay = R (the eight fills the square a circle of radius R fits)
+        if radius is not None:
+            if ax is not None or ay is not None:
+                raise ValueError('give the figure-eight size as radius= or as ax=, ay=, not both')
+            ax = ay = radius
+        ax = 0.08 if ax is None else ax
+        ay = 0.05 if ay is None else ay
+        vals = {'ax': _num('ax', ax, nonneg=True), 'ay': _num('ay', ay, nonneg=True),
+                'omega': _num('omega', omega, nonneg=True), 'cx': _num('cx', cx), 'cy': _num('cy', cy),
+                'ramp_duration': _num('ramp_duration', ramp_duration, nonneg=True), 't0': _num('t0', t0)}
+        super().__init__(vals, half_width)
+        for k, v in vals.items():
+            setattr(self, k, v)
+        self._check_bound(abs(self.cx) + self.ax, abs(self.cy) + self.ay)
+
+    def _rows(self, t: float) -> tuple:
+        tr = t - self.t0
+        sx = _sin_derivs(self.ax, self.omega, 0.0, tr)
+        sy = _sin_derivs(self.ay, 2.0 * self.omega, 0.0, tr)
+        if self.ramp_duration > 0.0:
+            ramp = _ramp(t, self.t0, self.ramp_duration)
+            sx, sy = _product(ramp, sx), _product(ramp, sy)
+        return ((self.cx + sx[0],) + sx[1:], (self.cy + sy[0],) + sy[1:])
+
+
+class SmoothSquare(Trajectory):
+    kind = 'square'
+
+    def __init__(self, side: float = 0.1, period: float = 8.0, cx: float = 0.0, cy: float = 0.0,
+                 t0: float = 0.0, half_width: float = PLATE_HALF_WIDTH) -> None:
+        vals = {'side': _num('side', side, positive=True), 'period': _num('period', period, positive=True),
+                'cx': _num('cx', cx), 'cy': _num('cy', cy), 't0': _num('t0', t0)}
+        super().__init__(vals, half_width)
+        for k, v in vals.items():
+            setattr(self, k, v)
+        h = self.side / 2
+        self._check_bound(abs(self.cx) + h, abs(self.cy) + h)
+        # counter-clockwise from the (+,+) corner; the reference rests there before t0
+        self._corners = ((h, h), (-h, h), (-h, -h), (h, -h))
+
+    def _rows(self, t: float) -> tuple:
+        leg = self.period / 4.0
+        tr = max(t - self.t0, 0.0)
+        n = int(tr // leg)
+        start = self._corners[n % 4]
+        end = self._corners[(n + 1) % 4]
+        s = _ramp(tr - n * leg, 0.0, leg)
+        dx, dy = end[0] - start[0], end[1] - start[1]
+        return ((self.cx + start[0] + dx * s[0],) + tuple(dx * v for v in s[1:]),
+                (self.cy + start[1] + dy * s[0],) + tuple(dy * v for v in s[1:]))
+
+
+_FACTORIES: dict[str, Callable[..., Trajectory]] = {
+    'fixed': FixedPoint, 'circle': Circle, 'figure8': FigureEight, 'square': SmoothSquare,
+}
+
+
+def make_trajectory(kind: str, **params) -> Trajectory:
+    """A trajectory by name ('fixed', 'circle', 'figure8', 'square'); unknown names/params -> ValueError."""
+    factory = _FACTORIES.get(kind)
+    if factory is None:
+        raise ValueError(f'unknown trajectory kind {kind!r}; known: {", ".join(KINDS)}')
+    try:
+        return factory(**params)
+    except TypeError as exc:      # unexpected keyword
+        raise ValueError(f'bad parameters for {kind!r} trajectory: {exc}') from None
