@@ -43,6 +43,8 @@ source "$repo/scripts/env.sh"
 if [ -z "$duration" ]; then
   duration="$("$BALLPLATE_PYTHON" -c "from ballplate_control.scenarios import get_scenario; print(get_scenario('$scenario').duration_s)")"
 fi
+# ROS float parameters need a decimal point on the command line.
+[[ "$duration" == *.* ]] || duration="$duration.0"
 out="${out:-$repo/out/$scenario-$controller-$profile-$(date +%Y%m%d-%H%M%S)}"
 mkdir -p "$out/logs"
 out="$(cd "$out" && pwd)"
@@ -54,11 +56,11 @@ common=(-p "use_sim_time:=$sim_time")
 
 # name  package  executable  arguments...
 graph=(
-  "recorder|ballplate_record|recorder|-p output:=$out/run.mcap -p metadata.scenario:=$scenario -p metadata.controller:=$controller -p metadata.profile:=$profile -p metadata.seed:=$seed"
+  "recorder|ballplate_record|recorder|-p output:=$out/run.mcap -p run_metadata:=[scenario=$scenario,controller=$controller,profile=$profile,seed=$seed]"
   "reference|ballplate_control|reference|-p scenario:=$scenario"
-  "controller_x|ballplate_control|controller|-r __node:=controller_x -p axis:=x -p mode:=$controller -p seed:=$seed"
-  "controller_y|ballplate_control|controller|-r __node:=controller_y -p axis:=y -p mode:=$controller -p seed:=$seed"
-  "sim|ballplate_sim|sim|-p profile:=$plant_set -p duration:=$duration -p seed:=$seed -p wait_for_subscribers:=3 ${time_args[*]}"
+  "controller_x|ballplate_control|controller|-r __node:=controller_x -p axis:='x' -p mode:=$controller -p seed:=$seed"
+  "controller_y|ballplate_control|controller|-r __node:=controller_y -p axis:='y' -p mode:=$controller -p seed:=$seed"
+  "sim|ballplate_sim|sim|-p use_sim_time:=false -p profile:=$plant_set -p duration:=$duration -p seed:=$seed -p wait_for_subscribers:=3 ${time_args[*]}"
 )
 
 echo "ballplate: $scenario / $controller / $profile, $duration s $([ "$realtime" = 1 ] && echo real-time || echo lockstep)," \
@@ -88,7 +90,7 @@ trap 'echo "sim.sh: interrupted" >&2; exit 130' INT TERM
 for entry in "${graph[@]}"; do
   IFS='|' read -r name pkg exe args <<<"$entry"
   # shellcheck disable=SC2206
-  cmd=($(bp_exe "$pkg" "$exe") --ros-args ${args} "${common[@]}")
+  cmd=($(bp_exe "$pkg" "$exe") --ros-args "${common[@]}" ${args})
   if [ "$dry_run" = 1 ]; then echo "${cmd[*]}"; continue; fi
   setsid "${cmd[@]}" >"$out/logs/$name.log" 2>&1 &
   pids+=($!) names+=("$name")

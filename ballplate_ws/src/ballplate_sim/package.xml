@@ -19,6 +19,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>ballplate_control</exec_depend>
   <exec_depend>ballplate_record</exec_depend>
+  <exec_depend>ballplate_vision</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

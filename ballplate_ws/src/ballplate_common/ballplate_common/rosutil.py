@@ -70,6 +70,12 @@ def params_with_prefix(node, prefix: str) -> dict:
     return out
 
 
+def steady_clock():
+    """A steady clock for timers that must run while simulated time stands still (lockstep)."""
+    from rclpy.clock import Clock, ClockType
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
 def to_stamp(seconds: float):
     from builtin_interfaces.msg import Time
     sec = math.floor(seconds)
@@ -92,7 +98,7 @@ def all_finite(values) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-def run_node(make_node: Callable[[], Any], args=None, executor_kind: str = 'single',
+def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[str] = None,
              on_exit: Optional[Callable[[Any], None]] = None) -> int:
     """The Jazzy spin pattern (ros2/demos talker): init, spin in try, destroy, try_shutdown.
 
@@ -100,8 +106,14 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: str = 'sing
     node is destroyed whatever ended the spin (used to zero motors, finish files). Returns the
     process exit code: ``node.exit_code`` if the node set one, else 0.
     """
+    import os
+
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    executor_kind = executor_kind or os.environ.get('BALLPLATE_EXECUTOR', 'events')
+    if executor_kind not in ('single', 'events'):
+        raise ValueError(f"BALLPLATE_EXECUTOR must be 'single' or 'events', got {executor_kind!r}")
 
     rclpy.init(args=args)
     node = None

@@ -17,17 +17,19 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 
 from ballplate_common import interfaces as itf
-from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns
+from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns, steady_clock
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.inputs import READY, STALE, WAIT, InputBuffer
 from ballplate_control.scenarios import axis_seed
 
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-REFERENCE_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# Transient-local: a controller (or the recorder) that joins late still gets the t = 0 reference.
+REFERENCE_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def flatten(mapping, prefix=''):
@@ -92,13 +94,16 @@ class ControllerNode(Node):
         self.create_subscription(JointState, itf.TOPIC_REFERENCE.format(axis=self.axis), self._on_reference,
                                  REFERENCE_QOS)
         self.create_subscription(JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data)
-        self.create_timer(0.005, self._retry_pending)
-        self.create_timer(1.0, self._publish_diagnostics)
+        # Wall-clock timers: in lockstep, sim time stands still while a sample waits for inputs.
+        steady = steady_clock()
+        self.create_timer(0.005, self._retry_pending, clock=steady)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
 
         self.pending = None               # (stamp_ns, angle, rate, first wall time) awaiting inputs
         self.last_answer = None           # (stamp_ns, tau)
         self.status = (DiagnosticStatus.OK, 'waiting for samples')
-        self.counts = {'samples': 0, 'zero_torque': 0, 'rejected_inputs': 0, 'repeats': 0}
+        self.counts = {'samples': 0, 'zero_torque': 0, 'rejected_inputs': 0, 'repeats': 0,
+                       'waited_ball': 0, 'waited_reference': 0}
         self.get_logger().info(f'controller axis={self.axis} mode={self.mode} joint={self.joint} '
                                f'inputs={"synchronised" if synchronised else "latest"}')
 
@@ -115,6 +120,8 @@ class ControllerNode(Node):
         except ValueError as exc:
             self.counts['rejected_inputs'] += 1
             self._error(f'ball state rejected: {exc}')
+            return
+        self._retry_pending()
 
     def _on_reference(self, msg: JointState) -> None:
         try:
@@ -124,6 +131,8 @@ class ControllerNode(Node):
         except ValueError as exc:
             self.counts['rejected_inputs'] += 1
             self._error(f'reference rejected: {exc}')
+            return
+        self._retry_pending()
 
     def _on_joints(self, msg: JointState) -> None:
         stamp_ns = stamp_to_ns(msg.header.stamp)
@@ -141,6 +150,7 @@ class ControllerNode(Node):
             self._answer_zero(stamp_ns, f'joint_states lacks position/velocity of {self.joint}')
             return
         self.pending = (stamp_ns, angle, rate, time.monotonic())
+        self.pending_counted = False
         self._try_answer()
 
     def _retry_pending(self) -> None:
@@ -152,6 +162,9 @@ class ControllerNode(Node):
         stamp_ns, angle, rate, since = self.pending
         selection = self.inputs.select(stamp_ns)
         if selection.status == WAIT:
+            if not self.pending_counted:
+                self.pending_counted = True
+                self.counts['waited_' + ('reference' if 'reference' in selection.reason else 'ball')] += 1
             if time.monotonic() - since > self.wait_timeout:
                 self.pending = None
                 self._answer_zero(stamp_ns, f'{selection.reason} for {self.wait_timeout} s')
@@ -220,7 +233,8 @@ class ControllerNode(Node):
 
 def zero_on_exit(node: ControllerNode) -> None:
     """Leave a zero command behind, so a driver holding the last command holds nothing."""
-    if node.last_answer is not None:
+    print(f'{node.get_name()}: {node.counts}', flush=True)
+    if node.last_answer is not None and node.context.ok():
         node._publish_command(node.last_answer[0], 0.0)
 
 

@@ -81,7 +81,9 @@ class InputBuffer:
             return Selection(STALE, reason='no ball state received yet')
         if not self._refs:
             return Selection(STALE, reason='no reference received yet')
-        ball, (ref_ns, ref) = self._balls[-1], self._refs[-1]
+        # newest reference not ahead of the sample (the reference node publishes one period ahead)
+        ref_ns, ref = self._newest_at_or_before(self._refs, sample_ns, key=lambda r: r[0]) or self._refs[0]
+        ball = self._balls[-1]
         if sample_ns - ball.stamp_ns > self.ball_timeout_ns:
             return Selection(STALE, reason=f'ball state {(sample_ns - ball.stamp_ns) * 1e-9:.3f} s old')
         if sample_ns - ref_ns > self.reference_timeout_ns:

@@ -13,7 +13,7 @@ import math
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from ballplate_common import interfaces as itf
@@ -22,7 +22,9 @@ from ballplate_control.reference import ReferenceGenerator
 from ballplate_control.scenarios import SCENARIOS, get_scenario
 from ballplate_control.trajectories import make_trajectory
 
-REFERENCE_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# Transient-local: a controller (or the recorder) that joins late still gets the t = 0 reference.
+REFERENCE_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TRAJECTORY_KINDS = ('fixed', 'circle', 'figure8')
 #: Parameters that shape the trajectory; changing any of them at run time retargets.
 SHAPE_PARAMS = ('trajectory', 'target_x', 'target_y', 'radius', 'omega', 'transition_s')
@@ -63,20 +65,26 @@ class ReferenceNode(Node):
         }
         self.blend_s = declare(self, 'blend_s', 1.0, 'Blend time when retargeting at run time, s.', (0.0, 60.0))
         rate = declare(self, 'rate', 100.0, 'Publishing rate, Hz (node clock).', (1.0, 2000.0), read_only=True)
+        self.lookahead_ns = int(round(1e9 * declare(
+            self, 'lookahead', 0.01, 'Publish the reference for now + lookahead (s), one control period '
+            'by default, so a controller never waits for it (it uses the newest stamped <= its sample).',
+            (0.0, 1.0), read_only=True)))
         self.generator = ReferenceGenerator(trajectory_from_values(self.values), t0=0.0)
         self.publishers_ = {axis: self.create_publisher(JointState, itf.TOPIC_REFERENCE.format(axis=axis),
                                                         REFERENCE_QOS) for axis in itf.AXES}
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_subscription(PointStamped, itf.TOPIC_REFERENCE_GOAL, self._on_goal, 10)
         self.create_timer(1.0 / rate, self._publish)
+        self._publish(0)                 # so the first sample (t = 0) has its reference too
         self._publish()
         self.get_logger().info(f'reference: scenario {scenario_name}, {self.values}')
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _publish(self) -> None:
-        now_ns = self.get_clock().now().nanoseconds
+    def _publish(self, offset_ns: int | None = None) -> None:
+        offset_ns = self.lookahead_ns if offset_ns is None else offset_ns
+        now_ns = self.get_clock().now().nanoseconds + offset_ns
         ref = self.generator.sample(now_ns * 1e-9)
         for row, axis in enumerate(itf.AXES):
             msg = JointState()

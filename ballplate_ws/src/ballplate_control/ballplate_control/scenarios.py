@@ -23,6 +23,9 @@ class Scenario:
     def with_overrides(self, **overrides: Any) -> 'Scenario':
         """Change trajectory parameters (target, radius, omega, ...) or top-level fields."""
         top = {k: v for k, v in overrides.items() if k in self.__dataclass_fields__ and v is not None}
+        if 'duration_s' in top and 'steady_state_from_s' not in top:
+            # keep the steady-state window the same fraction of a shortened or lengthened run
+            top['steady_state_from_s'] = top['duration_s'] * self.steady_state_from_s / self.duration_s
         traj = dict(self.trajectory_params)
         for key, value in overrides.items():
             if key not in self.__dataclass_fields__ and value is not None:

@@ -8,8 +8,10 @@ Metrics are ``ballplate_common.metrics.compute_metrics`` on the recorded ball/st
 stamps, relative to the first sample that has a reference) against the reference interpolated at
 those instants, so the keys equal the headless runner's; plus ``scenario``, ``controller``,
 ``profile``, ``seed`` from the bag's 'ballplate' metadata record when present, ``bag``,
-``truncated``, ``missing_topics``, ``start_time_ns`` (t = 0 on the file's clock), ``figures`` and, when the bag has ground truth,
-``ground_truth`` (the same metrics on ``ground_truth/ball/state``).
+``truncated``, ``missing_topics``, ``start_time_ns`` (t = 0 on the file's clock), ``figures``.
+When the bag has ``ground_truth/ball/state`` the headline metrics are computed on it and the same
+metrics on ``ball/state`` go under ``measured``; ``metrics_from`` names the topic used. The
+steady-state window defaults to the scenario's (ballplate_control.scenarios).
 
 The scenario comes from --scenario, else the metadata, else the reference (constant: stabilize,
 moving: circle). A stabilize run without reference topics needs --target (or metadata 'target'
@@ -31,7 +33,9 @@ from ballplate_common.interfaces import (TOPIC_BALL_STATE, TOPIC_EFFORT_COMMAND,
 
 from .bag import TOPIC_INTERNALS, TOPIC_REFERENCE, BagError, RunData, Series, load_run
 
-SCENARIOS = ('stabilize', 'circle', 'circle-slow')
+from ballplate_control.scenarios import SCENARIOS as SCENARIO_DEFS
+
+SCENARIOS = tuple(SCENARIO_DEFS)
 METADATA_KEYS = ('scenario', 'controller', 'profile', 'seed')
 
 
@@ -97,107 +101,70 @@ def analyse(run: RunData, scenario: str | None = None, *, steady_from_s: float |
         ok = np.all(np.isfinite(p_d), axis=1)
         return t[ok], p[ok], p_d[ok]
 
-    t, p, p_d = aligned(ball)
+    # Headline metrics on the ground truth where the bag has it (what the ball really did; equal
+    # to ball/state in an ideal simulation, not behind a camera or a noisy sensor), else on
+    # ball/state; the other one goes under 'measured' / 'ground_truth'.
+    gt = run.get(TOPIC_GROUND_TRUTH)
+    primary_is_truth = gt is not None and len(gt) >= 2
+    t, p, p_d = aligned(gt if primary_is_truth else ball)
     if t.size < 2:
-        raise BagError(f'{run.path}: ball/state and the reference do not overlap in time')
+        raise BagError(f'{run.path}: ball state and the reference do not overlap in time')
     t0 = float(t[0])
     context = {k: meta[k] for k in METADATA_KEYS if k in meta}
     context['scenario'] = scenario
+    if steady_from_s is None and scenario in SCENARIO_DEFS:
+        # the scenario's window, scaled like the headless runner's when the run was shortened
+        run_s = float(t[-1] - t0)
+        sc = SCENARIO_DEFS[scenario]
+        if run_s < sc.duration_s - 1e-6:
+            sc = sc.with_overrides(duration_s=round(run_s, 6))
+        steady_from_s = sc.steady_state_from_s
     kwargs = dict(radius_m=radius_m) if radius_m is not None else {}
     result = M.compute_metrics(t - t0, p, p_d, kind, steady_from_s, **kwargs, **context)
-    gt = run.get(TOPIC_GROUND_TRUTH)
-    if gt is not None and len(gt) >= 2:
-        tg, pg, pdg = aligned(gt)
-        if tg.size >= 2:
-            result['ground_truth'] = M.compute_metrics(tg - t0, pg, pdg, kind, steady_from_s,
-                                                       **kwargs)
+    result['metrics_from'] = TOPIC_GROUND_TRUTH if primary_is_truth else TOPIC_BALL_STATE
+    if primary_is_truth:
+        tb, pb, pdb = aligned(ball)
+        if tb.size >= 2:
+            result['measured'] = M.compute_metrics(tb - t0, pb, pdb, kind, steady_from_s, **kwargs)
     result.update(bag=str(run.path), truncated=run.truncated, missing_topics=run.missing,
                   start_time_ns=run.origin_ns + round(t0 * 1e9))
     return result, {'t0': t0, 't': t - t0, 'p': p, 'p_d': p_d, 'kind': kind}
 
 
 # ----------------------------------------------------------------------------- figures
-def make_figures(run: RunData, aligned: dict[str, Any], out: Path, title: str) -> list[str]:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+def run_series(run: RunData, aligned: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The bag's topics on the analysed samples' time base, in figures.plot_run's layout."""
+    t_abs = aligned['t'] + aligned['t0']
+    series = {'t': aligned['t'], 'position': aligned['p'], 'reference': aligned['p_d']}
 
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = aligned['t0']
-    written = []
-
-    def save(fig, name):
-        fig.suptitle(title)
-        fig.tight_layout()
-        path = out / name
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(str(path))
-
-    # Fig. 6/7 style: x and y against the reference, and the path in the plate plane
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    for i, axis in enumerate('xy'):
-        axes[i].plot(aligned['t'], aligned['p_d'][:, i], 'k--', lw=1, label=f'{axis}_d')
-        axes[i].plot(aligned['t'], aligned['p'][:, i], lw=1.2, label=axis)
-        axes[i].set(xlabel='t [s]', ylabel=f'{axis} [m]')
-        axes[i].legend(loc='upper right')
-        axes[i].grid(alpha=0.3)
-    axes[2].plot(aligned['p_d'][:, 0], aligned['p_d'][:, 1], 'k--', lw=1, label='reference')
-    axes[2].plot(aligned['p'][:, 0], aligned['p'][:, 1], lw=1.2, label='ball')
-    axes[2].set(xlabel='x [m]', ylabel='y [m]', aspect='equal')
-    axes[2].legend(loc='upper right')
-    axes[2].grid(alpha=0.3)
-    save(fig, 'position.png')
+    def on_t(s: Series, key: str) -> np.ndarray:
+        order = np.argsort(s.t, kind='stable')
+        values = s[key][order]
+        if values.ndim == 1:
+            return np.interp(t_abs, s.t[order], values)
+        return np.column_stack([np.interp(t_abs, s.t[order], values[:, i]) for i in range(values.shape[1])])
 
     joints = run.get(TOPIC_JOINT_STATES)
-    if joints is not None and len(joints):
-        fig, ax = plt.subplots(figsize=(7, 3.5))
-        for i, name in enumerate(('theta_x', 'theta_y')):
-            ax.plot(joints.t - t0, joints['theta'][:, i], lw=1, label=name)
-        ax.set(xlabel='t [s]', ylabel='plate angle [rad]')
-        ax.legend()
-        ax.grid(alpha=0.3)
-        save(fig, 'plate_angles.png')
+    if joints is not None and len(joints) >= 2:
+        series['plate_angle'] = on_t(joints, 'theta')
+    internals = [run.get(TOPIC_INTERNALS[a]) for a in 'xy']
+    present = [s is not None and len(s) >= 2 for s in internals]
+    if any(present):
+        nan = np.full(t_abs.shape, np.nan)
 
-    internals = {a: run.get(TOPIC_INTERNALS[a]) for a in 'xy'}
-    if any(s is not None and len(s) for s in internals.values()):
-        # Fig. 8 style: torque split and NN gains per axis
-        fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-        for ax, a in zip(axes, 'xy'):
-            s = internals[a]
-            if s is None or not len(s):
-                continue
-            for key, label in (('tau', 'tau'), ('tau_afl', 'tau_AFL'), ('tau_nn', 'tau_NN')):
-                ax.plot(s.t - t0, s[key], lw=1, label=label)
-            ax.set(ylabel=f'{a}-ball controller [N m]')
-            ax.legend(loc='upper right')
-            ax.grid(alpha=0.3)
-        axes[-1].set(xlabel='t [s]')
-        save(fig, 'torques.png')
-        fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-        for ax, a in zip(axes, 'xy'):
-            s = internals[a]
-            if s is None or not len(s):
-                continue
-            for key, label in (('kp', 'Kp'), ('ki', 'Ki'), ('kd', 'Kd')):
-                ax.plot(s.t - t0, s[key], lw=1, label=label)
-            ax.set(ylabel=f'{a}-ball gains')
-            ax.legend(loc='upper right')
-            ax.grid(alpha=0.3)
-        axes[-1].set(xlabel='t [s]')
-        save(fig, 'gains.png')
-    else:
-        commands = [k for k in run.series if k.startswith(TOPIC_EFFORT_COMMAND + ':')]
-        if commands:
-            fig, ax = plt.subplots(figsize=(7, 3.5))
-            for key in sorted(commands):
-                s = run.series[key]
-                ax.plot(s.t - t0, s['effort'], lw=1, label=key.split(':', 1)[1])
-            ax.set(xlabel='t [s]', ylabel='commanded torque [N m]')
-            ax.legend()
-            ax.grid(alpha=0.3)
-            save(fig, 'torques.png')
-    return written
+        def column(i: int, key: str) -> np.ndarray:   # an axis without internals plots as a gap
+            return on_t(internals[i], key) if present[i] else nan
+
+        series['tau_afl'] = np.column_stack([column(i, 'tau_afl') for i in range(2)])
+        series['tau_nn'] = np.column_stack([column(i, 'tau_nn') for i in range(2)])
+        series['gains'] = np.stack([np.column_stack([column(i, k) for k in ('kp', 'ki', 'kd')])
+                                    for i in range(2)], axis=1)
+    return series
+
+
+def make_figures(run: RunData, aligned: dict[str, Any], out: Path, title: str) -> list[str]:
+    from .figures import plot_run
+    return plot_run(run_series(run, aligned), {}, out, title)
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -242,7 +209,7 @@ def main(argv=None) -> int:
         print(json.dumps(result, allow_nan=False))
     else:
         for key, value in result.items():
-            if key != 'ground_truth':
+            if key not in ('ground_truth', 'measured'):
                 print(f'{key:22s} {_fmt(value)}')
     return 0
 

@@ -12,8 +12,8 @@ Topic layouts read here (the contract; see docs/recording.md):
   position (rad), velocity (rad/s), effort (N m); time = header stamp.
 - ``plate/effort_command``: sensor_msgs/JointState, one joint per message, ``effort`` (N m);
   time = header stamp.
-- ``reference/x``, ``reference/y``: std_msgs/Float64MultiArray, ``layout.dim[0].label ==
-  'derivative'``, size 5: [x_d, x_d', x_d'', x_d''', x_d'''']; time = log time.
+- ``reference/x``, ``reference/y``: sensor_msgs/JointState, ``name`` == REFERENCE_NAMES and
+  ``position`` = [x_d, x_d', x_d'', x_d''', x_d'''']; time = header stamp.
 - ``controller/x/internals``, ``controller/y/internals``: sensor_msgs/JointState whose ``name``
   lists INTERNALS_NAMES and ``position`` holds their values; time = header stamp.
 """
@@ -32,16 +32,13 @@ from mcap.records import Channel, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 
-from ballplate_common.interfaces import (JOINT_X, JOINT_Y, TOPIC_BALL_STATE, TOPIC_EFFORT_COMMAND,
-                                         TOPIC_GROUND_TRUTH, TOPIC_JOINT_STATES)
+from ballplate_common import interfaces as itf
+from ballplate_common.interfaces import (INTERNALS_NAMES, JOINT_X, JOINT_Y, REFERENCE_NAMES,
+                                         TOPIC_BALL_STATE, TOPIC_EFFORT_COMMAND, TOPIC_GROUND_TRUTH,
+                                         TOPIC_JOINT_STATES)
 
-TOPIC_REFERENCE = {'x': 'reference/x', 'y': 'reference/y'}
-TOPIC_INTERNALS = {'x': 'controller/x/internals', 'y': 'controller/y/internals'}
-REFERENCE_LABEL = 'derivative'
-REFERENCE_SIZE = 5
-#: controller internals, by JointState name, in `position`: total torque, AFL share, NN share
-#: (N m), the NN's gains, and 1.0 while the compensator is switched on
-INTERNALS_NAMES = ('tau', 'tau_afl', 'tau_nn', 'kp', 'ki', 'kd', 'nn_active')
+TOPIC_REFERENCE = {a: itf.TOPIC_REFERENCE.format(axis=a) for a in itf.AXES}
+TOPIC_INTERNALS = {a: itf.TOPIC_INTERNALS.format(axis=a) for a in itf.AXES}
 #: what an analysis of a closed-loop run needs; the rest is optional
 REQUIRED_TOPICS = (TOPIC_BALL_STATE,)
 KNOWN_TOPICS = (TOPIC_BALL_STATE, TOPIC_GROUND_TRUTH, TOPIC_JOINT_STATES, TOPIC_EFFORT_COMMAND,
@@ -183,8 +180,9 @@ class RunData:
 
 
 def _match_topic(recorded: str, contract: Iterable[str]) -> str | None:
-    """The contract name a recorded topic is (exact '/name', or '/<ns>/name')."""
-    for name in contract:
+    """The contract name a recorded topic is (exact '/name', or '/<ns>/name'); the longest match
+    wins, so /ground_truth/ball/state is not taken for ball/state in a namespace."""
+    for name in sorted(contract, key=len, reverse=True):
         if recorded == '/' + name or recorded == name or recorded.endswith('/' + name):
             return name
     return None
@@ -249,12 +247,10 @@ def load_run(path: str | Path) -> RunData:
             for joint, tau in zip(msg.name, msg.effort):
                 add(f'{name}:{joint}', _stamp_ns(msg), effort=float(tau), log_t=log_t)
         elif name in TOPIC_REFERENCE.values():
-            dims = msg.layout.dim
-            if not dims or dims[0].label != REFERENCE_LABEL or len(msg.data) < REFERENCE_SIZE:
-                raise BagError(f'{path}: {channel.topic} is not a {REFERENCE_SIZE}-element '
-                               f"'{REFERENCE_LABEL}' stack (layout {[d.label for d in dims]}, "
-                               f'{len(msg.data)} values)')
-            add(name, log_t, derivatives=[float(v) for v in msg.data[:REFERENCE_SIZE]])
+            if tuple(msg.name) != REFERENCE_NAMES or len(msg.position) != len(REFERENCE_NAMES):
+                raise BagError(f'{path}: {channel.topic} is not a reference stack (names '
+                               f'{list(msg.name)}, expected {list(REFERENCE_NAMES)})')
+            add(name, _stamp_ns(msg), derivatives=[float(v) for v in msg.position], log_t=log_t)
         elif name in TOPIC_INTERNALS.values():
             add(name, _stamp_ns(msg), log_t=log_t,
                 **dict(zip(INTERNALS_NAMES, _joint_values(msg, INTERNALS_NAMES, 'position'))))

@@ -30,8 +30,9 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ballplate_common.rosutil import declare, steady_clock
 
 from .mcap_rosbag import (BagWriter, DefinitionNotFound, cdr_header_stamp_ns,
                           full_message_definition, qos_profile_dict, qos_profiles_yaml,
@@ -76,18 +77,27 @@ def parse_run_metadata(items) -> dict[str, str]:
 class Recorder(Node):
     def __init__(self):
         super().__init__('recorder')
-        output = self.declare_parameter('output', '').value
+        output = declare(self, 'output', '', 'The .mcap file to write (required).', read_only=True)
         if not output:
             raise ValueError("parameter 'output' (the .mcap file) is required")
-        self._topics = list(self.declare_parameter('topics', Parameter.Type.STRING_ARRAY).value or [])
-        self._include_hidden = bool(self.declare_parameter('include_hidden', False).value)
-        period = float(self.declare_parameter('discovery_period_s', 0.1).value)
-        interval = float(self.declare_parameter('chunk_interval_s', 0.5).value)
-        chunk_size = int(self.declare_parameter('chunk_size', 1024 * 1024).value)
-        compression = str(self.declare_parameter('compression', 'zstd').value)
-        self._depth = int(self.declare_parameter('qos_depth', 1000).value)
+        self._topics = list(declare(self, 'topics', [''], 'Topics to record (absolute or relative '
+                                    'names); [""] records every topic discovered.', read_only=True))
+        self._topics = [t for t in self._topics if t]
+        self._include_hidden = bool(declare(self, 'include_hidden', False, 'Also record /rosout, '
+                                            '/parameter_events and hidden topics.', read_only=True))
+        period = declare(self, 'discovery_period_s', 0.1, 'Wall seconds between topic discovery passes.',
+                         (0.01, 10.0), read_only=True)
+        interval = declare(self, 'chunk_interval_s', 0.5, 'Close a chunk at least this often (wall s): '
+                           'what a SIGKILL can lose.', (0.01, 10.0), read_only=True)
+        chunk_size = declare(self, 'chunk_size', 1024 * 1024, 'Close a chunk at this many bytes.',
+                             (1024, 1 << 30), read_only=True)
+        compression = declare(self, 'compression', 'zstd', 'Chunk compression.',
+                              choices=('zstd', 'lz4', 'none'), read_only=True)
+        self._depth = declare(self, 'qos_depth', 1000, 'Subscription history depth.', (1, 100000),
+                              read_only=True)
         run_metadata = parse_run_metadata(
-            self.declare_parameter('run_metadata', Parameter.Type.STRING_ARRAY).value or [])
+            [m for m in declare(self, 'run_metadata', [''], "'key=value' items written as the "
+                                "'ballplate' metadata record.", read_only=True) if m])
         self.bag = BagWriter(output, compression=compression, chunk_size=chunk_size,
                              chunk_interval_s=interval)
         if run_metadata:
@@ -96,9 +106,12 @@ class Recorder(Node):
         self._callbacks: dict[str, tuple] = {}
         self._skipped: set[str] = set()
         self._discover()
-        self.create_timer(period, self._discover)
+        # Wall-clock timers: under use_sim_time a ROS-time timer would not fire before /clock
+        # starts, and the lockstep simulator does not start before the recorder subscribes.
+        steady = steady_clock()
+        self.create_timer(period, self._discover, clock=steady)
         # closes an aging chunk when no message arrives to do it
-        self.create_timer(min(interval / 2.0, 0.1), self.bag.maybe_flush)
+        self.create_timer(min(interval / 2.0, 0.1), self.bag.maybe_flush, clock=steady)
         self.get_logger().info(f'recording to {output}'
                                + (f' topics {self._topics}' if self._topics else ' (all topics)'))
 

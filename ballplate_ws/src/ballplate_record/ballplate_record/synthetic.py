@@ -22,12 +22,13 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from ballplate_common.interfaces import (JOINT_X, JOINT_Y, TOPIC_BALL_STATE, TOPIC_EFFORT_COMMAND,
                                          TOPIC_JOINT_STATES)
 
-from .bag import INTERNALS_NAMES, REFERENCE_LABEL, REFERENCE_SIZE, TOPIC_INTERNALS, TOPIC_REFERENCE
+from ballplate_common.interfaces import INTERNALS_NAMES, REFERENCE_NAMES
+
+from .bag import TOPIC_INTERNALS, TOPIC_REFERENCE
 
 COUNT_TOPICS = ('count/odometry', 'count/joint_states', 'count/best_effort')
 
@@ -40,11 +41,14 @@ def circle_derivatives(radius: float, omega: float, t: float) -> tuple[list, lis
     return xs, ys
 
 
-def reference_msg(values: list) -> Float64MultiArray:
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=REFERENCE_LABEL, size=REFERENCE_SIZE,
-                                          stride=REFERENCE_SIZE)]
-    msg.data = [float(v) for v in values]
+def reference_msg(values: list, stamp=None) -> JointState:
+    """A reference stack in the contract's layout (ballplate_common.interfaces.REFERENCE_NAMES)."""
+    msg = JointState()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.header.frame_id = 'plate'
+    msg.name = list(REFERENCE_NAMES)
+    msg.position = [float(v) for v in values]
     return msg
 
 
@@ -66,9 +70,9 @@ class SyntheticPublisher(Node):
                 TOPIC_JOINT_STATES: self.create_publisher(JointState, TOPIC_JOINT_STATES, reliable),
                 TOPIC_EFFORT_COMMAND: self.create_publisher(JointState, TOPIC_EFFORT_COMMAND,
                                                             reliable),
-                TOPIC_REFERENCE['x']: self.create_publisher(Float64MultiArray,
+                TOPIC_REFERENCE['x']: self.create_publisher(JointState,
                                                             TOPIC_REFERENCE['x'], reliable),
-                TOPIC_REFERENCE['y']: self.create_publisher(Float64MultiArray,
+                TOPIC_REFERENCE['y']: self.create_publisher(JointState,
                                                             TOPIC_REFERENCE['y'], reliable),
                 TOPIC_INTERNALS['x']: self.create_publisher(JointState, TOPIC_INTERNALS['x'],
                                                             reliable),
@@ -111,7 +115,7 @@ class SyntheticPublisher(Node):
         joints.velocity = [0.01 * math.cos(t), -0.02 * math.sin(t)]
         joints.effort = [0.0, 0.0]
         msgs = [(TOPIC_BALL_STATE, odom), (TOPIC_JOINT_STATES, joints),
-                (TOPIC_REFERENCE['x'], reference_msg(xs)), (TOPIC_REFERENCE['y'], reference_msg(ys))]
+                (TOPIC_REFERENCE['x'], reference_msg(xs, stamp)), (TOPIC_REFERENCE['y'], reference_msg(ys, stamp))]
         for axis, joint in (('x', JOINT_Y), ('y', JOINT_X)):
             internals = JointState()
             internals.header.stamp = stamp

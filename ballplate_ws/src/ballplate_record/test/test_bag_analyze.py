@@ -29,8 +29,8 @@ def write_run(path, n, *, ball=lambda t: ((R + DELTA) * math.cos(OMEGA * t),
     if metadata:
         bag.add_metadata('ballplate', metadata)
     types = {'/ball/state': 'nav_msgs/msg/Odometry', '/plate/joint_states': 'sensor_msgs/msg/JointState',
-             '/reference/x': 'std_msgs/msg/Float64MultiArray',
-             '/reference/y': 'std_msgs/msg/Float64MultiArray',
+             '/reference/x': 'sensor_msgs/msg/JointState',
+             '/reference/y': 'sensor_msgs/msg/JointState',
              '/controller/x/internals': 'sensor_msgs/msg/JointState'}
     ch = {topic: bag.add_topic(topic, ty, full_message_definition(ty)) for topic, ty in types.items()}
     for k in range(n):
@@ -44,8 +44,8 @@ def write_run(path, n, *, ball=lambda t: ((R + DELTA) * math.cos(OMEGA * t),
         bag.write(ch['/plate/joint_states'], serialize_message(js), ns, ns)
         if reference:
             xs, ys = circle_derivatives(R, OMEGA, t)
-            bag.write(ch['/reference/x'], serialize_message(reference_msg(xs)), ns)
-            bag.write(ch['/reference/y'], serialize_message(reference_msg(ys)), ns)
+            bag.write(ch['/reference/x'], serialize_message(stamp(reference_msg(xs), ns)), ns, ns)
+            bag.write(ch['/reference/y'], serialize_message(stamp(reference_msg(ys), ns)), ns, ns)
         if internals:
             msg = stamp(JointState(), ns)
             msg.name = list(INTERNALS_NAMES)

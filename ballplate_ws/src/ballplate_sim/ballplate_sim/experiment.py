@@ -100,8 +100,7 @@ def run(scenario: Scenario, controller: str = 'aflnn', profile: str = 'ideal', s
         s = {key: value[:diverged_at + 1] for key, value in s.items()}
     metrics = compute_metrics(s['t'], s['position'], s['reference'], scenario.metric_kind,
                               scenario.steady_state_from_s,
-                              radius=scenario.trajectory_params.get('radius'),
-                              target=scenario.trajectory_params.get('target'))
+                              radius_m=scenario.trajectory_params.get('radius'))
     metrics.update(scenario=scenario.name, controller=controller, profile=profile, seed=seed,
                    control_period_s=control_period, duration_s=scenario.duration_s)
     if diverged_at is not None:

@@ -28,7 +28,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from ballplate_common import interfaces as itf
-from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns
+from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns, steady_clock
 from ballplate_sim.integrator import PlantSim
 from ballplate_sim.sensors import BallSensor
 
@@ -81,6 +81,10 @@ class SimNode(Node):
 
         self.pub_joints = self.create_publisher(JointState, itf.TOPIC_JOINT_STATES, SAMPLE_QOS)
         self.pub_ball = self.create_publisher(Odometry, itf.TOPIC_BALL_STATE, SAMPLE_QOS) if self.publish_ball_state else None
+        # Ground truth is published only where ball/state is not already the truth (a noisy or
+        # delayed sensor, or a vision node providing ball/state): one message less per step.
+        self.truth_differs = not self.publish_ball_state or self.sensor.delay_samples > 0 or bool(
+            self.sensor.position_noise_std or self.sensor.velocity_noise_std)
         self.pub_truth = self.create_publisher(Odometry, itf.TOPIC_GROUND_TRUTH, SAMPLE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK_QOS) if self.time_mode == 'lockstep' else None
@@ -90,6 +94,8 @@ class SimNode(Node):
         self.commands = {}            # lockstep: joint -> effort for the current step
         self.latest = {}              # realtime: joint -> (effort, receive wall time)
         self.latencies_ns = []
+        self.answer_s = []            # lockstep: wall time from a step's samples to both commands
+        self.integrate_s = []         # wall time of one control period's integration
         self.started = False
         self.done = False
         self.exit_code = 0
@@ -100,12 +106,15 @@ class SimNode(Node):
         self.counts = {'steps': 0, 'resends': 0, 'late_commands': 0, 'rejected_commands': 0}
         self.status = (DiagnosticStatus.OK, 'waiting for the graph')
 
+        # The simulator is the clock source: its own timers run on the steady clock, never on
+        # /clock (which would not advance while it waits).
+        steady = steady_clock()
         if self.time_mode == 'lockstep':
-            self.create_timer(0.01, self._lockstep_watchdog)
+            self.create_timer(0.01, self._lockstep_watchdog, clock=steady)
         else:
             self.last_wall = None
-            self.create_timer(self.period, self._realtime_tick)
-        self.create_timer(1.0, self._publish_diagnostics)
+            self.create_timer(self.period, self._realtime_tick, clock=steady)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.get_logger().info(
             f'sim ready: {self.time_mode}, dt={self.dt}s, period={self.period}s, duration={self.duration}s')
 
@@ -123,7 +132,8 @@ class SimNode(Node):
         if self.pub_ball is not None:
             t_meas, pos, vel = self.sensor.measure(stamp_ns * 1e-9, q[:2], qd[:2])
             self.samples.append((self.pub_ball, self._odometry(int(round(t_meas * 1e9)), pos, vel)))
-        self.samples.append((self.pub_truth, self._odometry(stamp_ns, q[:2], qd[:2])))
+        if self.truth_differs:
+            self.samples.append((self.pub_truth, self._odometry(stamp_ns, q[:2], qd[:2])))
         js = JointState()
         js.header.stamp = stamp
         js.header.frame_id = itf.PLATE_FRAME
@@ -153,6 +163,8 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg: JointState) -> None:
+        if self.done:
+            return
         if len(msg.name) != len(msg.effort) or not msg.name:
             self.counts['rejected_commands'] += 1
             self.get_logger().error('effort command needs equal-length name and effort arrays',
@@ -226,8 +238,11 @@ class SimNode(Node):
         self._publish_samples(self._now_ns())
 
     def _lockstep_advance(self) -> None:
+        self.answer_s.append(time.monotonic() - self.step_started_wall)
         tau = (self.commands[itf.JOINT_X], self.commands[itf.JOINT_Y])
+        t_run = time.monotonic()
         self.sim.run(tau, self.n_sub)
+        self.integrate_s.append(time.monotonic() - t_run)
         self.k += 1
         self.counts['steps'] += 1
         if not self.sim_ok():
@@ -281,8 +296,13 @@ class SimNode(Node):
     def _finish(self) -> None:
         elapsed = time.monotonic() - self.wall_start
         simulated = self.sim.t
+        timing = ''
+        if self.answer_s:
+            answer, integrate = np.array(self.answer_s) * 1e3, np.array(self.integrate_s) * 1e3
+            timing = (f'; graph answer p50 {np.percentile(answer, 50):.2f} ms, p99 '
+                      f'{np.percentile(answer, 99):.2f} ms; integration p50 {np.percentile(integrate, 50):.3f} ms')
         self.get_logger().info(f'finished: {simulated:.2f} s simulated in {elapsed:.2f} s wall '
-                               f'({simulated / max(elapsed, 1e-9):.1f}x real time), {self.counts}')
+                               f'({simulated / max(elapsed, 1e-9):.1f}x real time), {self.counts}{timing}')
         self.status = (DiagnosticStatus.OK, 'finished')
         self._publish_diagnostics()
         self.done = True

@@ -1,0 +1,233 @@
+"""Vision node: camera frames + plate angles -> ball/state (thin rclpy glue over ``tracker``).
+
+Input ``input:=topic`` (default): ``camera/image_raw`` (sensor_msgs/Image bgr8 or rgb8, sensor-data
+QoS); ``input:=v4l2``: frames straight from ``device`` through cv2.VideoCapture (320x240 at 120 fps
+requested, the actual rate measured and reported in diagnostics), stamped on arrival.
+Plate angles from ``plate/joint_states`` (joints plate_x, plate_y). Publishes ``ball/state``
+(nav_msgs/Odometry, frame plate, child ball, position and velocity in the plate frame, covariance
+filled; nothing while the ball is lost) and ``/diagnostics``.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image, JointState
+
+from ballplate_common.interfaces import (BALL_FRAME, JOINT_X, JOINT_Y, PLATE_FRAME, TOPIC_BALL_STATE,
+                                         TOPIC_IMAGE, TOPIC_JOINT_STATES)
+from ballplate_common.params import PlantParams
+from ballplate_common.rosutil import declare, run_node
+
+from .camera_model import CameraConfig
+from .detection import DetectorConfig, ImageFormatError, decode_image
+from .estimator import FilterConfig
+from .tracker import BallTracker, TrackerConfig, TrackStatus
+
+#: Odometry covariance for what a camera on a plate does not observe (z is pinned to r).
+UNOBSERVED_VARIANCE = 1e6
+Z_VARIANCE = 1e-10
+
+
+class VisionNode(Node):
+    def __init__(self) -> None:
+        super().__init__('vision')
+        d = lambda *a, **k: declare(self, *a, **k)
+        d('camera_config', '', 'Camera YAML (calibrate output); empty: the nominal 48 cm camera.', read_only=True)
+        d('input', 'topic', 'Frame source: camera/image_raw or a V4L2 device.', choices=('topic', 'v4l2'),
+          read_only=True)
+        d('device', '/dev/video0', 'V4L2 device (path or index) for input:=v4l2.', read_only=True)
+        d('requested_fps', 120.0, 'Frame rate asked of the V4L2 device, Hz.', (1.0, 1000.0), read_only=True)
+        d('ball_radius', PlantParams().r, 'Ball radius, m.', (1e-3, 0.1), read_only=True)
+        d('pixel_sigma', 0.15, 'Centroid noise, px (measurement covariance).', (1e-3, 10.0), read_only=True)
+        d('lost_timeout', 0.1, 'Seconds without a measurement before the ball is lost.', (1e-3, 10.0),
+          read_only=True)
+        d('jerk_psd', 300.0, 'Kalman white-jerk spectral density, m^2/s^5.', (1e-6, 1e9), read_only=True)
+        d('hue_low', 3, 'Ball hue window, low end (OpenCV H, 0..179).', (0, 179), read_only=True)
+        d('hue_high', 22, 'Ball hue window, high end (low > high wraps through red).', (0, 179), read_only=True)
+        d('saturation_min', 60, 'Ball saturation floor (0..255).', (0, 255), read_only=True)
+        d('value_min', 45, 'Ball value floor (0..255).', (0, 255), read_only=True)
+        d('diagnostics_period', 1.0, 'Seconds between diagnostics.', (0.05, 60.0), read_only=True)
+        g = lambda name: self.get_parameter(name).value
+
+        path = g('camera_config')
+        self.camera = CameraConfig.from_yaml(path) if path else CameraConfig.looking_down()
+        config = TrackerConfig(
+            detector=DetectorConfig(hue_low=g('hue_low'), hue_high=g('hue_high'),
+                                    saturation_min=g('saturation_min'), value_min=g('value_min')),
+            filter=FilterConfig(jerk_psd=g('jerk_psd')), ball_radius=g('ball_radius'),
+            pixel_sigma=g('pixel_sigma'), lost_timeout=g('lost_timeout'))
+        self.tracker = BallTracker(self.camera, config)
+        self._lock = threading.Lock()
+        self._angles: tuple[float, float] | None = None
+        self._frames = 0
+        self._tracked = 0
+        self._lost_events = 0
+        self._last_status = TrackStatus.LOST
+        self._format_error: str | None = None
+        self._error_logged: set[str] = set()
+        self._rate_window: list[float] = []
+
+        self.pub_state = self.create_publisher(Odometry, TOPIC_BALL_STATE, 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data)
+        self.create_timer(g('diagnostics_period'), self._publish_diagnostics)
+        self._capture_thread = None
+        self._stop = threading.Event()
+        mode = g('input')
+        if mode == 'topic':
+            self.create_subscription(Image, TOPIC_IMAGE, self._on_image, qos_profile_sensor_data)
+        else:
+            self._capture_thread = threading.Thread(target=self._capture_loop, args=(g('device'), g('requested_fps')),
+                                                    daemon=True)
+            self._capture_thread.start()
+        self.get_logger().info(f'vision: {self.camera.width}x{self.camera.height}, input {mode}, '
+                               f'camera {path or "nominal"}')
+
+    # ---------------------------------------------------------------- inputs
+    def _on_joints(self, msg: JointState) -> None:
+        try:
+            ix, iy = msg.name.index(JOINT_X), msg.name.index(JOINT_Y)
+            angles = (float(msg.position[ix]), float(msg.position[iy]))
+        except (ValueError, IndexError):
+            return                                       # a message for other joints
+        if all(math.isfinite(a) for a in angles):
+            with self._lock:
+                self._angles = angles
+
+    def _on_image(self, msg: Image) -> None:
+        try:
+            image = decode_image(msg.encoding, msg.height, msg.width, msg.step, msg.data,
+                                 self.camera.width, self.camera.height)
+        except ImageFormatError as err:
+            self._report_format_error(str(err))
+            return
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self._process(image, stamp, msg.header.stamp)
+
+    def _capture_loop(self, device: str, fps: float) -> None:
+        import cv2
+        source = int(device) if device.isdigit() else device
+        cap = cv2.VideoCapture(source, cv2.CAP_V4L2)
+        if not cap.isOpened():
+            self._report_format_error(f'cannot open V4L2 device {device!r}')
+            return
+        cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.camera.width)
+        cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.camera.height)
+        cap.set(cv2.CAP_PROP_FPS, fps)
+        self.get_logger().info(f'V4L2 {device}: asked {self.camera.width}x{self.camera.height}@{fps:g}, driver says '
+                               f'{cap.get(cv2.CAP_PROP_FRAME_WIDTH):g}x{cap.get(cv2.CAP_PROP_FRAME_HEIGHT):g}'
+                               f'@{cap.get(cv2.CAP_PROP_FPS):g}')
+        try:
+            while not self._stop.is_set():
+                ok, frame = cap.read()
+                if not ok:
+                    self._report_format_error(f'V4L2 {device}: read failed')
+                    time.sleep(0.1)
+                    continue
+                now = self.get_clock().now()
+                if frame.shape[:2] != (self.camera.height, self.camera.width):
+                    self._report_format_error(f'V4L2 frames are {frame.shape[1]}x{frame.shape[0]}, the camera '
+                                              f'model is {self.camera.width}x{self.camera.height}')
+                    continue
+                self._process(frame, now.nanoseconds * 1e-9, now.to_msg())
+        finally:
+            cap.release()
+
+    def _report_format_error(self, text: str) -> None:
+        """Log each distinct error once (no flood), keep it for the diagnostics."""
+        self._format_error = text
+        if text not in self._error_logged:
+            self._error_logged.add(text)
+            self.get_logger().error(text)
+
+    # ---------------------------------------------------------------- processing
+    def _process(self, image: np.ndarray, stamp: float, stamp_msg) -> None:
+        with self._lock:
+            angles = self._angles
+            self._frames += 1
+            self._rate_window.append(time.monotonic())
+            del self._rate_window[:-240]
+            if angles is None:
+                angles = (0.0, 0.0)       # no joint states yet: assume the plate level (diagnosed)
+            try:
+                result = self.tracker.process(image, stamp, *angles)
+            except ValueError as err:   # out-of-order stamp and the like: drop the frame
+                self._report_format_error(str(err))
+                return
+            self._format_error = None
+            if result.status is TrackStatus.LOST and self._last_status is not TrackStatus.LOST:
+                self._lost_events += 1
+                self.get_logger().warn('ball lost')
+            elif result.status is not TrackStatus.LOST and self._last_status is TrackStatus.LOST:
+                self.get_logger().info('ball acquired')
+            self._last_status = result.status
+            if result.status is TrackStatus.TRACKING:
+                self._tracked += 1
+        if result.position is None:
+            return
+        msg = Odometry()
+        msg.header.stamp = stamp_msg
+        msg.header.frame_id = PLATE_FRAME
+        msg.child_frame_id = BALL_FRAME
+        msg.pose.pose.position.x = float(result.position[0])
+        msg.pose.pose.position.y = float(result.position[1])
+        msg.pose.pose.position.z = self.camera.plate_surface_offset + self.tracker.config.ball_radius
+        msg.pose.pose.orientation.w = 1.0
+        msg.twist.twist.linear.x = float(result.velocity[0])
+        msg.twist.twist.linear.y = float(result.velocity[1])
+        msg.pose.covariance = _covariance6(result.position_covariance)
+        msg.twist.covariance = _covariance6(result.velocity_covariance)
+        self.pub_state.publish(msg)
+
+    def _publish_diagnostics(self) -> None:
+        with self._lock:
+            status = DiagnosticStatus(name='vision: ball tracker', hardware_id=self.camera.frame_id)
+            window = self._rate_window
+            rate = (len(window) - 1) / (window[-1] - window[0]) if len(window) > 1 and window[-1] > window[0] else 0.0
+            if self._format_error:
+                status.level, status.message = DiagnosticStatus.ERROR, self._format_error
+            elif self._frames == 0:
+                status.level, status.message = DiagnosticStatus.WARN, 'no frames'
+            elif self._last_status is TrackStatus.LOST:
+                status.level, status.message = DiagnosticStatus.WARN, 'ball lost: ball/state not published'
+            elif self._angles is None:
+                status.level, status.message = DiagnosticStatus.WARN, 'no plate/joint_states: assuming a level plate'
+            else:
+                status.level, status.message = DiagnosticStatus.OK, self._last_status.value
+            status.values = [KeyValue(key=k, value=str(v)) for k, v in (
+                ('frames', self._frames), ('tracked_frames', self._tracked), ('lost_events', self._lost_events),
+                ('frame_rate_hz', f'{rate:.1f}'), ('status', self._last_status.value))]
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [status]
+        self.pub_diag.publish(array)
+
+    def destroy_node(self) -> None:
+        self._stop.set()
+        if self._capture_thread is not None:
+            self._capture_thread.join(timeout=1.0)
+        super().destroy_node()
+
+
+def _covariance6(block: np.ndarray) -> list[float]:
+    """6x6 row-major (x, y, z, rot x, rot y, rot z) covariance from a 2x2 (x, y) block."""
+    cov = np.zeros((6, 6))
+    cov[:2, :2] = block
+    cov[2, 2] = Z_VARIANCE
+    cov[3, 3] = cov[4, 4] = cov[5, 5] = UNOBSERVED_VARIANCE
+    return cov.ravel().tolist()
+
+
+def main(args=None) -> int:
+    return run_node(VisionNode, args=args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,79 @@
+"""The vision node as a real process on loopback DDS, fed rendered frames by a second process."""
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+pytestmark = pytest.mark.integration
+
+FEEDER = textwrap.dedent('''
+    import json, time, numpy as np, rclpy
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image, JointState
+    from nav_msgs.msg import Odometry
+    from diagnostic_msgs.msg import DiagnosticArray
+    from ballplate_sim.camera import VirtualCamera
+    rclpy.init()
+    n = rclpy.create_node('feeder')
+    pub = n.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
+    joints = n.create_publisher(JointState, 'plate/joint_states', qos_profile_sensor_data)
+    odom, diags = [], []
+    n.create_subscription(Odometry, 'ball/state', lambda m: odom.append(
+        [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.pose.pose.position.x, m.pose.pose.position.y,
+         m.header.frame_id, m.child_frame_id, m.pose.covariance[0], m.twist.covariance[7]]), 10)
+    n.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.append(m.status[0].message), 10)
+    # wait for the node to subscribe
+    deadline = time.time() + 20
+    while pub.get_subscription_count() == 0 and time.time() < deadline:
+        rclpy.spin_once(n, timeout_sec=0.05)
+    cam = VirtualCamera()
+    q = np.array([0.05, -0.04, 0.02, 0.03])
+    for k in range(360):          # 3 s of 120 Hz sim time: 1.5 s visible, 0.75 s hidden, 0.75 s mono8
+        js = JointState(name=['plate_x', 'plate_y'], position=[0.02, 0.03])
+        joints.publish(js)
+        img = cam.render(q, None, k, ball_visible=not 180 <= k < 270)
+        enc = 'bgr8' if k < 270 else 'mono8'
+        m = Image(height=240, width=320, encoding=enc, step=960, data=img.tobytes())
+        m.header.stamp.sec, m.header.stamp.nanosec = k // 120, int((k % 120) / 120 * 1e9)
+        pub.publish(m)
+        end = time.time() + 1 / 120
+        while time.time() < end:
+            rclpy.spin_once(n, timeout_sec=0.002)
+    end = time.time() + 1.5
+    while time.time() < end:
+        rclpy.spin_once(n, timeout_sec=0.02)
+    print(json.dumps({'odom': odom, 'diags': diags}))
+    n.destroy_node(); rclpy.try_shutdown()
+''')
+
+
+def test_node_publishes_stops_when_lost_and_reports_bad_encoding_once():
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(150, 230)),
+               PYTHONUNBUFFERED='1')
+    node = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node', '--ros-args',
+                             '-p', 'diagnostics_period:=0.25'], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        feeder = subprocess.run([sys.executable, '-c', FEEDER], env=env, capture_output=True, text=True, timeout=60)
+        assert feeder.returncode == 0, feeder.stderr
+        result = json.loads(feeder.stdout.strip().splitlines()[-1])
+    finally:
+        node.send_signal(signal.SIGINT)
+        log, _ = node.communicate(timeout=10)
+    assert node.returncode == 0, log
+    odom = result['odom']
+    assert len(odom) > 30
+    t, x, y, frame, child, cov_p, cov_v = [o for o in odom if o[0] < 1.5][-1]   # last frame with the ball
+    assert (frame, child) == ('plate', 'ball')
+    assert abs(x - 0.05) < 1e-3 and abs(y + 0.04) < 1e-3
+    assert 0 < cov_p < 1e-6 and cov_v > 0
+    # ball hidden from 1.5 s: published while coasting (0.1 s), then nothing until the end
+    assert max(o[0] for o in odom) < 1.5 + 0.1 + 1e-6
+    assert any('lost' in d for d in result['diags'])
+    assert any("unsupported image encoding 'mono8'" in d for d in result['diags'])
+    assert log.count("unsupported image encoding 'mono8'") == 1, log

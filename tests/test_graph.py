@@ -1,0 +1,124 @@
+"""The node graph as a user runs it: scripts/sim.sh, real processes, real DDS on loopback."""
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SIM_SH = REPO / 'scripts' / 'sim.sh'
+pytestmark = pytest.mark.integration
+
+
+def graph_env(**extra) -> dict:
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = str(random.randint(10, 99))
+    env.update(extra)
+    return env
+
+
+def processes_mentioning(text: str) -> list:
+    """PIDs of live processes whose command line contains text (orphans of a run)."""
+    pids = []
+    for proc in Path('/proc').iterdir():
+        if not proc.name.isdigit() or int(proc.name) == os.getpid():
+            continue
+        try:
+            cmdline = (proc / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
+        except OSError:
+            continue
+        if text in cmdline:
+            pids.append(int(proc.name))
+    return pids
+
+
+def read_bag(path: Path):
+    from ballplate_record.bag import load_run
+    return load_run(path)
+
+
+def topic_counts(path: Path) -> dict:
+    from mcap.reader import make_reader
+    with open(path, 'rb') as stream:
+        summary = make_reader(stream).get_summary()
+    return {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+
+
+@pytest.fixture(scope='module')
+def lockstep_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp('stabilize_afl')
+    proc = subprocess.run([str(SIM_SH), '--scenario', 'stabilize', '--controller', 'aflnn', '--duration', '3',
+                           '--seed', '3', '--out', str(out)], env=graph_env(), capture_output=True, text=True,
+                          timeout=180)
+    return proc, out
+
+
+def test_lockstep_run_records_every_topic(lockstep_run):
+    proc, out = lockstep_run
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    counts = topic_counts(out / 'run.mcap')
+    steps = 300                                          # 3 s at the 10 ms control period
+    # every sample k = 0..300 and its answers; the final sample's answers come after the end
+    assert counts['/plate/joint_states'] == steps + 1
+    assert counts['/ball/state'] == steps + 1
+    assert counts['/clock'] == steps + 1
+    assert counts['/plate/effort_command'] >= 2 * steps
+    for axis in ('x', 'y'):
+        assert counts[f'/reference/{axis}'] >= steps
+        assert counts[f'/controller/{axis}/internals'] >= steps
+    # the ideal profile's ball/state is the truth: no duplicate ground-truth stream
+    assert '/ground_truth/ball/state' not in counts
+    assert (out / 'metrics.json').is_file()
+    assert list(out.glob('*.png')), 'the analysis wrote no figures'
+
+
+def test_lockstep_metrics_equal_the_headless_runner(lockstep_run):
+    proc, out = lockstep_run
+    assert proc.returncode == 0, proc.stderr
+    graph = json.loads((out / 'metrics.json').read_text())
+    headless = subprocess.run([sys.executable, '-m', 'ballplate_sim.experiment', 'stabilize', '--controller',
+                               'aflnn', '--duration', '3', '--seed', '3', '--json', '--quiet'],
+                              capture_output=True, text=True, timeout=120)
+    assert headless.returncode == 0, headless.stderr
+    ref = json.loads(headless.stdout.strip().splitlines()[-1])
+    for key in ('steady_state_error_m', 'rms_tracking_m'):
+        assert graph[key] == pytest.approx(ref[key], rel=0.01), key
+    for a, b in zip(graph['final_position_m'], ref['final_position_m']):
+        assert a == pytest.approx(b, rel=0.01, abs=1e-5)
+
+
+def test_killed_controller_is_reported_and_the_script_cleans_up(tmp_path):
+    params = tmp_path / 'fast_timeout.yaml'
+    params.write_text('sim:\n  ros__parameters:\n    command_timeout: 1.0\n')
+    proc = subprocess.Popen([str(SIM_SH), '--scenario', 'circle', '--controller', 'afl', '--duration', '60',
+                             '--params', str(params), '--out', str(tmp_path)], env=graph_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        victim = []
+        while time.monotonic() < deadline and not victim:
+            time.sleep(0.5)
+            log = tmp_path / 'logs' / 'sim.log'
+            if log.exists() and 'starting lockstep' in log.read_text():
+                victim = [p for p in processes_mentioning('__node:=controller_y')
+                          if str(params) in Path(f'/proc/{p}/cmdline').read_bytes().decode(errors='replace')]
+        assert victim, 'the run did not start'
+        time.sleep(1.0)
+        for pid in victim:
+            os.kill(pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0
+    assert 'no command for plate_x' in stderr, stderr
+    time.sleep(0.5)
+    assert processes_mentioning(str(tmp_path)) == []
