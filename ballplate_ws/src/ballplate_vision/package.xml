@@ -16,8 +16,9 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
+  <!-- The tests render frames with ballplate_sim.camera; not declared as a test_depend, since
+       ballplate_sim depends on this package and colcon would see a cycle. -->
   <test_depend>python3-pytest</test_depend>
-  <test_depend>ballplate_sim</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
