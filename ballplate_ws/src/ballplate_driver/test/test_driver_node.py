@@ -61,7 +61,9 @@ class Harness:
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, 10)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
-        wait_for(lambda: all(m.get('torque_enable') == 1 for m in self.emu.motors.values()), 10.0)
+        # start-up ends with torque on, then the watchdog armed: wait for both (no race)
+        wait_for(lambda: all(m.get('torque_enable') == 1 and m.get('bus_watchdog') != 0
+                             for m in self.emu.motors.values()), 10.0)
         wait_for(lambda: self.pub.get_subscription_count() > 0, 10.0)   # discovery done
 
     def spin(self):
