@@ -170,15 +170,27 @@ def named_set_path(name: str) -> Path:
     return Path(str(resources.files('ballplate_common') / 'config' / f'plant_{name}.yaml'))
 
 
-def extract_plant_mapping(doc: Any, where: str = '<yaml>') -> Mapping[str, Any]:
-    """The ``plant`` mapping of a ROS 2 parameters document (first node entry that has one)."""
+def extract_section(doc: Any, key: str, where: str = '<yaml>', fallback_to_doc: bool = False) -> Mapping[str, Any]:
+    """The ``key`` mapping of a ROS 2 parameters document: the first ``<node>: ros__parameters:
+    key: {...}`` entry, else a top-level ``key: {...}``, else (``fallback_to_doc``) the document.
+
+    The one reader of the project's YAML files (plant, controller, camera sections), so that one
+    file can carry all three and still be passed to nodes with --params-file.
+    """
     if not isinstance(doc, Mapping):
         raise ValueError(f'{where}: expected a YAML mapping')
     for entry in doc.values():
         if isinstance(entry, Mapping) and isinstance(entry.get('ros__parameters'), Mapping):
             params = entry['ros__parameters']
-            if isinstance(params.get('plant'), Mapping):
-                return params['plant']
-    if isinstance(doc.get('plant'), Mapping):
-        return doc['plant']
-    raise ValueError(f'{where}: no "plant" parameters found (expected <node>: ros__parameters: plant: ...)')
+            if isinstance(params.get(key), Mapping):
+                return params[key]
+    if isinstance(doc.get(key), Mapping):
+        return doc[key]
+    if fallback_to_doc:
+        return doc
+    raise ValueError(f'{where}: no "{key}" parameters found (expected <node>: ros__parameters: {key}: ...)')
+
+
+def extract_plant_mapping(doc: Any, where: str = '<yaml>') -> Mapping[str, Any]:
+    """The ``plant`` mapping of a ROS 2 parameters document (first node entry that has one)."""
+    return extract_section(doc, 'plant', where)

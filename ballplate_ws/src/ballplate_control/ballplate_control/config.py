@@ -17,6 +17,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from ballplate_common.params import extract_section
+
 MOMENTUM_RULES = ('paper', 'classic')
 JACOBIAN_MODES = ('eq44', 'constant')
 ZERO_DTAU_RULES = ('keep', 'zero', 'constant')
@@ -274,16 +276,7 @@ class AxisConfig:
         (``controller: {...}`` or the sections at top level)."""
         with open(path, encoding='utf-8') as stream:
             doc = yaml.safe_load(stream)
-        if not isinstance(doc, Mapping):
-            raise ValueError(f'{path}: expected a YAML mapping')
-        for entry in doc.values():
-            if isinstance(entry, Mapping) and isinstance(entry.get('ros__parameters'), Mapping):
-                params = entry['ros__parameters']
-                if isinstance(params.get('controller'), Mapping):
-                    return cls.from_mapping(params['controller'])
-        if isinstance(doc.get('controller'), Mapping):
-            return cls.from_mapping(doc['controller'])
-        return cls.from_mapping(doc)
+        return cls.from_mapping(extract_section(doc, 'controller', str(path), fallback_to_doc=True))
 
     @staticmethod
     def default_yaml_path() -> Path:

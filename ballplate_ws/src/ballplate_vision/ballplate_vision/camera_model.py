@@ -37,6 +37,8 @@ import cv2
 import numpy as np
 import yaml
 
+from ballplate_common.params import extract_section
+
 CAMERA_FRAME = 'camera_optical'
 
 #: Sect. 4.2: 320x240 at 120 Hz, 48 cm above the plate.
@@ -194,16 +196,7 @@ class CameraConfig:
 
 def extract_camera_mapping(doc: Any, where: str = '<yaml>') -> Mapping[str, Any]:
     """The ``camera`` mapping of a ROS 2 parameters document (or of a bare mapping)."""
-    if not isinstance(doc, Mapping):
-        raise ValueError(f'{where}: expected a YAML mapping')
-    for entry in doc.values():
-        if isinstance(entry, Mapping) and isinstance(entry.get('ros__parameters'), Mapping):
-            params = entry['ros__parameters']
-            if isinstance(params.get('camera'), Mapping):
-                return params['camera']
-    if isinstance(doc.get('camera'), Mapping):
-        return doc['camera']
-    raise ValueError(f'{where}: no "camera" parameters found (expected <node>: ros__parameters: camera: ...)')
+    return extract_section(doc, 'camera', where)
 
 
 class CameraModel:
