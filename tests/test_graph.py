@@ -66,10 +66,11 @@ def test_lockstep_run_records_every_topic(lockstep_run):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     counts = topic_counts(out / 'run.mcap')
     steps = 300                                          # 3 s at the 10 ms control period
-    # every sample k = 0..300 and its answers; the final sample's answers come after the end
-    assert counts['/plate/joint_states'] == steps + 1
-    assert counts['/ball/state'] == steps + 1
-    assert counts['/clock'] == steps + 1
+    # every sample k = 0..300 (more if one was re-sent while the machine was busy: the
+    # simulator repeats an unanswered sample after resend_period) and its answers
+    assert counts['/plate/joint_states'] >= steps + 1
+    assert counts['/ball/state'] == counts['/plate/joint_states']
+    assert counts['/clock'] == counts['/plate/joint_states']
     assert counts['/plate/effort_command'] >= 2 * steps
     for axis in ('x', 'y'):
         assert counts[f'/reference/{axis}'] >= steps

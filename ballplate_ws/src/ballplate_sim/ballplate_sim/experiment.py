@@ -22,7 +22,7 @@ from typing import Any, Dict, Optional
 import numpy as np
 
 from ballplate_common import interfaces as itf
-from ballplate_common.metrics import compute_metrics
+from ballplate_common.metrics import METRIC_KEYS, compute_metrics
 from ballplate_common.params import PlantParams
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.scenarios import SCENARIOS, Scenario, axis_seed, get_scenario
@@ -98,9 +98,17 @@ def run(scenario: Scenario, controller: str = 'aflnn', profile: str = 'ideal', s
                   file=sys.stderr, flush=True)
     if diverged_at is not None:
         s = {key: value[:diverged_at + 1] for key, value in s.items()}
-    metrics = compute_metrics(s['t'], s['position'], s['reference'], scenario.metric_kind,
-                              scenario.steady_state_from_s,
-                              radius_m=scenario.trajectory_params.get('radius'))
+    try:
+        metrics = compute_metrics(s['t'], s['position'], s['reference'], scenario.metric_kind,
+                                  scenario.steady_state_from_s,
+                                  radius_m=scenario.trajectory_params.get('radius'))
+    except ValueError:
+        if diverged_at is None:
+            raise
+        # the ball left the plate before the steady-state window began: nothing to measure
+        metrics = {key: None for key in METRIC_KEYS}
+        metrics.update(kind=scenario.metric_kind, n_samples=int(s['t'].size),
+                       duration_s=float(s['t'][-1]), steady_state_from_s=scenario.steady_state_from_s)
     metrics.update(scenario=scenario.name, controller=controller, profile=profile, seed=seed,
                    control_period_s=control_period, duration_s=scenario.duration_s)
     if diverged_at is not None:

@@ -95,8 +95,9 @@ def test_hardware_profile_has_every_effect_on():
     hw = PlantParams.named('hardware')
     assert not hw.ideal and PAPER.ideal
     assert hw.rolling_resistance > 0 and hw.joint_coulomb_friction > 0 and hw.joint_viscous_friction > 0
-    assert 0.5 <= abs(math.degrees(hw.level_offset_x)) <= 1.0
-    assert 0.5 <= abs(math.degrees(hw.level_offset_y)) <= 1.0
+    # an assembly error of about a degree (tuned to the paper's AFL offset, docs/reproduction.md)
+    assert 0.5 <= abs(math.degrees(hw.level_offset_x)) <= 1.5
+    assert 0.5 <= abs(math.degrees(hw.level_offset_y)) <= 1.5
     assert hw.motor_chain and hw.actuator_time_constant > 0
     assert math.isfinite(hw.torque_limit) and math.isfinite(hw.angle_limit)
     PlantSim(hw).run([0.05, -0.05], 200)   # runs

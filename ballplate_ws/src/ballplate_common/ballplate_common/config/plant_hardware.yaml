@@ -1,8 +1,8 @@
 # The "hardware" profile: Table 2 (corrected reading, as plant_paper.yaml) plus the non-ideal
 # effects that stand in for what made the paper's hardware results differ from its simulation
 # (AFL alone settled at (0.073, -0.076) m instead of (0.1, -0.1) m). Each value is a physically
-# plausible first guess, justified in docs/plant.md; tuning them against the paper's hardware
-# numbers is a later step. Load as ROS parameters with --params-file, or PlantParams.named('hardware').
+# plausible value, justified in docs/plant.md; rolling resistance and levelling offset are tuned so
+# that AFL alone settles where the paper's rig did (docs/reproduction.md). Load as ROS parameters with --params-file, or PlantParams.named('hardware').
 /**:
   ros__parameters:
     plant:
@@ -14,16 +14,17 @@
       I_py: 4.315e-3
       I_pz: 8.630e-3
       g: 9.81
-      # steel ball on acrylic: rolling-resistance coefficient ~1e-3..5e-3
-      rolling_resistance: 0.003
+      # steel ball on acrylic: ~1e-3..5e-3 clean and flat; 0.02 for a worn/dusty plate with local
+      # unevenness, tuned to the paper's AFL offset (docs/reproduction.md)
+      rolling_resistance: 0.02
       rolling_resistance_speed: 0.0002
       # universal joint, ball links and motor gear train, referred to the plate
       joint_viscous_friction: 0.002
       joint_coulomb_friction: 0.005
       joint_friction_speed: 0.002
-      # plate level vs. its zero reading (assembly / horn alignment): ~0.7-0.8 deg
-      level_offset_x: -0.0122
-      level_offset_y: -0.0140
+      # plate level vs. its zero reading (assembly / horn alignment): ~0.9-1.2 deg
+      level_offset_x: -0.0160
+      level_offset_y: -0.0210
       # current loop + PWM + 100 Hz bus: first-order lag of the delivered torque
       actuator_time_constant: 0.004
       # XM430-W210 stall torque 3.0 N m at 12 V through l/d = 2.5
