@@ -6,13 +6,20 @@
 #   scripts/sim.sh [--scenario stabilize|circle|circle-slow] [--controller afl|aflnn]
 #                  [--duration S] [--realtime] [--profile ideal|hardware] [--seed N]
 #                  [--params FILE] [--out DIR] [--dry-run]
+#                  [--camera [--camera-config FILE] [--record-images]]
+#
+# --camera: the simulator renders the virtual camera (camera/image_raw, camera_info at 120 Hz) and
+# the vision node provides ball/state; the simulator's truth goes to ground_truth/ball/state.
+# The frames themselves (27 MB/s) are recorded only with --record-images: the recorder does not
+# keep up with them and loses the end of the run (docs/vision.md, "Camera in the loop").
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
-usage() { sed -n '2,10p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 die() { echo "sim.sh: error: $*" >&2; exit 2; }
 
 scenario=circle controller=aflnn duration="" realtime=0 profile=ideal seed=0 params="" out="" dry_run=0
+camera=0 camera_config="" record_images=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --scenario) scenario="${2:?--scenario needs a value}"; shift 2;;
@@ -24,6 +31,9 @@ while [ $# -gt 0 ]; do
     --params) params="${2:?--params needs a file}"; shift 2;;
     --out) out="${2:?--out needs a directory}"; shift 2;;
     --dry-run) dry_run=1; shift;;
+    --camera) camera=1; shift;;
+    --camera-config) camera_config="${2:?--camera-config needs a file}"; shift 2;;
+    --record-images) record_images=1; shift;;
     -h|--help) usage; exit 0;;
     *) usage >&2; die "unknown option '$1'";;
   esac
@@ -35,6 +45,10 @@ case "$profile" in ideal) plant_set=paper;; hardware) plant_set=hardware;; *) di
 [ -z "$duration" ] || [[ "$duration" =~ ^[0-9]+([.][0-9]+)?$ ]] || die "--duration must be a number of seconds"
 [ -z "$params" ] || [ -f "$params" ] || die "parameter file '$params' not found"
 [ -n "$params" ] && params="$(cd "$(dirname "$params")" && pwd)/$(basename "$params")"
+[ -z "$camera_config" ] || [ "$camera" = 1 ] || die "--camera-config needs --camera"
+[ "$record_images" = 0 ] || [ "$camera" = 1 ] || die "--record-images needs --camera"
+[ -z "$camera_config" ] || [ -f "$camera_config" ] || die "camera config '$camera_config' not found"
+[ -n "$camera_config" ] && camera_config="$(cd "$(dirname "$camera_config")" && pwd)/$(basename "$camera_config")"
 
 "$repo/scripts/setup.sh"
 # shellcheck disable=SC1091
@@ -54,16 +68,34 @@ if [ "$realtime" = 1 ]; then time_args=(-p time_mode:=realtime); sim_time=false;
 common=(-p "use_sim_time:=$sim_time")
 [ -n "$params" ] && common+=(--params-file "$params")
 
+# The camera in the loop: the sim renders frames and publishes its truth as ground truth only, the
+# vision node (sim time, the same camera config) publishes ball/state. Readers of joint_states:
+# both controllers, the recorder (+ the vision node).
+sim_camera="" vision_args="" readers=3 recorder_topics="" camera_meta=""
+if [ "$camera" = 1 ]; then
+  sim_camera="-p camera.enable:=true -p publish_ball_state:=false" camera_meta=",camera=virtual"
+  # lockstep: no frame may be lost (the loop waits for its estimate); real time: newest frames win
+  if [ "$realtime" = 1 ]; then vision_args="-p image_qos:=sensor_data"; else vision_args="-p image_qos:=reliable"; fi
+  if [ -n "$camera_config" ]; then
+    sim_camera+=" -p camera.config:=$camera_config"; vision_args+=" -p camera_config:=$camera_config"
+  fi
+  readers=4
+  # by default every topic of the graph but camera/image_raw (camera_info, truth, estimates stay)
+  [ "$record_images" = 1 ] || recorder_topics=" -p topics:=[/clock,/plate/joint_states,/plate/effort_command,/ball/state,/ground_truth/ball/state,/reference/x,/reference/y,/controller/x/internals,/controller/y/internals,/camera/camera_info,/diagnostics]"
+fi
+
 # name  package  executable  arguments...
 graph=(
-  "recorder|ballplate_record|recorder|-p output:=$out/run.mcap -p run_metadata:=[scenario=$scenario,controller=$controller,profile=$profile,seed=$seed]"
+  "recorder|ballplate_record|recorder|-p output:=$out/run.mcap -p run_metadata:=[scenario=$scenario,controller=$controller,profile=$profile,seed=$seed$camera_meta]$recorder_topics"
   "reference|ballplate_control|reference|-p scenario:=$scenario"
   "controller_x|ballplate_control|controller|-r __node:=controller_x -p axis:='x' -p mode:=$controller -p seed:=$seed"
   "controller_y|ballplate_control|controller|-r __node:=controller_y -p axis:='y' -p mode:=$controller -p seed:=$seed"
-  "sim|ballplate_sim|sim|-p use_sim_time:=false -p profile:=$plant_set -p duration:=$duration -p seed:=$seed -p wait_for_subscribers:=3 ${time_args[*]}"
 )
+[ "$camera" = 1 ] && graph+=("vision|ballplate_vision|vision|$vision_args")
+# the simulator last: the script waits for it
+graph+=("sim|ballplate_sim|sim|-p use_sim_time:=false -p profile:=$plant_set -p duration:=$duration -p seed:=$seed -p wait_for_subscribers:=$readers $sim_camera ${time_args[*]}")
 
-echo "ballplate: $scenario / $controller / $profile, $duration s $([ "$realtime" = 1 ] && echo real-time || echo lockstep)," \
+echo "ballplate: $scenario / $controller / $profile, $duration s $([ "$realtime" = 1 ] && echo real-time || echo lockstep)$([ "$camera" = 1 ] && echo ", camera in the loop")," \
      "ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($BALLPLATE_ROS ROS), output in $out"
 
 pids=() names=()
@@ -115,7 +147,9 @@ if [ "$status" != 0 ]; then
   grep -E 'ERROR|error|fatal' "$out/logs/sim.log" | tail -n 5 >&2 || true
 fi
 
-# Stop the rest (the recorder finishes run.mcap on SIGINT) before analysing the bag.
+# Stop the rest (the recorder finishes run.mcap on SIGINT) before analysing the bag; first a moment
+# for the recorder to write what it has received but not yet processed (the final samples).
+sleep "${BALLPLATE_RECORDER_DRAIN_S:-0.5}"
 for i in "${!pids[@]}"; do [ "${pids[$i]}" = "$sim_pid" ] || kill -INT -- "-${pids[$i]}" 2>/dev/null || true; done
 for i in "${!pids[@]}"; do wait "${pids[$i]}" 2>/dev/null || true; done
 pids=()

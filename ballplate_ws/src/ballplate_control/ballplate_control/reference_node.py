@@ -26,6 +26,8 @@ from ballplate_control.trajectories import make_trajectory
 REFERENCE_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TRAJECTORY_KINDS = ('fixed', 'circle', 'figure8')
+#: At most this many grid stamps are published at once after a stall (real time).
+MAX_CATCH_UP = 100
 #: Parameters that shape the trajectory; changing any of them at run time retargets.
 SHAPE_PARAMS = ('trajectory', 'target_x', 'target_y', 'radius', 'omega', 'transition_s')
 
@@ -74,21 +76,37 @@ class ReferenceNode(Node):
                                                         REFERENCE_QOS) for axis in itf.AXES}
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_subscription(PointStamped, itf.TOPIC_REFERENCE_GOAL, self._on_goal, 10)
+        self.period_ns = int(round(1e9 / rate))
+        now_ns = self.get_clock().now().nanoseconds
+        self.next_stamp_ns = now_ns - now_ns % self.period_ns    # the grid point at or before now
         self.create_timer(1.0 / rate, self._publish)
-        self._publish(0)                 # so the first sample (t = 0) has its reference too
-        self._publish()
+        self._publish()                  # the first sample (t = 0 in simulation) has its reference
         self.get_logger().info(f'reference: scenario {scenario_name}, {self.values}')
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _publish(self, offset_ns: int | None = None) -> None:
-        offset_ns = self.lookahead_ns if offset_ns is None else offset_ns
-        now_ns = self.get_clock().now().nanoseconds + offset_ns
-        ref = self.generator.sample(now_ns * 1e-9)
+    def _publish(self) -> None:
+        """Publish every grid stamp up to now + lookahead that has not been published yet.
+
+        A timer on a simulated clock fires once however far /clock jumped, and a busy machine
+        delays it: catching up on the grid (k / rate) means every control sample's reference is
+        on the wire, in order, whatever the timer did, so a lockstep run stays deterministic.
+        """
+        horizon_ns = self.get_clock().now().nanoseconds + self.lookahead_ns
+        burst = 0
+        while self.next_stamp_ns <= horizon_ns and burst < MAX_CATCH_UP:
+            self._publish_at(self.next_stamp_ns)
+            self.next_stamp_ns += self.period_ns
+            burst += 1
+        if self.next_stamp_ns <= horizon_ns:      # after a long stall: skip ahead, don't flood
+            self.next_stamp_ns = horizon_ns - horizon_ns % self.period_ns + self.period_ns
+
+    def _publish_at(self, stamp_ns: int) -> None:
+        ref = self.generator.sample(stamp_ns * 1e-9)
         for row, axis in enumerate(itf.AXES):
             msg = JointState()
-            msg.header.stamp = ns_to_stamp(now_ns)
+            msg.header.stamp = ns_to_stamp(stamp_ns)
             msg.header.frame_id = itf.PLATE_FRAME
             msg.name = list(itf.REFERENCE_NAMES)
             msg.position = [float(v) for v in ref[row]]

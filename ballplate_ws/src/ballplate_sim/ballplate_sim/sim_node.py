@@ -12,6 +12,18 @@ would; truth plus the profile's noise and delay) and ``ground_truth/ball/state``
   run (controllers answer a repeated stamp with their cached command).
 * ``realtime``: a wall timer steps the plant and holds the last command (zero-order hold);
   the latency from a sample's stamp to its command's arrival is measured.
+
+Virtual camera (``camera.enable``; docs/vision.md, "Camera in the loop"): renders what the
+overhead camera sees (``ballplate_sim.camera.VirtualCamera``) and publishes ``camera/image_raw``
+(bgr8) and ``camera/camera_info`` at ``camera.rate`` Hz of simulated time, stamped with the
+frame's time (the middle of the exposure, where the renderer evaluates the state). Frame j is
+taken at j / rate rounded to the plant step grid (dt, 1 ms by default: at 120 Hz the frames are
+8 or 9 ms apart, each within dt/2 of its nominal time). In lockstep each control period is
+integrated in pieces up to each frame inside it, the frame is published, and the next sample
+goes out only once the vision estimate (``ball/state``) of the period's last frame has come back
+(or ``camera.estimate_timeout`` has passed, e.g. with the ball lost): so the controllers answering
+sample k have the estimate of the newest frame <= t_k. In real time a camera timer renders at the
+plant state advanced to now.
 """
 from __future__ import annotations
 
@@ -25,7 +37,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns, steady_clock
@@ -37,6 +49,42 @@ COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, histo
 # them with qos_profile_sensor_data like any sensor stream.
 SAMPLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# Frames: reliable (a lockstep frame lost on the wire would cost a re-send) but a short history,
+# so a slow reader (the recorder) loses old frames instead of holding the loop back.
+IMAGE_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+def frame_steps(rate_hz: float, dt: float, after_step: int, last_step: int) -> list[tuple[int, int]]:
+    """(frame index j, plant step) of the frames taken in plant steps after_step < step <= last_step.
+
+    Frame j is at j / rate_hz, rounded to the nearest plant step; the rounding error is at most
+    dt / 2. rate_hz <= 1 / dt keeps every frame on a step of its own. after_step = -1 includes
+    the frame at t = 0.
+    """
+    steps_per_frame = 1.0 / (rate_hz * dt)
+    j = max(0, int(math.floor(after_step / steps_per_frame)) - 1)
+    out = []
+    while True:
+        step = int(round(j * steps_per_frame))
+        if step > last_step:
+            return out
+        if step > after_step:
+            out.append((j, step))
+        j += 1
+
+
+def parse_intervals(text: str, name: str) -> list[tuple[float, float]]:
+    """'a:b,c:d' (seconds) -> [(a, b), (c, d)]; empty -> []."""
+    out = []
+    for item in filter(None, (part.strip() for part in text.split(','))):
+        try:
+            start, end = (float(v) for v in item.split(':'))
+        except ValueError:
+            raise ValueError(f'{name}: {item!r} is not start:end (seconds)') from None
+        if not (math.isfinite(start) and math.isfinite(end) and 0 <= start < end):
+            raise ValueError(f'{name}: interval {item!r} needs 0 <= start < end')
+        out.append((start, end))
+    return out
 
 
 class SimNode(Node):
@@ -69,6 +117,17 @@ class SimNode(Node):
         self.seed = declare(self, 'seed', 0, 'Seed of the sensor noise.', (0, 2**31 - 1))
         self.latency_report = declare(self, 'latency_report', '', 'Realtime: write command latency '
                                       'percentiles (JSON) to this file on exit.')
+        self.camera_enable = declare(self, 'camera.enable', False, 'Render the virtual camera and publish '
+                                     'camera/image_raw and camera/camera_info.', read_only=True)
+        self.camera_rate = declare(self, 'camera.rate', 120.0, 'Frame rate, Hz of simulated time.', (1.0, 1000.0),
+                                   read_only=True)
+        camera_config = declare(self, 'camera.config', '', 'Camera YAML (the schema calibrate writes); '
+                                'empty: the nominal camera 0.48 m above the plate.', read_only=True)
+        self.estimate_timeout = declare(self, 'camera.estimate_timeout', 0.5, 'Lockstep: wall seconds to wait '
+                                        'for the vision estimate of a period\'s last frame before the next '
+                                        'sample goes out anyway (the ball may be lost).', (0.0, 600.0))
+        hide_ball = declare(self, 'camera.hide_ball', '', "Simulated intervals 'start:end,...' (s) in which "
+                            'the ball is hidden from the camera (a hand over it).', read_only=True)
         init = [declare(self, f'initial.{n}', 0.0, f'Initial {n} (m, rad, m/s, rad/s).', (-1.0, 1.0))
                 for n in ('x', 'y', 'theta_x', 'theta_y', 'x_dot', 'y_dot', 'theta_x_dot', 'theta_y_dot')]
 
@@ -78,6 +137,10 @@ class SimNode(Node):
         self.period_ns = int(round(self.period * 1e9))
         self.sim = PlantSim(self.params, dt=self.dt, q0=np.array(init[:4]), qd0=np.array(init[4:]))
         self.sensor = BallSensor.from_params(self.params, self.period, np.random.default_rng(self.seed))
+        self.dt_ns = int(round(self.dt * 1e9))
+        self.camera = None
+        if self.camera_enable:
+            self._setup_camera(camera_config, parse_intervals(hide_ball, 'camera.hide_ball'))
 
         self.pub_joints = self.create_publisher(JointState, itf.TOPIC_JOINT_STATES, SAMPLE_QOS)
         self.pub_ball = self.create_publisher(Odometry, itf.TOPIC_BALL_STATE, SAMPLE_QOS) if self.publish_ball_state else None
@@ -89,6 +152,16 @@ class SimNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK_QOS) if self.time_mode == 'lockstep' else None
         self.create_subscription(JointState, itf.TOPIC_EFFORT_COMMAND, self._on_command, COMMAND_QOS)
+        # Lockstep with a vision node providing ball/state: its estimates release the next sample.
+        self.wait_estimates = self.camera is not None and not self.publish_ball_state and self.time_mode == 'lockstep'
+        if self.camera is not None:
+            self.pub_image = self.create_publisher(Image, itf.TOPIC_IMAGE, IMAGE_QOS)
+            self.pub_info = self.create_publisher(CameraInfo, itf.TOPIC_CAMERA_INFO, IMAGE_QOS)
+            if self.publish_ball_state:
+                self.get_logger().warning('camera.enable with publish_ball_state true: the simulator publishes '
+                                          'ball/state itself and does not wait for vision estimates')
+        if self.wait_estimates:
+            self.create_subscription(Odometry, itf.TOPIC_BALL_STATE, self._on_estimate, SAMPLE_QOS)
 
         self.k = 0
         self.commands = {}            # lockstep: joint -> effort for the current step
@@ -104,6 +177,14 @@ class SimNode(Node):
         self.step_started_wall = 0.0
         self.wall_start = time.monotonic()
         self.counts = {'steps': 0, 'resends': 0, 'late_commands': 0, 'rejected_commands': 0}
+        if self.camera is not None:
+            self.counts.update(frames=0, frame_resends=0, estimates_missed=0)
+        self.awaiting_ns = None       # lockstep: stamp of the frame whose estimate releases the sample
+        self.awaiting_since = 0.0
+        self.frame_sent_wall = 0.0
+        self.last_frame = None        # (image msg, info msg) for re-sends
+        self.render_s = []            # wall time to render and publish one frame
+        self.estimate_wait_s = []     # lockstep: wall time from a period's last frame to its estimate
         self.status = (DiagnosticStatus.OK, 'waiting for the graph')
 
         # The simulator is the clock source: its own timers run on the steady clock, never on
@@ -114,9 +195,79 @@ class SimNode(Node):
         else:
             self.last_wall = None
             self.create_timer(self.period, self._realtime_tick, clock=steady)
+            if self.camera is not None:
+                self.create_timer(1.0 / self.camera_rate, self._realtime_camera_tick, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.get_logger().info(
             f'sim ready: {self.time_mode}, dt={self.dt}s, period={self.period}s, duration={self.duration}s')
+
+    # ------------------------------------------------------------------ camera
+    def _setup_camera(self, config_path: str, hidden: list) -> None:
+        from ballplate_sim.camera import RenderConfig, VirtualCamera
+        from ballplate_vision.camera_model import CameraConfig
+
+        config = CameraConfig.from_yaml(config_path) if config_path else CameraConfig.looking_down()
+        config = config.replace(rate_hz=float(self.camera_rate))
+        if self.camera_rate * self.dt > 1.0 + 1e-12:
+            raise ValueError(f'camera.rate {self.camera_rate} Hz exceeds the plant step rate 1/dt = {1 / self.dt:g} Hz')
+        self.camera = VirtualCamera(config, RenderConfig(ball_radius=self.params.r, seed=self.seed))
+        self.camera_rng = np.random.default_rng([self.seed, 1])       # noise windows, own stream
+        self.hidden = hidden
+        info = self.camera.camera_info()
+        self.info_msg = CameraInfo(width=int(info['width']), height=int(info['height']),
+                                   distortion_model=info['distortion_model'], d=[float(v) for v in info['D']],
+                                   k=[float(v) for v in info['K']], r=[float(v) for v in info['R']],
+                                   p=[float(v) for v in info['P']])
+        self.info_msg.header.frame_id = info['frame_id']
+        self.frame_id = info['frame_id']
+        self.get_logger().info(f'virtual camera: {info["width"]}x{info["height"]} at {self.camera_rate:g} Hz, '
+                               f'{config_path or "nominal camera"}, frames on the {self.dt * 1e3:g} ms step grid')
+
+    def _publish_frame(self, stamp_ns: int) -> None:
+        """Render the plant's present state as the frame stamped stamp_ns and publish it."""
+        t0 = time.monotonic()
+        t = stamp_ns * 1e-9
+        visible = not any(start <= t < end for start, end in self.hidden)
+        img = self.camera.render(self.sim.q, self.sim.qd, self.camera_rng, ball_visible=visible)
+        msg = Image()
+        msg.header.stamp = ns_to_stamp(stamp_ns)
+        msg.header.frame_id = self.frame_id
+        msg.height, msg.width = int(img.shape[0]), int(img.shape[1])
+        msg.encoding = 'bgr8'
+        msg.step = int(img.shape[1] * 3)
+        msg.data = img.tobytes()
+        self.info_msg.header.stamp = msg.header.stamp
+        self.pub_image.publish(msg)
+        self.pub_info.publish(self.info_msg)
+        self.last_frame = msg
+        self.counts['frames'] += 1
+        self.frame_sent_wall = time.monotonic()
+        self.render_s.append(self.frame_sent_wall - t0)
+
+    def _integrate_with_frames(self, tau, first_step: int, n_steps: int) -> None:
+        """Integrate n_steps from plant step first_step, stopping at each frame time to render it."""
+        if self.camera is None:
+            self.sim.run(tau, n_steps)
+            return
+        done = 0
+        for _, step in frame_steps(self.camera_rate, self.dt, first_step, first_step + n_steps):
+            self.sim.run(tau, step - first_step - done)
+            done = step - first_step
+            self._frame_taken(step * self.dt_ns)
+        self.sim.run(tau, n_steps - done)
+
+    def _frame_taken(self, stamp_ns: int) -> None:
+        self._publish_frame(stamp_ns)
+        if self.wait_estimates:
+            self.awaiting_ns = stamp_ns
+            self.awaiting_since = self.frame_sent_wall
+
+    def _on_estimate(self, msg: Odometry) -> None:
+        if self.awaiting_ns is None or stamp_to_ns(msg.header.stamp) < self.awaiting_ns:
+            return
+        self.estimate_wait_s.append(time.monotonic() - self.awaiting_since)
+        self.awaiting_ns = None
+        self._after_period()
 
     # ------------------------------------------------------------------ samples
     def _now_ns(self) -> int:
@@ -188,13 +339,19 @@ class SimNode(Node):
                 now_ns = self.get_clock().now().nanoseconds
                 self.latest[name] = (float(effort), time.monotonic())
                 self.latencies_ns.append(now_ns - stamp_ns)
-        if self.time_mode == 'lockstep' and self.started and len(self.commands) == 2:
+        if (self.time_mode == 'lockstep' and self.started and self.awaiting_ns is None
+                and len(self.commands) == 2):
             self._lockstep_advance()
 
     # ------------------------------------------------------------------ lockstep
     def _graph_ready(self) -> bool:
-        return (self.count_subscribers(itf.TOPIC_JOINT_STATES) >= self.wait_subscribers
-                and self.count_publishers(itf.TOPIC_EFFORT_COMMAND) >= self.wait_publishers)
+        ready = (self.count_subscribers(itf.TOPIC_JOINT_STATES) >= self.wait_subscribers
+                 and self.count_publishers(itf.TOPIC_EFFORT_COMMAND) >= self.wait_publishers)
+        if ready and self.wait_estimates:
+            # the vision node: reading frames and publishing the ball state the loop waits for
+            ready = (self.count_subscribers(itf.TOPIC_IMAGE) >= 1
+                     and self.count_publishers(itf.TOPIC_BALL_STATE) >= 1)
+        return ready
 
     def _lockstep_watchdog(self) -> None:
         if self.done:
@@ -206,11 +363,28 @@ class SimNode(Node):
                 self.status = (DiagnosticStatus.OK, 'running (lockstep)')
                 self.get_logger().info('graph ready: starting lockstep at t=0')
                 self.wall_start = wall
-                self._send_step()
+                if self.camera is not None:
+                    self._frame_taken(0)                 # the frame at t = 0 precedes sample 0
+                self._release_period()
             elif wall - self.wall_start > self.startup_timeout:
                 self._fail(f'graph not ready after {self.startup_timeout:.0f} s: '
                            f'{self.count_subscribers(itf.TOPIC_JOINT_STATES)} joint_states readers, '
                            f'{self.count_publishers(itf.TOPIC_EFFORT_COMMAND)} command writers')
+            return
+        if self.awaiting_ns is not None:
+            if wall - self.awaiting_since > self.estimate_timeout:
+                self.counts['estimates_missed'] += 1
+                if self.counts['estimates_missed'] == 1:
+                    self.get_logger().warning(f'no vision estimate for the frame at '
+                                              f'{self.awaiting_ns * 1e-9:.3f} s after {self.estimate_timeout} s '
+                                              '(ball lost?): going on without it (counted in estimates_missed)')
+                self.awaiting_ns = None
+                self._after_period()
+            elif wall - self.frame_sent_wall > self.resend_period:
+                self.counts['frame_resends'] += 1
+                self.pub_image.publish(self.last_frame)
+                self.pub_info.publish(self.info_msg)
+                self.frame_sent_wall = wall
             return
         waited = wall - self.step_started_wall
         if waited > self.command_timeout:
@@ -240,13 +414,22 @@ class SimNode(Node):
     def _lockstep_advance(self) -> None:
         self.answer_s.append(time.monotonic() - self.step_started_wall)
         tau = (self.commands[itf.JOINT_X], self.commands[itf.JOINT_Y])
+        self.commands = {}
         t_run = time.monotonic()
-        self.sim.run(tau, self.n_sub)
+        self._integrate_with_frames(tau, self.k * self.n_sub, self.n_sub)   # includes rendering
         self.integrate_s.append(time.monotonic() - t_run)
         self.k += 1
         self.counts['steps'] += 1
         if not self.sim_ok():
             return
+        self._release_period()
+
+    def _release_period(self) -> None:
+        """Send the next sample, or wait until the vision estimate of the last frame is back."""
+        if self.awaiting_ns is None:
+            self._after_period()
+
+    def _after_period(self) -> None:
         if self.duration and self.k * self.period >= self.duration - 1e-12:
             # The final sample is published so the record ends at `duration`; nobody must answer it.
             self._publish_samples(self._now_ns())
@@ -255,25 +438,39 @@ class SimNode(Node):
         self._send_step()
 
     # ------------------------------------------------------------------ realtime
+    def _realtime_advance(self, wall: float) -> int:
+        """Integrate up to wall time under the held commands; the number of plant steps taken."""
+        if self.last_wall is None:
+            self.last_wall = wall
+            self.wall_start = wall
+            return 0
+        n = int(round((wall - self.last_wall) / self.dt))
+        if n <= 0:
+            return 0
+        self.last_wall += n * self.dt
+        tau = []
+        for joint in (itf.JOINT_X, itf.JOINT_Y):
+            effort, received = self.latest.get(joint, (0.0, -math.inf))
+            tau.append(effort if wall - received <= self.realtime_timeout else 0.0)
+        self.sim.run(tuple(tau), n)
+        return n
+
+    def _realtime_camera_tick(self) -> None:
+        if self.done or self.last_wall is None:
+            return
+        self._realtime_advance(time.monotonic())
+        if self.sim_ok():
+            self._publish_frame(self.get_clock().now().nanoseconds)
+
     def _realtime_tick(self) -> None:
         if self.done:
             return
         wall = time.monotonic()
-        if self.last_wall is None:
-            self.last_wall = wall
-            self.wall_start = wall
-        else:
-            n = int(round((wall - self.last_wall) / self.dt))
-            self.last_wall += n * self.dt
-            tau = []
-            for joint in (itf.JOINT_X, itf.JOINT_Y):
-                effort, received = self.latest.get(joint, (0.0, -math.inf))
-                tau.append(effort if wall - received <= self.realtime_timeout else 0.0)
-            if n > 0:
-                self.sim.run(tuple(tau), n)
-                self.counts['steps'] += 1
-            if not self.sim_ok():
-                return
+        first = self.last_wall is None
+        if self._realtime_advance(wall) > 0:
+            self.counts['steps'] += 1
+        if not first and not self.sim_ok():
+            return
         self._publish_samples(self.get_clock().now().nanoseconds)
         if self.duration and wall - self.wall_start >= self.duration:
             self._finish()
@@ -301,11 +498,31 @@ class SimNode(Node):
             answer, integrate = np.array(self.answer_s) * 1e3, np.array(self.integrate_s) * 1e3
             timing = (f'; graph answer p50 {np.percentile(answer, 50):.2f} ms, p99 '
                       f'{np.percentile(answer, 99):.2f} ms; integration p50 {np.percentile(integrate, 50):.3f} ms')
+        if self.render_s:
+            render = np.array(self.render_s) * 1e3
+            timing += (f'; frame render+publish p50 {np.percentile(render, 50):.3f} ms, '
+                       f'p99 {np.percentile(render, 99):.3f} ms')
+        if self.estimate_wait_s:
+            wait = np.array(self.estimate_wait_s) * 1e3
+            timing += (f'; frame-to-estimate p50 {np.percentile(wait, 50):.2f} ms, '
+                       f'p99 {np.percentile(wait, 99):.2f} ms')
         self.get_logger().info(f'finished: {simulated:.2f} s simulated in {elapsed:.2f} s wall '
                                f'({simulated / max(elapsed, 1e-9):.1f}x real time), {self.counts}{timing}')
         self.status = (DiagnosticStatus.OK, 'finished')
         self._publish_diagnostics()
+        self._wait_for_acks()
         self.done = True
+
+    def _wait_for_acks(self, timeout_s: float = 1.0) -> None:
+        """Before the process (and its writers) goes: let the reliable readers (the recorder)
+        acknowledge the last samples, which a loaded machine may not have delivered yet."""
+        from rclpy.duration import Duration
+        deadline = time.monotonic() + timeout_s
+        for publisher in self.publishers:
+            left = deadline - time.monotonic()
+            if left <= 0 or not publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                self.get_logger().warning(f'{publisher.topic_name}: not every reader acknowledged the last messages')
+                return
 
     def write_latency_report(self) -> None:
         if not self.latency_report or not self.latencies_ns:

@@ -6,24 +6,32 @@ requested, the actual rate measured and reported in diagnostics), stamped on arr
 Plate angles from ``plate/joint_states`` (joints plate_x, plate_y). Publishes ``ball/state``
 (nav_msgs/Odometry, frame plate, child ball, position and velocity in the plate frame, covariance
 filled; nothing while the ball is lost) and ``/diagnostics``.
+
+Plate angles for a frame (eq. 2): the newest joint state stamped at or before the frame, carried
+to the frame's stamp with its joint velocity (``angle_extrapolation``), so the result depends on
+stamps, not on which message happened to arrive first (the lockstep simulation is
+deterministic). A frame repeating the previous frame's stamp (a re-send) is not processed again;
+the previous estimate is published again. The per-frame cost of detection + estimation is logged
+at exit (p50/p99).
 """
 from __future__ import annotations
 
 import math
 import threading
 import time
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
 
 from ballplate_common.interfaces import (BALL_FRAME, JOINT_X, JOINT_Y, PLATE_FRAME, TOPIC_BALL_STATE,
                                          TOPIC_IMAGE, TOPIC_JOINT_STATES)
 from ballplate_common.params import PlantParams
-from ballplate_common.rosutil import declare, run_node
+from ballplate_common.rosutil import declare, run_node, stamp_to_ns
 
 from .camera_model import CameraConfig
 from .detection import DetectorConfig, ImageFormatError, decode_image
@@ -33,6 +41,10 @@ from .tracker import BallTracker, TrackerConfig, TrackStatus
 #: Odometry covariance for what a camera on a plate does not observe (z is pinned to r).
 UNOBSERVED_VARIANCE = 1e6
 Z_VARIANCE = 1e-10
+#: Joint states kept for looking up the angles at a frame's stamp (0.64 s at 100 Hz).
+JOINT_HISTORY = 64
+#: Longest carry of a joint state to a frame's stamp by its velocity, s (older: held).
+MAX_EXTRAPOLATION_S = 0.05
 
 
 class VisionNode(Node):
@@ -54,6 +66,11 @@ class VisionNode(Node):
         d('saturation_min', 60, 'Ball saturation floor (0..255).', (0, 255), read_only=True)
         d('value_min', 45, 'Ball value floor (0..255).', (0, 255), read_only=True)
         d('diagnostics_period', 1.0, 'Seconds between diagnostics.', (0.05, 60.0), read_only=True)
+        d('image_qos', 'sensor_data', 'camera/image_raw subscription: sensor_data (best effort, any camera '
+          'driver) or reliable (the lockstep simulator: no frame lost on the wire).',
+          choices=('sensor_data', 'reliable'), read_only=True)
+        d('angle_extrapolation', True, 'Carry the joint state to the frame stamp with its velocity.',
+          read_only=True)
         g = lambda name: self.get_parameter(name).value
 
         path = g('camera_config')
@@ -66,6 +83,11 @@ class VisionNode(Node):
         self.tracker = BallTracker(self.camera, config)
         self._lock = threading.Lock()
         self._angles: tuple[float, float] | None = None
+        self._joints: deque = deque(maxlen=JOINT_HISTORY)   # (stamp s, angles, rates), by arrival
+        self._extrapolate = bool(g('angle_extrapolation'))
+        self._last_stamp: float | None = None
+        self._last_msg: Odometry | None = None
+        self.process_s: list[float] = []
         self._frames = 0
         self._tracked = 0
         self._lost_events = 0
@@ -82,7 +104,9 @@ class VisionNode(Node):
         self._stop = threading.Event()
         mode = g('input')
         if mode == 'topic':
-            self.create_subscription(Image, TOPIC_IMAGE, self._on_image, qos_profile_sensor_data)
+            image_qos = qos_profile_sensor_data if g('image_qos') == 'sensor_data' else QoSProfile(
+                depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+            self.create_subscription(Image, TOPIC_IMAGE, self._on_image, image_qos)
         else:
             self._capture_thread = threading.Thread(target=self._capture_loop, args=(g('device'), g('requested_fps')),
                                                     daemon=True)
@@ -97,9 +121,33 @@ class VisionNode(Node):
             angles = (float(msg.position[ix]), float(msg.position[iy]))
         except (ValueError, IndexError):
             return                                       # a message for other joints
+        try:
+            rates = (float(msg.velocity[ix]), float(msg.velocity[iy]))
+        except IndexError:
+            rates = (0.0, 0.0)
+        if not all(math.isfinite(r) for r in rates):
+            rates = (0.0, 0.0)
         if all(math.isfinite(a) for a in angles):
             with self._lock:
                 self._angles = angles
+                self._joints.append((stamp_to_ns(msg.header.stamp) * 1e-9, angles, rates))
+
+    def angles_at(self, stamp: float) -> tuple[float, float] | None:
+        """Plate angles at a frame's stamp from the newest joint state stamped at or before it
+        (the oldest one kept if all are newer), carried forward by its velocity."""
+        if not self._joints:
+            return None
+        best = None
+        for entry in self._joints:
+            if entry[0] <= stamp and (best is None or entry[0] >= best[0]):
+                best = entry
+        if best is None:
+            best = min(self._joints, key=lambda e: e[0])
+        t, angles, rates = best
+        if not self._extrapolate:
+            return angles
+        lead = min(max(stamp - t, 0.0), MAX_EXTRAPOLATION_S)
+        return (angles[0] + rates[0] * lead, angles[1] + rates[1] * lead)
 
     def _on_image(self, msg: Image) -> None:
         try:
@@ -149,18 +197,26 @@ class VisionNode(Node):
 
     # ---------------------------------------------------------------- processing
     def _process(self, image: np.ndarray, stamp: float, stamp_msg) -> None:
+        if stamp == self._last_stamp:                    # a re-sent frame: answer it again
+            if self._last_msg is not None:
+                self.pub_state.publish(self._last_msg)
+            return
         with self._lock:
-            angles = self._angles
+            angles = self.angles_at(stamp)
             self._frames += 1
             self._rate_window.append(time.monotonic())
             del self._rate_window[:-240]
             if angles is None:
                 angles = (0.0, 0.0)       # no joint states yet: assume the plate level (diagnosed)
+            started = time.perf_counter()
             try:
                 result = self.tracker.process(image, stamp, *angles)
             except ValueError as err:   # out-of-order stamp and the like: drop the frame
                 self._report_format_error(str(err))
                 return
+            self.process_s.append(time.perf_counter() - started)
+            self._last_stamp = stamp
+            self._last_msg = None
             self._format_error = None
             if result.status is TrackStatus.LOST and self._last_status is not TrackStatus.LOST:
                 self._lost_events += 1
@@ -184,6 +240,7 @@ class VisionNode(Node):
         msg.twist.twist.linear.y = float(result.velocity[1])
         msg.pose.covariance = _covariance6(result.position_covariance)
         msg.twist.covariance = _covariance6(result.velocity_covariance)
+        self._last_msg = msg
         self.pub_state.publish(msg)
 
     def _publish_diagnostics(self) -> None:
@@ -225,8 +282,17 @@ def _covariance6(block: np.ndarray) -> list[float]:
     return cov.ravel().tolist()
 
 
+def report_timing(node: VisionNode) -> None:
+    """Per-frame detection + estimation cost, for the benchmark and the curious."""
+    if node.process_s:
+        ms = np.array(node.process_s) * 1e3
+        print(f'vision: {ms.size} frames, {node._tracked} tracked, {node._lost_events} lost events; '
+              f'detection+estimation p50 {np.percentile(ms, 50):.3f} ms, p99 {np.percentile(ms, 99):.3f} ms',
+              flush=True)
+
+
 def main(args=None) -> int:
-    return run_node(VisionNode, args=args)
+    return run_node(VisionNode, args=args, on_exit=report_timing)
 
 
 if __name__ == '__main__':
