@@ -24,6 +24,7 @@ setup(
         'console_scripts': [
             'driver = ballplate_driver.driver_node:main',
             'xm430_emulator = ballplate_driver.emulator:main',
+            'emulated_plant = ballplate_driver.emulated_plant:main',
         ],
     },
 )

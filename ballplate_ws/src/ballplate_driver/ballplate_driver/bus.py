@@ -7,6 +7,7 @@ adaptations, both subclasses:
 * ``_PortHandler``: the SDK's packet timeout adds 2 x 16 ms for the USB latency timer of an FTDI
   adapter left at its default; the driver's ``usb_latency_ms`` replaces the 16 so that a lost
   reply costs a few ms, not 34 (set the adapter's latency_timer to 1 ms, see docs/hardware.md).
+  Its ``readPort`` waits for bytes in ``select`` (at most 0.5 ms per poll) where the SDK spins.
   Opening also asks pyserial for ASYNC_LOW_LATENCY; a pty (the emulator) refuses that ioctl and
   the refusal is reported, not fatal.
 * ``_SyncRead``: GroupSyncRead drops each status packet's error byte; the subclass keeps it so
@@ -14,12 +15,17 @@ adaptations, both subclasses:
 """
 from __future__ import annotations
 
+import select
 import time
 from dataclasses import dataclass
 
 import dynamixel_sdk as sdk
 
 from . import control_table as ct
+
+
+#: Longest wait of one poll for reply bytes, s (the SDK checks its timeout between polls).
+POLL_S = 0.0005
 
 
 class BusError(RuntimeError):
@@ -61,6 +67,14 @@ class _PortHandler(sdk.PortHandler):
     def setPacketTimeout(self, packet_length):  # noqa: N802 (SDK name)
         self.packet_start_time = self.getCurrentTime()
         self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + 2.0
+
+    def readPort(self, length):  # noqa: N802 (SDK name)
+        # The SDK polls its non-blocking port in a tight loop until the reply is in: wait in
+        # select instead (it returns as soon as a byte arrives), so a waiting driver does not
+        # take a whole core from the rest of the control loop.
+        if length > 0:
+            select.select([self.ser.fileno()], [], [], POLL_S)
+        return self.ser.read(length)
 
 
 class _SyncRead(sdk.GroupSyncRead):
