@@ -71,7 +71,11 @@ class ReferenceNode(Node):
             self, 'lookahead', 0.01, 'Publish the reference for now + lookahead (s), one control period '
             'by default, so a controller never waits for it (it uses the newest stamped <= its sample).',
             (0.0, 1.0), read_only=True)))
-        self.generator = ReferenceGenerator(trajectory_from_values(self.values), t0=0.0)
+        # Trajectory time starts when this node does: t = 0 under a lockstep /clock (which starts at
+        # 0), the node's start in real time (so a circle starts at its t = 0 point, not at a phase
+        # set by the wall clock's epoch).
+        self.generator = ReferenceGenerator(trajectory_from_values(self.values),
+                                            t0=self.get_clock().now().nanoseconds * 1e-9)
         self.publishers_ = {axis: self.create_publisher(JointState, itf.TOPIC_REFERENCE.format(axis=axis),
                                                         REFERENCE_QOS) for axis in itf.AXES}
         self.add_on_set_parameters_callback(self._on_set_parameters)

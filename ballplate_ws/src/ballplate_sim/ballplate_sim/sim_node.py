@@ -136,6 +136,11 @@ class SimNode(Node):
             raise ValueError(f'control_period {self.period} is not a multiple of dt {self.dt}')
         self.period_ns = int(round(self.period * 1e9))
         self.sim = PlantSim(self.params, dt=self.dt, q0=np.array(init[:4]), qd0=np.array(init[4:]))
+        # Load/compile the numba kernels now, not inside the first real-time step (~0.4 s).
+        PlantSim(self.params, dt=self.dt).run((0.0, 0.0), 1)
+        self.max_catchup_steps = int(round(declare(
+            self, 'realtime_max_catchup', 0.05, 'Real time: the most wall time (s) one tick integrates '
+            'after a stall; beyond it simulated time lags the wall clock.', (0.001, 10.0), read_only=True) / self.dt))
         self.sensor = BallSensor.from_params(self.params, self.period, np.random.default_rng(self.seed))
         self.dt_ns = int(round(self.dt * 1e9))
         self.camera = None
@@ -176,7 +181,7 @@ class SimNode(Node):
         self.sample_sent_wall = 0.0
         self.step_started_wall = 0.0
         self.wall_start = time.monotonic()
-        self.counts = {'steps': 0, 'resends': 0, 'late_commands': 0, 'rejected_commands': 0}
+        self.counts = {'steps': 0, 'resends': 0, 'late_commands': 0, 'rejected_commands': 0, 'overruns': 0}
         if self.camera is not None:
             self.counts.update(frames=0, frame_resends=0, estimates_missed=0)
         self.awaiting_ns = None       # lockstep: stamp of the frame whose estimate releases the sample
@@ -448,6 +453,14 @@ class SimNode(Node):
         if n <= 0:
             return 0
         self.last_wall += n * self.dt
+        if n > self.max_catchup_steps:
+            # The process stalled (scheduler, swap): integrating the whole gap open loop under a
+            # stale command would fling the ball; let simulated time lag the wall clock instead.
+            self.counts['overruns'] += 1
+            self.get_logger().warning(f'real-time step overran by {(n - self.n_sub) * self.dt * 1e3:.0f} ms; '
+                                      f'simulated time drops {(n - self.max_catchup_steps) * self.dt * 1e3:.0f} ms',
+                                      throttle_duration_sec=2.0)
+            n = self.max_catchup_steps
         tau = []
         for joint in (itf.JOINT_X, itf.JOINT_Y):
             effort, received = self.latest.get(joint, (0.0, -math.inf))
@@ -466,6 +479,19 @@ class SimNode(Node):
         if self.done:
             return
         wall = time.monotonic()
+        if not self.started:
+            # As in lockstep, the plant starts once the graph listens and answers: a ball
+            # released before the controllers are up would roll away under zero torque.
+            if self._graph_ready():
+                self.started = True
+                self.status = (DiagnosticStatus.OK, 'running (real time)')
+                self.get_logger().info('graph ready: starting in real time')
+            elif wall - self.wall_start > self.startup_timeout:
+                self._fail('graph not ready after %.0f s' % self.startup_timeout)
+                return
+            else:
+                self._publish_samples(self.get_clock().now().nanoseconds)   # let controllers see the rig
+                return
         first = self.last_wall is None
         if self._realtime_advance(wall) > 0:
             self.counts['steps'] += 1
