@@ -123,3 +123,20 @@ def test_killed_controller_is_reported_and_the_script_cleans_up(tmp_path):
     assert 'no command for plate_x' in stderr, stderr
     time.sleep(0.5)
     assert processes_mentioning(str(tmp_path)) == []
+
+
+def test_realtime_run_holds_the_ball_and_reports_latency(tmp_path):
+    report = tmp_path / 'latency.json'
+    params = tmp_path / 'latency.yaml'
+    params.write_text(f'sim:\n  ros__parameters:\n    latency_report: {report}\n')
+    proc = subprocess.run([str(SIM_SH), '--scenario', 'stabilize', '--controller', 'aflnn', '--realtime',
+                           '--duration', '4', '--params', str(params), '--out', str(tmp_path / 'run')],
+                          env=graph_env(), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    metrics = json.loads((tmp_path / 'run' / 'metrics.json').read_text())
+    assert metrics['diverged'] is False
+    # the paper's 0.001 m is for a settled ball; 4 s of wall-clock control gets within 5 mm
+    assert metrics['max_error_m'] < 0.15 and abs(metrics['final_position_m'][0] - 0.1) < 5e-3
+    latency = json.loads(report.read_text())
+    assert latency['samples'] >= 2 * 300                     # both joints, ~100 Hz for ~4 s
+    assert 0.0 < latency['p50_ms'] < latency['max_ms']

@@ -490,7 +490,8 @@ class SimNode(Node):
                 self._fail('graph not ready after %.0f s' % self.startup_timeout)
                 return
             else:
-                self._publish_samples(self.get_clock().now().nanoseconds)   # let controllers see the rig
+                # no samples before the start: a controller would run its law (and integrate the
+                # NN-PID's error) against a plate that is not moving yet
                 return
         first = self.last_wall is None
         if self._realtime_advance(wall) > 0:
