@@ -9,6 +9,12 @@ venv="$repo/.venv"
 py="${PYTHON:-python3.11}"
 log() { printf '[setup] %s\n' "$*" >&2; }
 
+# A system ROS install with the workspace built by its own colcon (the Docker image, a ROS
+# machine): nothing to set up here; scripts/env.sh uses that install.
+if [ -z "${BALLPLATE_USE_VENV:-}" ] && command -v ros2 >/dev/null 2>&1 && [ -f "$repo/ballplate_ws/install/setup.bash" ]; then
+  exit 0
+fi
+
 hash_of() { cat "$@" 2>/dev/null | sha256sum | cut -d' ' -f1; }
 
 if ! command -v "$py" >/dev/null 2>&1; then

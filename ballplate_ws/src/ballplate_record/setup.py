@@ -24,6 +24,8 @@ setup(
         'console_scripts': [
             'recorder = ballplate_record.recorder_node:main',
             'analyze = ballplate_record.analyze:main',
+            'replay = ballplate_record.replay:main',
+            'report = ballplate_record.report:main',
         ],
     },
 )

@@ -34,3 +34,8 @@ TOPIC_INTERNALS = 'controller/{axis}/internals'
 INTERNALS_NAMES = ('tau', 'tau_afl', 'tau_nn', 'kp', 'ki', 'kd', 'nn_active')
 
 AXES = ('x', 'y')
+
+#: History depth of the graph's reliable writers: 2 s at 100 Hz. A reliable writer drops a sample
+#: from its history once depth newer ones are queued, acknowledged or not, so a reader that stalls
+#: (the recorder on a loaded machine) would lose samples with a shallow queue.
+QUEUE_DEPTH = 200

@@ -21,14 +21,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 from ballplate_common import interfaces as itf
+from ballplate_common.interfaces import QUEUE_DEPTH
 from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns, steady_clock
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.inputs import READY, STALE, WAIT, InputBuffer
 from ballplate_control.scenarios import axis_seed
 
-COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+COMMAND_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Transient-local: a controller (or the recorder) that joins late still gets the t = 0 reference.
-REFERENCE_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+REFERENCE_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
@@ -88,7 +89,8 @@ class ControllerNode(Node):
         self.inputs = InputBuffer(synchronised, ball_timeout, ref_timeout)
 
         self.pub_cmd = self.create_publisher(JointState, itf.TOPIC_EFFORT_COMMAND, COMMAND_QOS)
-        self.pub_internals = self.create_publisher(JointState, itf.TOPIC_INTERNALS.format(axis=self.axis), 10)
+        self.pub_internals = self.create_publisher(JointState, itf.TOPIC_INTERNALS.format(axis=self.axis),
+                                                   COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Odometry, itf.TOPIC_BALL_STATE, self._on_ball, qos_profile_sensor_data)
         self.create_subscription(JointState, itf.TOPIC_REFERENCE.format(axis=self.axis), self._on_reference,

@@ -17,13 +17,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 from ballplate_common import interfaces as itf
+from ballplate_common.interfaces import QUEUE_DEPTH
 from ballplate_common.rosutil import declare, ns_to_stamp, run_node
 from ballplate_control.reference import ReferenceGenerator
 from ballplate_control.scenarios import SCENARIOS, get_scenario
 from ballplate_control.trajectories import make_trajectory
 
 # Transient-local: a controller (or the recorder) that joins late still gets the t = 0 reference.
-REFERENCE_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+REFERENCE_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TRAJECTORY_KINDS = ('fixed', 'circle', 'figure8')
 #: At most this many grid stamps are published at once after a stall (real time).

@@ -31,7 +31,7 @@ from ballplate_common import metrics as M
 from ballplate_common.interfaces import (TOPIC_BALL_STATE, TOPIC_EFFORT_COMMAND, TOPIC_GROUND_TRUTH,
                                          TOPIC_JOINT_STATES)
 
-from .bag import TOPIC_INTERNALS, TOPIC_REFERENCE, BagError, RunData, Series, load_run
+from .bag import TOPIC_INTERNALS, TOPIC_REFERENCE, BagError, RunData, Series, contract_problems, load_run
 
 from ballplate_control.scenarios import SCENARIOS as SCENARIO_DEFS
 
@@ -190,6 +190,9 @@ def main(argv=None) -> int:
     ap.add_argument('--no-figures', action='store_true')
     opts = ap.parse_args(argv)
     try:
+        problems = contract_problems(opts.bag)
+        if problems:
+            raise BagError(f'{opts.bag}: ' + '; '.join(problems))
         run = load_run(opts.bag)
         if run.missing:
             print(f'note: {run.describe_missing()}', file=sys.stderr)

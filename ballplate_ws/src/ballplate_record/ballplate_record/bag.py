@@ -267,3 +267,47 @@ def load_run(path: str | Path) -> RunData:
     missing = [n for n in KNOWN_TOPICS if n not in present]
     return RunData(path=path, topics=counts, series=series, metadata=raw.metadata,
                    truncated=raw.truncated, missing=missing, origin_ns=int(origin))
+
+
+# ----------------------------------------------------------------------------- contract check
+#: the message type each contract topic must have (docs/recording.md, "Topic layouts")
+CONTRACT_TYPES = {
+    TOPIC_BALL_STATE: 'nav_msgs/msg/Odometry',
+    TOPIC_GROUND_TRUTH: 'nav_msgs/msg/Odometry',
+    TOPIC_JOINT_STATES: 'sensor_msgs/msg/JointState',
+    TOPIC_EFFORT_COMMAND: 'sensor_msgs/msg/JointState',
+    **{name: 'sensor_msgs/msg/JointState' for name in TOPIC_REFERENCE.values()},
+    **{name: 'sensor_msgs/msg/JointState' for name in TOPIC_INTERNALS.values()},
+}
+
+
+def contract_problems(path: str | Path) -> list[str]:
+    """What in the file's bookkeeping keeps :func:`load_run` from reading a contract topic: a
+    foreign type, schema encoding or message encoding, named per topic ([] = none).
+
+    Reads only schemas and channels (read-only, truncation tolerated); raises BagError for a
+    file that is not MCAP.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise BagError(f'{path}: no such file')
+    raw, records = read_records(path, topics=())
+    for _ in records:           # no message is wanted: this only collects schemas and channels
+        pass
+    problems = []
+    for channel in raw.channels.values():
+        name = _match_topic(channel.topic, KNOWN_TOPICS)
+        if name is None:
+            continue
+        schema = raw.schemas.get(channel.schema_id)
+        expected = CONTRACT_TYPES[name]
+        if channel.message_encoding != 'cdr':
+            problems.append(f'{channel.topic}: message encoding {channel.message_encoding!r}, '
+                            f'expected cdr ({expected})')
+        elif schema is None or schema.encoding != 'ros2msg':
+            problems.append(f'{channel.topic}: schema '
+                            + ('missing' if schema is None else f'encoding {schema.encoding!r}')
+                            + f', expected ros2msg {expected}')
+        elif schema.name not in (expected, expected.replace('/msg/', '/')):
+            problems.append(f'{channel.topic}: type {schema.name}, expected {expected}')
+    return problems

@@ -40,15 +40,16 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from ballplate_common import interfaces as itf
+from ballplate_common.interfaces import QUEUE_DEPTH
 from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns, steady_clock
 from ballplate_sim.integrator import PlantSim
 from ballplate_sim.sensors import BallSensor
 
-COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+COMMAND_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Samples go out reliable (a reliable writer serves best-effort readers too); controllers read
 # them with qos_profile_sensor_data like any sensor stream.
-SAMPLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+SAMPLE_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+CLOCK_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # Frames: reliable (a lockstep frame lost on the wire would cost a re-send) but a short history,
 # so a slow reader (the recorder) loses old frames instead of holding the loop back.
 IMAGE_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -352,6 +353,14 @@ class SimNode(Node):
     def _graph_ready(self) -> bool:
         ready = (self.count_subscribers(itf.TOPIC_JOINT_STATES) >= self.wait_subscribers
                  and self.count_publishers(itf.TOPIC_EFFORT_COMMAND) >= self.wait_publishers)
+        # Every stream the run is judged by must have its readers too (the recorder discovers
+        # topics one at a time: joint_states alone being subscribed does not mean /clock is).
+        if ready and self.pub_ball is not None:
+            ready = self.count_subscribers(itf.TOPIC_BALL_STATE) >= self.wait_subscribers
+        if ready and self.pub_clock is not None:
+            ready = self.count_subscribers('/clock') >= self.wait_subscribers
+        if ready and self.truth_differs and self.wait_subscribers > 2:
+            ready = self.count_subscribers(itf.TOPIC_GROUND_TRUTH) >= 1
         if ready and self.wait_estimates:
             # the vision node: reading frames and publishing the ball state the loop waits for
             ready = (self.count_subscribers(itf.TOPIC_IMAGE) >= 1

@@ -2,6 +2,9 @@
 import math
 
 import numpy as np
+
+# numpy >= 2 renamed trapz; the Docker image runs on Ubuntu's numpy 1.26
+TRAPEZOID = getattr(np, 'trapezoid', None) or np.trapz
 import pytest
 
 from ballplate_vision.estimator import BallKalmanFilter, FilterConfig, _axis_matrices
@@ -15,7 +18,7 @@ def test_discretisation_matches_the_integrated_white_jerk_model():
     # Q = int_0^dt F(s) G q G' F(s)' ds with G = [0, 0, 1]': integrate numerically
     s = np.linspace(0, dt, 20001)
     g = np.stack([s ** 2 / 2, s, np.ones_like(s)])
-    Qn = q * np.trapezoid(g[:, None, :] * g[None, :, :], s, axis=2)
+    Qn = q * TRAPEZOID(g[:, None, :] * g[None, :, :], s, axis=2)
     assert np.allclose(Q, Qn, rtol=1e-6)
     assert F @ np.array([1.0, 2.0, 3.0]) == pytest.approx([1 + 2 * dt + 1.5 * dt * dt, 2 + 3 * dt, 3])
 
