@@ -25,6 +25,15 @@ def graph_env(**extra) -> dict:
     return env
 
 
+def kill_leftovers(text: str) -> None:
+    """After a failed run: SIGKILL whatever still mentions text, so it cannot disturb later tests."""
+    for pid in processes_mentioning(text):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+
+
 def processes_mentioning(text: str) -> list:
     """PIDs of live processes whose command line contains text (orphans of a run)."""
     pids = []
@@ -119,6 +128,7 @@ def test_killed_controller_is_reported_and_the_script_cleans_up(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+            kill_leftovers(str(tmp_path))
     assert proc.returncode != 0
     assert 'no command for plate_x' in stderr, stderr
     time.sleep(0.5)

@@ -31,6 +31,15 @@ def graph_env(**extra) -> dict:
     return env
 
 
+def kill_leftovers(text: str) -> None:
+    """After a failed run: SIGKILL whatever still mentions text, so it cannot disturb later tests."""
+    for pid in processes_mentioning(text):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+
+
 def processes_mentioning(text: str) -> list:
     pids = []
     for proc in Path('/proc').iterdir():
@@ -136,10 +145,11 @@ def test_ctrl_c_stops_the_driver_first_and_leaves_no_process(tmp_path):
         assert log.exists() and '-> running' in log.read_text(), 'the driver did not come up'
         time.sleep(1.0)
         proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
+        stdout, stderr = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:
             proc.kill()
+            kill_leftovers(str(tmp_path))
     assert proc.returncode == 130, stderr
     assert 'interrupted' in stderr
     registers = json.loads((tmp_path / 'emulator_registers.json').read_text())

@@ -42,7 +42,8 @@ NODES = {
 COMMON = ('use_sim_time',)
 #: console scripts that are tools, not nodes (no parameters of their own)
 NOT_NODES = {'experiment', 'analyze', 'calibrate', 'xm430_emulator', 'report',
-             'replay'}   # replay is a node, but configured by its command line (no ROS parameters)
+             'replay',           # a node, but configured by its command line (no ROS parameters)
+             'emulated_plant'}   # the test rig of the emulated hardware run (docs/hardware.md)
 
 
 def _type_name(value) -> str:

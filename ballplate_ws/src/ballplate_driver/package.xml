@@ -10,7 +10,7 @@
   <exec_depend>ballplate_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
-  <!-- emulated_plant (tests and hw.sh --emulated only) couples the emulator to the simulated plate -->
+  <!-- emulated_plant (tests and the emulated hardware run only) couples the emulator to the simulated plate -->
   <exec_depend>ballplate_sim</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_srvs</exec_depend>
