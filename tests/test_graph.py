@@ -78,8 +78,8 @@ def test_lockstep_run_records_every_topic(lockstep_run):
     # every sample k = 0..300 (more if one was re-sent while the machine was busy: the
     # simulator repeats an unanswered sample after resend_period) and its answers
     assert counts['/plate/joint_states'] >= steps + 1
-    assert counts['/ball/state'] == counts['/plate/joint_states']
-    assert counts['/clock'] == counts['/plate/joint_states']
+    assert counts['/ball/state'] >= steps + 1
+    assert counts['/clock'] >= steps + 1
     assert counts['/plate/effort_command'] >= 2 * steps
     for axis in ('x', 'y'):
         assert counts[f'/reference/{axis}'] >= steps

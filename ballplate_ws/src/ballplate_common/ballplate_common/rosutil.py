@@ -70,6 +70,22 @@ def params_with_prefix(node, prefix: str) -> dict:
     return out
 
 
+def stream_qos(transient: bool = False):
+    """The QoS of the graph's own streams (samples, /clock, references, commands, internals).
+
+    Reliable, KEEP_LAST ``interfaces.QUEUE_DEPTH``: a reliable writer drops a sample once depth
+    newer ones are queued, so a stalled reader (the recorder on a loaded machine) loses nothing
+    within that depth. ``transient`` (references only) adds transient-local durability, so a
+    controller that starts late still gets the t = 0 reference; the sensor-like streams stay
+    volatile, as the drivers and cameras they stand in for are, and every reader stays compatible.
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from ballplate_common.interfaces import QUEUE_DEPTH
+    return QoSProfile(depth=QUEUE_DEPTH, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+
+
 def steady_clock():
     """A steady clock for timers that must run while simulated time stands still (lockstep)."""
     from rclpy.clock import Clock, ClockType

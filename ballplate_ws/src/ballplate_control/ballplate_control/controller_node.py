@@ -17,20 +17,18 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 
 from ballplate_common import interfaces as itf
-from ballplate_common.interfaces import QUEUE_DEPTH
-from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns, steady_clock
+from ballplate_common.rosutil import (declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns,
+                                     steady_clock, stream_qos)
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.inputs import READY, STALE, WAIT, InputBuffer
 from ballplate_control.scenarios import axis_seed
 
-COMMAND_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-# Transient-local: a controller (or the recorder) that joins late still gets the t = 0 reference.
-REFERENCE_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+COMMAND_QOS = stream_qos()
+REFERENCE_QOS = stream_qos(transient=True)   # transient-local: a late controller still gets the t = 0 reference
 
 
 def flatten(mapping, prefix=''):

@@ -13,19 +13,15 @@ import math
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from ballplate_common import interfaces as itf
-from ballplate_common.interfaces import QUEUE_DEPTH
-from ballplate_common.rosutil import declare, ns_to_stamp, run_node
+from ballplate_common.rosutil import declare, ns_to_stamp, run_node, stream_qos
 from ballplate_control.reference import ReferenceGenerator
 from ballplate_control.scenarios import SCENARIOS, get_scenario
 from ballplate_control.trajectories import make_trajectory
 
-# Transient-local: a controller (or the recorder) that joins late still gets the t = 0 reference.
-REFERENCE_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+REFERENCE_QOS = stream_qos(transient=True)   # transient-local: a late controller still gets the t = 0 reference
 TRAJECTORY_KINDS = ('fixed', 'circle', 'figure8')
 #: At most this many grid stamps are published at once after a stall (real time).
 MAX_CATCH_UP = 100

@@ -40,16 +40,16 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from ballplate_common import interfaces as itf
-from ballplate_common.interfaces import QUEUE_DEPTH
-from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns, steady_clock
+from ballplate_common.rosutil import (declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns,
+                                     steady_clock, stream_qos)
 from ballplate_sim.integrator import PlantSim
 from ballplate_sim.sensors import BallSensor
 
-COMMAND_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+COMMAND_QOS = stream_qos()
 # Samples go out reliable (a reliable writer serves best-effort readers too); controllers read
 # them with qos_profile_sensor_data like any sensor stream.
-SAMPLE_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-CLOCK_QOS = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+SAMPLE_QOS = stream_qos()
+CLOCK_QOS = stream_qos()
 # Frames: reliable (a lockstep frame lost on the wire would cost a re-send) but a short history,
 # so a slow reader (the recorder) loses old frames instead of holding the loop back.
 IMAGE_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
