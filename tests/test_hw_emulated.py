@@ -134,9 +134,11 @@ def test_the_emulated_motors_end_torque_off(emulated_run):
 
 
 def test_ctrl_c_stops_the_driver_first_and_leaves_no_process(tmp_path):
+    # Its own process group, signalled as a terminal's Ctrl-C is: to the whole foreground group.
+    # (bash ignores a SIGINT sent to it alone while a child it waits for exits normally.)
     proc = subprocess.Popen([str(HW_SH), '--emulated', '--scenario', 'stabilize', '--duration', '60',
                              '--out', str(tmp_path)], env=graph_env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 60
         log = tmp_path / 'logs' / 'driver.log'
@@ -144,7 +146,7 @@ def test_ctrl_c_stops_the_driver_first_and_leaves_no_process(tmp_path):
             time.sleep(0.2)
         assert log.exists() and '-> running' in log.read_text(), 'the driver did not come up'
         time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:

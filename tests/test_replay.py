@@ -286,7 +286,13 @@ def commands(path: Path) -> dict:
 
 
 def compare(recorded: dict, replayed: dict) -> tuple[int, int]:
-    common = sorted(set(recorded) & set(replayed))
+    # The final sample of a run is answered after the simulator stopped, and the zero a controller
+    # leaves behind on exit carries that same stamp: which of the two a bag holds first is a race,
+    # so the last stamp of each joint is not compared.
+    last = {}
+    for joint, stamp in set(recorded) | set(replayed):
+        last[joint] = max(last.get(joint, stamp), stamp)
+    common = sorted(k for k in set(recorded) & set(replayed) if k[1] != last[k[0]])
     equal = sum(recorded[k] == replayed[k] for k in common)
     return len(common), equal
 
@@ -297,7 +303,7 @@ def test_lockstep_replay_reproduces_the_recorded_afl_commands(afl_bag, tmp_path)
     replayed = commands(replay_into_controllers(afl_bag, tmp_path, 'afl', 0))
     recorded = commands(afl_bag)
     common, equal = compare(recorded, replayed)
-    assert common >= 2 * 300, (common, len(recorded), len(replayed))
+    assert common >= 2 * 299, (common, len(recorded), len(replayed))
     assert equal == common
     assert any(abs(v) > 1e-3 for v in recorded.values())        # a run that did something
     assert hashlib.sha256(afl_bag.read_bytes()).hexdigest() == before
@@ -307,7 +313,7 @@ def test_lockstep_replay_reproduces_the_recorded_afl_commands(afl_bag, tmp_path)
 def test_lockstep_replay_reproduces_aflnn_with_the_same_seed(aflnn_bag, tmp_path):
     replayed = commands(replay_into_controllers(aflnn_bag, tmp_path, 'aflnn', 5))
     common, equal = compare(commands(aflnn_bag), replayed)
-    assert common >= 2 * 300
+    assert common >= 2 * 299
     assert equal == common
 
 
@@ -316,7 +322,7 @@ def test_a_different_controller_gives_different_commands(afl_bag, tmp_path):
     recorded = commands(afl_bag)
     replayed = commands(replay_into_controllers(afl_bag, tmp_path, 'aflnn', 0))
     common, equal = compare(recorded, replayed)
-    assert common >= 2 * 300
+    assert common >= 2 * 299
     # the NN compensator is off for its first second (activation_delay), on after it
     late = [k for k in set(recorded) & set(replayed) if k[1] > 1.5e9]
     assert late and sum(recorded[k] != replayed[k] for k in late) > 0.9 * len(late)
