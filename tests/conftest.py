@@ -30,3 +30,14 @@ def no_orphans(tmp_path):
             os.kill(pid, signal.SIGKILL)
         except OSError:
             pass
+
+
+@pytest.fixture(autouse=True, scope='module')
+def no_orphans_of_the_module(tmp_path_factory):
+    """Module-scoped fixtures run graphs under the session's base temp: clean those up too."""
+    yield
+    for pid in _pids_mentioning(str(tmp_path_factory.getbasetemp())):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
