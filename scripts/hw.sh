@@ -134,12 +134,12 @@ stop_driver() {
   driver_stopped=1
   local log="$out/logs/driver.log" rc=0
   if alive "$driver_pid"; then
-    kill -INT -- "-$driver_pid" 2>/dev/null || true
+    kill -TERM -- "-$driver_pid" 2>/dev/null || true
     if ! wait_gone "$driver_pid" 50; then
-      echo "hw.sh: the driver did not exit 5 s after SIGINT; sending SIGTERM" >&2
+      echo "hw.sh: the driver did not exit 5 s after SIGTERM; sending it again" >&2
       kill -TERM -- "-$driver_pid" 2>/dev/null || true
       if ! wait_gone "$driver_pid" 30; then
-        echo "hw.sh: error: the driver ignored SIGINT and SIGTERM; killing it. Torque off is NOT confirmed:" \
+        echo "hw.sh: error: the driver ignored SIGTERM twice; killing it. Torque off is NOT confirmed:" \
              "the motors' Bus Watchdog stops them within 100 ms but leaves torque enabled; switch the motor supply off." >&2
         kill -KILL -- "-$driver_pid" 2>/dev/null || true
         driver_clean=0
@@ -159,14 +159,14 @@ stop_driver() {
   fi
 }
 stop_rest() {
-  for i in "${!pids[@]}"; do kill -INT -- "-${pids[$i]}" 2>/dev/null || true; done
+  for i in "${!pids[@]}"; do kill -TERM -- "-${pids[$i]}" 2>/dev/null || true; done
   for _ in $(seq 50); do
     local any=0; for p in "${pids[@]}"; do alive "$p" && any=1; done
     [ "$any" = 0 ] && break; sleep 0.1
   done
   for i in "${!pids[@]}"; do
     if alive "${pids[$i]}"; then
-      echo "hw.sh: ${names[$i]} ignored SIGINT; killing it" >&2
+      echo "hw.sh: ${names[$i]} ignored SIGTERM; killing it" >&2
       kill -KILL -- "-${pids[$i]}" 2>/dev/null || true
     fi
   done
@@ -255,7 +255,7 @@ done
 
 stop_driver
 [ "$driver_clean" = 1 ] || status=1
-stop_rest                       # the recorder finishes run.mcap on SIGINT; the plant writes its registers
+stop_rest                       # the recorder finishes run.mcap on SIGTERM; the plant writes its registers
 
 if [ "$emulated" = 1 ]; then
   if [ -s "$registers" ]; then

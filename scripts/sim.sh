@@ -102,14 +102,14 @@ pids=() names=()
 cleanup() {
   local code=$?
   trap - INT TERM EXIT
-  for i in "${!pids[@]}"; do kill -INT -- "-${pids[$i]}" 2>/dev/null || true; done
+  for i in "${!pids[@]}"; do kill -TERM -- "-${pids[$i]}" 2>/dev/null || true; done
   for _ in $(seq 50); do
     alive=0; for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && alive=1; done
     [ "$alive" = 0 ] && break; sleep 0.1
   done
   for i in "${!pids[@]}"; do
     if kill -0 "${pids[$i]}" 2>/dev/null; then
-      echo "sim.sh: ${names[$i]} ignored SIGINT; killing it" >&2
+      echo "sim.sh: ${names[$i]} ignored SIGTERM; killing it" >&2
       kill -KILL -- "-${pids[$i]}" 2>/dev/null || true
     fi
   done
@@ -147,10 +147,10 @@ if [ "$status" != 0 ]; then
   grep -E 'ERROR|error|fatal' "$out/logs/sim.log" | tail -n 5 >&2 || true
 fi
 
-# Stop the rest (the recorder finishes run.mcap on SIGINT) before analysing the bag; first a moment
+# Stop the rest (the recorder finishes run.mcap on SIGTERM) before analysing the bag; first a moment
 # for the recorder to write what it has received but not yet processed (the final samples).
 sleep "${BALLPLATE_RECORDER_DRAIN_S:-0.5}"
-for i in "${!pids[@]}"; do [ "${pids[$i]}" = "$sim_pid" ] || kill -INT -- "-${pids[$i]}" 2>/dev/null || true; done
+for i in "${!pids[@]}"; do [ "${pids[$i]}" = "$sim_pid" ] || kill -TERM -- "-${pids[$i]}" 2>/dev/null || true; done
 for i in "${!pids[@]}"; do wait "${pids[$i]}" 2>/dev/null || true; done
 pids=()
 

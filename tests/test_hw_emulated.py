@@ -138,7 +138,10 @@ def test_ctrl_c_stops_the_driver_first_and_leaves_no_process(tmp_path):
     # (bash ignores a SIGINT sent to it alone while a child it waits for exits normally.)
     proc = subprocess.Popen([str(HW_SH), '--emulated', '--scenario', 'stabilize', '--duration', '60',
                              '--out', str(tmp_path)], env=graph_env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            # a shell cannot trap a signal ignored when it started (as SIGINT is under
+                            # a background CI job): give the script a terminal's default disposition
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 60
         log = tmp_path / 'logs' / 'driver.log'
