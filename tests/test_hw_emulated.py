@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import subprocess
 import time
@@ -18,40 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ballplate_common.testing import graph_env, kill_leftovers, processes_mentioning
+
 REPO = Path(__file__).resolve().parents[1]
 HW_SH = REPO / 'scripts' / 'hw.sh'
 pytestmark = pytest.mark.integration
-
-
-def graph_env(**extra) -> dict:
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(random.randint(10, 99))
-    env.update(extra)
-    return env
-
-
-def kill_leftovers(text: str) -> None:
-    """After a failed run: SIGKILL whatever still mentions text, so it cannot disturb later tests."""
-    for pid in processes_mentioning(text):
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except OSError:
-            pass
-
-
-def processes_mentioning(text: str) -> list:
-    pids = []
-    for proc in Path('/proc').iterdir():
-        if not proc.name.isdigit() or int(proc.name) == os.getpid():
-            continue
-        try:
-            cmdline = (proc / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
-        except OSError:
-            continue
-        if text in cmdline:
-            pids.append(int(proc.name))
-    return pids
 
 
 def topic_counts(path: Path) -> dict:
