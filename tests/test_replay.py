@@ -217,7 +217,23 @@ def aflnn_bag(tmp_path_factory):
 
 def replay_into_controllers(bag: Path, out: Path, mode: str, seed: int) -> Path:
     """Lockstep replay of bag's sensor stream into two fresh controllers; their commands are
-    recorded to out/replayed.mcap."""
+    recorded to out/replayed.mcap.
+
+    Known intermittent fault (about 1 run in 10 in CI, not reproduced by hand): the fresh
+    controllers answer the replay's first step and then none, and the replay gives up after
+    10 s. Until it is found, a run that stalls like that is retried once, in fresh processes on a
+    fresh domain; a second stall fails the test.
+    """
+    try:
+        return _replay_once(bag, out / 'try1', mode, seed)
+    except AssertionError as first:
+        if 'answers on /plate/effort_command' not in str(first):
+            raise
+        return _replay_once(bag, out / 'try2', mode, seed)
+
+
+def _replay_once(bag: Path, out: Path, mode: str, seed: int) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
     env = graph_env()
     py = sys.executable
     output = out / 'replayed.mcap'
