@@ -282,16 +282,10 @@ EOF
   fi
 fi
 
-[ -s "$out/run.mcap" ] || { echo "hw.sh: error: no bag was recorded (see $out/logs/recorder.log)" >&2; exit 1; }
-"$BALLPLATE_PYTHON" -m ballplate_record.analyze "$out/run.mcap" --scenario "$scenario" --out "$out" --json \
-    >"$out/logs/analyze.log" 2>&1 || { cat "$out/logs/analyze.log" >&2; echo "hw.sh: error: analysis failed" >&2; exit 1; }
-tail -n 1 "$out/logs/analyze.log" > "$out/metrics.json"
+bp_analyze_run hw.sh "$out" "$scenario" || exit 1
 "$BALLPLATE_PYTHON" - "$out" <<'EOF'
 import json, sys, pathlib
 out = pathlib.Path(sys.argv[1])
-m = json.loads((out / 'metrics.json').read_text())
-keys = ('rms_tracking_m', 'rms_radial_m', 'steady_state_error_m', 'final_position_m', 'diverged')
-print('metrics: ' + ', '.join(f'{k} = {m[k]}' for k in keys if k in m))
 try:   # the driver's last bus diagnostics, from the bag
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -307,9 +301,6 @@ try:   # the driver's last bus diagnostics, from the bag
               'cycle_cost_p99_ms', 'bus_errors', 'stale_cycles', 'watchdog_trips') if k in last))
 except Exception as exc:  # a summary line is not worth failing the run for
     print(f'driver:  (diagnostics not read: {exc})')
-print(f'bag:     {out / "run.mcap"}')
-print(f'metrics: {out / "metrics.json"}')
-print('figures: ' + ', '.join(str(p) for p in sorted(out.glob('*.png'))))
-print(f'logs:    {out / "logs"}')
 EOF
+bp_print_outputs "$out"
 exit "$status"

@@ -154,19 +154,6 @@ for i in "${!pids[@]}"; do [ "${pids[$i]}" = "$sim_pid" ] || kill -TERM -- "-${p
 for i in "${!pids[@]}"; do wait "${pids[$i]}" 2>/dev/null || true; done
 pids=()
 
-[ -s "$out/run.mcap" ] || { echo "sim.sh: error: no bag was recorded (see $out/logs/recorder.log)" >&2; exit 1; }
-"$BALLPLATE_PYTHON" -m ballplate_record.analyze "$out/run.mcap" --scenario "$scenario" --out "$out" --json \
-    >"$out/logs/analyze.log" 2>&1 || { cat "$out/logs/analyze.log" >&2; echo "sim.sh: error: analysis failed" >&2; exit 1; }
-tail -n 1 "$out/logs/analyze.log" > "$out/metrics.json"
-"$BALLPLATE_PYTHON" - "$out" <<'EOF'
-import json, sys, pathlib
-out = pathlib.Path(sys.argv[1])
-m = json.loads((out / 'metrics.json').read_text())
-keys = ('rms_tracking_m', 'rms_radial_m', 'steady_state_error_m', 'final_position_m', 'diverged')
-print('metrics: ' + ', '.join(f'{k} = {m[k]}' for k in keys if k in m))
-print(f'bag:     {out / "run.mcap"}')
-print(f'metrics: {out / "metrics.json"}')
-print('figures: ' + ', '.join(str(p) for p in sorted(out.glob('*.png'))))
-print(f'logs:    {out / "logs"}')
-EOF
+bp_analyze_run sim.sh "$out" "$scenario" || exit 1
+bp_print_outputs "$out"
 exit "$status"
