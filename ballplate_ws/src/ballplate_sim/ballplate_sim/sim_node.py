@@ -49,6 +49,8 @@ COMMAND_QOS = stream_qos()
 # Samples go out reliable (a reliable writer serves best-effort readers too); controllers read
 # them with qos_profile_sensor_data like any sensor stream.
 SAMPLE_QOS = stream_qos()
+#: Wall seconds the graph must have been ready before t = 0 (endpoint matching settles).
+START_SETTLE_S = 0.5
 CLOCK_QOS = stream_qos()
 # Frames: reliable (a lockstep frame lost on the wire would cost a re-send) but a short history,
 # so a slow reader (the recorder) loses old frames instead of holding the loop back.
@@ -176,6 +178,7 @@ class SimNode(Node):
         self.answer_s = []            # lockstep: wall time from a step's samples to both commands
         self.integrate_s = []         # wall time of one control period's integration
         self.started = False
+        self.ready_since = None
         self.done = False
         self.exit_code = 0
         self.missing_reported = False
@@ -305,7 +308,10 @@ class SimNode(Node):
         if fresh:
             self._make_samples(stamp_ns)
         for publisher, msg in self.samples:
-            publisher.publish(msg)
+            # a re-send is for the readers that must answer; ground truth (for the recorder,
+            # over a reliable link) goes out once per sample
+            if fresh or publisher is not self.pub_truth:
+                publisher.publish(msg)
 
     @staticmethod
     def _odometry(stamp_ns: int, pos, vel) -> Odometry:
@@ -350,6 +356,16 @@ class SimNode(Node):
             self._lockstep_advance()
 
     # ------------------------------------------------------------------ lockstep
+    def _ready_to_start(self, wall: float) -> bool:
+        """The graph has been ready for START_SETTLE_S: a reader counted by discovery may still be
+        matching its writer, and the first samples would not reach it (seen: the recorder)."""
+        if not self._graph_ready():
+            self.ready_since = None
+            return False
+        if self.ready_since is None:
+            self.ready_since = wall
+        return wall - self.ready_since >= START_SETTLE_S
+
     def _graph_ready(self) -> bool:
         ready = (self.count_subscribers(itf.TOPIC_JOINT_STATES) >= self.wait_subscribers
                  and self.count_publishers(itf.TOPIC_EFFORT_COMMAND) >= self.wait_publishers)
@@ -372,7 +388,7 @@ class SimNode(Node):
             return
         wall = time.monotonic()
         if not self.started:
-            if self._graph_ready():
+            if self._ready_to_start(wall):
                 self.started = True
                 self.status = (DiagnosticStatus.OK, 'running (lockstep)')
                 self.get_logger().info('graph ready: starting lockstep at t=0')
@@ -491,7 +507,7 @@ class SimNode(Node):
         if not self.started:
             # As in lockstep, the plant starts once the graph listens and answers: a ball
             # released before the controllers are up would roll away under zero torque.
-            if self._graph_ready():
+            if self._ready_to_start(wall):
                 self.started = True
                 self.status = (DiagnosticStatus.OK, 'running (real time)')
                 self.get_logger().info('graph ready: starting in real time')
