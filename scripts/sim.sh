@@ -84,9 +84,14 @@ if [ "$camera" = 1 ]; then
   [ "$record_images" = 1 ] || recorder_topics=" -p topics:=[/clock,/plate/joint_states,/plate/effort_command,/ball/state,/ground_truth/ball/state,/reference/x,/reference/y,/controller/x/internals,/controller/y/internals,/camera/camera_info,/diagnostics]"
 fi
 
+# The recorder reads plate/joint_states (the simulator counts it among the readers it waits for)
+# only once it hears every writer of these: discovery is pairwise, the simulator seeing a node
+# does not mean the recorder does.
+recorder_gate=" -p start_gate.topic:=/plate/joint_states -p start_gate.after:=[/plate/effort_command,/controller/x/internals,/controller/y/internals,/reference/x,/reference/y,/clock,/ball/state]"
+
 # name  package  executable  arguments...
 graph=(
-  "recorder|ballplate_record|recorder|-p output:=$out/run.mcap -p run_metadata:=[scenario=$scenario,controller=$controller,profile=$profile,seed=$seed$camera_meta]$recorder_topics"
+  "recorder|ballplate_record|recorder|-p output:=$out/run.mcap -p run_metadata:=[scenario=$scenario,controller=$controller,profile=$profile,seed=$seed$camera_meta]$recorder_topics$recorder_gate"
   "reference|ballplate_control|reference|-p scenario:=$scenario"
   "controller_x|ballplate_control|controller|-r __node:=controller_x -p axis:='x' -p mode:=$controller -p seed:=$seed"
   "controller_y|ballplate_control|controller|-r __node:=controller_y -p axis:='y' -p mode:=$controller -p seed:=$seed"

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import random
 import signal
 import struct
 import subprocess
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from ballplate_common.testing import graph_env
 from ballplate_record.mcap_rosbag import BagWriter
 from ballplate_record.replay import (CLOCK_TOPIC, BagError, absolute, clock_cdr, cdr_time_ns,
                                      load_source, lockstep_plan, parse_remaps, replay_qos,
@@ -136,6 +136,25 @@ def test_lockstep_plan_synthesises_the_clock_of_a_hardware_bag(tmp_path):
     clocks = [cdr_time_ns(m.data) for b in batches for m in b.messages if m.topic == CLOCK_TOPIC]
     assert clocks == [0, 10 * MS, 20 * MS]
 
+def test_a_zero_stamp_is_t0_on_sim_time_and_unset_on_wall_clock(tmp_path):
+    # Seen in CI: the recorder received the t = 0 step only after /clock said 10 ms. The step is
+    # still the sample at t = 0 (taken as its receive time, the replay had published a stamp-0 step
+    # and waited for answers stamped 10 ms).
+    js, cl = 'sensor_msgs/msg/JointState', 'rosgraph_msgs/msg/Clock'
+    step = lambda t: joint_state_cdr(t, ['plate_x', 'plate_y'])        # noqa: E731
+    late = tmp_path / 'late.mcap'
+    write_bag(late, [('/clock', cl, clock_cdr(0), 0), ('/clock', cl, clock_cdr(10 * MS), 10 * MS),
+                     ('/plate/joint_states', js, step(0), 10 * MS),
+                     ('/plate/joint_states', js, step(10 * MS), 10 * MS)])
+    batches = lockstep_plan(load_source(late))
+    assert [(b.step_ns, cdr_time_ns(b.step.data)) for b in batches] == [(0, 0), (10 * MS, 10 * MS)]
+    wall = tmp_path / 'wall.mcap'
+    t0 = 1_800_000_000 * 10**9
+    write_bag(wall, [('/plate/joint_states', js, step(0), t0 + 5 * MS),
+                     ('/plate/joint_states', js, step(t0 + 10 * MS), t0 + 10 * MS)])
+    assert [b.step_ns for b in lockstep_plan(load_source(wall))] == [t0 + 5 * MS, t0 + 10 * MS]
+
+
 
 def test_timed_order_is_the_recorded_receive_order(tmp_path):
     source = load_source(synthetic_run(tmp_path))
@@ -176,22 +195,31 @@ def test_replay_cli_lists_and_never_modifies_the_bag(tmp_path):
 
 
 # ----------------------------------------------------------------------------- integration
-def graph_env() -> dict:
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(random.randint(10, 99))
-    return env
+def missing_samples(bag: Path, steps: int) -> dict:
+    """What a bag of a `steps`-period lockstep run lacks: sample stamps of the sensor topics
+    and (joint, stamp) answers on plate/effort_command."""
+    stamps = {k * 10 * MS for k in range(steps + 1)}
+    source = load_source(bag, SENSOR_TOPICS)
+    missing = {}
+    for topic in ('/clock', '/ball/state', '/plate/joint_states'):
+        lacking = stamps - {m.time_ns for m in source.messages if m.topic == topic}
+        if lacking:
+            missing[topic] = sorted(lacking)[:5]
+    answered = set(commands(bag))
+    lacking = {(j, t) for j in ('plate_x', 'plate_y') for t in stamps} - answered
+    if lacking:
+        missing['/plate/effort_command'] = sorted(lacking)[:5]
+    return missing
 
 
 def record(tmp_path_factory, controller: str, seed: int) -> Path:
-    """A 3 s lockstep run whose bag holds every step's inputs.
+    """A 3 s lockstep run whose bag holds every step's inputs and both controllers' answers.
 
-    The replay can only reproduce what was recorded; sim.sh starts the lockstep once the
-    controllers and the recorder read plate/joint_states, and the recorder sometimes subscribes
-    to ball/state or /clock only after the first steps went out (a start-up race of the graph,
-    not of the replay): such a bag is recorded again, at most three times.
+    The replay can only reproduce what was recorded. sim.sh holds the start until the recorder
+    hears every writer (its start gate); a bag that still lacks samples is recorded again, at most
+    three times, and the test fails naming what was missing.
     """
-    counts = {}
+    missing = {}
     for attempt in range(3):
         out = tmp_path_factory.mktemp(f'recorded_{controller}')
         proc = subprocess.run([str(SIM_SH), '--scenario', 'stabilize', '--controller', controller,
@@ -199,10 +227,10 @@ def record(tmp_path_factory, controller: str, seed: int) -> Path:
                               env=graph_env(), capture_output=True, text=True, timeout=180)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         bag = out / 'run.mcap'
-        counts = {t: c for t, c in load_source(bag, SENSOR_TOPICS).recorded_topics.items()}
-        if all(counts.get(t, (None, 0))[1] == 301 for t in ('/clock', '/ball/state', '/plate/joint_states')):
+        missing = missing_samples(bag, 300)
+        if not missing:
             return bag
-    raise AssertionError(f'three recordings missed samples of the run (recorder start-up race): {counts}')
+    raise AssertionError(f'three recordings missed samples of the run: {missing}')
 
 
 @pytest.fixture(scope='module')
@@ -217,22 +245,7 @@ def aflnn_bag(tmp_path_factory):
 
 def replay_into_controllers(bag: Path, out: Path, mode: str, seed: int) -> Path:
     """Lockstep replay of bag's sensor stream into two fresh controllers; their commands are
-    recorded to out/replayed.mcap.
-
-    Known intermittent fault (about 1 run in 10 in CI, not reproduced by hand): the fresh
-    controllers answer the replay's first step and then none, and the replay gives up after
-    10 s. Until it is found, a run that stalls like that is retried once, in fresh processes on a
-    fresh domain; a second stall fails the test.
-    """
-    try:
-        return _replay_once(bag, out / 'try1', mode, seed)
-    except AssertionError as first:
-        if 'answers on /plate/effort_command' not in str(first):
-            raise
-        return _replay_once(bag, out / 'try2', mode, seed)
-
-
-def _replay_once(bag: Path, out: Path, mode: str, seed: int) -> Path:
+    recorded to out/replayed.mcap."""
     out.mkdir(parents=True, exist_ok=True)
     env = graph_env()
     py = sys.executable
@@ -247,14 +260,17 @@ def _replay_once(bag: Path, out: Path, mode: str, seed: int) -> Path:
     try:
         start('recorder', [py, '-m', 'ballplate_record.recorder_node', '--ros-args', '-p',
                            'use_sim_time:=true', '-p', f'output:={output}', '-p',
-                           'topics:=[plate/effort_command,controller/x/internals,controller/y/internals]'])
+                           'topics:=[plate/effort_command,controller/x/internals,controller/y/internals]',
+                           '-p', 'start_gate.after:=[plate/effort_command,controller/x/internals,'
+                           'controller/y/internals]'])
         for axis, name in (('x', 'cx'), ('y', 'cy')):
             start(name, [py, '-m', 'ballplate_control.controller_node', '--ros-args', '-r',
                          f'__node:=controller_{axis}', '-p', 'use_sim_time:=true', '-p', f"axis:='{axis}'",
                          '-p', f'mode:={mode}', '-p', f'seed:={seed}'])
-        # the recorder subscribes once it sees the controllers' publishers
+        # the recorder hears both controllers (discovery is pairwise: the replay seeing them is
+        # not the recorder seeing them)
         deadline = time.monotonic() + 60
-        while 'recording /plate/effort_command' not in (out / 'recorder.log').read_text():
+        while 'start gate open' not in (out / 'recorder.log').read_text():
             assert time.monotonic() < deadline, (out / 'recorder.log').read_text()
             assert all(p.poll() is None for p in procs), 'a process died at start'
             time.sleep(0.1)

@@ -12,6 +12,17 @@ Parameters:
   qos_depth (1000)               subscription history depth (KEEP_LAST)
   run_metadata (string[], [])    'key=value' items written as the MCAP metadata record
                                  'ballplate' (scenario, controller, profile, seed, ...)
+  start_gate.after (string[])    topics whose every writer must be matched before ...
+  start_gate.topic (string, '')  ... this topic is subscribed (its readers start a lockstep run)
+  start_gate.timeout_s (20.0)    open the gate anyway after this long, with a warning
+
+The start gate exists because DDS discovery is pairwise: the simulator may see every node while
+the recorder has not yet discovered one of them (one pair took 3 s, the participant announcement
+period, in a CI run) and would then miss that node's messages from t = 0. The simulator starts
+once the recorder reads ``plate/joint_states``; with ``start_gate.topic:=/plate/joint_states`` the
+recorder reads it only when every ``start_gate.after`` topic has a writer and all of that topic's
+writers in its view are matched. 'start gate open' is logged then (also without a gate topic,
+for scripts that wait for the recorder).
 
 Timestamps: log_time = receive time on the node clock (sim time under use_sim_time);
 publish_time = the message's header stamp if its first field is a std_msgs/Header with a
@@ -26,6 +37,7 @@ from __future__ import annotations
 import importlib
 import signal
 import sys
+import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -102,6 +114,20 @@ class Recorder(Node):
                              chunk_interval_s=interval)
         if run_metadata:
             self.bag.add_metadata('ballplate', run_metadata)
+        self._gate_topic = self._absolute(declare(
+            self, 'start_gate.topic', '', 'Topic subscribed only once every start_gate.after topic '
+            'has all its writers matched ("" = no gate).', read_only=True))
+        self._gate_after = [self._absolute(t) for t in declare(
+            self, 'start_gate.after', [''], 'Topics whose writers must all be matched before '
+            'start_gate.topic is subscribed.', read_only=True) if t]
+        self._gate_timeout = declare(self, 'start_gate.timeout_s', 20.0, 'Wall seconds after which '
+                                     'the start gate opens anyway (with a warning).', (0.0, 3600.0),
+                                     read_only=True)
+        unrecorded = [t for t in self._gate_after if not self._wanted(t)]
+        if unrecorded:
+            raise ValueError(f'start_gate.after topics {unrecorded} are not recorded (topics)')
+        self._gate_open = not self._gate_after
+        self._t_start = time.monotonic()
         self._subs: dict[str, tuple] = {}       # topic -> (subscription, reliability, durability)
         self._callbacks: dict[str, tuple] = {}
         self._skipped: set[str] = set()
@@ -115,14 +141,45 @@ class Recorder(Node):
         self.get_logger().info(f'recording to {output}'
                                + (f' topics {self._topics}' if self._topics else ' (all topics)'))
 
+    @staticmethod
+    def _absolute(topic: str) -> str:
+        return '/' + topic.strip().lstrip('/') if topic.strip() else ''
+
+    def _gate_missing(self) -> list[str]:
+        """The start_gate.after topics not yet heard from every writer the graph shows."""
+        missing = []
+        for topic in self._gate_after:
+            writers = self.count_publishers(topic)
+            matched = self._subs[topic][0].get_publisher_count() if topic in self._subs else 0
+            if writers == 0 or matched < writers:
+                missing.append(f'{topic} ({matched} of {writers} writers matched)')
+        return missing
+
+    def _check_gate(self) -> None:
+        if self._gate_open:
+            return
+        missing = self._gate_missing()
+        waited = time.monotonic() - self._t_start
+        if missing and waited < self._gate_timeout:
+            return
+        self._gate_open = True
+        if missing:
+            self.get_logger().warning(f'start gate open after {waited:.1f} s without: {", ".join(missing)}')
+        else:
+            self.get_logger().info(f'start gate open after {waited:.1f} s: every writer of '
+                                   f'{", ".join(self._gate_after)} matched')
+
     def _wanted(self, topic: str) -> bool:
         if self._topics:
             return topic in self._topics or topic.lstrip('/') in self._topics
         return self._include_hidden or topic not in HIDDEN_TOPICS
 
     def _discover(self) -> None:
+        self._check_gate()
         for topic, types in self.get_topic_names_and_types():
             if topic in self._skipped or not self._wanted(topic):
+                continue
+            if topic == self._gate_topic and not self._gate_open:
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
             if not publishers:

@@ -55,6 +55,9 @@ HIDDEN_TOPICS = ('/rosout', '/parameter_events')
 DEFAULT_STEP_TOPIC = '/' + itf.TOPIC_JOINT_STATES
 DEFAULT_ANSWER_TOPIC = '/' + itf.TOPIC_EFFORT_COMMAND
 _INFINITE_SEC = 9223372036          # rmw's "infinite" duration as rosbag2 writes it (sec part)
+# Receive times at or after this (2001) are wall clock; before it, sim time, where a zero stamp is
+# the sample at t = 0 (recorded late, its receive time can be a step later).
+_WALL_CLOCK_NS = 10**18
 _CDR_LE = b'\x00\x01\x00\x00'       # CDR encapsulation header, little endian
 _CONSTANT = re.compile(r'^\S+\s+[A-Za-z0-9_]+\s*=')   # TYPE NAME=value
 
@@ -257,7 +260,9 @@ def load_source(path: str | Path, topics: Sequence[str] | None = None,
             time_ns, rank = cdr_time_ns(data), 0
         else:
             stamp = cdr_time_ns(data) if topic.stamped else None
-            time_ns = stamp if stamp else message.log_time          # zero stamp: receive time
+            if stamp == 0 and message.log_time >= _WALL_CLOCK_NS:
+                stamp = None       # an unset stamp in a wall-clock recording: use receive time
+            time_ns = message.log_time if stamp is None else stamp
             rank = 2 if topic.recorded == step_topic else 1
         messages.append(ReplayMessage(topic.name, data, int(message.log_time),
                                       int(message.log_time if time_ns is None else time_ns),

@@ -161,3 +161,33 @@ def test_recorded_run_analysis_matches_hand_computation(procs, tmp_path):
     assert (result['scenario'], result['controller'], result['profile'], result['seed']) == \
         ('circle', 'aflnn', 'paper', '7')
     assert not result['diverged'] and not run.truncated
+
+
+def test_start_gate_holds_the_gate_topic_until_every_writer_is_matched(procs, tmp_path):
+    # recorder a: odometry only once both other topics have their writer matched;
+    # recorder b: waits for a topic nobody publishes, so its gate opens on the timeout
+    a = procs.recorder(tmp_path / 'a.mcap', 'start_gate.topic:=count/odometry',
+                       'start_gate.after:=[count/joint_states,count/best_effort]')
+    b = procs._start([sys.executable, '-m', 'ballplate_record.recorder_node', '--ros-args',
+                      '-r', '__node:=recorder_b', '-p', f'output:={tmp_path / "b.mcap"}',
+                      '-p', 'start_gate.topic:=/count/odometry', '-p', 'start_gate.after:=[/gate/absent]',
+                      '-p', 'start_gate.timeout_s:=1.5'])
+    counts = published_counts(procs.publisher('--mode', 'count', '--rate', '500', '--duration', '1',
+                                              '--linger', '1', '--subscribers', '2'))
+    assert counts == {topic: 500 for topic in COUNT_TOPICS}
+    logs = {}
+    for name, proc in (('a', a), ('b', b)):
+        code, err = stop(proc, signal.SIGTERM)
+        assert code == 0, err
+        logs[name] = err
+        recorded = Counter(c.topic for c, _ in read_records(tmp_path / f'{name}.mcap')[1])
+        assert recorded == {'/' + t: 500 for t in COUNT_TOPICS}, name
+    log_a = logs['a']
+    assert 'start gate open' in log_a and 'without' not in log_a
+    assert log_a.index('start gate open') > max(log_a.index('recording /count/joint_states'),
+                                                log_a.index('recording /count/best_effort'))
+    assert log_a.index('start gate open') < log_a.index('recording /count/odometry')
+    log_b = logs['b']
+    opened = log_b[log_b.index('start gate open after'):].split()[4]
+    assert float(opened) >= 1.5 and 'without: /gate/absent (0 of 0 writers matched)' in log_b
+    assert log_b.index('start gate open') < log_b.index('recording /count/odometry')
