@@ -26,7 +26,10 @@ for scripts that wait for the recorder).
 
 Timestamps: log_time = receive time on the node clock (sim time under use_sim_time);
 publish_time = the message's header stamp if its first field is a std_msgs/Header with a
-non-zero stamp, else the receive time; sequence = the publisher's sequence number (mod 2^32).
+non-zero stamp, else the receive time; sequence = the receive count on the channel (1, 2, ...).
+The node spins rclpy's EventsExecutor, which cuts its CPU per message to 40-50 % of the
+SingleThreadedExecutor's (bench/bench_record.py) but passes no message info, so the publisher's
+sequence number is not available.
 
 A topic is subscribed once it has a publisher, with the QoS rosbag2 would request: reliable only
 if every publisher offers reliable, transient-local only if every publisher does (a reliable
@@ -39,12 +42,10 @@ import signal
 import sys
 import time
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ballplate_common.rosutil import declare, steady_clock
+from ballplate_common.rosutil import declare, run_node, steady_clock
 
 from .mcap_rosbag import (BagWriter, DefinitionNotFound, cdr_header_stamp_ns,
                           full_message_definition, qos_profile_dict, qos_profiles_yaml,
@@ -217,11 +218,13 @@ class Recorder(Node):
             topic_type_hash='' if type_hash == 'INVALID' else type_hash)
         clock, bag = self.get_clock(), self.bag
 
-        def on_message(data: bytes, info) -> None:
+        received = [0]
+
+        def on_message(data: bytes) -> None:
             now = clock.now().nanoseconds
             stamp = cdr_header_stamp_ns(data) if stamped else None
-            bag.write(channel, data, now, now if stamp is None else stamp,
-                      info.get('publication_sequence_number', 0) if info else 0)
+            received[0] += 1
+            bag.write(channel, data, now, now if stamp is None else stamp, received[0])
 
         self._callbacks[topic] = (msg_type, on_message)
         self._create(topic, *self._request_for(offers))
@@ -253,27 +256,18 @@ class Recorder(Node):
         self.bag.finish()
 
 
+def _finish(node: Recorder) -> None:
+    # further signals must not interrupt writing the summary
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    node.close()
+
+
 def main(args=None) -> int:
-    # rclpy's default signal handlers (SignalHandlerOptions.ALL) turn SIGINT *and* SIGTERM into a
-    # context shutdown, which ends spin() with ExternalShutdownException; the file is finished in
-    # `finally`. A SIGTERM that arrives before rclpy.init() would kill the process before the
-    # file exists, so nothing is lost there.
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = Recorder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            # further signals must not interrupt writing the summary
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-            signal.signal(signal.SIGTERM, signal.SIG_IGN)
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    # run_node turns SIGINT and SIGTERM into the end of the spin; the file is finished in
+    # on_exit, whatever ended it. A SIGTERM that arrives before rclpy.init() kills the process
+    # before the file exists, so nothing is lost there.
+    return run_node(Recorder, args, on_exit=_finish)
 
 
 if __name__ == '__main__':

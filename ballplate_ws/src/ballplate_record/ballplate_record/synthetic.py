@@ -93,7 +93,7 @@ class SyntheticPublisher(Node):
             js = JointState()
             js.header.stamp = stamp
             js.name = [JOINT_X, JOINT_Y]
-            js.position = [0.0, 0.0]
+            js.position = [float(self.counts[COUNT_TOPICS[1]]), 0.0]   # the publish index, as z
             for topic, msg in zip(COUNT_TOPICS, (odom, js, js)):
                 self.pubs[topic].publish(msg)
                 self.counts[topic] += 1

@@ -131,12 +131,18 @@ def test_sigkill_loses_at_most_the_last_second(procs, tmp_path):
     rec.communicate(timeout=10)
     raw, messages = read_records(bag)
     assert raw.truncated
-    by_topic = {}
+    by_topic, index = {}, {}
+    factory = DecoderFactory()
     for channel, message in messages:
         by_topic.setdefault(channel.topic, []).append(message)
+        decoded = factory.decoder_for(channel.message_encoding,
+                                      raw.schemas[channel.schema_id])(message.data)
+        # each message carries its publish index (odometry z, joint position[0])
+        index.setdefault(channel.topic, []).append(
+            int(decoded.pose.pose.position.z if channel.topic == '/count/odometry' else decoded.position[0]))
     assert set(by_topic) == {'/' + t for t in COUNT_TOPICS}
     for topic, msgs in by_topic.items():
-        seqs = [m.sequence for m in msgs]
+        seqs = index[topic]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), f'{topic}: a gap'
         newest = max(m.log_time for m in msgs)
         assert newest >= kill_ns - 10 ** 9, f'{topic}: lost {(kill_ns - newest) / 1e9:.2f} s'
