@@ -1,0 +1,154 @@
+"""The floor under the graph figures: a bare rclpy ping-pong between processes on this machine.
+
+    python bench/bench_pingpong.py [--count 5000] [--pongs 1 2] [--periods 0 0.01]
+
+A ping process publishes a sensor_msgs/JointState stamped with its send time; each of --pongs
+processes answers it at once with a JointState carrying the same stamp (like a controller
+answering plate/joint_states); the ping takes the round trip when it holds every answer. Period
+0 is back to back (the lockstep pattern), 0.01 s is one ping per 10 ms with the processes idle
+in between (the real-time pattern at 100 Hz: on a VM an idle vCPU has to be woken for each
+hop). Every process spins rclpy's EventsExecutor (BALLPLATE_EXECUTOR=single for the other) on
+reliable volatile QoS, like the nodes. Prints p50/p90/p99/max of the round trip in ms.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import subprocess
+import sys
+import time
+
+
+def executor():
+    if os.environ.get('BALLPLATE_EXECUTOR', 'events') == 'single':
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor()
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor()
+
+
+def pong(index: int) -> None:
+    import rclpy
+    from sensor_msgs.msg import JointState
+    rclpy.init()
+    node = rclpy.create_node(f'pong{index}')
+    pub = node.create_publisher(JointState, 'pong', 100)
+
+    def answer(msg):
+        out = JointState()
+        out.header.stamp = msg.header.stamp
+        out.name = [f'pong{index}']
+        out.effort = [0.0]
+        pub.publish(out)
+
+    node.create_subscription(JointState, 'ping', answer, 100)
+    ex = executor()
+    ex.add_node(node)
+    try:
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    except BaseException:   # noqa: BLE001 - the parent ends it with SIGTERM/SIGINT
+        pass
+
+
+def ping(count: int, pongs: int, period: float) -> dict:
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from sensor_msgs.msg import JointState
+    rclpy.init()
+    node = rclpy.create_node('ping')
+    pub = node.create_publisher(JointState, 'ping', 100)
+    state = {'seq': 0, 'answers': set(), 'sent': 0.0}
+    rtts = []
+
+    def on_pong(msg):
+        if msg.header.stamp.sec != state['seq']:
+            return
+        state['answers'].add(msg.name[0])
+        if len(state['answers']) == pongs:
+            rtts.append(time.perf_counter() - state['sent'])
+            state['answers'] = set()
+            state['seq'] += 1
+            state['waiting'] = False
+
+    node.create_subscription(JointState, 'pong', on_pong, 100)
+    ex = executor()
+    ex.add_node(node)
+    deadline = time.monotonic() + 60
+    while (pub.get_subscription_count() < pongs or node.count_publishers('pong') < pongs) \
+            and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+    t_end = time.monotonic() + 0.5                 # let every endpoint match both ways
+    while time.monotonic() < t_end:
+        ex.spin_once(timeout_sec=0.05)
+    msg = JointState()
+    msg.name = ['plate_x', 'plate_y']
+    msg.position = msg.velocity = msg.effort = [0.0, 0.0]
+    next_send = time.monotonic()
+    warmup = 100
+    while state['seq'] < count + warmup:
+        now = time.monotonic()
+        if period > 0 and now < next_send:
+            ex.spin_once(timeout_sec=next_send - now)
+            continue
+        msg.header.stamp = Time(sec=state['seq'])
+        state['waiting'] = True
+        state['sent'] = time.perf_counter()
+        pub.publish(msg)
+        next_send += period
+        give_up = time.monotonic() + 5
+        while state.get('waiting') and time.monotonic() < give_up:
+            ex.spin_once(timeout_sec=0.1)
+        if state.get('waiting'):
+            raise SystemExit(f'no answer to ping {state["seq"]} within 5 s')
+    rtts = sorted(rtts[warmup:])
+    pick = lambda q: rtts[min(len(rtts) - 1, int(q * len(rtts)))] * 1e3     # noqa: E731
+    return {'samples': len(rtts), 'p50_ms': pick(0.5), 'p90_ms': pick(0.9), 'p99_ms': pick(0.99),
+            'max_ms': rtts[-1] * 1e3}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--count', type=int, default=5000)
+    ap.add_argument('--pongs', type=int, nargs='+', default=[1, 2])
+    ap.add_argument('--periods', type=float, nargs='+', default=[0.0, 0.01])
+    ap.add_argument('--role', choices=('main', 'ping', 'pong'), default='main', help=argparse.SUPPRESS)
+    ap.add_argument('--index', type=int, default=0, help=argparse.SUPPRESS)
+    opts = ap.parse_args(argv)
+    if opts.role == 'pong':
+        pong(opts.index)
+        return 0
+    if opts.role == 'ping':
+        print(json.dumps(ping(opts.count, opts.pongs[0], opts.periods[0])), flush=True)
+        return 0
+    results = {}
+    for pongs in opts.pongs:
+        for period in opts.periods:
+            env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                       ROS_DOMAIN_ID=str(random.randint(100, 200)))
+            children = [subprocess.Popen([sys.executable, __file__, '--role', 'pong', '--index', str(i)],
+                                         env=env) for i in range(pongs)]
+            try:
+                out = subprocess.run([sys.executable, __file__, '--role', 'ping', '--count', str(opts.count),
+                                      '--pongs', str(pongs), '--periods', str(period)],
+                                     env=env, capture_output=True, text=True, timeout=600)
+            finally:
+                for child in children:
+                    child.terminate()
+                for child in children:
+                    child.wait(timeout=20)
+            if out.returncode != 0:
+                raise SystemExit(f'ping failed: {out.stderr[-2000:]}')
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            results[f'{pongs}_pongs_period_{period}'] = r
+            what = 'back to back' if period == 0 else f'every {period * 1e3:.0f} ms'
+            print(f'{pongs} pong(s), {what:13s}: round trip p50 {r["p50_ms"]:.2f} ms, p90 {r["p90_ms"]:.2f} ms, '
+                  f'p99 {r["p99_ms"]:.2f} ms, max {r["max_ms"]:.2f} ms over {r["samples"]}', flush=True)
+    print(json.dumps(results))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
