@@ -20,11 +20,11 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 
+from ballplate_common import cdr
 from ballplate_common import interfaces as itf
-from ballplate_common.rosutil import (declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns,
-                                     steady_clock, stream_qos)
+from ballplate_common.rosutil import declare, declare_plant_params, run_node, steady_clock, stream_qos
 from ballplate_control.axis_controller import AxisConfig, AxisController
-from ballplate_control.inputs import READY, STALE, WAIT, InputBuffer
+from ballplate_control.inputs import STALE, WAIT, InputBuffer
 from ballplate_control.scenarios import axis_seed
 
 COMMAND_QOS = stream_qos()
@@ -90,10 +90,10 @@ class ControllerNode(Node):
         self.pub_internals = self.create_publisher(JointState, itf.TOPIC_INTERNALS.format(axis=self.axis),
                                                    COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(Odometry, itf.TOPIC_BALL_STATE, self._on_ball, qos_profile_sensor_data)
+        self.create_subscription(Odometry, itf.TOPIC_BALL_STATE, self._on_ball, qos_profile_sensor_data, raw=True)
         self.create_subscription(JointState, itf.TOPIC_REFERENCE.format(axis=self.axis), self._on_reference,
-                                 REFERENCE_QOS)
-        self.create_subscription(JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data)
+                                 REFERENCE_QOS, raw=True)
+        self.create_subscription(JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data, raw=True)
         # Wall-clock timers: in lockstep, sim time stands still while a sample waits for inputs.
         steady = steady_clock()
         self.create_timer(0.005, self._retry_pending, clock=steady)
@@ -112,30 +112,38 @@ class ControllerNode(Node):
         self.get_logger().error(text, throttle_duration_sec=2.0)
         self.status = (DiagnosticStatus.ERROR, text)
 
-    def _on_ball(self, msg: Odometry) -> None:
-        pos = (msg.pose.pose.position.x, msg.pose.pose.position.y)[self.axis_index]
-        vel = (msg.twist.twist.linear.x, msg.twist.twist.linear.y)[self.axis_index]
+    # The subscriptions are raw and ballplate_common.cdr reads them: rclpy's conversion of an
+    # Odometry (two 36-element covariances into numpy arrays) cost more than the control law.
+    def _on_ball(self, data: bytes) -> None:
         try:
-            self.inputs.add_ball(stamp_to_ns(msg.header.stamp), pos, vel)
+            msg = cdr.decode_odometry(data)
+            self.inputs.add_ball(msg.stamp_ns, msg.position[self.axis_index], msg.linear[self.axis_index])
         except ValueError as exc:
             self.counts['rejected_inputs'] += 1
             self._error(f'ball state rejected: {exc}')
             return
         self._retry_pending()
 
-    def _on_reference(self, msg: JointState) -> None:
+    def _on_reference(self, data: bytes) -> None:
         try:
-            if tuple(msg.name) != itf.REFERENCE_NAMES:
+            msg = cdr.decode_joint_state(data)
+            if msg.name != itf.REFERENCE_NAMES:
                 raise ValueError(f'reference names {list(msg.name)} != {list(itf.REFERENCE_NAMES)}')
-            self.inputs.add_reference(stamp_to_ns(msg.header.stamp), list(msg.position))
+            self.inputs.add_reference(msg.stamp_ns, list(msg.position))
         except ValueError as exc:
             self.counts['rejected_inputs'] += 1
             self._error(f'reference rejected: {exc}')
             return
         self._retry_pending()
 
-    def _on_joints(self, msg: JointState) -> None:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
+    def _on_joints(self, data: bytes) -> None:
+        try:
+            msg = cdr.decode_joint_state(data)
+        except ValueError as exc:
+            self.counts['rejected_inputs'] += 1
+            self._error(f'joint_states rejected: {exc}')
+            return
+        stamp_ns = msg.stamp_ns
         if self.last_answer is not None and self.last_answer[0] == stamp_ns:
             self.counts['repeats'] += 1
             self._publish_command(stamp_ns, self.last_answer[1])
@@ -143,7 +151,7 @@ class ControllerNode(Node):
         if self.pending is not None and self.pending[0] == stamp_ns:
             return
         try:
-            index = list(msg.name).index(self.joint)
+            index = msg.name.index(self.joint)
             angle, rate = float(msg.position[index]), float(msg.velocity[index])
         except (ValueError, IndexError):
             self.pending = None
@@ -199,13 +207,10 @@ class ControllerNode(Node):
         self.last_answer = (stamp_ns, out.tau)
         self.counts['samples'] += 1
         self._publish_command(stamp_ns, out.tau)
-        internals = JointState()
-        internals.header.stamp = ns_to_stamp(stamp_ns)
-        internals.header.frame_id = itf.PLATE_FRAME
-        internals.name = list(itf.INTERNALS_NAMES)
-        internals.position = [float(out.tau), float(out.tau_afl), float(out.tau_nn), float(out.kp),
-                              float(out.ki), float(out.kd), 1.0 if out.nn_active else 0.0]
-        self.pub_internals.publish(internals)
+        self.pub_internals.publish(cdr.encode_joint_state(
+            stamp_ns, itf.PLATE_FRAME, itf.INTERNALS_NAMES,
+            (float(out.tau), float(out.tau_afl), float(out.tau_nn), float(out.kp), float(out.ki),
+             float(out.kd), 1.0 if out.nn_active else 0.0)))
 
     def _answer_zero(self, stamp_ns: int, reason: str) -> None:
         self.counts['zero_torque'] += 1
@@ -214,12 +219,8 @@ class ControllerNode(Node):
         self._publish_command(stamp_ns, 0.0)
 
     def _publish_command(self, stamp_ns: int, tau: float) -> None:
-        msg = JointState()
-        msg.header.stamp = ns_to_stamp(stamp_ns)
-        msg.header.frame_id = itf.PLATE_FRAME
-        msg.name = [self.joint]
-        msg.effort = [float(tau)]
-        self.pub_cmd.publish(msg)
+        self.pub_cmd.publish(cdr.encode_joint_state(stamp_ns, itf.PLATE_FRAME, (self.joint,),
+                                                    effort=(float(tau),)))
 
     def _publish_diagnostics(self) -> None:
         level, text = self.status

@@ -15,8 +15,9 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from ballplate_common import cdr
 from ballplate_common import interfaces as itf
-from ballplate_common.rosutil import declare, ns_to_stamp, run_node, stream_qos
+from ballplate_common.rosutil import declare, run_node, stream_qos
 from ballplate_control.reference import ReferenceGenerator
 from ballplate_control.scenarios import SCENARIOS, get_scenario
 from ballplate_control.trajectories import make_trajectory
@@ -106,12 +107,8 @@ class ReferenceNode(Node):
     def _publish_at(self, stamp_ns: int) -> None:
         ref = self.generator.sample(stamp_ns * 1e-9)
         for row, axis in enumerate(itf.AXES):
-            msg = JointState()
-            msg.header.stamp = ns_to_stamp(stamp_ns)
-            msg.header.frame_id = itf.PLATE_FRAME
-            msg.name = list(itf.REFERENCE_NAMES)
-            msg.position = [float(v) for v in ref[row]]
-            self.publishers_[axis].publish(msg)
+            self.publishers_[axis].publish(cdr.encode_joint_state(
+                stamp_ns, itf.PLATE_FRAME, itf.REFERENCE_NAMES, [float(v) for v in ref[row]]))
 
     def _retarget(self, values: dict) -> None:
         trajectory = trajectory_from_values(values)

@@ -39,6 +39,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
+from ballplate_common import cdr
 from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import (declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns,
                                      steady_clock, stream_qos)
@@ -159,7 +160,7 @@ class SimNode(Node):
         self.pub_truth = self.create_publisher(Odometry, itf.TOPIC_GROUND_TRUTH, SAMPLE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK_QOS) if self.time_mode == 'lockstep' else None
-        self.create_subscription(JointState, itf.TOPIC_EFFORT_COMMAND, self._on_command, COMMAND_QOS)
+        self.create_subscription(JointState, itf.TOPIC_EFFORT_COMMAND, self._on_command, COMMAND_QOS, raw=True)
         # Lockstep with a vision node providing ball/state: its estimates release the next sample.
         self.wait_estimates = self.camera is not None and not self.publish_ball_state and self.time_mode == 'lockstep'
         if self.camera is not None:
@@ -283,26 +284,22 @@ class SimNode(Node):
         return self.k * self.period_ns if self.time_mode == 'lockstep' else self.get_clock().now().nanoseconds
 
     def _make_samples(self, stamp_ns: int) -> None:
-        """Measure once per step (a re-send repeats the same messages, noise draws included)."""
-        stamp = ns_to_stamp(stamp_ns)
+        """Measure once per step (a re-send repeats the same messages, noise draws included).
+        The messages are serialised by ballplate_common.cdr: rclpy's conversion of an Odometry
+        alone cost more than the integration of the step."""
         q, qd = self.sim.q, self.sim.qd
         self.samples = []
         if self.pub_clock is not None:
-            self.samples.append((self.pub_clock, Clock(clock=stamp)))
+            self.samples.append((self.pub_clock, cdr.encode_clock(stamp_ns)))
         if self.pub_ball is not None:
             t_meas, pos, vel = self.sensor.measure(stamp_ns * 1e-9, q[:2], qd[:2])
             self.samples.append((self.pub_ball, self._odometry(int(round(t_meas * 1e9)), pos, vel)))
         if self.truth_differs:
             self.samples.append((self.pub_truth, self._odometry(stamp_ns, q[:2], qd[:2])))
-        js = JointState()
-        js.header.stamp = stamp
-        js.header.frame_id = itf.PLATE_FRAME
-        js.name = [itf.JOINT_X, itf.JOINT_Y]
-        js.position = [float(q[2]), float(q[3])]
-        js.velocity = [float(qd[2]), float(qd[3])]
-        js.effort = [float(v) for v in self.sim.tau_applied]
         # joint_states last: it triggers the controllers, whose other inputs are then (usually) in.
-        self.samples.append((self.pub_joints, js))
+        self.samples.append((self.pub_joints, cdr.encode_joint_state(
+            stamp_ns, itf.PLATE_FRAME, (itf.JOINT_X, itf.JOINT_Y), (float(q[2]), float(q[3])),
+            (float(qd[2]), float(qd[3])), [float(v) for v in self.sim.tau_applied])))
 
     def _publish_samples(self, stamp_ns: int, fresh: bool = True) -> None:
         if fresh:
@@ -314,26 +311,27 @@ class SimNode(Node):
                 publisher.publish(msg)
 
     @staticmethod
-    def _odometry(stamp_ns: int, pos, vel) -> Odometry:
-        msg = Odometry()
-        msg.header.stamp = ns_to_stamp(stamp_ns)
-        msg.header.frame_id = itf.PLATE_FRAME
-        msg.child_frame_id = itf.BALL_FRAME
-        msg.pose.pose.position.x, msg.pose.pose.position.y = float(pos[0]), float(pos[1])
-        msg.pose.pose.orientation.w = 1.0
-        msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(vel[0]), float(vel[1])
-        return msg
+    def _odometry(stamp_ns: int, pos, vel) -> bytes:
+        return cdr.encode_odometry(stamp_ns, itf.PLATE_FRAME, itf.BALL_FRAME,
+                                   (float(pos[0]), float(pos[1]), 0.0), (0.0, 0.0, 0.0, 1.0),
+                                   (float(vel[0]), float(vel[1]), 0.0))
 
     # ------------------------------------------------------------------ commands
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, data: bytes) -> None:
         if self.done:
+            return
+        try:
+            msg = cdr.decode_joint_state(data)
+        except ValueError as exc:
+            self.counts['rejected_commands'] += 1
+            self.get_logger().error(f'effort command not readable: {exc}', throttle_duration_sec=2.0)
             return
         if len(msg.name) != len(msg.effort) or not msg.name:
             self.counts['rejected_commands'] += 1
             self.get_logger().error('effort command needs equal-length name and effort arrays',
                                     throttle_duration_sec=2.0)
             return
-        stamp_ns = stamp_to_ns(msg.header.stamp)
+        stamp_ns = msg.stamp_ns
         for name, effort in zip(msg.name, msg.effort):
             if name not in (itf.JOINT_X, itf.JOINT_Y) or not math.isfinite(effort):
                 self.counts['rejected_commands'] += 1

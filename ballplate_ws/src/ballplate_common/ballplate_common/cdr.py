@@ -1,0 +1,183 @@
+"""CDR (de)serialisation of the hot-path messages, in exactly rclpy's layout.
+
+Every lockstep step moves about twenty messages between five Python processes; rclpy's generic
+conversion costs 10-50 µs per message (an Odometry's two 36-element covariances become numpy
+arrays on every receive). These functions read and write the serialised form directly, for
+publishers given ``bytes`` and subscriptions created with ``raw=True``:
+
+* ``sensor_msgs/JointState``: :func:`encode_joint_state`, :func:`decode_joint_state`
+* ``nav_msgs/Odometry``: :func:`encode_odometry`, :func:`decode_odometry` (covariances zero on
+  encode, skipped on decode: no node of the graph fills or reads them)
+* ``rosgraph_msgs/Clock``: :func:`encode_clock`
+
+Format: the 4-byte encapsulation header (CDR little endian, options 0), then the fields in
+order, each primitive aligned to its size relative to the byte after the header, strings as
+uint32 length (with the NUL) + bytes + NUL, sequences as uint32 count + elements. Alignment
+padding is zero here (rclpy leaves whatever the buffer held). The tests check every function
+against ``rclpy.serialization``, both ways. Plain Python, no rclpy.
+"""
+from __future__ import annotations
+
+import struct
+from typing import NamedTuple, Sequence
+
+ENCAPSULATION = b'\x00\x01\x00\x00'      # CDR_LE, options 0
+_HEADER = 4
+_STAMP = struct.Struct('<iI')
+_U32 = struct.Struct('<I')
+_ODOM_DOUBLES = 7 + 36 + 6 + 36          # pose, pose covariance, twist, twist covariance
+_ODOM = struct.Struct(f'<{_ODOM_DOUBLES}d')
+_ZERO36 = (0.0,) * 36
+
+
+class JointStateFields(NamedTuple):
+    stamp_ns: int
+    frame_id: str
+    name: tuple
+    position: tuple
+    velocity: tuple
+    effort: tuple
+
+
+class OdometryFields(NamedTuple):
+    stamp_ns: int
+    frame_id: str
+    child_frame_id: str
+    position: tuple          #: pose.pose.position (x, y, z)
+    orientation: tuple       #: pose.pose.orientation (x, y, z, w)
+    linear: tuple            #: twist.twist.linear (x, y, z)
+    angular: tuple           #: twist.twist.angular (x, y, z)
+
+
+# ----------------------------------------------------------------------------- writing
+def _pad(buf: bytearray, size: int) -> None:
+    buf.extend(b'\x00' * (-(len(buf) - _HEADER) % size))
+
+
+def _put_stamp(buf: bytearray, stamp_ns: int) -> None:
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    buf += _STAMP.pack(sec, nanosec)
+
+
+def _put_string(buf: bytearray, text: str) -> None:
+    data = text.encode('utf-8')
+    _pad(buf, 4)
+    buf += _U32.pack(len(data) + 1)
+    buf += data
+    buf.append(0)
+
+
+def _put_doubles(buf: bytearray, values: Sequence[float]) -> None:
+    _pad(buf, 4)
+    buf += _U32.pack(len(values))
+    if values:
+        _pad(buf, 8)
+        buf += struct.pack(f'<{len(values)}d', *values)
+
+
+def encode_joint_state(stamp_ns: int, frame_id: str, name: Sequence[str],
+                       position: Sequence[float] = (), velocity: Sequence[float] = (),
+                       effort: Sequence[float] = ()) -> bytes:
+    buf = bytearray(ENCAPSULATION)
+    _put_stamp(buf, stamp_ns)
+    _put_string(buf, frame_id)
+    _pad(buf, 4)
+    buf += _U32.pack(len(name))
+    for item in name:
+        _put_string(buf, item)
+    for values in (position, velocity, effort):
+        _put_doubles(buf, values)
+    return bytes(buf)
+
+
+def encode_odometry(stamp_ns: int, frame_id: str, child_frame_id: str,
+                    position: Sequence[float] = (0.0, 0.0, 0.0),
+                    orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+                    linear: Sequence[float] = (0.0, 0.0, 0.0),
+                    angular: Sequence[float] = (0.0, 0.0, 0.0)) -> bytes:
+    buf = bytearray(ENCAPSULATION)
+    _put_stamp(buf, stamp_ns)
+    _put_string(buf, frame_id)
+    _put_string(buf, child_frame_id)
+    _pad(buf, 8)
+    buf += _ODOM.pack(*position, *orientation, *_ZERO36, *linear, *angular, *_ZERO36)
+    return bytes(buf)
+
+
+def encode_clock(stamp_ns: int) -> bytes:
+    buf = bytearray(ENCAPSULATION)
+    _put_stamp(buf, stamp_ns)
+    return bytes(buf)
+
+
+# ----------------------------------------------------------------------------- reading
+class _Reader:
+    __slots__ = ('data', 'pos')
+
+    def __init__(self, data: bytes):
+        if len(data) < _HEADER + 8 or data[0] != 0 or data[1] != 1:
+            raise ValueError('not a little-endian CDR message')
+        self.data = data
+        self.pos = _HEADER
+
+    def align(self, size: int) -> None:
+        self.pos += -(self.pos - _HEADER) % size
+
+    def stamp_ns(self) -> int:
+        sec, nanosec = _STAMP.unpack_from(self.data, self.pos)
+        self.pos += 8
+        return sec * 1_000_000_000 + nanosec
+
+    def u32(self) -> int:
+        self.align(4)
+        (value,) = _U32.unpack_from(self.data, self.pos)
+        self.pos += 4
+        return value
+
+    def string(self) -> str:
+        n = self.u32()
+        if n == 0 or self.pos + n > len(self.data) or self.data[self.pos + n - 1] != 0:
+            raise ValueError('malformed CDR string')
+        text = self.data[self.pos:self.pos + n - 1].decode('utf-8')
+        self.pos += n
+        return text
+
+    def doubles(self) -> tuple:
+        n = self.u32()
+        if n == 0:
+            return ()
+        self.align(8)
+        if self.pos + 8 * n > len(self.data):
+            raise ValueError('CDR sequence runs past the message')
+        values = struct.unpack_from(f'<{n}d', self.data, self.pos)
+        self.pos += 8 * n
+        return values
+
+
+def decode_joint_state(data: bytes) -> JointStateFields:
+    """The fields of a serialised sensor_msgs/JointState; ValueError if it is malformed."""
+    try:
+        r = _Reader(data)
+        stamp = r.stamp_ns()
+        frame = r.string()
+        count = r.u32()
+        if count > len(data):
+            raise ValueError('CDR name count runs past the message')
+        names = tuple(r.string() for _ in range(count))
+        return JointStateFields(stamp, frame, names, r.doubles(), r.doubles(), r.doubles())
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise ValueError(f'malformed JointState: {exc}') from None
+
+
+def decode_odometry(data: bytes) -> OdometryFields:
+    """The fields of a serialised nav_msgs/Odometry but the covariances."""
+    try:
+        r = _Reader(data)
+        stamp = r.stamp_ns()
+        frame = r.string()
+        child = r.string()
+        r.align(8)
+        v = _ODOM.unpack_from(data, r.pos)
+        return OdometryFields(stamp, frame, child, v[0:3], v[3:7], v[43:46], v[46:49])
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise ValueError(f'malformed Odometry: {exc}') from None

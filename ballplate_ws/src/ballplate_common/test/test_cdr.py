@@ -1,0 +1,103 @@
+"""The hand-written CDR against rclpy's own serialisation (the independent computation)."""
+import math
+import random
+
+import pytest
+from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from ballplate_common import cdr
+from ballplate_common.rosutil import ns_to_stamp
+
+rng = random.Random(7)
+
+
+def same_layout(ours: bytes, theirs: bytes) -> bool:
+    """Equal but where rclpy's alignment padding holds leftover memory (ours holds zeros);
+    rclpy's buffer can also run up to 12 bytes past the content (its size estimate aligns
+    every double sequence, empty or not, to 8), which every reader ignores."""
+    return (len(ours) <= len(theirs) <= len(ours) + 12
+            and all(a == b for a, b in zip(ours, theirs) if a != 0))
+
+
+def random_text(n):
+    return ''.join(rng.choice('abcxyz_/é') for _ in range(n))
+
+
+def joint_state_cases():
+    yield 0, 'plate', ['plate_x', 'plate_y'], [0.1, -0.2], [1e-9, 3.0], [0.0, -0.0]
+    yield 10_000_000, '', [], [], [], []                                   # everything empty
+    yield 1_797_223_172_834_774_916, 'plate', ['plate_y'], [], [], [0.25]  # a command
+    for _ in range(50):                                                    # every alignment
+        n = rng.randint(0, 8)
+        yield (rng.randint(0, 2**40), random_text(rng.randint(0, 9)),
+               [random_text(rng.randint(0, 7)) for _ in range(n)],
+               [rng.uniform(-1e3, 1e3) for _ in range(rng.choice((0, n)))],
+               [rng.gauss(0, 1) for _ in range(rng.choice((0, n, 1)))],
+               [rng.uniform(-1, 1) for _ in range(rng.choice((0, n)))])
+
+
+@pytest.mark.parametrize('case', list(joint_state_cases()))
+def test_joint_state_matches_rclpy_both_ways(case):
+    stamp, frame, names, pos, vel, eff = case
+    msg = JointState(name=names, position=pos, velocity=vel, effort=eff)
+    msg.header.stamp = ns_to_stamp(stamp)
+    msg.header.frame_id = frame
+    data = serialize_message(msg)
+    ours = cdr.encode_joint_state(stamp, frame, names, pos, vel, eff)
+    assert same_layout(ours, data)
+    assert deserialize_message(ours, JointState) == msg
+    fields = cdr.decode_joint_state(data)
+    assert fields == (stamp, frame, tuple(names), tuple(pos), tuple(vel), tuple(eff))
+
+
+def test_odometry_round_trips_through_rclpy():
+    for _ in range(50):
+        stamp = rng.randint(0, 2**40)
+        frame, child = random_text(rng.randint(0, 9)), random_text(rng.randint(0, 9))
+        p, o = [rng.gauss(0, 1) for _ in range(3)], [rng.gauss(0, 1) for _ in range(4)]
+        lin, ang = [rng.gauss(0, 1) for _ in range(3)], [rng.gauss(0, 1) for _ in range(3)]
+        data = cdr.encode_odometry(stamp, frame, child, p, o, lin, ang)
+        msg = Odometry()
+        msg.header.stamp, msg.header.frame_id, msg.child_frame_id = ns_to_stamp(stamp), frame, child
+        (msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z) = p
+        q = msg.pose.pose.orientation
+        (q.x, q.y, q.z, q.w) = o
+        (msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.linear.z) = lin
+        (msg.twist.twist.angular.x, msg.twist.twist.angular.y, msg.twist.twist.angular.z) = ang
+        assert same_layout(data, serialize_message(msg))
+        assert deserialize_message(data, Odometry) == msg
+        # decoding ignores the covariances rclpy would have filled
+        msg.pose.covariance[5] = msg.twist.covariance[35] = 7.0
+        fields = cdr.decode_odometry(serialize_message(msg))
+        assert fields == (stamp, frame, child, tuple(p), tuple(o), tuple(lin), tuple(ang))
+
+
+def test_clock_and_the_default_odometry():
+    assert cdr.encode_clock(3_010_000_000) == serialize_message(Clock(clock=ns_to_stamp(3_010_000_000)))
+    msg = Odometry()
+    msg.pose.pose.orientation.w = 1.0
+    assert deserialize_message(cdr.encode_odometry(0, '', ''), Odometry) == msg
+
+
+def test_malformed_input_is_a_value_error():
+    good = cdr.encode_joint_state(5, 'plate', ['plate_x'], [1.0], [2.0], [3.0])
+    for bad in (b'', b'\x00\x00\x00\x00' + good[4:], good[:20], good[:-4]):
+        with pytest.raises(ValueError):
+            cdr.decode_joint_state(bad)
+    odom = cdr.encode_odometry(5, 'plate', 'ball')
+    with pytest.raises(ValueError):
+        cdr.decode_odometry(odom[:-8])
+    # a name count that cannot fit
+    huge = bytearray(cdr.encode_joint_state(5, 'p', []))
+    huge[16:20] = (10**6).to_bytes(4, 'little')
+    with pytest.raises(ValueError):
+        cdr.decode_joint_state(bytes(huge))
+
+
+def test_nan_survives_encoding():
+    data = cdr.encode_joint_state(0, 'plate', ['plate_x'], [math.nan], [math.inf], [0.0])
+    fields = cdr.decode_joint_state(data)
+    assert math.isnan(fields.position[0]) and fields.velocity[0] == math.inf
