@@ -15,7 +15,7 @@
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
-usage() { sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,14p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 die() { echo "sim.sh: error: $*" >&2; exit 2; }
 
 scenario=circle controller=aflnn duration="" realtime=0 profile=ideal seed=0 params="" out="" dry_run=0
