@@ -7,8 +7,12 @@ publishers given ``bytes`` and subscriptions created with ``raw=True``:
 
 * ``sensor_msgs/JointState``: :func:`encode_joint_state`, :func:`decode_joint_state`
 * ``nav_msgs/Odometry``: :func:`encode_odometry`, :func:`decode_odometry` (covariances zero on
-  encode, skipped on decode: no node of the graph fills or reads them)
+  encode unless given, skipped on decode: no node of the graph reads them)
 * ``rosgraph_msgs/Clock``: :func:`encode_clock`
+* ``sensor_msgs/Image``: :func:`encode_image`, :func:`decode_image` (the pixels stay a view
+  into the received buffer, no copy)
+* any message that starts with a ``std_msgs/Header``: :func:`with_stamp` re-stamps a message
+  serialised once (a constant ``CameraInfo`` per frame)
 
 Format: the 4-byte encapsulation header (CDR little endian, options 0), then the fields in
 order, each primitive aligned to its size relative to the byte after the header, strings as
@@ -37,6 +41,17 @@ class JointStateFields(NamedTuple):
     position: tuple
     velocity: tuple
     effort: tuple
+
+
+class ImageFields(NamedTuple):
+    stamp_ns: int
+    frame_id: str
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data: memoryview         #: the pixel bytes, a view into the serialised message
 
 
 class OdometryFields(NamedTuple):
@@ -94,14 +109,40 @@ def encode_odometry(stamp_ns: int, frame_id: str, child_frame_id: str,
                     position: Sequence[float] = (0.0, 0.0, 0.0),
                     orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
                     linear: Sequence[float] = (0.0, 0.0, 0.0),
-                    angular: Sequence[float] = (0.0, 0.0, 0.0)) -> bytes:
+                    angular: Sequence[float] = (0.0, 0.0, 0.0),
+                    pose_covariance: Sequence[float] = _ZERO36,
+                    twist_covariance: Sequence[float] = _ZERO36) -> bytes:
+    if len(pose_covariance) != 36 or len(twist_covariance) != 36:
+        raise ValueError('an Odometry covariance has 36 entries')
     buf = bytearray(ENCAPSULATION)
     _put_stamp(buf, stamp_ns)
     _put_string(buf, frame_id)
     _put_string(buf, child_frame_id)
     _pad(buf, 8)
-    buf += _ODOM.pack(*position, *orientation, *_ZERO36, *linear, *angular, *_ZERO36)
+    buf += _ODOM.pack(*position, *orientation, *pose_covariance, *linear, *angular, *twist_covariance)
     return bytes(buf)
+
+
+def encode_image(stamp_ns: int, frame_id: str, height: int, width: int, encoding: str, step: int,
+                 data: bytes, is_bigendian: int = 0) -> bytes:
+    buf = bytearray(ENCAPSULATION)
+    _put_stamp(buf, stamp_ns)
+    _put_string(buf, frame_id)
+    _pad(buf, 4)
+    buf += struct.pack('<II', height, width)
+    _put_string(buf, encoding)
+    buf.append(is_bigendian & 0xFF)
+    _pad(buf, 4)
+    buf += struct.pack('<II', step, len(data))
+    return bytes(buf) + data
+
+
+def with_stamp(serialised: bytes, stamp_ns: int) -> bytes:
+    """A serialised message whose first field is a std_msgs/Header, stamped stamp_ns."""
+    if len(serialised) < _HEADER + 8 or serialised[:2] != ENCAPSULATION[:2]:
+        raise ValueError('not a little-endian CDR message')
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return serialised[:_HEADER] + _STAMP.pack(sec, nanosec) + serialised[_HEADER + 8:]
 
 
 def encode_clock(stamp_ns: int) -> bytes:
@@ -181,3 +222,25 @@ def decode_odometry(data: bytes) -> OdometryFields:
         return OdometryFields(stamp, frame, child, v[0:3], v[3:7], v[43:46], v[46:49])
     except (struct.error, UnicodeDecodeError) as exc:
         raise ValueError(f'malformed Odometry: {exc}') from None
+
+
+def decode_image(data: bytes) -> ImageFields:
+    """The fields of a serialised sensor_msgs/Image; ``data`` a view into ``data`` (no copy)."""
+    try:
+        r = _Reader(data)
+        stamp = r.stamp_ns()
+        frame = r.string()
+        r.align(4)
+        height, width = struct.unpack_from('<II', data, r.pos)
+        r.pos += 8
+        encoding = r.string()
+        is_bigendian = data[r.pos]
+        r.pos += 1
+        step = r.u32()
+        count = r.u32()
+        if r.pos + count > len(data):
+            raise ValueError('Image data runs past the message')
+        return ImageFields(stamp, frame, height, width, encoding, is_bigendian, step,
+                           memoryview(data)[r.pos:r.pos + count])
+    except (struct.error, UnicodeDecodeError, IndexError) as exc:
+        raise ValueError(f'malformed Image: {exc}') from None

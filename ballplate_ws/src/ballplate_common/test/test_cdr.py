@@ -101,3 +101,35 @@ def test_nan_survives_encoding():
     data = cdr.encode_joint_state(0, 'plate', ['plate_x'], [math.nan], [math.inf], [0.0])
     fields = cdr.decode_joint_state(data)
     assert math.isnan(fields.position[0]) and fields.velocity[0] == math.inf
+
+
+def test_image_round_trips_through_rclpy_without_copying_the_pixels():
+    from sensor_msgs.msg import Image
+    for frame, encoding, (h, w, c) in (('camera', 'bgr8', (240, 320, 3)), ('', 'mono8', (3, 5, 1)),
+                                       ('cam_optical', 'rgba8', (2, 3, 4))):
+        pixels = bytes(rng.randrange(256) for _ in range(h * w * c))
+        data = cdr.encode_image(123_456_789_012, frame, h, w, encoding, w * c, pixels)
+        msg = Image(height=h, width=w, encoding=encoding, step=w * c, data=pixels)
+        msg.header.stamp, msg.header.frame_id = ns_to_stamp(123_456_789_012), frame
+        assert same_layout(data, serialize_message(msg))
+        assert deserialize_message(data, Image) == msg
+        fields = cdr.decode_image(serialize_message(msg))
+        assert fields[:7] == (123_456_789_012, frame, h, w, encoding, 0, w * c)
+        assert bytes(fields.data) == pixels and isinstance(fields.data, memoryview)
+    with pytest.raises(ValueError):
+        cdr.decode_image(data[:-1])
+
+
+def test_covariances_and_restamping():
+    from sensor_msgs.msg import CameraInfo
+    cov = [float(i) for i in range(36)]
+    data = cdr.encode_odometry(5, 'plate', 'ball', pose_covariance=cov, twist_covariance=cov[::-1])
+    back = deserialize_message(data, Odometry)
+    assert list(back.pose.covariance) == cov and list(back.twist.covariance) == cov[::-1]
+    with pytest.raises(ValueError):
+        cdr.encode_odometry(5, 'plate', 'ball', pose_covariance=cov[:6])
+    info = CameraInfo(height=240, width=320, distortion_model='plumb_bob', d=[0.1, 0.0, 0.0, 0.0, 0.0])
+    info.header.frame_id = 'camera'
+    restamped = deserialize_message(cdr.with_stamp(serialize_message(info), 7_000_000_001), CameraInfo)
+    info.header.stamp = ns_to_stamp(7_000_000_001)
+    assert restamped == info

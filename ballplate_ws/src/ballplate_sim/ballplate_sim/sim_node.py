@@ -36,12 +36,13 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
-from ballplate_common.rosutil import (declare, declare_plant_params, ns_to_stamp, run_node, stamp_to_ns,
+from ballplate_common.rosutil import (declare, declare_plant_params, ns_to_stamp, run_node,
                                      steady_clock, stream_qos)
 from ballplate_sim.integrator import PlantSim
 from ballplate_sim.sensors import BallSensor
@@ -170,7 +171,7 @@ class SimNode(Node):
                 self.get_logger().warning('camera.enable with publish_ball_state true: the simulator publishes '
                                           'ball/state itself and does not wait for vision estimates')
         if self.wait_estimates:
-            self.create_subscription(Odometry, itf.TOPIC_BALL_STATE, self._on_estimate, SAMPLE_QOS)
+            self.create_subscription(Odometry, itf.TOPIC_BALL_STATE, self._on_estimate, SAMPLE_QOS, raw=True)
 
         self.k = 0
         self.commands = {}            # lockstep: joint -> effort for the current step
@@ -192,7 +193,7 @@ class SimNode(Node):
         self.awaiting_ns = None       # lockstep: stamp of the frame whose estimate releases the sample
         self.awaiting_since = 0.0
         self.frame_sent_wall = 0.0
-        self.last_frame = None        # (image msg, info msg) for re-sends
+        self.last_frame = None        # (image, camera_info), serialised, for re-sends
         self.render_s = []            # wall time to render and publish one frame
         self.estimate_wait_s = []     # lockstep: wall time from a period's last frame to its estimate
         self.status = (DiagnosticStatus.OK, 'waiting for the graph')
@@ -229,6 +230,7 @@ class SimNode(Node):
                                    k=[float(v) for v in info['K']], r=[float(v) for v in info['R']],
                                    p=[float(v) for v in info['P']])
         self.info_msg.header.frame_id = info['frame_id']
+        self.info_cdr = serialize_message(self.info_msg)     # re-stamped per frame (cdr.with_stamp)
         self.frame_id = info['frame_id']
         self.get_logger().info(f'virtual camera: {info["width"]}x{info["height"]} at {self.camera_rate:g} Hz, '
                                f'{config_path or "nominal camera"}, frames on the {self.dt * 1e3:g} ms step grid')
@@ -239,17 +241,12 @@ class SimNode(Node):
         t = stamp_ns * 1e-9
         visible = not any(start <= t < end for start, end in self.hidden)
         img = self.camera.render(self.sim.q, self.sim.qd, self.camera_rng, ball_visible=visible)
-        msg = Image()
-        msg.header.stamp = ns_to_stamp(stamp_ns)
-        msg.header.frame_id = self.frame_id
-        msg.height, msg.width = int(img.shape[0]), int(img.shape[1])
-        msg.encoding = 'bgr8'
-        msg.step = int(img.shape[1] * 3)
-        msg.data = img.tobytes()
-        self.info_msg.header.stamp = msg.header.stamp
-        self.pub_image.publish(msg)
-        self.pub_info.publish(self.info_msg)
-        self.last_frame = msg
+        frame = cdr.encode_image(stamp_ns, self.frame_id, int(img.shape[0]), int(img.shape[1]), 'bgr8',
+                                 int(img.shape[1] * 3), img.tobytes())
+        info = cdr.with_stamp(self.info_cdr, stamp_ns)
+        self.pub_image.publish(frame)
+        self.pub_info.publish(info)
+        self.last_frame = (frame, info)
         self.counts['frames'] += 1
         self.frame_sent_wall = time.monotonic()
         self.render_s.append(self.frame_sent_wall - t0)
@@ -272,8 +269,13 @@ class SimNode(Node):
             self.awaiting_ns = stamp_ns
             self.awaiting_since = self.frame_sent_wall
 
-    def _on_estimate(self, msg: Odometry) -> None:
-        if self.awaiting_ns is None or stamp_to_ns(msg.header.stamp) < self.awaiting_ns:
+    def _on_estimate(self, data: bytes) -> None:
+        try:
+            stamp_ns = cdr.decode_odometry(data).stamp_ns
+        except ValueError as exc:
+            self.get_logger().error(f'vision estimate not readable: {exc}', throttle_duration_sec=2.0)
+            return
+        if self.awaiting_ns is None or stamp_ns < self.awaiting_ns:
             return
         self.estimate_wait_s.append(time.monotonic() - self.awaiting_since)
         self.awaiting_ns = None
@@ -410,8 +412,8 @@ class SimNode(Node):
                 self._after_period()
             elif wall - self.frame_sent_wall > self.resend_period:
                 self.counts['frame_resends'] += 1
-                self.pub_image.publish(self.last_frame)
-                self.pub_info.publish(self.info_msg)
+                self.pub_image.publish(self.last_frame[0])
+                self.pub_info.publish(self.last_frame[1])
                 self.frame_sent_wall = wall
             return
         waited = wall - self.step_started_wall

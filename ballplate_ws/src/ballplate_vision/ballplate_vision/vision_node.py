@@ -28,6 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
 
+from ballplate_common import cdr
 from ballplate_common.interfaces import (BALL_FRAME, JOINT_X, JOINT_Y, PLATE_FRAME, TOPIC_BALL_STATE,
                                          TOPIC_IMAGE, TOPIC_JOINT_STATES)
 from ballplate_common.params import PlantParams
@@ -86,7 +87,7 @@ class VisionNode(Node):
         self._joints: deque = deque(maxlen=JOINT_HISTORY)   # (stamp s, angles, rates), by arrival
         self._extrapolate = bool(g('angle_extrapolation'))
         self._last_stamp: float | None = None
-        self._last_msg: Odometry | None = None
+        self._last_msg: bytes | None = None      # the last estimate, serialised
         self.process_s: list[float] = []
         self._frames = 0
         self._tracked = 0
@@ -106,7 +107,7 @@ class VisionNode(Node):
         if mode == 'topic':
             image_qos = qos_profile_sensor_data if g('image_qos') == 'sensor_data' else QoSProfile(
                 depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-            self.create_subscription(Image, TOPIC_IMAGE, self._on_image, image_qos)
+            self.create_subscription(Image, TOPIC_IMAGE, self._on_image, image_qos, raw=True)
         else:
             self._capture_thread = threading.Thread(target=self._capture_loop, args=(g('device'), g('requested_fps')),
                                                     daemon=True)
@@ -149,15 +150,20 @@ class VisionNode(Node):
         lead = min(max(stamp - t, 0.0), MAX_EXTRAPOLATION_S)
         return (angles[0] + rates[0] * lead, angles[1] + rates[1] * lead)
 
-    def _on_image(self, msg: Image) -> None:
+    def _on_image(self, data: bytes) -> None:
+        # raw subscription: ballplate_common.cdr reads the header and leaves the pixels a view
+        # into the received buffer (no copy into a message and out again)
         try:
+            msg = cdr.decode_image(data)
             image = decode_image(msg.encoding, msg.height, msg.width, msg.step, msg.data,
                                  self.camera.width, self.camera.height)
         except ImageFormatError as err:
             self._report_format_error(str(err))
             return
-        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        self._process(image, stamp, msg.header.stamp)
+        except ValueError as err:
+            self._report_format_error(f'unreadable image message: {err}')
+            return
+        self._process(image, msg.stamp_ns)
 
     def _capture_loop(self, device: str, fps: float) -> None:
         import cv2
@@ -184,7 +190,7 @@ class VisionNode(Node):
                     self._report_format_error(f'V4L2 frames are {frame.shape[1]}x{frame.shape[0]}, the camera '
                                               f'model is {self.camera.width}x{self.camera.height}')
                     continue
-                self._process(frame, now.nanoseconds * 1e-9, now.to_msg())
+                self._process(frame, now.nanoseconds)
         finally:
             cap.release()
 
@@ -196,7 +202,10 @@ class VisionNode(Node):
             self.get_logger().error(text)
 
     # ---------------------------------------------------------------- processing
-    def _process(self, image: np.ndarray, stamp: float, stamp_msg) -> None:
+    def _process(self, image: np.ndarray, stamp_ns: int) -> None:
+        # seconds as sec + nanosec * 1e-9, the way a Time message reads: the tracker's timeouts
+        # compare differences of these, and frames on the 1 ms grid sit exactly on its boundaries
+        stamp = stamp_ns // 1_000_000_000 + 1e-9 * (stamp_ns % 1_000_000_000)
         if stamp == self._last_stamp:                    # a re-sent frame: answer it again
             if self._last_msg is not None:
                 self.pub_state.publish(self._last_msg)
@@ -228,18 +237,13 @@ class VisionNode(Node):
                 self._tracked += 1
         if result.position is None:
             return
-        msg = Odometry()
-        msg.header.stamp = stamp_msg
-        msg.header.frame_id = PLATE_FRAME
-        msg.child_frame_id = BALL_FRAME
-        msg.pose.pose.position.x = float(result.position[0])
-        msg.pose.pose.position.y = float(result.position[1])
-        msg.pose.pose.position.z = self.camera.plate_surface_offset + self.tracker.config.ball_radius
-        msg.pose.pose.orientation.w = 1.0
-        msg.twist.twist.linear.x = float(result.velocity[0])
-        msg.twist.twist.linear.y = float(result.velocity[1])
-        msg.pose.covariance = _covariance6(result.position_covariance)
-        msg.twist.covariance = _covariance6(result.velocity_covariance)
+        msg = cdr.encode_odometry(
+            stamp_ns, PLATE_FRAME, BALL_FRAME,
+            (float(result.position[0]), float(result.position[1]),
+             self.camera.plate_surface_offset + self.tracker.config.ball_radius),
+            (0.0, 0.0, 0.0, 1.0), (float(result.velocity[0]), float(result.velocity[1]), 0.0),
+            pose_covariance=_covariance6(result.position_covariance),
+            twist_covariance=_covariance6(result.velocity_covariance))
         self._last_msg = msg
         self.pub_state.publish(msg)
 
