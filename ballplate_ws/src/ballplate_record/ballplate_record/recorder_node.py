@@ -27,7 +27,7 @@ for scripts that wait for the recorder).
 Timestamps: log_time = receive time on the node clock (sim time under use_sim_time);
 publish_time = the message's header stamp if its first field is a std_msgs/Header with a
 non-zero stamp, else the receive time; sequence = the receive count on the channel (1, 2, ...).
-The node spins rclpy's EventsExecutor, which cuts its CPU per message to 40-50 % of the
+The node spins rclpy's EventsExecutor, which cuts its CPU per message to about half of the
 SingleThreadedExecutor's (bench/bench_record.py) but passes no message info, so the publisher's
 sequence number is not available.
 
