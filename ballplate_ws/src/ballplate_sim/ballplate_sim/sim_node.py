@@ -287,8 +287,8 @@ class SimNode(Node):
 
     def _make_samples(self, stamp_ns: int) -> None:
         """Measure once per step (a re-send repeats the same messages, noise draws included).
-        The messages are serialised by ballplate_common.cdr: rclpy's conversion of an Odometry
-        alone cost more than the integration of the step."""
+        The messages are serialised by ballplate_common.cdr: rclpy's conversion cost ~35 µs a
+        step here (an Odometry ~26 µs), a third of the step's integration."""
         q, qd = self.sim.q, self.sim.qd
         self.samples = []
         if self.pub_clock is not None:
