@@ -15,6 +15,16 @@ from typing import Any, Dict, List
 import numpy as np
 
 
+def save_figure(fig, path: Path, title: str) -> str:
+    """Title, lay out, write (110 dpi) and close a matplotlib figure; its path as a string."""
+    import matplotlib.pyplot as plt
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
 def plot_run(series: Dict[str, np.ndarray], metrics: Dict[str, Any], out: Path, title: str = '') -> List[str]:
     import matplotlib
     matplotlib.use('Agg')
@@ -28,12 +38,7 @@ def plot_run(series: Dict[str, np.ndarray], metrics: Dict[str, Any], out: Path, 
     t = series['t']
 
     def save(fig, name):
-        fig.suptitle(title)
-        fig.tight_layout()
-        path = out / name
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(str(path))
+        written.append(save_figure(fig, out / name, title))
 
     # Figs. 6a/7: x and y against the reference, and the path in the plate plane
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))

@@ -37,6 +37,7 @@ from ballplate_common.interfaces import TOPIC_JOINT_STATES
 
 from .analyze import analyse, make_figures, run_series
 from .bag import TOPIC_INTERNALS, BagError, contract_problems, load_run
+from .figures import save_figure
 
 #: metric rows of the table: (key, label, scale); lengths shown in mm
 TABLE_ROWS = (
@@ -136,12 +137,7 @@ def comparison_figures(runs: list[RunReport], out: Path) -> tuple[list[str], lis
     title = ' vs '.join(r.label for r in good)
 
     def save(fig, name):
-        fig.suptitle(title)
-        fig.tight_layout()
-        path = out / name
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(str(path))
+        written.append(save_figure(fig, out / name, title))
 
     # path in the plane and x/y against time (every analysed run has position and reference)
     fig, ax = plt.subplots(figsize=(5.5, 5.2))
