@@ -212,6 +212,13 @@ class CameraModel:
         self.rvec = np.array(c.rvec, dtype=float)
         self.centre = c.centre_world
         self.width, self.height = c.width, c.height
+        # plain floats for the single-point paths the tracker takes per frame, where a numpy or
+        # OpenCV call (~5-20 us of overhead) costs more than the arithmetic
+        self.R_cw_rows = tuple(tuple(float(v) for v in row) for row in self.R_cw)
+        self.t_cw_floats = tuple(float(v) for v in self.t_cw)
+        self.centre_floats = tuple(float(v) for v in self.centre)
+        self._intrinsics = (c.fx, c.fy, c.cx, c.cy)
+        self._distortion = c.distortion if c.has_distortion else None
 
     # world -> pixel ------------------------------------------------------------
     def world_to_camera(self, points_world: np.ndarray) -> np.ndarray:
@@ -223,6 +230,41 @@ class CameraModel:
         pts = np.asarray(points_world, dtype=float).reshape(-1, 1, 3)
         px, _ = cv2.projectPoints(pts, self.rvec, self.t_cw, self.K, self.D)
         return px.reshape(-1, 2)
+
+    def camera_point(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """One world point in the camera frame (floats)."""
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.R_cw_rows
+        tx, ty, tz = self.t_cw_floats
+        return (r00 * x + r01 * y + r02 * z + tx, r10 * x + r11 * y + r12 * z + ty,
+                r20 * x + r21 * y + r22 * z + tz)
+
+    def project_point(self, x: float, y: float, z: float) -> tuple[float, float]:
+        """Distorted pixel (u, v) of one world point: ``project`` for a single point, in floats
+        (the plumb_bob model as OpenCV applies it)."""
+        X, Y, Z = self.camera_point(x, y, z)
+        if not Z > 0.0:
+            raise ValueError('the point is not in front of the camera')
+        return self.normalized_point_to_pixel(X / Z, Y / Z)
+
+    def normalized_point_to_pixel(self, xn: float, yn: float) -> tuple[float, float]:
+        fx, fy, cx, cy = self._intrinsics
+        if self._distortion is not None:
+            k1, k2, p1, p2, k3 = self._distortion
+            r2 = xn * xn + yn * yn
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xn, yn = (xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn),
+                      yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn)
+        return fx * xn + cx, fy * yn + cy
+
+    def undistort_point(self, u: float, v: float) -> tuple[float, float]:
+        """``undistort_normalized`` for one pixel, as floats (no OpenCV call without distortion)."""
+        if not (math.isfinite(u) and math.isfinite(v)):
+            raise ValueError('pixel coordinates must be finite')
+        if self._distortion is None:
+            fx, fy, cx, cy = self._intrinsics
+            return (u - cx) / fx, (v - cy) / fy
+        xn = self.undistort_normalized(np.array([[u, v]]))[0]
+        return float(xn[0]), float(xn[1])
 
     def normalized_to_pixel(self, xn: np.ndarray) -> np.ndarray:
         """Ideal normalized image coordinates (N, 2) -> distorted pixels (N, 2)."""

@@ -76,9 +76,14 @@ def correct_sphere_centroid(normalized: np.ndarray, distance: float, radius: flo
     sphere at ``distance`` from the camera centre.
     """
     m = np.asarray(normalized, dtype=float).reshape(2)
-    rho = float(np.hypot(m[0], m[1]))
+    return m * sphere_centroid_scale(float(np.hypot(m[0], m[1])), distance, radius)
+
+
+def sphere_centroid_scale(rho: float, distance: float, radius: float) -> float:
+    """The factor taking an image centroid at radius ``rho`` (normalized) to the projection of the
+    sphere centre (``correct_sphere_centroid`` in floats, for one point)."""
     if rho < 1e-12 or distance <= radius:
-        return m.copy()
+        return 1.0
     beta = math.asin(radius / distance)
     alpha = math.atan(rho)
     c2b = math.cos(2 * beta)
@@ -87,4 +92,4 @@ def correct_sphere_centroid(normalized: np.ndarray, distance: float, radius: flo
         den = c2a + c2b
         # d/da sin2a/(cos2a + cos2b) = 2 (1 + cos2a cos2b) / (cos2a + cos2b)^2
         alpha -= (s2a / den - rho) / (2.0 * (1.0 + c2a * c2b) / (den * den))
-    return m * (math.tan(alpha) / rho)
+    return math.tan(alpha) / rho

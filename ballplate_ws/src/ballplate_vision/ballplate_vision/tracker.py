@@ -25,7 +25,7 @@ from ballplate_common.params import PlantParams
 from .camera_model import CameraConfig, CameraModel
 from .detection import BallDetector, DetectorConfig, check_image
 from .estimator import BallKalmanFilter, FilterConfig
-from .geometry import ball_centre_world, correct_sphere_centroid, plate_rotation
+from .geometry import plate_rotation, sphere_centroid_scale
 
 
 class TrackStatus(str, Enum):
@@ -89,48 +89,45 @@ class BallTracker:
         self.status = TrackStatus.LOST
 
     # geometry ---------------------------------------------------------------------
+    def plane(self, theta_x: float, theta_y: float) -> 'PlatePlane':
+        return PlatePlane(self.model, theta_x, theta_y, self.camera.plate_surface_offset, self.config.ball_radius)
+
     def pixel_to_plate(self, u: float, v: float, theta_x: float, theta_y: float) -> np.ndarray:
         """Ball centre [x, y] (plate frame) from its image centroid (u, v) (distorted pixels)."""
-        xn = self.model.undistort_normalized(np.array([[u, v]]))[0]
-        return self._normalized_to_plate(xn, theta_x, theta_y)
+        return np.array(self._normalized_to_plate(self.plane(theta_x, theta_y), *self.model.undistort_point(u, v)))
 
-    def _normalized_to_plate(self, xn: np.ndarray, theta_x: float, theta_y: float,
-                             sphere_correction: bool | None = None) -> np.ndarray:
-        r = self.config.ball_radius
-        h = self.camera.plate_surface_offset
-        R = plate_rotation(theta_x, theta_y)
-        normal = R[:, 2]
-        origin = self.model.centre
-        height = h + r - float(normal @ origin)
+    def _normalized_to_plate(self, plane: 'PlatePlane', xn: float, yn: float) -> tuple[float, float]:
+        if not self.config.sphere_correction:
+            return plane.to_plate(plane.intersect(xn, yn)[0])
+        p, _, _ = plane.intersect(xn, yn)
+        o = plane.origin
+        distance = math.sqrt((p[0] - o[0]) ** 2 + (p[1] - o[1]) ** 2 + (p[2] - o[2]) ** 2)
+        scale = sphere_centroid_scale(math.hypot(xn, yn), distance, self.config.ball_radius)
+        return plane.to_plate(plane.intersect(xn * scale, yn * scale)[0])
 
-        def intersect(n2: np.ndarray) -> np.ndarray:
-            d = self.model.R_cw.T @ np.array([n2[0], n2[1], 1.0])
-            s = height / float(normal @ d)
-            if not s > 0:
-                raise ValueError('the ray misses the plate plane')
-            return origin + s * d
+    def _measurement_covariance(self, plane: 'PlatePlane', xn: float, yn: float) -> np.ndarray:
+        """pixel_sigma^2 J J' with J the Jacobian of the plate position w.r.t. the pixel (the ray-
+        plane intersection differentiated: dp/dxn_k = s (m_k - d (n.m_k)/(n.d)), m_k = dd/dxn_k;
+        pixels to normalized by 1/f; the sphere correction changes J by < 0.1 % and is left out)."""
+        _, s, d = plane.intersect(xn, yn)
+        n = plane.normal
+        nd = n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
+        columns = []
+        for m, focal in zip(self.model.R_cw_rows[:2], (self.camera.fx, self.camera.fy)):
+            k = (n[0] * m[0] + n[1] * m[1] + n[2] * m[2]) / nd
+            dz = plane.to_plate((s * (m[0] - d[0] * k), s * (m[1] - d[1] * k), s * (m[2] - d[2] * k)))
+            columns.append((dz[0] / focal, dz[1] / focal))
+        (a, c), (b, e) = columns                  # J = [[a, b], [c, e]]
+        var = self.config.pixel_sigma ** 2
+        cross = var * (a * c + b * e)
+        return np.array([[var * (a * a + b * b), cross], [cross, var * (c * c + e * e)]])
 
-        p_world = intersect(xn)
-        if self.config.sphere_correction if sphere_correction is None else sphere_correction:
-            distance = float(np.linalg.norm(p_world - origin))
-            p_world = intersect(correct_sphere_centroid(xn, distance, r))
-        return (R.T @ p_world)[:2]
-
-    def _measurement_covariance(self, xn: np.ndarray, z: np.ndarray, theta_x: float,
-                                theta_y: float) -> np.ndarray:
-        """pixel_sigma^2 J J' with J the Jacobian of the plate position w.r.t. the pixel (by finite
-        differences; the sphere correction changes J by < 0.1 % and is left out of it)."""
-        eps = 1e-4
-        z0 = self._normalized_to_plate(xn, theta_x, theta_y, False)
-        dzu = (self._normalized_to_plate(xn + [eps, 0.0], theta_x, theta_y, False) - z0) / (eps * self.camera.fx)
-        dzv = (self._normalized_to_plate(xn + [0.0, eps], theta_x, theta_y, False) - z0) / (eps * self.camera.fy)
-        J = np.stack([dzu, dzv], axis=1)
-        return self.config.pixel_sigma ** 2 * (J @ J.T)
+    def _radius_px(self, plane: 'PlatePlane', x: float, y: float) -> float:
+        depth = self.model.camera_point(*plane.centre_world(x, y))[2]
+        return self._focal * self.config.ball_radius / depth
 
     def expected_radius_px(self, x: float, y: float, theta_x: float, theta_y: float) -> float:
-        c = ball_centre_world(x, y, theta_x, theta_y, self.config.ball_radius, self.camera.plate_surface_offset)
-        depth = float(self.model.world_to_camera(c)[0, 2])
-        return self._focal * self.config.ball_radius / depth
+        return self._radius_px(self.plane(theta_x, theta_y), x, y)
 
     # per frame --------------------------------------------------------------------
     def process(self, image: np.ndarray, stamp: float, theta_x: float, theta_y: float) -> TrackResult:
@@ -144,33 +141,35 @@ class BallTracker:
             self.reset()
         if f.initialised and stamp < f.t:
             raise ValueError(f'frame stamp {stamp} is older than the last one ({f.t})')
+        plane = self.plane(theta_x, theta_y)
         roi = None
         prediction_px = None
         if f.initialised:
             x_pred, P_pred = f.predicted(stamp)
-            px = self.model.project(ball_centre_world(x_pred[0], x_pred[3], theta_x, theta_y,
-                                                      cfg.ball_radius, self.camera.plate_surface_offset))[0]
-            radius_px = self.expected_radius_px(x_pred[0], x_pred[3], theta_x, theta_y)
+            xp, yp = float(x_pred[0]), float(x_pred[3])
+            px = self.model.project_point(*plane.centre_world(xp, yp))
+            radius_px = self._radius_px(plane, xp, yp)
             metres_per_px = cfg.ball_radius / radius_px
             sigma_px = math.sqrt(max(P_pred[0, 0], P_pred[3, 3])) / metres_per_px
             half = min(cfg.roi_sigmas * sigma_px + radius_px + cfg.roi_margin_px, cfg.roi_max_half_px)
             roi = (int(math.floor(px[0] - half)), int(math.floor(px[1] - half)),
                    int(math.ceil(px[0] + half)) + 1, int(math.ceil(px[1] + half)) + 1)
-            prediction_px = (float(px[0]), float(px[1]))
+            prediction_px = px
         else:
-            radius_px = self.expected_radius_px(0.0, 0.0, theta_x, theta_y)
+            radius_px = self._radius_px(plane, 0.0, 0.0)
         blobs = self.detector.detect(image, radius_px, roi=roi, prediction=prediction_px)
         result = TrackResult(status=TrackStatus.LOST, stamp=stamp, roi=roi, candidates=len(blobs))
         limit = self.camera.plate_size / 2.0 + cfg.plate_margin
         for blob in blobs:
-            xn = self.model.undistort_normalized(np.array([[blob.u, blob.v]]))[0]
+            xn, yn = self.model.undistort_point(blob.u, blob.v)
             try:
-                z = self._normalized_to_plate(xn, theta_x, theta_y)
+                zx, zy = self._normalized_to_plate(plane, xn, yn)
             except ValueError:
                 continue
-            if abs(z[0]) > limit or abs(z[1]) > limit:
+            if abs(zx) > limit or abs(zy) > limit:
                 continue                                   # a look-alike off the plate
-            R = self._measurement_covariance(xn, z, theta_x, theta_y)
+            z = np.array([zx, zy])
+            R = self._measurement_covariance(plane, xn, yn)
             result.measurement, result.pixel = z, (blob.u, blob.v)
             if not f.initialised:
                 f.initialise(stamp, z, R)
@@ -192,9 +191,51 @@ class BallTracker:
             self.status = TrackStatus.LOST
         else:
             self.status = TrackStatus.TRACKING if self._last_accept == stamp else TrackStatus.COASTING
-            result.position = f.position.copy()
-            result.velocity = f.velocity.copy()
-            result.position_covariance = f.position_covariance.copy()
-            result.velocity_covariance = f.velocity_covariance.copy()
+            result.position = f.position
+            result.velocity = f.velocity
+            result.position_covariance = f.position_covariance
+            result.velocity_covariance = f.velocity_covariance
         result.status = self.status
         return result
+
+
+class PlatePlane:
+    """The tilted plate for one frame, in floats: R_1^0 of eq. 2 and the plane n . p = h + r of
+    the ball centre (n = R_1^0 e_z), seen from the camera centre o. The tracker maps a few rays
+    per frame through it."""
+
+    __slots__ = ('R', 'normal', 'origin', 'height', 'ball_height', '_rays')
+
+    def __init__(self, model: CameraModel, theta_x: float, theta_y: float, surface_offset: float,
+                 radius: float) -> None:
+        R = plate_rotation(theta_x, theta_y).tolist()
+        self.R = R
+        self.normal = (R[0][2], R[1][2], R[2][2])
+        self.origin = o = model.centre_floats
+        n = self.normal
+        self.ball_height = surface_offset + radius
+        self.height = self.ball_height - (n[0] * o[0] + n[1] * o[1] + n[2] * o[2])
+        self._rays = model.R_cw_rows            # world ray = R_cw' [xn, yn, 1]
+
+    def centre_world(self, x: float, y: float) -> tuple[float, float, float]:
+        """p_b^0 = R_1^0 [x, y, h + r] (eqs. 2, 6)."""
+        R, z = self.R, self.ball_height
+        return (R[0][0] * x + R[0][1] * y + R[0][2] * z, R[1][0] * x + R[1][1] * y + R[1][2] * z,
+                R[2][0] * x + R[2][1] * y + R[2][2] * z)
+
+    def intersect(self, xn: float, yn: float) -> tuple[tuple[float, float, float], float, tuple]:
+        """(world point, ray parameter s, ray d) where the ray through normalized (xn, yn) meets
+        the ball-centre plane: p = o + s d."""
+        r0, r1, r2 = self._rays
+        d = (r0[0] * xn + r1[0] * yn + r2[0], r0[1] * xn + r1[1] * yn + r2[1], r0[2] * xn + r1[2] * yn + r2[2])
+        n, o = self.normal, self.origin
+        denom = n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
+        s = self.height / denom if denom != 0.0 else -1.0
+        if not s > 0:
+            raise ValueError('the ray misses the plate plane')
+        return (o[0] + s * d[0], o[1] + s * d[1], o[2] + s * d[2]), s, d
+
+    def to_plate(self, p: tuple[float, float, float]) -> tuple[float, float]:
+        """[x, y] of (R_1^0)' p: a world vector in the plate frame."""
+        R = self.R
+        return (R[0][0] * p[0] + R[1][0] * p[1] + R[2][0] * p[2], R[0][1] * p[0] + R[1][1] * p[1] + R[2][1] * p[2])

@@ -75,3 +75,54 @@ def test_bad_input_is_an_error():
         kf.predict(5.0)
     with pytest.raises(ValueError):
         FilterConfig(jerk_psd=-1.0)
+
+
+def test_cached_prediction_and_closed_form_gate_match_the_textbook_update():
+    # the same filter written out with numpy.linalg (one fresh F, Q per step, solve for K)
+    rng = np.random.default_rng(2)
+    kf = BallKalmanFilter()
+    R = np.array([[4e-8, 1e-8], [1e-8, 2e-8]])
+    kf.initialise(0.0, [0.01, -0.02], R)
+    x, P = kf.x.copy(), kf.P.copy()
+    H = np.zeros((2, 6))
+    H[0, 0] = H[1, 3] = 1.0
+    t = 0.0
+    for k in range(200):
+        t += rng.choice([0.008, 0.009, 0.025])
+        z = np.array([0.01 + 0.05 * t, -0.02 + 0.02 * math.sin(5 * t)]) + rng.normal(0, 2e-4, 2)
+        if k == 120:
+            z += 0.02                                  # an outlier: both must gate it out
+        F3, Q3 = _axis_matrices(t - kf.t, kf.config.jerk_psd)
+        F, Q = np.kron(np.eye(2), F3), np.kron(np.eye(2), Q3)
+        x, P = F @ x, F @ P @ F.T + Q
+        if k % 3 == 0:
+            kf.predicted(t)                            # the tracker's ROI look-ahead, cached
+        S = H @ P @ H.T + R
+        nu = z - H @ x
+        gated = nu @ np.linalg.solve(S, nu) > kf.config.gate_chi2
+        assert gated == (k == 120)
+        assert kf.update(t, z, R) is (not gated)
+        if not gated:
+            K = P @ H.T @ np.linalg.inv(S)
+            x, P = x + K @ nu, (np.eye(6) - K @ H) @ P
+        assert kf.x == pytest.approx(x, rel=1e-9, abs=1e-12)
+        assert kf.P == pytest.approx(P, rel=1e-6, abs=1e-15)
+    assert kf.position_covariance == pytest.approx(P[np.ix_([0, 3], [0, 3])])
+    assert kf.velocity_covariance == pytest.approx(P[np.ix_([1, 4], [1, 4])])
+
+
+def test_closed_form_innovation_against_solve_with_correlated_noise():
+    from ballplate_vision.estimator import _innovation
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        A = rng.normal(size=(6, 6))
+        P = A @ A.T + 0.1 * np.eye(6)
+        B = rng.normal(size=(2, 2))
+        R = B @ B.T + 0.05 * np.eye(2)
+        x, z = rng.normal(size=6), rng.normal(size=2)
+        S = P[np.ix_([0, 3], [0, 3])] + R
+        nu = z - x[[0, 3]]
+        got_nu, S_inv, d2 = _innovation(x, P, z, R)
+        assert got_nu == pytest.approx(nu)
+        assert S_inv == pytest.approx(np.linalg.inv(S), rel=1e-9)
+        assert d2 == pytest.approx(nu @ np.linalg.solve(S, nu), rel=1e-9)

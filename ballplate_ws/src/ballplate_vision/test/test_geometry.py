@@ -88,3 +88,18 @@ def test_numeric_eq2_matches_the_simulators_symbolic_one():
     symbolic = sp.lambdify((a, b), rotation(a, b), 'numpy')
     for tx, ty in ((0.3, -0.2), (-0.05, 0.4)):
         assert np.allclose(plate_rotation(tx, ty), np.array(symbolic(tx, ty), dtype=float))
+
+
+@pytest.mark.parametrize('dist', [(0, 0, 0, 0, 0), (-0.25, 0.08, 0.001, -0.002, 0.01)])
+def test_single_point_float_paths_match_opencv(dist):
+    # the tracker's per-frame float arithmetic against cv2.projectPoints / cv2.undistortPoints
+    model = CameraModel(CameraConfig.looking_down(distortion=dist, rvec=(3.1, 0.05, -0.04)))
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        p = np.append(rng.uniform(-0.16, 0.16, 2), rng.uniform(-0.03, 0.05))
+        assert model.project_point(*p) == pytest.approx(model.project(p)[0], abs=1e-9)
+        assert model.camera_point(*p) == pytest.approx(model.world_to_camera(p)[0], abs=1e-15)
+        u, v = rng.uniform(0, 320), rng.uniform(0, 240)
+        assert model.undistort_point(u, v) == pytest.approx(model.undistort_normalized([[u, v]])[0], abs=1e-12)
+    with pytest.raises(ValueError, match='finite'):
+        model.undistort_point(math.nan, 3.0)

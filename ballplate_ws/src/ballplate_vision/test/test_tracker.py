@@ -209,3 +209,29 @@ def test_sudden_acceleration_is_followed_not_gated_out(cam):
     assert all(r.status is TrackStatus.TRACKING for *_, r in out)
     worst = max(np.linalg.norm(r.position - q[:2]) for k, q, qd, r in out if k >= 24)
     assert worst < 1.5e-3
+
+
+@pytest.mark.parametrize('tx,ty', [(0.0, 0.0), (0.06, -0.04)])
+def test_plate_plane_and_measurement_covariance_against_independent_computations(tx, ty):
+    from ballplate_vision.geometry import intersect_ball_plane
+    cfg = CameraConfig.looking_down(distortion=(-0.1, 0.02, 0.0005, -0.001, 0.0), plate_surface_offset=0.01)
+    tracker = BallTracker(cfg, TrackerConfig(sphere_correction=False, pixel_sigma=0.2))
+    plane = tracker.plane(tx, ty)
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        xn, yn = rng.uniform(-0.25, 0.25, 2)
+        # the ray-plane intersection as geometry.intersect_ball_plane computes it in numpy
+        ray = tracker.model.rays_world(np.array([[xn, yn]]))[0]
+        expected = intersect_ball_plane(tracker.model.centre, ray, tx, ty, tracker.config.ball_radius, 0.01)
+        assert plane.to_plate(plane.intersect(xn, yn)[0]) == pytest.approx(expected[:2], abs=1e-12)
+        # analytic Jacobian: sigma^2 J J' against central differences of pixel -> plate (normalized
+        # coordinates stepped by one pixel's worth, 1/f, as the covariance's pixel scale assumes)
+        eps = 1e-6
+        J = np.empty((2, 2))
+        for k, focal in enumerate((cfg.fx, cfg.fy)):
+            step = np.array([eps, 0.0] if k == 0 else [0.0, eps])
+            hi = tracker._normalized_to_plate(plane, *(np.array([xn, yn]) + step))
+            lo = tracker._normalized_to_plate(plane, *(np.array([xn, yn]) - step))
+            J[:, k] = (np.array(hi) - np.array(lo)) / (2 * eps * focal)
+        cov = tracker._measurement_covariance(plane, xn, yn)
+        assert cov == pytest.approx(0.2 ** 2 * J @ J.T, rel=1e-6, abs=1e-18)
