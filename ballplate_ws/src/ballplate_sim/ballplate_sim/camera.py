@@ -26,7 +26,7 @@ import numpy as np
 
 from ballplate_common.params import PlantParams
 from ballplate_vision.camera_model import CameraConfig, CameraModel
-from ballplate_vision.geometry import ball_centre_world, plate_rotation
+from ballplate_vision.geometry import PlatePlane, ball_centre_world, plate_rotation
 
 _SHIFT = 4                 # fixed-point bits for sub-pixel OpenCV drawing
 _SCALE = float(1 << _SHIFT)
@@ -93,7 +93,8 @@ class VirtualCamera:
         self.model = CameraModel(self.camera)
         self._rays = self.model.pixel_rays_table()           # ideal normalized coords per pixel
         light = np.asarray(self.config.light_dir_world, dtype=float)
-        self._light_cam = self.model.R_cw @ (light / np.linalg.norm(light))
+        self._light_world = light / np.linalg.norm(light)
+        self._light_cam = self.model.R_cw @ self._light_world
         self._ball_bgr = np.asarray(self.config.ball_bgr, dtype=np.float32)
         self._focal = 0.5 * (self.camera.fx + self.camera.fy)
         rng = np.random.default_rng(self.config.seed)
@@ -269,17 +270,19 @@ class VirtualCamera:
         R = plate_rotation(theta_x, theta_y)
         if not hasattr(self, '_plate_pts'):
             self._plate_pts, self._plate_splits = self._plate_geometry()
-        projected = self.model.project(self._plate_pts @ R.T)
-        key = projected[:self._plate_splits[0]]
+        # the plate outline decides whether the cached background still fits (all of the plate's
+        # lines are projected only for a redraw)
+        key = self.model.project(self._plate_pts[:self._plate_splits[0]] @ R.T)
         if (self._bg is not None and key.shape == self._bg_key.shape
                 and np.max(np.abs(key - self._bg_key)) <= self.config.background_tolerance_px):
             return self._bg
+        projected = self.model.project(self._plate_pts @ R.T)
         self.background_renders += 1
         img = self._clutter.copy()
-        polys = np.split(np.round(projected * _SCALE).astype(np.int32), self._plate_splits)
+        fixed = np.round(projected * _SCALE).astype(np.int32)
+        polys = [fixed[a:b] for a, b in zip([0] + self._plate_splits, self._plate_splits + [len(fixed)])]
         # plate shading: Lambert of the plate normal under the scene light
-        light = np.asarray(self.config.light_dir_world, dtype=float)
-        lambert = max(0.0, float(R[:, 2] @ (light / np.linalg.norm(light))))
+        lambert = max(0.0, float(R[:, 2] @ self._light_world))
         gain = self.config.ambient + self.config.diffuse * lambert
         edge = tuple(float(min(255.0, c * gain)) for c in self.config.edge_bgr)
         plate = tuple(float(min(255.0, c * gain)) for c in self.config.plate_bgr)
@@ -296,35 +299,36 @@ class VirtualCamera:
 
         The silhouette (what the tracker measures) is exact for every sub-position of the
         exposure; the shading is evaluated once, at mid-exposure (its blur is invisible at the
-        ~1 px the ball moves during an exposure).
+        ~1 px the ball moves during an exposure). The few sub-positions are computed in floats
+        (eq. 2 per sub-position; numpy's per-call cost was most of a frame's rendering).
         """
         cfg = self.config
         r = cfg.ball_radius
         n = int(cfg.blur_substeps) if (cfg.exposure_s > 0 and any(qd)) else 1
-        times = ((np.arange(n) + 0.5) / n - 0.5) * cfg.exposure_s
         x, y, tx, ty = q
         vx, vy, wx, wy = qd
-        h = self.camera.plate_surface_offset
-        s = np.append(times, 0.0)                 # sub-positions, then mid-exposure (for shading)
-        # eq. 2 for every sub-position at once: p0 = Rx(a) Ry(b) [x, y, h + r]
-        px_, py_, pz_ = x + vx * s, y + vy * s, h + r
-        a, b = tx + wx * s, ty + wy * s
-        ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
-        u2 = -sb * px_ + cb * pz_
-        centres = np.stack([cb * px_ + sb * pz_, ca * py_ - sa * u2, sa * py_ + ca * u2], axis=1)
-        cam = centres @ self.model.R_cw.T + self.model.t_cw          # (n+1, 3) camera frame
-        if np.any(cam[:, 2] <= 2 * r):
-            return
-        if self.camera.has_distortion:
-            px = self.model.project(centres)
-        else:
-            px = cam[:, :2] / cam[:, 2:] * [self.camera.fx, self.camera.fy] + [self.camera.cx, self.camera.cy]
-        rad_px = self._focal * r / cam[:, 2].min() * 1.08 + 2.0
+        model = self.model
+        cam = np.empty((n + 1, 3))            # sub-positions, then mid-exposure (for shading)
+        u_lo = v_lo = math.inf
+        u_hi = v_hi = -math.inf
+        depth_min = math.inf
+        for k in range(n + 1):
+            s = ((k + 0.5) / n - 0.5) * cfg.exposure_s if k < n else 0.0
+            plane = PlatePlane(model.centre_floats, model.R_cw_rows, tx + wx * s, ty + wy * s,
+                               self.camera.plate_surface_offset, r)
+            X, Y, Z = model.camera_point(*plane.centre_world(x + vx * s, y + vy * s))
+            if Z <= 2 * r:
+                return
+            u, v = model.normalized_point_to_pixel(X / Z, Y / Z)
+            cam[k] = X, Y, Z
+            u_lo, u_hi, v_lo, v_hi = min(u_lo, u), max(u_hi, u), min(v_lo, v), max(v_hi, v)
+            depth_min = min(depth_min, Z)
+        rad_px = self._focal * r / depth_min * 1.08 + 2.0
         H, W = self.camera.height, self.camera.width
-        u0 = max(int(math.floor(px[:, 0].min() - rad_px)), 0)
-        u1 = min(int(math.ceil(px[:, 0].max() + rad_px)) + 1, W)
-        v0 = max(int(math.floor(px[:, 1].min() - rad_px)), 0)
-        v1 = min(int(math.ceil(px[:, 1].max() + rad_px)) + 1, H)
+        u0 = max(int(math.floor(u_lo - rad_px)), 0)
+        u1 = min(int(math.ceil(u_hi + rad_px)) + 1, W)
+        v0 = max(int(math.floor(v_lo - rad_px)), 0)
+        v1 = min(int(math.ceil(v_hi + rad_px)) + 1, H)
         if u0 >= u1 or v0 >= v1:
             return
         roi = frame[v0:v1, u0:u1]
@@ -368,7 +372,8 @@ def _ball_kernel(roi, rays, cam, r, focal, light, bgr, ambient, diffuse, specula
 
 
 def _ball_kernel_loops(roi, rays, cam, r, focal, light, bgr, ambient, diffuse, specular, shininess):
-    """The same as ``_ball_kernel`` as explicit loops, for numba (about 20x faster)."""
+    """The same as ``_ball_kernel`` as explicit loops, for numba (about 20x faster; rounding
+    may differ from it by 1 DN)."""
     n = cam.shape[0] - 1
     h, w = roi.shape[0], roi.shape[1]
     inv_depth = np.empty(n + 1)
@@ -381,16 +386,17 @@ def _ball_kernel_loops(roi, rays, cam, r, focal, light, bgr, ambient, diffuse, s
             dx = float(rays[i, j, 0])
             dy = float(rays[i, j, 1])
             dd = dx * dx + dy * dy + 1.0
+            inv_dd = 1.0 / dd                 # one division per pixel, not one per sub-position
             alpha = 0.0
             for k in range(n):
                 cd = cam[k, 0] * dx + cam[k, 1] * dy + cam[k, 2]
-                dist = math.sqrt(max(cc[k] - cd * cd / dd, 0.0))
+                dist = math.sqrt(max(cc[k] - cd * cd * inv_dd, 0.0))
                 alpha += min(max(0.5 + (r - dist) * inv_depth[k], 0.0), 1.0)
             alpha /= n
             if alpha <= 0.0:
                 continue
             cd = cam[n, 0] * dx + cam[n, 1] * dy + cam[n, 2]
-            t_hit = (cd - math.sqrt(max(cd * cd - dd * (cc[n] - r * r), 0.0))) / dd
+            t_hit = (cd - math.sqrt(max(cd * cd - dd * (cc[n] - r * r), 0.0))) * inv_dd
             px, py, pz = t_hit * dx, t_hit * dy, t_hit
             nx, ny, nz = (px - cam[n, 0]) / r, (py - cam[n, 1]) / r, (pz - cam[n, 2]) / r
             lambert = max(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
@@ -412,9 +418,14 @@ except Exception:  # pragma: no cover - numba missing or broken
 
 
 def _state(values: Sequence[float] | None, name: str) -> tuple[float, float, float, float]:
-    arr = np.asarray(values, dtype=float)
-    if arr.shape != (4,):
-        raise ValueError(f'{name} must be [x, y, theta_x, theta_y] (4 values), got shape {arr.shape}')
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f'{name} must be finite, got {arr.tolist()}')
-    return tuple(float(v) for v in arr)
+    try:
+        if isinstance(values, np.ndarray) and values.shape != (4,):
+            raise TypeError
+        state = tuple(float(v) for v in values)
+    except TypeError:
+        state = None
+    if state is None or len(state) != 4:
+        raise ValueError(f'{name} must be [x, y, theta_x, theta_y] (4 values), got {values!r}')
+    if not all(math.isfinite(v) for v in state):
+        raise ValueError(f'{name} must be finite, got {list(state)}')
+    return state

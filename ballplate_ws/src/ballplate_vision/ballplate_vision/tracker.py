@@ -25,7 +25,7 @@ from ballplate_common.params import PlantParams
 from .camera_model import CameraConfig, CameraModel
 from .detection import BallDetector, DetectorConfig, check_image
 from .estimator import BallKalmanFilter, FilterConfig
-from .geometry import plate_rotation, sphere_centroid_scale
+from .geometry import PlatePlane, sphere_centroid_scale
 
 
 class TrackStatus(str, Enum):
@@ -89,14 +89,15 @@ class BallTracker:
         self.status = TrackStatus.LOST
 
     # geometry ---------------------------------------------------------------------
-    def plane(self, theta_x: float, theta_y: float) -> 'PlatePlane':
-        return PlatePlane(self.model, theta_x, theta_y, self.camera.plate_surface_offset, self.config.ball_radius)
+    def plane(self, theta_x: float, theta_y: float) -> PlatePlane:
+        return PlatePlane(self.model.centre_floats, self.model.R_cw_rows, theta_x, theta_y,
+                          self.camera.plate_surface_offset, self.config.ball_radius)
 
     def pixel_to_plate(self, u: float, v: float, theta_x: float, theta_y: float) -> np.ndarray:
         """Ball centre [x, y] (plate frame) from its image centroid (u, v) (distorted pixels)."""
         return np.array(self._normalized_to_plate(self.plane(theta_x, theta_y), *self.model.undistort_point(u, v)))
 
-    def _normalized_to_plate(self, plane: 'PlatePlane', xn: float, yn: float) -> tuple[float, float]:
+    def _normalized_to_plate(self, plane: PlatePlane, xn: float, yn: float) -> tuple[float, float]:
         if not self.config.sphere_correction:
             return plane.to_plate(plane.intersect(xn, yn)[0])
         p, _, _ = plane.intersect(xn, yn)
@@ -105,7 +106,7 @@ class BallTracker:
         scale = sphere_centroid_scale(math.hypot(xn, yn), distance, self.config.ball_radius)
         return plane.to_plate(plane.intersect(xn * scale, yn * scale)[0])
 
-    def _measurement_covariance(self, plane: 'PlatePlane', xn: float, yn: float) -> np.ndarray:
+    def _measurement_covariance(self, plane: PlatePlane, xn: float, yn: float) -> np.ndarray:
         """pixel_sigma^2 J J' with J the Jacobian of the plate position w.r.t. the pixel (the ray-
         plane intersection differentiated: dp/dxn_k = s (m_k - d (n.m_k)/(n.d)), m_k = dd/dxn_k;
         pixels to normalized by 1/f; the sphere correction changes J by < 0.1 % and is left out)."""
@@ -122,7 +123,7 @@ class BallTracker:
         cross = var * (a * c + b * e)
         return np.array([[var * (a * a + b * b), cross], [cross, var * (c * c + e * e)]])
 
-    def _radius_px(self, plane: 'PlatePlane', x: float, y: float) -> float:
+    def _radius_px(self, plane: PlatePlane, x: float, y: float) -> float:
         depth = self.model.camera_point(*plane.centre_world(x, y))[2]
         return self._focal * self.config.ball_radius / depth
 
@@ -198,44 +199,3 @@ class BallTracker:
         result.status = self.status
         return result
 
-
-class PlatePlane:
-    """The tilted plate for one frame, in floats: R_1^0 of eq. 2 and the plane n . p = h + r of
-    the ball centre (n = R_1^0 e_z), seen from the camera centre o. The tracker maps a few rays
-    per frame through it."""
-
-    __slots__ = ('R', 'normal', 'origin', 'height', 'ball_height', '_rays')
-
-    def __init__(self, model: CameraModel, theta_x: float, theta_y: float, surface_offset: float,
-                 radius: float) -> None:
-        R = plate_rotation(theta_x, theta_y).tolist()
-        self.R = R
-        self.normal = (R[0][2], R[1][2], R[2][2])
-        self.origin = o = model.centre_floats
-        n = self.normal
-        self.ball_height = surface_offset + radius
-        self.height = self.ball_height - (n[0] * o[0] + n[1] * o[1] + n[2] * o[2])
-        self._rays = model.R_cw_rows            # world ray = R_cw' [xn, yn, 1]
-
-    def centre_world(self, x: float, y: float) -> tuple[float, float, float]:
-        """p_b^0 = R_1^0 [x, y, h + r] (eqs. 2, 6)."""
-        R, z = self.R, self.ball_height
-        return (R[0][0] * x + R[0][1] * y + R[0][2] * z, R[1][0] * x + R[1][1] * y + R[1][2] * z,
-                R[2][0] * x + R[2][1] * y + R[2][2] * z)
-
-    def intersect(self, xn: float, yn: float) -> tuple[tuple[float, float, float], float, tuple]:
-        """(world point, ray parameter s, ray d) where the ray through normalized (xn, yn) meets
-        the ball-centre plane: p = o + s d."""
-        r0, r1, r2 = self._rays
-        d = (r0[0] * xn + r1[0] * yn + r2[0], r0[1] * xn + r1[1] * yn + r2[1], r0[2] * xn + r1[2] * yn + r2[2])
-        n, o = self.normal, self.origin
-        denom = n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
-        s = self.height / denom if denom != 0.0 else -1.0
-        if not s > 0:
-            raise ValueError('the ray misses the plate plane')
-        return (o[0] + s * d[0], o[1] + s * d[1], o[2] + s * d[2]), s, d
-
-    def to_plate(self, p: tuple[float, float, float]) -> tuple[float, float]:
-        """[x, y] of (R_1^0)' p: a world vector in the plate frame."""
-        R = self.R
-        return (R[0][0] * p[0] + R[1][0] * p[1] + R[2][0] * p[2], R[0][1] * p[0] + R[1][1] * p[1] + R[2][1] * p[2])
