@@ -9,6 +9,13 @@ answering plate/joint_states); the ping takes the round trip when it holds every
 in between (the real-time pattern at 100 Hz: on a VM an idle vCPU has to be woken for each
 hop). Every process spins rclpy's EventsExecutor (BALLPLATE_EXECUTOR=single for the other) on
 reliable volatile QoS, like the nodes. Prints p50/p90/p99/max of the round trip in ms.
+
+    python bench/bench_pingpong.py --image 320x240 --pongs 1 --periods 0.01 --buffers default keep
+
+--image WxH: the ping sends a bgr8 sensor_msgs/Image of that size instead (a camera frame; the
+pongs answer with a JointState, as the vision node answers a frame with an estimate), and each
+pong reports the page faults it takes per message. --buffers: glibc's default allocation policy,
+and/or ``ballplate_common.rosutil.keep_message_buffers`` (what every node does at start-up).
 """
 from __future__ import annotations
 
@@ -29,21 +36,42 @@ def executor():
     return EventsExecutor()
 
 
-def pong(index: int) -> None:
+def setup_buffers(policy: str) -> None:
+    if policy == 'keep':
+        from ballplate_common.rosutil import keep_message_buffers
+        keep_message_buffers()
+
+
+def pong(index: int, image: bool, buffers: str) -> None:
+    import resource
     import rclpy
-    from sensor_msgs.msg import JointState
+    from builtin_interfaces.msg import Time
+    from sensor_msgs.msg import Image, JointState
+
+    from ballplate_common import cdr
+    setup_buffers(buffers)
     rclpy.init()
     node = rclpy.create_node(f'pong{index}')
     pub = node.create_publisher(JointState, 'pong', 100)
+    faults = {'count': 0, 'first': 0}
 
-    def answer(msg):
+    def answer_stamp(stamp):
         out = JointState()
-        out.header.stamp = msg.header.stamp
+        out.header.stamp = stamp
         out.name = [f'pong{index}']
         out.effort = [0.0]
         pub.publish(out)
+        faults['count'] += 1
+        if faults['count'] == 100:                # after the warm-up
+            faults['first'] = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
-    node.create_subscription(JointState, 'ping', answer, 100)
+    if image:
+        def on_image(data):
+            stamp_ns = cdr.decode_image(data).stamp_ns
+            answer_stamp(Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000))
+        node.create_subscription(Image, 'ping', on_image, 100, raw=True)
+    else:
+        node.create_subscription(JointState, 'ping', lambda msg: answer_stamp(msg.header.stamp), 100)
     ex = executor()
     ex.add_node(node)
     try:
@@ -51,15 +79,21 @@ def pong(index: int) -> None:
             ex.spin_once(timeout_sec=0.1)
     except BaseException:   # noqa: BLE001 - the parent ends it with SIGTERM/SIGINT
         pass
+    if faults['count'] > 100:
+        per = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults['first']) / (faults['count'] - 100)
+        print(json.dumps({'faults_per_message': per}), flush=True)
 
 
-def ping(count: int, pongs: int, period: float) -> dict:
+def ping(count: int, pongs: int, period: float, image: tuple[int, int] | None, buffers: str) -> dict:
     import rclpy
     from builtin_interfaces.msg import Time
-    from sensor_msgs.msg import JointState
+    from sensor_msgs.msg import Image, JointState
+
+    from ballplate_common import cdr
+    setup_buffers(buffers)
     rclpy.init()
     node = rclpy.create_node('ping')
-    pub = node.create_publisher(JointState, 'ping', 100)
+    pub = node.create_publisher(Image if image else JointState, 'ping', 100)
     state = {'seq': 0, 'answers': set(), 'sent': 0.0}
     rtts = []
 
@@ -86,6 +120,7 @@ def ping(count: int, pongs: int, period: float) -> dict:
     msg = JointState()
     msg.name = ['plate_x', 'plate_y']
     msg.position = msg.velocity = msg.effort = [0.0, 0.0]
+    pixels = bytes(range(256)) * (3 * image[0] * image[1] // 256 + 1) if image else b''
     next_send = time.monotonic()
     warmup = 100
     while state['seq'] < count + warmup:
@@ -94,9 +129,13 @@ def ping(count: int, pongs: int, period: float) -> dict:
             ex.spin_once(timeout_sec=next_send - now)
             continue
         msg.header.stamp = Time(sec=state['seq'])
+        if image:                     # serialised like the simulator's frames (ballplate_common.cdr)
+            w, h = image
+            data = cdr.encode_image(state['seq'] * 1_000_000_000, 'camera', h, w, 'bgr8', 3 * w,
+                                    memoryview(pixels)[:3 * w * h])
         state['waiting'] = True
         state['sent'] = time.perf_counter()
-        pub.publish(msg)
+        pub.publish(data if image else msg)
         next_send += period
         give_up = time.monotonic() + 5
         while state.get('waiting') and time.monotonic() < give_up:
@@ -114,38 +153,52 @@ def main(argv=None) -> int:
     ap.add_argument('--count', type=int, default=5000)
     ap.add_argument('--pongs', type=int, nargs='+', default=[1, 2])
     ap.add_argument('--periods', type=float, nargs='+', default=[0.0, 0.01])
+    ap.add_argument('--image', help='send a bgr8 image of WxH (e.g. 320x240) instead of a JointState')
+    ap.add_argument('--buffers', nargs='+', choices=('default', 'keep'), default=['default'],
+                    help="allocation policy: glibc's default, or keep_message_buffers()")
     ap.add_argument('--role', choices=('main', 'ping', 'pong'), default='main', help=argparse.SUPPRESS)
     ap.add_argument('--index', type=int, default=0, help=argparse.SUPPRESS)
     opts = ap.parse_args(argv)
+    image = tuple(int(v) for v in opts.image.lower().split('x')) if opts.image else None
     if opts.role == 'pong':
-        pong(opts.index)
+        pong(opts.index, image is not None, opts.buffers[0])
         return 0
     if opts.role == 'ping':
-        print(json.dumps(ping(opts.count, opts.pongs[0], opts.periods[0])), flush=True)
+        print(json.dumps(ping(opts.count, opts.pongs[0], opts.periods[0], image, opts.buffers[0])), flush=True)
         return 0
     results = {}
-    for pongs in opts.pongs:
-        for period in opts.periods:
-            env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                       ROS_DOMAIN_ID=str(random.randint(100, 200)))
-            children = [subprocess.Popen([sys.executable, __file__, '--role', 'pong', '--index', str(i)],
-                                         env=env) for i in range(pongs)]
-            try:
-                out = subprocess.run([sys.executable, __file__, '--role', 'ping', '--count', str(opts.count),
-                                      '--pongs', str(pongs), '--periods', str(period)],
-                                     env=env, capture_output=True, text=True, timeout=600)
-            finally:
-                for child in children:
-                    child.terminate()
-                for child in children:
-                    child.wait(timeout=20)
-            if out.returncode != 0:
-                raise SystemExit(f'ping failed: {out.stderr[-2000:]}')
-            r = json.loads(out.stdout.strip().splitlines()[-1])
-            results[f'{pongs}_pongs_period_{period}'] = r
-            what = 'back to back' if period == 0 else f'every {period * 1e3:.0f} ms'
-            print(f'{pongs} pong(s), {what:13s}: round trip p50 {r["p50_ms"]:.2f} ms, p90 {r["p90_ms"]:.2f} ms, '
-                  f'p99 {r["p99_ms"]:.2f} ms, max {r["max_ms"]:.2f} ms over {r["samples"]}', flush=True)
+    shape = ['--image', opts.image] if image else []
+    for buffers in opts.buffers:
+        for pongs in opts.pongs:
+            for period in opts.periods:
+                env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                           ROS_DOMAIN_ID=str(random.randint(100, 200)))
+                children = [subprocess.Popen([sys.executable, __file__, '--role', 'pong', '--index', str(i),
+                                              '--buffers', buffers, *shape], env=env, stdout=subprocess.PIPE,
+                                             text=True) for i in range(pongs)]
+                try:
+                    out = subprocess.run([sys.executable, __file__, '--role', 'ping', '--count', str(opts.count),
+                                          '--pongs', str(pongs), '--periods', str(period), '--buffers', buffers,
+                                          *shape], env=env, capture_output=True, text=True, timeout=600)
+                finally:
+                    for child in children:
+                        child.terminate()
+                    reports = [child.communicate(timeout=20)[0] for child in children]
+                if out.returncode != 0:
+                    raise SystemExit(f'ping failed: {out.stderr[-2000:]}')
+                r = json.loads(out.stdout.strip().splitlines()[-1])
+                faults = [json.loads(text.strip().splitlines()[-1])['faults_per_message']
+                          for text in reports if text.strip()]
+                if faults:
+                    r['pong_faults_per_message'] = max(faults)
+                key = f'{pongs}_pongs_period_{period}' + (f'_image_{opts.image}_{buffers}' if image else '')
+                results[key] = r
+                what = 'back to back' if period == 0 else f'every {period * 1e3:.0f} ms'
+                sent = f'{opts.image} image, {buffers} buffers, ' if image else ''
+                print(f'{sent}{pongs} pong(s), {what:13s}: round trip p50 {r["p50_ms"]:.2f} ms, '
+                      f'p90 {r["p90_ms"]:.2f} ms, p99 {r["p99_ms"]:.2f} ms, max {r["max_ms"]:.2f} ms over '
+                      f'{r["samples"]}' + (f'; page faults per message in the pong {max(faults):.1f}' if faults else ''),
+                      flush=True)
     print(json.dumps(results))
     return 0
 
