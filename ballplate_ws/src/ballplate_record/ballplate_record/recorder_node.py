@@ -132,6 +132,7 @@ class Recorder(Node):
         self._subs: dict[str, tuple] = {}       # topic -> (subscription, reliability, durability)
         self._callbacks: dict[str, tuple] = {}
         self._skipped: set[str] = set()
+        self._publisher_counts: dict[str, int] = {}   # topic -> publishers when last queried
         self._discover()
         # Wall-clock timers: under use_sim_time a ROS-time timer would not fire before /clock
         # starts, and the lockstep simulator does not start before the recorder subscribes.
@@ -182,7 +183,14 @@ class Recorder(Node):
                 continue
             if topic == self._gate_topic and not self._gate_open:
                 continue
+            # the publishers' QoS (a costly query: ~0.5 ms a topic in rclpy, every pass) is read
+            # only when their number changed; a publisher replaced between two passes by one
+            # with weaker QoS keeps the count and is seen at the next change
+            count = self.count_publishers(topic)
+            if count == self._publisher_counts.get(topic):
+                continue
             publishers = self.get_publishers_info_by_topic(topic)
+            self._publisher_counts[topic] = len(publishers)
             if not publishers:
                 continue        # wait for an offer to adapt the QoS to
             if topic not in self._subs:

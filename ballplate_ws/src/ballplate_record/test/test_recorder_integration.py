@@ -197,3 +197,44 @@ def test_start_gate_holds_the_gate_topic_until_every_writer_is_matched(procs, tm
     opened = log_b[log_b.index('start gate open after'):].split()[4]
     assert float(opened) >= 1.5 and 'without: /gate/absent (0 of 0 writers matched)' in log_b
     assert log_b.index('start gate open') < log_b.index('recording /count/odometry')
+
+
+# a JointState publisher named by argv[1] on /late with argv[2] reliability, for argv[3] seconds
+LATE_PUBLISHER = '''
+import sys, time
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+rclpy.init()
+node = rclpy.create_node('late_' + sys.argv[1])
+qos = QoSProfile(depth=100, reliability=ReliabilityPolicy[sys.argv[2]])
+pub = node.create_publisher(JointState, '/late', qos)
+end = time.monotonic() + float(sys.argv[3])
+while time.monotonic() < end:
+    msg = JointState(name=[sys.argv[1]])
+    msg.header.stamp = node.get_clock().now().to_msg()
+    pub.publish(msg)
+    time.sleep(0.01)
+node.destroy_node()
+rclpy.try_shutdown()
+'''
+
+
+def test_a_later_publisher_with_weaker_qos_is_recorded_too(procs, tmp_path):
+    # the recorder re-reads the publishers' QoS only when their number changes: a best-effort
+    # publisher joining a reliable one must still make it resubscribe best effort
+    bag = tmp_path / 'late.mcap'
+    rec = procs.recorder(bag, 'topics:=[/late]')
+    first = procs._start([sys.executable, '-c', LATE_PUBLISHER, 'A', 'RELIABLE', '9'])
+    time.sleep(3.0)
+    second = procs._start([sys.executable, '-c', LATE_PUBLISHER, 'B', 'BEST_EFFORT', '4'])
+    for proc in (second, first):
+        assert proc.wait(timeout=30) == 0, proc.communicate()[1]
+    code, err = stop(rec, signal.SIGTERM)
+    assert code == 0, err
+    assert 'weaker QoS; resubscribing' in err
+    names = Counter()
+    factory = DecoderFactory()
+    for schema, channel, message in make_reader(open(bag, 'rb')).iter_messages():
+        names[factory.decoder_for(channel.message_encoding, schema)(message.data).name[0]] += 1
+    assert names['A'] > 100 and names['B'] > 100, names
