@@ -2,7 +2,8 @@
 
 Input ``input:=topic`` (default): ``camera/image_raw`` (sensor_msgs/Image bgr8 or rgb8, sensor-data
 QoS); ``input:=v4l2``: frames straight from ``device`` through cv2.VideoCapture (320x240 at 120 fps
-requested, the actual rate measured and reported in diagnostics), stamped on arrival.
+requested, the actual rate measured and reported in diagnostics), stamped on arrival;
+``capture_api:=any`` lets OpenCV pick the backend (a video file, played at ``requested_fps``).
 Plate angles from ``plate/joint_states`` (joints plate_x, plate_y). Publishes ``ball/state``
 (nav_msgs/Odometry, frame plate, child ball, position and velocity in the plate frame, covariance
 filled; nothing while the ball is lost) and ``/diagnostics``.
@@ -56,7 +57,10 @@ class VisionNode(Node):
         d('input', 'topic', 'Frame source: camera/image_raw or a V4L2 device.', choices=('topic', 'v4l2'),
           read_only=True)
         d('device', '/dev/video0', 'V4L2 device (path or index) for input:=v4l2.', read_only=True)
-        d('requested_fps', 120.0, 'Frame rate asked of the V4L2 device, Hz.', (1.0, 1000.0), read_only=True)
+        d('requested_fps', 120.0, 'Frame rate asked of the V4L2 device, Hz (a video file is played at it).',
+          (1.0, 1000.0), read_only=True)
+        d('capture_api', 'v4l2', 'OpenCV capture backend for input:=v4l2: v4l2, or any (OpenCV picks: a video '
+          'file, a GStreamer pipeline, another platform\'s camera API).', choices=('v4l2', 'any'), read_only=True)
         d('ball_radius', PlantParams().r, 'Ball radius, m.', (1e-3, 0.1), read_only=True)
         d('pixel_sigma', 0.15, 'Centroid noise, px (measurement covariance).', (1e-3, 10.0), read_only=True)
         d('lost_timeout', 0.1, 'Seconds without a measurement before the ball is lost.', (1e-3, 10.0),
@@ -88,7 +92,8 @@ class VisionNode(Node):
         self._extrapolate = bool(g('angle_extrapolation'))
         self._last_stamp: float | None = None
         self._last_msg: bytes | None = None      # the last estimate, serialised
-        self.process_s: list[float] = []
+        self.process_s: list[float] = []        # wall time per frame (includes waiting for a core)
+        self.process_cpu_s: list[float] = []    # this thread's CPU time per frame
         self._frames = 0
         self._tracked = 0
         self._lost_events = 0
@@ -109,8 +114,8 @@ class VisionNode(Node):
                 depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
             self.create_subscription(Image, TOPIC_IMAGE, self._on_image, image_qos, raw=True)
         else:
-            self._capture_thread = threading.Thread(target=self._capture_loop, args=(g('device'), g('requested_fps')),
-                                                    daemon=True)
+            self._capture_thread = threading.Thread(target=self._capture_loop, daemon=True,
+                                                    args=(g('device'), g('requested_fps'), g('capture_api')))
             self._capture_thread.start()
         self.get_logger().info(f'vision: {self.camera.width}x{self.camera.height}, input {mode}, '
                                f'camera {path or "nominal"}')
@@ -165,29 +170,37 @@ class VisionNode(Node):
             return
         self._process(image, msg.stamp_ns)
 
-    def _capture_loop(self, device: str, fps: float) -> None:
+    def _capture_loop(self, device: str, fps: float, api: str = 'v4l2') -> None:
+        import os
+
         import cv2
         source = int(device) if device.isdigit() else device
-        cap = cv2.VideoCapture(source, cv2.CAP_V4L2)
+        cap = cv2.VideoCapture(source, cv2.CAP_V4L2 if api == 'v4l2' else cv2.CAP_ANY)
         if not cap.isOpened():
-            self._report_format_error(f'cannot open V4L2 device {device!r}')
+            self._report_format_error(f'cannot open {"V4L2 device" if api == "v4l2" else "capture source"} {device!r}')
             return
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.camera.width)
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.camera.height)
         cap.set(cv2.CAP_PROP_FPS, fps)
-        self.get_logger().info(f'V4L2 {device}: asked {self.camera.width}x{self.camera.height}@{fps:g}, driver says '
-                               f'{cap.get(cv2.CAP_PROP_FRAME_WIDTH):g}x{cap.get(cv2.CAP_PROP_FRAME_HEIGHT):g}'
-                               f'@{cap.get(cv2.CAP_PROP_FPS):g}')
+        self.get_logger().info(f'capture {device} ({cap.getBackendName()}): asked {self.camera.width}x'
+                               f'{self.camera.height}@{fps:g}, driver says {cap.get(cv2.CAP_PROP_FRAME_WIDTH):g}x'
+                               f'{cap.get(cv2.CAP_PROP_FRAME_HEIGHT):g}@{cap.get(cv2.CAP_PROP_FPS):g}')
+        # a camera paces the reads itself; a video file would be read as fast as it decodes
+        pace = 1.0 / fps if isinstance(source, str) and os.path.isfile(source) else 0.0
+        next_read = time.monotonic()
         try:
             while not self._stop.is_set():
+                if pace:
+                    next_read += pace
+                    self._stop.wait(max(0.0, next_read - time.monotonic()))
                 ok, frame = cap.read()
                 if not ok:
-                    self._report_format_error(f'V4L2 {device}: read failed')
+                    self._report_format_error(f'capture {device}: read failed (end of stream or device gone)')
                     time.sleep(0.1)
                     continue
                 now = self.get_clock().now()
                 if frame.shape[:2] != (self.camera.height, self.camera.width):
-                    self._report_format_error(f'V4L2 frames are {frame.shape[1]}x{frame.shape[0]}, the camera '
+                    self._report_format_error(f'captured frames are {frame.shape[1]}x{frame.shape[0]}, the camera '
                                               f'model is {self.camera.width}x{self.camera.height}')
                     continue
                 self._process(frame, now.nanoseconds)
@@ -217,13 +230,14 @@ class VisionNode(Node):
             del self._rate_window[:-240]
             if angles is None:
                 angles = (0.0, 0.0)       # no joint states yet: assume the plate level (diagnosed)
-            started = time.perf_counter()
+            started, started_cpu = time.perf_counter(), time.thread_time()
             try:
                 result = self.tracker.process(image, stamp, *angles)
             except ValueError as err:   # out-of-order stamp and the like: drop the frame
                 self._report_format_error(str(err))
                 return
             self.process_s.append(time.perf_counter() - started)
+            self.process_cpu_s.append(time.thread_time() - started_cpu)
             self._last_stamp = stamp
             self._last_msg = None
             self._format_error = None
@@ -287,12 +301,14 @@ def _covariance6(block: np.ndarray) -> list[float]:
 
 
 def report_timing(node: VisionNode) -> None:
-    """Per-frame detection + estimation cost, for the benchmark and the curious."""
+    """Per-frame detection + estimation cost, for the benchmark and the curious: wall time (what
+    the loop waits) and CPU time (what the work costs; the difference is time spent preempted)."""
     if node.process_s:
         ms = np.array(node.process_s) * 1e3
+        cpu = np.array(node.process_cpu_s) * 1e3
         print(f'vision: {ms.size} frames, {node._tracked} tracked, {node._lost_events} lost events; '
-              f'detection+estimation p50 {np.percentile(ms, 50):.3f} ms, p99 {np.percentile(ms, 99):.3f} ms',
-              flush=True)
+              f'detection+estimation p50 {np.percentile(ms, 50):.3f} ms, p99 {np.percentile(ms, 99):.3f} ms '
+              f'(CPU time p50 {np.percentile(cpu, 50):.3f} ms, p99 {np.percentile(cpu, 99):.3f} ms)', flush=True)
 
 
 def main(args=None) -> int:

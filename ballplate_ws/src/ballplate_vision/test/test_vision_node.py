@@ -77,3 +77,64 @@ def test_node_publishes_stops_when_lost_and_reports_bad_encoding_once():
     assert any('lost' in d for d in result['diags'])
     assert any("unsupported image encoding 'mono8'" in d for d in result['diags'])
     assert log.count("unsupported image encoding 'mono8'") == 1, log
+
+
+LISTENER = textwrap.dedent('''
+    import json, sys, time, rclpy
+    from nav_msgs.msg import Odometry
+    from diagnostic_msgs.msg import DiagnosticArray
+    rclpy.init()
+    n = rclpy.create_node('listener')
+    odom, diags = [], []
+    n.create_subscription(Odometry, 'ball/state', lambda m: odom.append(
+        [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.pose.pose.position.x, m.pose.pose.position.y]), 100)
+    n.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.append(
+        [m.status[0].message, {kv.key: kv.value for kv in m.status[0].values}]), 10)
+    end = time.time() + float(sys.argv[1])
+    while time.time() < end:
+        rclpy.spin_once(n, timeout_sec=0.05)
+    print(json.dumps({'odom': odom, 'diags': diags}))
+    n.destroy_node(); rclpy.try_shutdown()
+''')
+
+
+def test_capture_input_reads_a_video_file_at_the_requested_rate(tmp_path):
+    # input:=v4l2 through cv2.VideoCapture, with capture_api:=any reading a (lossless) video of
+    # rendered frames in place of a camera: the capture path, its rate report and end of stream
+    import cv2
+    import numpy as np
+
+    from ballplate_sim.camera import VirtualCamera
+    video = tmp_path / 'ball.avi'
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*'FFV1'), 60.0, (320, 240))
+    cam = VirtualCamera()
+    for k in range(300):                               # 5 s: discovery takes the first second or two
+        writer.write(cam.render([0.05, -0.04, 0.0, 0.0], None, k))
+    writer.release()
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(150, 230)),
+               PYTHONUNBUFFERED='1')
+    listener = subprocess.Popen([sys.executable, '-c', LISTENER, '9'], env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+    node = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node', '--ros-args',
+                             '-p', 'input:=v4l2', '-p', f'device:={video}', '-p', 'capture_api:=any',
+                             '-p', 'requested_fps:=60.0', '-p', 'diagnostics_period:=0.25'],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        out, err = listener.communicate(timeout=60)
+        assert listener.returncode == 0, err
+        result = json.loads(out.strip().splitlines()[-1])
+    finally:
+        node.send_signal(signal.SIGINT)
+        log, _ = node.communicate(timeout=10)
+    assert node.returncode == 0, log
+    assert 'driver says 320x240@60' in log, log
+    odom = np.array(result['odom'])
+    assert 120 <= len(odom) <= 300, len(odom)          # the listener misses the frames before it matched
+    assert np.abs(odom[10:, 1] - 0.05).max() < 0.5e-3 and np.abs(odom[10:, 2] + 0.04).max() < 0.5e-3
+    gaps = np.diff(odom[:, 0])
+    assert np.median(gaps) == pytest.approx(1 / 60, rel=0.2), 'frames paced at requested_fps, stamped on arrival'
+    rates = [float(values['frame_rate_hz']) for _, values in result['diags'] if float(values['frame_rate_hz']) > 0]
+    assert rates and max(rates) == pytest.approx(60, rel=0.25), rates
+    # the end of the file: a clear error in the diagnostics, logged once
+    assert any('read failed' in message for message, _ in result['diags'])
+    assert log.count('read failed') == 1, log
