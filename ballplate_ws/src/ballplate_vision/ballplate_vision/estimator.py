@@ -187,6 +187,6 @@ def _check_measurement(z: np.ndarray, R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=float)
     if z.shape != (2,) or R.shape != (2, 2):
         raise ValueError(f'measurement must be [x, y] with a 2x2 covariance, got {z.shape}, {R.shape}')
-    if not (np.isfinite(z).all() and np.isfinite(R).all()):
+    if not all(map(math.isfinite, (z[0], z[1], R[0, 0], R[0, 1], R[1, 0], R[1, 1]))):
         raise ValueError('measurement and its covariance must be finite')
     return z
