@@ -2,13 +2,15 @@
 
     python bench/bench_camera_loop.py [--duration 8] [--realtime-duration 5] [--seed 1] [--out DIR]
 
-Runs scripts/sim.sh (AFLNN circle) three times, one after the other:
+Runs scripts/sim.sh (AFLNN circle) four times, one after the other:
 
 1. lockstep without the camera (ball/state = the simulator's truth),
-2. lockstep with --camera (virtual camera -> vision node -> ball/state),
-3. real time with --camera.
+2. lockstep with --camera-open-loop (frames rendered and tracked, the loop on the truth: what
+   rendering costs when nothing waits for the vision node),
+3. lockstep with --camera (virtual camera -> vision node -> ball/state),
+4. real time with --camera.
 
-and prints: the real-time factor of runs 1 and 2 and their ratio (the budget is 2x); the vision
+and prints: the real-time factor of runs 1-3 and the slow-downs against run 1 (the budget is 2x); the vision
 position error against the ground truth (RMS, p99, max; the truth is sampled every 10 ms and
 interpolated to each frame's stamp with a cubic Hermite through its positions and velocities);
 the tracking error of runs 1 and 2; in lockstep the age of the estimate a sample used (t_k minus
@@ -34,7 +36,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
 FINISHED = re.compile(r'finished: ([0-9.]+) s simulated in ([0-9.]+) s wall')
-VISION_COST = re.compile(r'detection\+estimation p50 ([0-9.]+) ms, p99 ([0-9.]+) ms')
+VISION_COST = re.compile(r'detection\+estimation p50 ([0-9.]+) ms, p99 ([0-9.]+) ms '
+                         r'\(CPU time p50 ([0-9.]+) ms, p99 ([0-9.]+) ms\)')
 
 
 def run_graph(out: Path, *options: str, timeout: float = 600.0, allow_failure: bool = False) -> dict:
@@ -54,7 +57,7 @@ def run_graph(out: Path, *options: str, timeout: float = 600.0, allow_failure: b
     if vision_log.exists():
         cost = VISION_COST.search(vision_log.read_text())
         if cost:
-            result['vision_cost_ms'] = (float(cost.group(1)), float(cost.group(2)))
+            result['vision_cost_ms'] = tuple(float(v) for v in cost.groups())    # wall p50, p99, CPU p50, p99
     return result
 
 
@@ -68,11 +71,14 @@ def hermite(t_knots: np.ndarray, p: np.ndarray, v: np.ndarray, t: np.ndarray) ->
     return h00 * p[i] + h10 * h * v[i] + h01 * p[i + 1] + h11 * h * v[i + 1]
 
 
-def vision_error(run, settle_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def vision_error(run, settle_s: float = 0.0, estimates: str = 'ball/state',
+                 truth_topic: str = 'ground_truth/ball/state') -> tuple[np.ndarray, np.ndarray]:
     """(stamps, |estimate - truth| in m) at every estimate inside the truth's span (after settle_s)."""
-    est, truth = run.get('ball/state'), run.get('ground_truth/ball/state')
-    inside = (est.t >= truth.t[0] + settle_s) & (est.t <= truth.t[-1])
-    true_p = hermite(truth.t, truth['p'], truth['v'], est.t[inside])
+    est, truth = run.get(estimates), run.get(truth_topic)
+    _, first = np.unique(truth.t, return_index=True)          # a re-sent sample repeats its stamp
+    truth_t, truth_p, truth_v = truth.t[first], truth['p'][first], truth['v'][first]
+    inside = (est.t >= truth_t[0] + settle_s) & (est.t <= truth_t[-1])
+    true_p = hermite(truth_t, truth_p, truth_v, est.t[inside])
     return est.t[inside], np.linalg.norm(est['p'][inside] - true_p, axis=1)
 
 
@@ -122,22 +128,30 @@ def main() -> None:
     common = ['--scenario', 'circle', '--controller', 'aflnn', '--duration', str(args.duration),
               '--seed', str(args.seed)]
     truth = run_graph(base / 'lockstep_truth', *common)
+    open_loop = run_graph(base / 'lockstep_open_loop', *common, '--camera-open-loop')
     camera = run_graph(base / 'lockstep_camera', *common, '--camera')
+    _, err_open = vision_error(load_run(base / 'lockstep_open_loop' / 'run.mcap'), 0.2, 'vision/ball/state', 'ball/state')
     cam_run = load_run(base / 'lockstep_camera' / 'run.mcap')
     _, err = vision_error(cam_run, settle_s=0.2)
     age = estimate_age_lockstep(cam_run)
     rtf0, rtf1 = truth.get('real_time_factor', float('nan')), camera.get('real_time_factor', float('nan'))
+    rtf_open = open_loop.get('real_time_factor', float('nan'))
     print(f'lockstep, {args.duration:g} s AFLNN circle, seed {args.seed} ({base})')
-    print(f'  real-time factor: ground truth {rtf0:.2f}x, camera in the loop {rtf1:.2f}x, '
-          f'slow-down {rtf0 / rtf1:.2f}x (budget 2x)')
+    print(f'  real-time factor: ground truth {rtf0:.2f}x, camera open loop {rtf_open:.2f}x (slow-down '
+          f'{rtf0 / rtf_open:.2f}x), camera in the loop {rtf1:.2f}x (slow-down {rtf0 / rtf1:.2f}x); budget 2x')
+    print(f'  open loop: vision position error vs truth RMS {1e3 * np.sqrt(np.mean(err_open**2)):.3f} mm over '
+          f'{err_open.size} frames; tracking error RMS {1e3 * open_loop["metrics"]["rms_tracking_m"]:.2f} mm')
+    if 'vision_cost_ms' in open_loop:
+        print('  open loop: vision node detection+estimation per frame: wall p50 {:.3f} ms, p99 {:.3f} ms; '
+              'CPU p50 {:.3f} ms, p99 {:.3f} ms'.format(*open_loop['vision_cost_ms']))
     print(f'  vision position error vs truth (after 0.2 s): RMS {1e3 * np.sqrt(np.mean(err**2)):.3f} mm, '
           f'p99 {1e3 * np.percentile(err, 99):.3f} mm, max {1e3 * err.max():.3f} mm over {err.size} frames')
     print(f'  tracking error RMS: ground truth run {1e3 * truth["metrics"]["rms_tracking_m"]:.2f} mm, '
           f'camera run {1e3 * camera["metrics"]["rms_tracking_m"]:.2f} mm')
     print(f'  age of the estimate a sample used (sim time): mean {1e3 * age.mean():.2f} ms, {pct(age)}')
     if 'vision_cost_ms' in camera:
-        print(f'  vision node detection+estimation per frame: p50 {camera["vision_cost_ms"][0]:.3f} ms, '
-              f'p99 {camera["vision_cost_ms"][1]:.3f} ms')
+        print('  vision node detection+estimation per frame: wall p50 {:.3f} ms, p99 {:.3f} ms; '
+              'CPU p50 {:.3f} ms, p99 {:.3f} ms'.format(*camera['vision_cost_ms']))
     timing = re.search(r'frame render\+publish .*', camera['sim_log'])
     if timing:
         print(f'  sim: {timing.group(0)}')
@@ -152,8 +166,8 @@ def main() -> None:
         print(f'  frame stamp -> command received (camera-to-command): {pct(lat["frame_to_command"])}')
         print(f'  sample stamp -> command received (the loop without the camera): {pct(lat["sample_to_command"])}')
         if 'vision_cost_ms' in rt:
-            print(f'  vision node detection+estimation per frame: p50 {rt["vision_cost_ms"][0]:.3f} ms, '
-                  f'p99 {rt["vision_cost_ms"][1]:.3f} ms')
+            print('  vision node detection+estimation per frame: wall p50 {:.3f} ms, p99 {:.3f} ms; '
+                  'CPU p50 {:.3f} ms, p99 {:.3f} ms'.format(*rt['vision_cost_ms']))
         print(f'  tracking error RMS (real time, camera): {1e3 * rt["metrics"]["rms_tracking_m"]:.2f} mm')
 
 

@@ -6,20 +6,23 @@
 #   scripts/sim.sh [--scenario stabilize|circle|circle-slow] [--controller afl|aflnn]
 #                  [--duration S] [--realtime] [--profile ideal|hardware] [--seed N]
 #                  [--params FILE] [--out DIR] [--dry-run]
-#                  [--camera [--camera-config FILE] [--record-images]]
+#                  [--camera|--camera-open-loop [--camera-config FILE] [--record-images]]
 #
 # --camera: the simulator renders the virtual camera (camera/image_raw, camera_info at 120 Hz) and
 # the vision node provides ball/state; the simulator's truth goes to ground_truth/ball/state.
 # The frames themselves (27 MB/s) are recorded only with --record-images: the recorder does not
 # keep up with them and loses the end of the run (docs/vision.md, "Camera in the loop").
+# --camera-open-loop: the same camera and vision node, but the loop runs on the simulator's
+# ball/state and the estimates go to vision/ball/state (recorded): the tracker judged against the
+# truth without steering, and what rendering costs a lockstep run when nothing waits for vision.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
-usage() { sed -n '2,14p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 die() { echo "sim.sh: error: $*" >&2; exit 2; }
 
 scenario=circle controller=aflnn duration="" realtime=0 profile=ideal seed=0 params="" out="" dry_run=0
-camera=0 camera_config="" record_images=0
+camera=0 open_loop=0 camera_config="" record_images=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --scenario) scenario="${2:?--scenario needs a value}"; shift 2;;
@@ -32,6 +35,7 @@ while [ $# -gt 0 ]; do
     --out) out="${2:?--out needs a directory}"; shift 2;;
     --dry-run) dry_run=1; shift;;
     --camera) camera=1; shift;;
+    --camera-open-loop) camera=1; open_loop=1; shift;;
     --camera-config) camera_config="${2:?--camera-config needs a file}"; shift 2;;
     --record-images) record_images=1; shift;;
     -h|--help) usage; exit 0;;
@@ -74,14 +78,19 @@ common=(-p "use_sim_time:=$sim_time")
 sim_camera="" vision_args="" readers=3 recorder_topics="" camera_meta=""
 if [ "$camera" = 1 ]; then
   sim_camera="-p camera.enable:=true -p publish_ball_state:=false" camera_meta=",camera=virtual"
+  readers=4
+  if [ "$open_loop" = 1 ]; then
+    # the simulator keeps publishing ball/state and does not wait for estimates
+    sim_camera="-p camera.enable:=true" camera_meta=",camera=virtual-open-loop"
+  fi
   # lockstep: no frame may be lost (the loop waits for its estimate); real time: newest frames win
   if [ "$realtime" = 1 ]; then vision_args="-p image_qos:=sensor_data"; else vision_args="-p image_qos:=reliable"; fi
+  [ "$open_loop" = 1 ] && vision_args+=" -r ball/state:=vision/ball/state"
   if [ -n "$camera_config" ]; then
     sim_camera+=" -p camera.config:=$camera_config"; vision_args+=" -p camera_config:=$camera_config"
   fi
-  readers=4
   # by default every topic of the graph but camera/image_raw (camera_info, truth, estimates stay)
-  [ "$record_images" = 1 ] || recorder_topics=" -p topics:=[/clock,/plate/joint_states,/plate/effort_command,/ball/state,/ground_truth/ball/state,/reference/x,/reference/y,/controller/x/internals,/controller/y/internals,/camera/camera_info,/diagnostics]"
+  [ "$record_images" = 1 ] || recorder_topics=" -p topics:=[/clock,/plate/joint_states,/plate/effort_command,/ball/state,/ground_truth/ball/state,/vision/ball/state,/reference/x,/reference/y,/controller/x/internals,/controller/y/internals,/camera/camera_info,/diagnostics]"
 fi
 
 # The recorder reads plate/joint_states (the simulator counts it among the readers it waits for)
@@ -100,7 +109,7 @@ graph=(
 # the simulator last: the script waits for it
 graph+=("sim|ballplate_sim|sim|-p use_sim_time:=false -p profile:=$plant_set -p duration:=$duration -p seed:=$seed -p wait_for_subscribers:=$readers $sim_camera ${time_args[*]}")
 
-echo "ballplate: $scenario / $controller / $profile, $duration s $([ "$realtime" = 1 ] && echo real-time || echo lockstep)$([ "$camera" = 1 ] && echo ", camera in the loop")," \
+echo "ballplate: $scenario / $controller / $profile, $duration s $([ "$realtime" = 1 ] && echo real-time || echo lockstep)$([ "$camera" = 1 ] && { [ "$open_loop" = 1 ] && echo ", camera open loop" || echo ", camera in the loop"; })," \
      "ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($BALLPLATE_ROS ROS), output in $out"
 
 pids=() names=()

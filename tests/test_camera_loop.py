@@ -143,3 +143,28 @@ def test_ball_hidden_from_the_camera_is_lost_and_reacquired(tmp_path):
     stamps, err = _bench().vision_error(run, settle_s=0.2)
     assert np.sqrt(np.mean(err[stamps > 2.5] ** 2)) < 0.5e-3, 'the track is good again after re-acquisition'
     assert not json.loads((tmp_path / 'metrics.json').read_text())['diverged']
+
+
+@pytest.mark.integration
+def test_open_loop_camera_tracks_without_steering(tmp_path, truth_run):
+    # --camera-open-loop: frames rendered and tracked, the loop on the simulator's ball/state
+    out = tmp_path
+    proc = _run(out, '--camera-open-loop')
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    counts = topic_counts(out / 'run.mcap')
+    assert '/ground_truth/ball/state' not in counts
+    run = read_bag(out / 'run.mcap')
+    assert np.unique(run.get('ball/state').t).size == SAMPLES      # (a re-sent sample repeats its stamp)
+    # nothing waits for the vision node: it may join after the first frames, and a frame it has
+    # not taken when five newer ones are out is dropped (a busy 2-core machine lost 7 % here)
+    assert FRAMES // 2 <= counts['/vision/ball/state'] <= FRAMES
+    # the controllers never saw an estimate: the run is the ground-truth run, bit for bit
+    proc_t, out_t = truth_run
+    assert proc_t.returncode == 0, proc_t.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['rms_tracking_m'] == json.loads((out_t / 'metrics.json').read_text())['rms_tracking_m']
+    _, err = _bench().vision_error(run, 0.2, 'vision/ball/state', 'ball/state')
+    # the accuracy requirement holds; single errors run higher than in the loop (max 2.6 mm once
+    # here): nothing waits for the node, which on a busy machine drops a frame now and then and
+    # reads its joint states best effort
+    assert np.sqrt(np.mean(err ** 2)) < 0.5e-3 and err.max() < 5e-3

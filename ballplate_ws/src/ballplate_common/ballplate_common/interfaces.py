@@ -12,6 +12,8 @@ TOPIC_JOINT_STATES = 'plate/joint_states'      # sensor_msgs/JointState
 TOPIC_EFFORT_COMMAND = 'plate/effort_command'  # sensor_msgs/JointState, one joint per message
 TOPIC_BALL_STATE = 'ball/state'                # nav_msgs/Odometry, frame plate, child ball
 TOPIC_GROUND_TRUTH = 'ground_truth/ball/state'
+#: The vision node's estimates when the loop runs on the simulator's ball/state (camera open loop).
+TOPIC_VISION_ESTIMATE = 'vision/ball/state'
 TOPIC_IMAGE = 'camera/image_raw'
 TOPIC_CAMERA_INFO = 'camera/camera_info'
 

@@ -6,7 +6,7 @@ the last whole record instead of failing, and :class:`RunData` says ``truncated=
 
 Topic layouts read here (the contract; see docs/recording.md):
 
-- ``ball/state``, ``ground_truth/ball/state``: nav_msgs/Odometry, pose.pose.position x/y (m),
+- ``ball/state``, ``ground_truth/ball/state``, ``vision/ball/state``: nav_msgs/Odometry, pose.pose.position x/y (m),
   twist.twist.linear x/y (m/s); time = header stamp (sample time).
 - ``plate/joint_states``: sensor_msgs/JointState, joints ``plate_x``/``plate_y`` by name:
   position (rad), velocity (rad/s), effort (N m); time = header stamp.
@@ -35,14 +35,14 @@ from mcap_ros2.decoder import DecoderFactory
 from ballplate_common import interfaces as itf
 from ballplate_common.interfaces import (INTERNALS_NAMES, JOINT_X, JOINT_Y, REFERENCE_NAMES,
                                          TOPIC_BALL_STATE, TOPIC_EFFORT_COMMAND, TOPIC_GROUND_TRUTH,
-                                         TOPIC_JOINT_STATES)
+                                         TOPIC_JOINT_STATES, TOPIC_VISION_ESTIMATE)
 
 TOPIC_REFERENCE = {a: itf.TOPIC_REFERENCE.format(axis=a) for a in itf.AXES}
 TOPIC_INTERNALS = {a: itf.TOPIC_INTERNALS.format(axis=a) for a in itf.AXES}
 #: what an analysis of a closed-loop run needs; the rest is optional
 REQUIRED_TOPICS = (TOPIC_BALL_STATE,)
-KNOWN_TOPICS = (TOPIC_BALL_STATE, TOPIC_GROUND_TRUTH, TOPIC_JOINT_STATES, TOPIC_EFFORT_COMMAND,
-                *TOPIC_REFERENCE.values(), *TOPIC_INTERNALS.values())
+KNOWN_TOPICS = (TOPIC_BALL_STATE, TOPIC_GROUND_TRUTH, TOPIC_VISION_ESTIMATE, TOPIC_JOINT_STATES,
+                TOPIC_EFFORT_COMMAND, *TOPIC_REFERENCE.values(), *TOPIC_INTERNALS.values())
 
 MAGIC = b'\x89MCAP0\r\n'
 
@@ -235,7 +235,7 @@ def load_run(path: str | Path) -> RunData:
             decoders[channel.id] = decode
         msg = decode(message.data)
         log_t = message.log_time
-        if name in (TOPIC_BALL_STATE, TOPIC_GROUND_TRUTH):
+        if name in (TOPIC_BALL_STATE, TOPIC_GROUND_TRUTH, TOPIC_VISION_ESTIMATE):
             pos, vel = msg.pose.pose.position, msg.twist.twist.linear
             add(name, _stamp_ns(msg), p=[pos.x, pos.y], v=[vel.x, vel.y], log_t=log_t)
         elif name == TOPIC_JOINT_STATES:
@@ -274,6 +274,7 @@ def load_run(path: str | Path) -> RunData:
 CONTRACT_TYPES = {
     TOPIC_BALL_STATE: 'nav_msgs/msg/Odometry',
     TOPIC_GROUND_TRUTH: 'nav_msgs/msg/Odometry',
+    TOPIC_VISION_ESTIMATE: 'nav_msgs/msg/Odometry',
     TOPIC_JOINT_STATES: 'sensor_msgs/msg/JointState',
     TOPIC_EFFORT_COMMAND: 'sensor_msgs/msg/JointState',
     **{name: 'sensor_msgs/msg/JointState' for name in TOPIC_REFERENCE.values()},

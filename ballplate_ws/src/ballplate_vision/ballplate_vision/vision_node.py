@@ -111,7 +111,7 @@ class VisionNode(Node):
         mode = g('input')
         if mode == 'topic':
             image_qos = qos_profile_sensor_data if g('image_qos') == 'sensor_data' else QoSProfile(
-                depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+                depth=30, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
             self.create_subscription(Image, TOPIC_IMAGE, self._on_image, image_qos, raw=True)
         else:
             self._capture_thread = threading.Thread(target=self._capture_loop, daemon=True,
