@@ -1,6 +1,6 @@
 """Camera in the loop: what the virtual camera and the vision node cost the graph.
 
-    python bench/bench_camera_loop.py [--duration 8] [--realtime-duration 5] [--seed 1] [--out DIR]
+    python bench/bench_camera_loop.py [--duration 8] [--realtime-duration 5] [--repeat N] [--seed 1] [--out DIR]
 
 Runs scripts/sim.sh (AFLNN circle) four times, one after the other:
 
@@ -10,7 +10,10 @@ Runs scripts/sim.sh (AFLNN circle) four times, one after the other:
 3. lockstep with --camera (virtual camera -> vision node -> ball/state),
 4. real time with --camera.
 
-and prints: the real-time factor of runs 1-3 and the slow-downs against run 1 (the budget is 2x); the vision
+and prints: the real-time factor of runs 1-3 and the slow-downs against run 1 (the budget is 2x;
+with --repeat N the three lockstep runs go round N times and the slow-downs are the medians of
+each round's ratios, so a machine whose speed drifts between runs, as a shared VM's does, moves
+both sides of a ratio alike); the vision
 position error against the ground truth (RMS, p99, max; the truth is sampled every 10 ms and
 interpolated to each frame's stamp with a cubic Hermite through its positions and velocities);
 the tracking error of runs 1 and 2; in lockstep the age of the estimate a sample used (t_k minus
@@ -119,6 +122,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--duration', type=float, default=8.0, help='simulated seconds of the lockstep runs')
     parser.add_argument('--realtime-duration', type=float, default=5.0, help='seconds of the real-time run (0: skip)')
+    parser.add_argument('--repeat', type=int, default=1, help='rounds of the three lockstep runs')
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--out', type=Path, help='keep the runs here (default: a temporary directory)')
     args = parser.parse_args()
@@ -127,18 +131,27 @@ def main() -> None:
     base = args.out or Path(tempfile.mkdtemp(prefix='bench_camera_loop_'))
     common = ['--scenario', 'circle', '--controller', 'aflnn', '--duration', str(args.duration),
               '--seed', str(args.seed)]
-    truth = run_graph(base / 'lockstep_truth', *common)
-    open_loop = run_graph(base / 'lockstep_open_loop', *common, '--camera-open-loop')
-    camera = run_graph(base / 'lockstep_camera', *common, '--camera')
-    _, err_open = vision_error(load_run(base / 'lockstep_open_loop' / 'run.mcap'), 0.2, 'vision/ball/state', 'ball/state')
-    cam_run = load_run(base / 'lockstep_camera' / 'run.mcap')
+    rounds = []
+    for k in range(max(1, args.repeat)):
+        suffix = f'_{k}' if args.repeat > 1 else ''
+        rounds.append({name: run_graph(base / f'lockstep_{name}{suffix}', *common, *options)
+                       for name, options in (('truth', ()), ('open_loop', ('--camera-open-loop',)),
+                                             ('camera', ('--camera',)))})
+    rtf = {name: np.array([r[name].get('real_time_factor', np.nan) for r in rounds]) for name in rounds[0]}
+    truth, open_loop, camera = rounds[-1]['truth'], rounds[-1]['open_loop'], rounds[-1]['camera']
+    last = f'_{len(rounds) - 1}' if args.repeat > 1 else ''
+    _, err_open = vision_error(load_run(base / f'lockstep_open_loop{last}' / 'run.mcap'), 0.2,
+                               'vision/ball/state', 'ball/state')
+    cam_run = load_run(base / f'lockstep_camera{last}' / 'run.mcap')
     _, err = vision_error(cam_run, settle_s=0.2)
     age = estimate_age_lockstep(cam_run)
-    rtf0, rtf1 = truth.get('real_time_factor', float('nan')), camera.get('real_time_factor', float('nan'))
-    rtf_open = open_loop.get('real_time_factor', float('nan'))
-    print(f'lockstep, {args.duration:g} s AFLNN circle, seed {args.seed} ({base})')
-    print(f'  real-time factor: ground truth {rtf0:.2f}x, camera open loop {rtf_open:.2f}x (slow-down '
-          f'{rtf0 / rtf_open:.2f}x), camera in the loop {rtf1:.2f}x (slow-down {rtf0 / rtf1:.2f}x); budget 2x')
+    fmt = lambda v: ', '.join(f'{x:.2f}' for x in v)                                  # noqa: E731
+    print(f'lockstep, {args.duration:g} s AFLNN circle, seed {args.seed}, {len(rounds)} round(s) ({base})')
+    print(f'  real-time factor: ground truth {fmt(rtf["truth"])}x; camera open loop {fmt(rtf["open_loop"])}x; '
+          f'camera in the loop {fmt(rtf["camera"])}x')
+    print(f'  slow-down (median of the rounds\' ratios): rendering, camera open loop '
+          f'{np.median(rtf["truth"] / rtf["open_loop"]):.2f}x; camera in the loop '
+          f'{np.median(rtf["truth"] / rtf["camera"]):.2f}x (budget 2x)')
     print(f'  open loop: vision position error vs truth RMS {1e3 * np.sqrt(np.mean(err_open**2)):.3f} mm over '
           f'{err_open.size} frames; tracking error RMS {1e3 * open_loop["metrics"]["rms_tracking_m"]:.2f} mm')
     if 'vision_cost_ms' in open_loop:

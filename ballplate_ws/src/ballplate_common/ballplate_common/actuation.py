@@ -36,7 +36,7 @@ class Actuation:
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f'actuation parameter {name!r} must be finite and > 0, got {value!r}')
         if not (math.isfinite(self.torque_offset) and self.torque_offset >= 0):
-            raise ValueError(f'actuation parameter torque_offset must be finite and >= 0')
+            raise ValueError('actuation parameter torque_offset must be finite and >= 0')
 
     @property
     def ratio(self) -> float:

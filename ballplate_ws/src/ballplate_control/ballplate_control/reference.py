@@ -8,7 +8,6 @@ rule, so x_d'''' stays continuous and the AFL law (eq. 27) sees no impulse.
 from __future__ import annotations
 
 from math import comb
-from typing import Optional
 
 import numpy as np
 

@@ -12,7 +12,6 @@ Every decision is made in ``core.DriverCore``; this node only converts messages.
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
 
@@ -30,7 +29,7 @@ from ballplate_common.interfaces import PLATE_FRAME, TOPIC_EFFORT_COMMAND, TOPIC
 
 from . import control_table as ct
 from .bus import DynamixelBus
-from .core import DriverConfig, DriverCore, ERROR, OK, WARN
+from .core import DriverConfig, DriverCore, ERROR, WARN
 
 #: Samples go out reliable (a reliable writer also serves best-effort readers, e.g. controllers
 #: reading with qos_profile_sensor_data, and a recorder asking for reliable); commands are read

@@ -28,8 +28,7 @@ from typing import Any
 import numpy as np
 
 from ballplate_common import metrics as M
-from ballplate_common.interfaces import (TOPIC_BALL_STATE, TOPIC_EFFORT_COMMAND, TOPIC_GROUND_TRUTH,
-                                         TOPIC_JOINT_STATES)
+from ballplate_common.interfaces import TOPIC_BALL_STATE, TOPIC_GROUND_TRUTH, TOPIC_JOINT_STATES
 
 from .bag import TOPIC_INTERNALS, TOPIC_REFERENCE, BagError, RunData, Series, contract_problems, load_run
 

@@ -44,6 +44,9 @@ REQUIRED_TOPICS = (TOPIC_BALL_STATE,)
 KNOWN_TOPICS = (TOPIC_BALL_STATE, TOPIC_GROUND_TRUTH, TOPIC_VISION_ESTIMATE, TOPIC_JOINT_STATES,
                 TOPIC_EFFORT_COMMAND, *TOPIC_REFERENCE.values(), *TOPIC_INTERNALS.values())
 
+#: loaded when present, not listed as missing: only camera open-loop runs have them
+UNREPORTED_TOPICS = (TOPIC_VISION_ESTIMATE,)
+
 MAGIC = b'\x89MCAP0\r\n'
 
 
@@ -264,7 +267,7 @@ def load_run(path: str | Path) -> RunData:
                   else np.asarray(v, dtype=float) for k, v in store.items()}
         series[name] = Series(t, values)
     present = {n.split(':')[0] for n in series}
-    missing = [n for n in KNOWN_TOPICS if n not in present]
+    missing = [n for n in KNOWN_TOPICS if n not in present and n not in UNREPORTED_TOPICS]
     return RunData(path=path, topics=counts, series=series, metadata=raw.metadata,
                    truncated=raw.truncated, missing=missing, origin_ns=int(origin))
 
