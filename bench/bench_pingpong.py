@@ -10,12 +10,13 @@ in between (the real-time pattern at 100 Hz: on a VM an idle vCPU has to be woke
 hop). Every process spins rclpy's EventsExecutor (BALLPLATE_EXECUTOR=single for the other) on
 reliable volatile QoS, like the nodes. Prints p50/p90/p99/max of the round trip in ms.
 
-    python bench/bench_pingpong.py --image 320x240 --pongs 1 --periods 0.01 --buffers default keep
+    python bench/bench_pingpong.py --image 320x240 --pongs 1 --periods 0 0.01
 
 --image WxH: the ping sends a bgr8 sensor_msgs/Image of that size instead (a camera frame; the
 pongs answer with a JointState, as the vision node answers a frame with an estimate), and each
-pong reports the page faults it takes per message. --buffers: glibc's default allocation policy,
-and/or ``ballplate_common.rosutil.keep_message_buffers`` (what every node does at start-up).
+pong reports the page faults it takes per message (this bare pong takes 137 per 320x240 frame:
+glibc maps and unmaps its three frame-sized buffers each time; the vision node in the graph,
+whose heap is busier, does not: docs/graph.md, "Performance").
 """
 from __future__ import annotations
 
@@ -36,20 +37,13 @@ def executor():
     return EventsExecutor()
 
 
-def setup_buffers(policy: str) -> None:
-    if policy == 'keep':
-        from ballplate_common.rosutil import keep_message_buffers
-        keep_message_buffers()
-
-
-def pong(index: int, image: bool, buffers: str) -> None:
+def pong(index: int, image: bool) -> None:
     import resource
     import rclpy
     from builtin_interfaces.msg import Time
     from sensor_msgs.msg import Image, JointState
 
     from ballplate_common import cdr
-    setup_buffers(buffers)
     rclpy.init()
     node = rclpy.create_node(f'pong{index}')
     pub = node.create_publisher(JointState, 'pong', 100)
@@ -84,13 +78,12 @@ def pong(index: int, image: bool, buffers: str) -> None:
         print(json.dumps({'faults_per_message': per}), flush=True)
 
 
-def ping(count: int, pongs: int, period: float, image: tuple[int, int] | None, buffers: str) -> dict:
+def ping(count: int, pongs: int, period: float, image: tuple[int, int] | None) -> dict:
     import rclpy
     from builtin_interfaces.msg import Time
     from sensor_msgs.msg import Image, JointState
 
     from ballplate_common import cdr
-    setup_buffers(buffers)
     rclpy.init()
     node = rclpy.create_node('ping')
     pub = node.create_publisher(Image if image else JointState, 'ping', 100)
@@ -154,51 +147,47 @@ def main(argv=None) -> int:
     ap.add_argument('--pongs', type=int, nargs='+', default=[1, 2])
     ap.add_argument('--periods', type=float, nargs='+', default=[0.0, 0.01])
     ap.add_argument('--image', help='send a bgr8 image of WxH (e.g. 320x240) instead of a JointState')
-    ap.add_argument('--buffers', nargs='+', choices=('default', 'keep'), default=['default'],
-                    help="allocation policy: glibc's default, or keep_message_buffers()")
     ap.add_argument('--role', choices=('main', 'ping', 'pong'), default='main', help=argparse.SUPPRESS)
     ap.add_argument('--index', type=int, default=0, help=argparse.SUPPRESS)
     opts = ap.parse_args(argv)
     image = tuple(int(v) for v in opts.image.lower().split('x')) if opts.image else None
     if opts.role == 'pong':
-        pong(opts.index, image is not None, opts.buffers[0])
+        pong(opts.index, image is not None)
         return 0
     if opts.role == 'ping':
-        print(json.dumps(ping(opts.count, opts.pongs[0], opts.periods[0], image, opts.buffers[0])), flush=True)
+        print(json.dumps(ping(opts.count, opts.pongs[0], opts.periods[0], image)), flush=True)
         return 0
     results = {}
     shape = ['--image', opts.image] if image else []
-    for buffers in opts.buffers:
-        for pongs in opts.pongs:
-            for period in opts.periods:
-                env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                           ROS_DOMAIN_ID=str(random.randint(100, 200)))
-                children = [subprocess.Popen([sys.executable, __file__, '--role', 'pong', '--index', str(i),
-                                              '--buffers', buffers, *shape], env=env, stdout=subprocess.PIPE,
-                                             text=True) for i in range(pongs)]
-                try:
-                    out = subprocess.run([sys.executable, __file__, '--role', 'ping', '--count', str(opts.count),
-                                          '--pongs', str(pongs), '--periods', str(period), '--buffers', buffers,
-                                          *shape], env=env, capture_output=True, text=True, timeout=600)
-                finally:
-                    for child in children:
-                        child.terminate()
-                    reports = [child.communicate(timeout=20)[0] for child in children]
-                if out.returncode != 0:
-                    raise SystemExit(f'ping failed: {out.stderr[-2000:]}')
-                r = json.loads(out.stdout.strip().splitlines()[-1])
-                faults = [json.loads(text.strip().splitlines()[-1])['faults_per_message']
-                          for text in reports if text.strip()]
-                if faults:
-                    r['pong_faults_per_message'] = max(faults)
-                key = f'{pongs}_pongs_period_{period}' + (f'_image_{opts.image}_{buffers}' if image else '')
-                results[key] = r
-                what = 'back to back' if period == 0 else f'every {period * 1e3:.0f} ms'
-                sent = f'{opts.image} image, {buffers} buffers, ' if image else ''
-                print(f'{sent}{pongs} pong(s), {what:13s}: round trip p50 {r["p50_ms"]:.2f} ms, '
-                      f'p90 {r["p90_ms"]:.2f} ms, p99 {r["p99_ms"]:.2f} ms, max {r["max_ms"]:.2f} ms over '
-                      f'{r["samples"]}' + (f'; page faults per message in the pong {max(faults):.1f}' if faults else ''),
-                      flush=True)
+    for pongs in opts.pongs:
+        for period in opts.periods:
+            env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                       ROS_DOMAIN_ID=str(random.randint(100, 200)))
+            children = [subprocess.Popen([sys.executable, __file__, '--role', 'pong', '--index', str(i), *shape],
+                                         env=env, stdout=subprocess.PIPE, text=True) for i in range(pongs)]
+            try:
+                out = subprocess.run([sys.executable, __file__, '--role', 'ping', '--count', str(opts.count),
+                                      '--pongs', str(pongs), '--periods', str(period), *shape],
+                                     env=env, capture_output=True, text=True, timeout=600)
+            finally:
+                for child in children:
+                    child.terminate()
+                reports = [child.communicate(timeout=20)[0] for child in children]
+            if out.returncode != 0:
+                raise SystemExit(f'ping failed: {out.stderr[-2000:]}')
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            faults = [json.loads(text.strip().splitlines()[-1])['faults_per_message']
+                      for text in reports if text.strip()]
+            if faults:
+                r['pong_faults_per_message'] = max(faults)
+            key = f'{pongs}_pongs_period_{period}' + (f'_image_{opts.image}' if image else '')
+            results[key] = r
+            what = 'back to back' if period == 0 else f'every {period * 1e3:.0f} ms'
+            sent = f'{opts.image} image, ' if image else ''
+            print(f'{sent}{pongs} pong(s), {what:13s}: round trip p50 {r["p50_ms"]:.2f} ms, '
+                  f'p90 {r["p90_ms"]:.2f} ms, p99 {r["p99_ms"]:.2f} ms, max {r["max_ms"]:.2f} ms over '
+                  f'{r["samples"]}' + (f'; page faults per message in the pong {max(faults):.1f}' if faults else ''),
+                  flush=True)
     print(json.dumps(results))
     return 0
 

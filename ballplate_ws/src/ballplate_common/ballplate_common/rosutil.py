@@ -114,31 +114,6 @@ def all_finite(values) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-#: glibc mallopt parameters (malloc.h)
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-
-
-def keep_message_buffers(mmap_threshold: int = 4 << 20, trim_threshold: int = 64 << 20) -> bool:
-    """Serve allocations below ``mmap_threshold`` from the heap and keep freed heap memory.
-
-    A received camera frame (230 kB at 320x240 bgr8) passes through several fresh buffers in
-    FastDDS and rclpy; glibc maps each from the kernel and unmaps it when freed, so every frame
-    touched new pages: 137 page faults per frame in the receiving process, about 0.5 ms of a
-    2-core VM's time (bench/bench_image_transport.py). Kept on the heap, those buffers are reused
-    (0 faults per frame). Both thresholds must be set: a fixed trim threshold alone switches off
-    glibc's adaptive mmap threshold and makes it worse. Returns False where libc has no mallopt
-    (not glibc); nothing else changes there.
-    """
-    import ctypes
-    import ctypes.util
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6')
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    return bool(mallopt(_M_MMAP_THRESHOLD, int(mmap_threshold))) and bool(mallopt(_M_TRIM_THRESHOLD, int(trim_threshold)))
-
-
 def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[str] = None,
              on_exit: Optional[Callable[[Any], None]] = None) -> int:
     """The Jazzy spin pattern (ros2/demos talker): init, spin in try, destroy, try_shutdown.
@@ -156,8 +131,6 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
     if executor_kind not in ('single', 'events'):
         raise ValueError(f"BALLPLATE_EXECUTOR must be 'single' or 'events', got {executor_kind!r}")
 
-    if os.environ.get('BALLPLATE_KEEP_BUFFERS', '1') != '0':    # 0: glibc's default (for A/B runs)
-        keep_message_buffers()
     rclpy.init(args=args)
     node = None
     code = 0
