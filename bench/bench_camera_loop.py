@@ -5,8 +5,8 @@
 Runs scripts/sim.sh (AFLNN circle) four times, one after the other:
 
 1. lockstep without the camera (ball/state = the simulator's truth),
-2. lockstep with --camera-open-loop (frames rendered and tracked, the loop on the truth: what
-   rendering costs when nothing waits for the vision node),
+2. lockstep with the simulator rendering and publishing every frame and nothing else changed (no
+   vision node, frames not recorded): what rendering costs a lockstep run,
 3. lockstep with --camera (virtual camera -> vision node -> ball/state),
 4. real time with --camera.
 
@@ -41,6 +41,18 @@ SIM_SH = REPO / 'scripts' / 'sim.sh'
 FINISHED = re.compile(r'finished: ([0-9.]+) s simulated in ([0-9.]+) s wall')
 VISION_COST = re.compile(r'detection\+estimation p50 ([0-9.]+) ms, p99 ([0-9.]+) ms '
                          r'\(CPU time p50 ([0-9.]+) ms, p99 ([0-9.]+) ms\)')
+
+
+# the simulator renders and publishes every frame (ball/state stays its own); the recorder leaves
+# the frames out, as sim.sh --camera does
+RENDER_ONLY = """sim:
+  ros__parameters:
+    camera.enable: true
+recorder:
+  ros__parameters:
+    topics: [/clock, /plate/joint_states, /plate/effort_command, /ball/state, /reference/x, /reference/y,
+             /controller/x/internals, /controller/y/internals, /camera/camera_info, /diagnostics]
+"""
 
 
 def run_graph(out: Path, *options: str, timeout: float = 600.0, allow_failure: bool = False) -> dict:
@@ -132,31 +144,29 @@ def main() -> None:
     common = ['--scenario', 'circle', '--controller', 'aflnn', '--duration', str(args.duration),
               '--seed', str(args.seed)]
     rounds = []
+    base.mkdir(parents=True, exist_ok=True)
+    render_only = base / 'render_only.yaml'
+    render_only.write_text(RENDER_ONLY)
     for k in range(max(1, args.repeat)):
         suffix = f'_{k}' if args.repeat > 1 else ''
         rounds.append({name: run_graph(base / f'lockstep_{name}{suffix}', *common, *options)
-                       for name, options in (('truth', ()), ('open_loop', ('--camera-open-loop',)),
+                       for name, options in (('truth', ()), ('render', ('--params', str(render_only))),
                                              ('camera', ('--camera',)))})
     rtf = {name: np.array([r[name].get('real_time_factor', np.nan) for r in rounds]) for name in rounds[0]}
-    truth, open_loop, camera = rounds[-1]['truth'], rounds[-1]['open_loop'], rounds[-1]['camera']
+    truth, camera = rounds[-1]['truth'], rounds[-1]['camera']
     last = f'_{len(rounds) - 1}' if args.repeat > 1 else ''
-    _, err_open = vision_error(load_run(base / f'lockstep_open_loop{last}' / 'run.mcap'), 0.2,
-                               'vision/ball/state', 'ball/state')
     cam_run = load_run(base / f'lockstep_camera{last}' / 'run.mcap')
     _, err = vision_error(cam_run, settle_s=0.2)
     age = estimate_age_lockstep(cam_run)
     fmt = lambda v: ', '.join(f'{x:.2f}' for x in v)                                  # noqa: E731
     print(f'lockstep, {args.duration:g} s AFLNN circle, seed {args.seed}, {len(rounds)} round(s) ({base})')
-    print(f'  real-time factor: ground truth {fmt(rtf["truth"])}x; camera open loop {fmt(rtf["open_loop"])}x; '
+    print(f'  real-time factor: ground truth {fmt(rtf["truth"])}x; rendering only {fmt(rtf["render"])}x; '
           f'camera in the loop {fmt(rtf["camera"])}x')
-    print(f'  slow-down (median of the rounds\' ratios): rendering, camera open loop '
-          f'{np.median(rtf["truth"] / rtf["open_loop"]):.2f}x; camera in the loop '
-          f'{np.median(rtf["truth"] / rtf["camera"]):.2f}x (budget 2x)')
-    print(f'  open loop: vision position error vs truth RMS {1e3 * np.sqrt(np.mean(err_open**2)):.3f} mm over '
-          f'{err_open.size} frames; tracking error RMS {1e3 * open_loop["metrics"]["rms_tracking_m"]:.2f} mm')
-    if 'vision_cost_ms' in open_loop:
-        print('  open loop: vision node detection+estimation per frame: wall p50 {:.3f} ms, p99 {:.3f} ms; '
-              'CPU p50 {:.3f} ms, p99 {:.3f} ms'.format(*open_loop['vision_cost_ms']))
+    print(f'  slow-down (median of the rounds\' ratios): rendering {np.median(rtf["truth"] / rtf["render"]):.2f}x; '
+          f'camera in the loop {np.median(rtf["truth"] / rtf["camera"]):.2f}x (budget 2x)')
+    timing = re.search(r'frame render\+publish p50 [0-9.]+ ms', rounds[-1]['render']['sim_log'])
+    if timing:
+        print(f'  rendering only, sim: {timing.group(0)}')
     print(f'  vision position error vs truth (after 0.2 s): RMS {1e3 * np.sqrt(np.mean(err**2)):.3f} mm, '
           f'p99 {1e3 * np.percentile(err, 99):.3f} mm, max {1e3 * err.max():.3f} mm over {err.size} frames')
     print(f'  tracking error RMS: ground truth run {1e3 * truth["metrics"]["rms_tracking_m"]:.2f} mm, '
