@@ -14,7 +14,7 @@
 # keep up with them and loses the end of the run (docs/vision.md, "Camera in the loop").
 # --camera-open-loop: the same camera and vision node, but the loop runs on the simulator's
 # ball/state and the estimates go to vision/ball/state (recorded): the tracker judged against the
-# truth without steering, and what rendering costs a lockstep run when nothing waits for vision.
+# truth without steering it (nothing waits for the vision node).
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
