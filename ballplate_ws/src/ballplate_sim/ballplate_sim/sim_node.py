@@ -570,9 +570,10 @@ class SimNode(Node):
         self._wait_for_acks()
         self.done = True
 
-    def _wait_for_acks(self, timeout_s: float = 1.0) -> None:
+    def _wait_for_acks(self, timeout_s: float = 5.0) -> None:
         """Before the process (and its writers) goes: let the reliable readers (the recorder)
-        acknowledge the last samples, which a loaded machine may not have delivered yet."""
+        acknowledge the last samples, which a loaded machine may not have delivered yet (in a
+        camera open-loop run in CI the recorder was 0.8 s behind at the end: 1 s was too short)."""
         from rclpy.duration import Duration
         deadline = time.monotonic() + timeout_s
         for publisher in self.publishers:
