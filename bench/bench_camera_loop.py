@@ -2,7 +2,7 @@
 
     python bench/bench_camera_loop.py [--duration 8] [--realtime-duration 5] [--repeat N] [--seed 1] [--out DIR]
 
-Runs scripts/sim.sh (AFLNN circle) four times, one after the other:
+Runs scripts/sim.sh (AFLNN circle) four times (3N + 1 with --repeat N), one after the other:
 
 1. lockstep without the camera (ball/state = the simulator's truth),
 2. lockstep with the simulator rendering and publishing every frame and nothing else changed (no

@@ -156,7 +156,8 @@ def test_open_loop_camera_tracks_without_steering(tmp_path, truth_run):
     run = read_bag(out / 'run.mcap')
     assert np.unique(run.get('ball/state').t).size == SAMPLES      # (a re-sent sample repeats its stamp)
     # nothing waits for the vision node: it may join after the first frames, and a frame it has
-    # not taken when five newer ones are out is dropped (a busy 2-core machine lost 7 % here)
+    # not taken when 120 newer ones are out is dropped (with 5 kept a busy 2-core machine lost 7 %,
+    # with 30 it lost 3 %: the node lagged 0.5 s, and the gaps cost up to 9 mm of error)
     assert FRAMES // 2 <= counts['/vision/ball/state'] <= FRAMES
     # the controllers never saw an estimate: the run is the ground-truth run, bit for bit
     proc_t, out_t = truth_run

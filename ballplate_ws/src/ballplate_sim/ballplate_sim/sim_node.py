@@ -55,10 +55,10 @@ SAMPLE_QOS = stream_qos()
 START_SETTLE_S = 0.5
 CLOCK_QOS = stream_qos()
 # Frames: reliable (a lockstep frame lost on the wire would cost a re-send) but a bounded history,
-# 0.25 s of frames (7 MB): a reader that falls behind (the vision node in an open-loop run on a
-# busy machine, the recorder with --record-images) catches up on them, one further behind loses
-# the oldest; KEEP_LAST never holds the loop back.
-IMAGE_QOS = QoSProfile(depth=30, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# 1 s of frames (28 MB): a reader that falls behind (the vision node in an open-loop run on a busy
+# machine lagged 0.5 s; the recorder with --record-images) catches up on them, one further behind
+# loses the oldest; KEEP_LAST never holds the loop back.
+IMAGE_QOS = QoSProfile(depth=120, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
 def frame_steps(rate_hz: float, dt: float, after_step: int, last_step: int) -> list[tuple[int, int]]:
@@ -374,9 +374,11 @@ class SimNode(Node):
         # Every stream the run is judged by must have its readers too (the recorder discovers
         # topics one at a time: joint_states alone being subscribed does not mean /clock is).
         if ready and self.pub_ball is not None:
-            # a vision node beside a simulator that publishes ball/state (camera open loop) reads
-            # joint_states and /clock, not ball/state
-            readers = self.wait_subscribers - (1 if self.camera is not None else 0)
+            # a vision node beside a simulator that publishes ball/state (camera open loop) is one
+            # of the joint_states and /clock readers but does not read ball/state; it is known by
+            # its image subscription (a render-only run has none and waits for every reader)
+            vision = self.camera is not None and self.count_subscribers(itf.TOPIC_IMAGE) > 0
+            readers = self.wait_subscribers - (1 if vision else 0)
             ready = self.count_subscribers(itf.TOPIC_BALL_STATE) >= readers
         if ready and self.pub_clock is not None:
             ready = self.count_subscribers('/clock') >= self.wait_subscribers

@@ -18,6 +18,7 @@ at exit (p50/p99).
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -104,14 +105,19 @@ class VisionNode(Node):
 
         self.pub_state = self.create_publisher(Odometry, TOPIC_BALL_STATE, 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data)
+        # best effort like a sensor (it matches any driver), but as deep as the angle history: a
+        # node that falls behind its frames (camera open loop on a busy machine) must still find
+        # the joint state of each frame's period, not only the newest five
+        joint_qos = QoSProfile(depth=JOINT_HISTORY, reliability=ReliabilityPolicy.BEST_EFFORT,
+                               history=HistoryPolicy.KEEP_LAST)
+        self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joints, joint_qos)
         self.create_timer(g('diagnostics_period'), self._publish_diagnostics)
         self._capture_thread = None
         self._stop = threading.Event()
         mode = g('input')
         if mode == 'topic':
             image_qos = qos_profile_sensor_data if g('image_qos') == 'sensor_data' else QoSProfile(
-                depth=30, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+                depth=120, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
             self.create_subscription(Image, TOPIC_IMAGE, self._on_image, image_qos, raw=True)
         else:
             self._capture_thread = threading.Thread(target=self._capture_loop, daemon=True,
@@ -171,8 +177,6 @@ class VisionNode(Node):
         self._process(image, msg.stamp_ns)
 
     def _capture_loop(self, device: str, fps: float, api: str = 'v4l2') -> None:
-        import os
-
         import cv2
         source = int(device) if device.isdigit() else device
         cap = cv2.VideoCapture(source, cv2.CAP_V4L2 if api == 'v4l2' else cv2.CAP_ANY)
