@@ -1,15 +1,20 @@
-"""An exception in a callback ends the node in a safe, visible state with either executor.
+"""An exception in a callback ends the node in a safe, visible state with either executor, and
+a signal ends it in order.
 
 rclpy's EventsExecutor was seen to hang on a callback exception when spun with spin(); the
 nodes' spin pattern (ballplate_common.rosutil.run_node) spins with spin_once, so the exception
 propagates: the on_exit hook (zero torque, finish the file) runs, the error is printed and the
-process exits with code 1.
+process exits with code 1. A SIGINT/SIGTERM handler that raised KeyboardInterrupt once left a
+recorder spinning at 100 % CPU (the exception landed inside the EventsExecutor's C++ loop); the
+handler now only asks the spin loop to stop, so the callback running at the signal finishes.
 """
 import os
 import random
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -40,3 +45,58 @@ def test_callback_exception_exits_visibly_and_runs_on_exit(executor):
     assert proc.returncode == 1
     assert 'boom in a callback' in proc.stdout + proc.stderr
     assert 'on_exit ran: motors zeroed' in proc.stdout
+
+
+SLOW = textwrap.dedent('''
+    import sys, time
+    from rclpy.node import Node
+    from ballplate_common.rosutil import run_node
+
+    class Slow(Node):
+        def __init__(self, forever):
+            super().__init__('slow')
+            self.forever = forever
+            self.timer = self.create_timer(0.05, self.tick)
+
+        def tick(self):
+            self.timer.cancel()
+            print('callback started', flush=True)
+            for _ in range(10 ** 6 if self.forever else 10):     # 1 s, or for ever
+                time.sleep(0.1)
+            print('callback finished', flush=True)
+
+    forever = sys.argv[1] == 'forever'
+    sys.exit(run_node(lambda: Slow(forever), on_exit=lambda node: print('on_exit ran', flush=True)))
+''')
+
+
+def _start_slow(executor, mode):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(10, 99)),
+               BALLPLATE_EXECUTOR=executor, PYTHONUNBUFFERED='1')
+    proc = subprocess.Popen([sys.executable, '-c', SLOW, mode], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == 'callback started', proc.stderr.read() if proc.poll() else ''
+    return proc
+
+
+@pytest.mark.parametrize('executor', ['single', 'events'])
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_lets_the_running_callback_finish_then_runs_on_exit(executor, sig):
+    proc = _start_slow(executor, 'once')
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert out.splitlines() == ['callback finished', 'on_exit ran'], (out, err)
+    assert 'Traceback' not in err, err
+
+
+@pytest.mark.parametrize('executor', ['single', 'events'])
+def test_a_second_signal_breaks_a_callback_that_does_not_return(executor):
+    proc = _start_slow(executor, 'forever')
+    proc.send_signal(signal.SIGTERM)
+    time.sleep(1.0)
+    assert proc.poll() is None, 'one signal must not interrupt a running callback'
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert out.splitlines() == ['on_exit ran'], (out, err)

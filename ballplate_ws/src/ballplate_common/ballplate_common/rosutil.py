@@ -118,28 +118,41 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
              on_exit: Optional[Callable[[Any], None]] = None) -> int:
     """The Jazzy spin pattern (ros2/demos talker): init, spin in try, destroy, try_shutdown.
 
-    SIGTERM is turned into the same orderly shutdown as Ctrl-C. ``on_exit(node)`` runs before the
-    node is destroyed whatever ended the spin (used to zero motors, finish files). Returns the
-    process exit code: ``node.exit_code`` if the node set one, else 0.
+    SIGINT and SIGTERM end the spin in order: the handler only sets a flag, which the loop checks
+    between ``spin_once`` calls (within 0.1 s), so the callback running when the signal arrives
+    finishes. (An exception raised from the handler lands wherever the interpreter happens to be:
+    once inside the EventsExecutor's C++ loop, in an event handler's ``__exit__``, it left a
+    recorder spinning at 100 % CPU for ever.) A second signal while spinning raises
+    KeyboardInterrupt, to break out of a callback that does not return. ``on_exit(node)`` runs
+    before the node is destroyed whatever ended the spin (used to zero motors, finish files),
+    with further signals ignored. Returns the process exit code: ``node.exit_code`` if the node
+    set one, else 0.
     """
     import os
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     executor_kind = executor_kind or os.environ.get('BALLPLATE_EXECUTOR', 'events')
     if executor_kind not in ('single', 'events'):
         raise ValueError(f"BALLPLATE_EXECUTOR must be 'single' or 'events', got {executor_kind!r}")
 
-    rclpy.init(args=args)
+    stop_signals: list[int] = []
+    spinning = [True]
+
+    def _request_stop(signum, frame):
+        stop_signals.append(signum)
+        if spinning[0] and len(stop_signals) > 1:
+            raise KeyboardInterrupt
+
+    handled = (signal.SIGINT, signal.SIGTERM)
+    previous = {sig: signal.getsignal(sig) for sig in handled}
+    for sig in handled:
+        signal.signal(sig, _request_stop)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
-    previous_term = signal.getsignal(signal.SIGTERM)
-
-    def _term(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _term)
     try:
         node = make_node()
         if executor_kind == 'events':
@@ -149,9 +162,10 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
             executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
-            while rclpy.ok() and not getattr(node, 'done', False):
+            while rclpy.ok() and not stop_signals and not getattr(node, 'done', False):
                 executor.spin_once(timeout_sec=0.1)
         finally:
+            spinning[0] = False
             executor.remove_node(node)
         code = int(getattr(node, 'exit_code', 0) or 0)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -162,6 +176,7 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
         print(f'fatal: {type(exc).__name__}: {exc}', flush=True)
         code = 1
     finally:
+        spinning[0] = False
         if node is not None:
             if on_exit is not None:
                 try:
@@ -170,5 +185,6 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
                     print(f'error during shutdown: {exc}', flush=True)
             node.destroy_node()
         rclpy.try_shutdown()
-        signal.signal(signal.SIGTERM, previous_term)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
     return code
