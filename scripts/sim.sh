@@ -95,8 +95,11 @@ fi
 
 # The recorder reads plate/joint_states (the simulator counts it among the readers it waits for)
 # only once it hears every writer of these: discovery is pairwise, the simulator seeing a node
-# does not mean the recorder does.
-recorder_gate=" -p start_gate.topic:=/plate/joint_states -p start_gate.after:=[/plate/effort_command,/controller/x/internals,/controller/y/internals,/reference/x,/reference/y,/clock,/ball/state]"
+# does not mean the recorder does. /clock has a writer only in lockstep (in real time the gate
+# would wait for it until its timeout).
+gate_topics="/plate/effort_command,/controller/x/internals,/controller/y/internals,/reference/x,/reference/y,/ball/state"
+[ "$realtime" = 1 ] || gate_topics+=",/clock"
+recorder_gate=" -p start_gate.topic:=/plate/joint_states -p start_gate.after:=[$gate_topics]"
 
 # name  package  executable  arguments...
 graph=(
@@ -113,9 +116,9 @@ echo "ballplate: $scenario / $controller / $profile, $duration s $([ "$realtime"
      "ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($BALLPLATE_ROS ROS), output in $out"
 
 pids=() names=()
-cleanup() {
-  local code=$?
-  trap - INT TERM EXIT
+# SIGTERM to every node; one still there 5 s later is killed (and named), so a node that hangs on
+# its way out cannot hang the script
+stop_nodes() {
   for i in "${!pids[@]}"; do kill -TERM -- "-${pids[$i]}" 2>/dev/null || true; done
   for _ in $(seq 50); do
     alive=0; for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && alive=1; done
@@ -127,7 +130,13 @@ cleanup() {
       kill -KILL -- "-${pids[$i]}" 2>/dev/null || true
     fi
   done
-  wait 2>/dev/null || true
+  for p in "${pids[@]}"; do wait "$p" 2>/dev/null || true; done
+  pids=()
+}
+cleanup() {
+  local code=$?
+  trap - INT TERM EXIT
+  stop_nodes
   exit "$code"
 }
 trap cleanup EXIT
@@ -164,9 +173,7 @@ fi
 # Stop the rest (the recorder finishes run.mcap on SIGTERM) before analysing the bag; first a moment
 # for the recorder to write what it has received but not yet processed (the final samples).
 sleep "${BALLPLATE_RECORDER_DRAIN_S:-0.5}"
-for i in "${!pids[@]}"; do [ "${pids[$i]}" = "$sim_pid" ] || kill -TERM -- "-${pids[$i]}" 2>/dev/null || true; done
-for i in "${!pids[@]}"; do wait "${pids[$i]}" 2>/dev/null || true; done
-pids=()
+stop_nodes
 
 bp_analyze_run sim.sh "$out" "$scenario" || exit 1
 bp_print_outputs "$out"

@@ -116,6 +116,10 @@ def test_realtime_run_holds_the_ball_and_reports_latency(tmp_path):
     assert metrics['diverged'] is False
     # the paper's 0.001 m is for a settled ball; 4 s of wall-clock control gets within 5 mm
     assert metrics['max_error_m'] < 0.15 and abs(metrics['final_position_m'][0] - 0.1) < 5e-3
+    # the recorder's start gate opened on the writers it heard, not on its timeout (real time has
+    # no /clock: a gate waiting for one held every real-time run back 20 s)
+    recorder_log = (tmp_path / 'run' / 'logs' / 'recorder.log').read_text()
+    assert 'start gate open after' in recorder_log and ' s without: ' not in recorder_log, recorder_log
     latency = json.loads(report.read_text())
     assert latency['samples'] >= 2 * 300                     # both joints, ~100 Hz for ~4 s
     assert 0.0 < latency['p50_ms'] < latency['max_ms']
