@@ -5,7 +5,8 @@
 The bench renders the 6 rad/s circle (R = 0.06 m, plate +-4 deg, as bench_vision.py) ahead of
 time, starts the vision node as a process of its own on loopback DDS, and publishes one
 plate/joint_states and one 320x240 bgr8 camera/image_raw per frame at --rate Hz of wall time
-(stamped with the wall clock, best effort like a camera driver), reading ball/state back. It
+(stamped with the wall clock; frames best effort like a camera driver's, joint states
+reliable like the ballplate driver's), reading ball/state back. It
 prints the node's detection + estimation cost per frame (wall and CPU time, p50/p99, which the
 node logs at exit), frame stamp -> estimate received (p50/p99: transport + decode + tracking +
 publish), and the frames the node answered.
@@ -69,7 +70,7 @@ def main() -> None:
     feeder = rclpy.create_node('vision_feeder')
     try:
         pub_image = feeder.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
-        pub_joints = feeder.create_publisher(JointState, 'plate/joint_states', qos_profile_sensor_data)
+        pub_joints = feeder.create_publisher(JointState, 'plate/joint_states', 10)   # reliable, as the driver's
         received: dict[int, int] = {}            # frame stamp ns -> receive time ns
         feeder.create_subscription(
             Odometry, 'ball/state', lambda data: received.setdefault(cdr.decode_odometry(data).stamp_ns,

@@ -21,7 +21,6 @@ import math
 import os
 import threading
 import time
-from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -34,20 +33,20 @@ from ballplate_common import cdr
 from ballplate_common.interfaces import (BALL_FRAME, JOINT_X, JOINT_Y, PLATE_FRAME, TOPIC_BALL_STATE,
                                          TOPIC_IMAGE, TOPIC_JOINT_STATES)
 from ballplate_common.params import PlantParams
-from ballplate_common.rosutil import declare, run_node, stamp_to_ns
+from ballplate_common.rosutil import declare, run_node, stamp_to_ns, steady_clock
 
 from .camera_model import CameraConfig
 from .detection import DetectorConfig, ImageFormatError, decode_image
 from .estimator import FilterConfig
+from .joint_history import AngleHistory, FrameAngleSync
 from .tracker import BallTracker, TrackerConfig, TrackStatus
 
 #: Odometry covariance for what a camera on a plate does not observe (z is pinned to r).
 UNOBSERVED_VARIANCE = 1e6
 Z_VARIANCE = 1e-10
-#: Joint states kept for looking up the angles at a frame's stamp (0.64 s at 100 Hz).
-JOINT_HISTORY = 64
-#: Longest carry of a joint state to a frame's stamp by its velocity, s (older: held).
-MAX_EXTRAPOLATION_S = 0.05
+#: Depth of the joint-state reader: what may pile up unread while the node works through a
+#: backlog of frames (2.56 s at 100 Hz; the angle history keeps 2 s of them).
+JOINT_READER_DEPTH = 256
 
 
 class VisionNode(Node):
@@ -72,6 +71,11 @@ class VisionNode(Node):
         d('saturation_min', 60, 'Ball saturation floor (0..255).', (0, 255), read_only=True)
         d('value_min', 45, 'Ball value floor (0..255).', (0, 255), read_only=True)
         d('diagnostics_period', 1.0, 'Seconds between diagnostics.', (0.05, 60.0), read_only=True)
+        d('joint_qos', 'reliable', 'plate/joint_states subscription: reliable (the simulator and the ballplate '
+          'driver) or sensor_data (best effort: any driver, but a busy node may lose joint states).',
+          choices=('reliable', 'sensor_data'), read_only=True)
+        d('joint_wait', 0.1, 'Longest wall time a frame waits for the joint state of its time (a frame '
+          'whose nearest joint state is older than 50 ms waits; 0: never), s.', (0.0, 1.0), read_only=True)
         d('image_qos', 'sensor_data', 'camera/image_raw subscription: sensor_data (best effort, any camera '
           'driver) or reliable (the lockstep simulator: no frame lost on the wire).',
           choices=('sensor_data', 'reliable'), read_only=True)
@@ -89,9 +93,11 @@ class VisionNode(Node):
         self.tracker = BallTracker(self.camera, config)
         self._lock = threading.Lock()
         self._angles: tuple[float, float] | None = None
-        self._joints: deque = deque(maxlen=JOINT_HISTORY)   # (stamp s, angles, rates), by arrival
+        self._joints = AngleHistory()
+        self._sync = FrameAngleSync(self._joints, max_wait_s=g('joint_wait'))
+        self._last_submitted: float | None = None
+        self._stale_angle_frames = 0           # frames whose joint state is older than the carry
         self._extrapolate = bool(g('angle_extrapolation'))
-        self._last_stamp: float | None = None
         self._last_msg: bytes | None = None      # the last estimate, serialised
         self.process_s: list[float] = []        # wall time per frame (includes waiting for a core)
         self.process_cpu_s: list[float] = []    # this thread's CPU time per frame
@@ -105,13 +111,20 @@ class VisionNode(Node):
 
         self.pub_state = self.create_publisher(Odometry, TOPIC_BALL_STATE, 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        # best effort like a sensor (it matches any driver), but as deep as the angle history: a
-        # node that falls behind its frames (camera open loop on a busy machine) must still find
-        # the joint state of each frame's period, not only the newest five
-        joint_qos = QoSProfile(depth=JOINT_HISTORY, reliability=ReliabilityPolicy.BEST_EFFORT,
-                               history=HistoryPolicy.KEEP_LAST)
+        # deep: a node that falls behind its frames (camera open loop on a busy machine) must still
+        # find the joint state of each frame's period, not only the newest five; reliable (the
+        # simulator and the driver publish reliable): best effort lost 20 joint states in a row
+        # on a busy machine while the node worked through a backlog of frames
+        joint_qos = QoSProfile(depth=JOINT_READER_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                               reliability=ReliabilityPolicy.RELIABLE if g('joint_qos') == 'reliable'
+                               else ReliabilityPolicy.BEST_EFFORT)
         self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joints, joint_qos)
         self.create_timer(g('diagnostics_period'), self._publish_diagnostics)
+        # releases frames that waited joint_wait for their joint state (steady: in lockstep sim
+        # time stands still while the simulator waits); runs only while a frame waits
+        self._expiry_timer = self.create_timer(max(0.005, g('joint_wait') / 4), self._expire_waiting_frames,
+                                               clock=steady_clock())
+        self._expiry_timer.cancel()
         self._capture_thread = None
         self._stop = threading.Event()
         mode = g('input')
@@ -137,29 +150,11 @@ class VisionNode(Node):
             rates = (float(msg.velocity[ix]), float(msg.velocity[iy]))
         except IndexError:
             rates = (0.0, 0.0)
-        if not all(math.isfinite(r) for r in rates):
-            rates = (0.0, 0.0)
         if all(math.isfinite(a) for a in angles):
             with self._lock:
                 self._angles = angles
-                self._joints.append((stamp_to_ns(msg.header.stamp) * 1e-9, angles, rates))
-
-    def angles_at(self, stamp: float) -> tuple[float, float] | None:
-        """Plate angles at a frame's stamp from the newest joint state stamped at or before it
-        (the oldest one kept if all are newer), carried forward by its velocity."""
-        if not self._joints:
-            return None
-        best = None
-        for entry in self._joints:
-            if entry[0] <= stamp and (best is None or entry[0] >= best[0]):
-                best = entry
-        if best is None:
-            best = min(self._joints, key=lambda e: e[0])
-        t, angles, rates = best
-        if not self._extrapolate:
-            return angles
-        lead = min(max(stamp - t, 0.0), MAX_EXTRAPOLATION_S)
-        return (angles[0] + rates[0] * lead, angles[1] + rates[1] * lead)
+                ready = self._sync.add_joint(stamp_to_ns(msg.header.stamp) * 1e-9, angles, rates, time.monotonic())
+            self._track_all(ready)
 
     def _on_image(self, data: bytes) -> None:
         # raw subscription: ballplate_common.cdr reads the header and leaves the pixels a view
@@ -223,17 +218,45 @@ class VisionNode(Node):
         # seconds as sec + nanosec * 1e-9, the way a Time message reads: the tracker's timeouts
         # compare differences of these, and frames on the 1 ms grid sit exactly on its boundaries
         stamp = stamp_ns // 1_000_000_000 + 1e-9 * (stamp_ns % 1_000_000_000)
-        if stamp == self._last_stamp:                    # a re-sent frame: answer it again
-            if self._last_msg is not None:
-                self.pub_state.publish(self._last_msg)
-            return
         with self._lock:
-            angles = self.angles_at(stamp)
+            if stamp == self._last_submitted:            # a re-sent frame: answer it again, once tracked
+                if self._last_msg is not None and not self._sync.pending:
+                    self.pub_state.publish(self._last_msg)
+                return
+            self._last_submitted = stamp
             self._frames += 1
             self._rate_window.append(time.monotonic())
             del self._rate_window[:-240]
-            if angles is None:
+            ready = self._sync.submit((image, stamp_ns, stamp), stamp, time.monotonic())
+            if self._sync.pending and self._expiry_timer.is_canceled():
+                self._expiry_timer.reset()
+        self._track_all(ready)
+
+    def _expire_waiting_frames(self) -> None:
+        with self._lock:
+            ready = self._sync.expire(time.monotonic())
+            if not self._sync.pending:
+                self._expiry_timer.cancel()
+        self._track_all(ready)
+
+    def _track_all(self, frames) -> None:
+        for image, stamp_ns, stamp in frames:
+            self._track(image, stamp_ns, stamp)
+
+    def _track(self, image: np.ndarray, stamp_ns: int, stamp: float) -> None:
+        with self._lock:
+            found = self._joints.at(stamp, self._extrapolate)
+            if found is None:
                 angles = (0.0, 0.0)       # no joint states yet: assume the plate level (diagnosed)
+            else:
+                angles = found.angles
+                if not 0.0 <= found.age_s <= self._joints.max_extrapolation_s:
+                    self._stale_angle_frames += 1          # the plate angles are a guess
+                    if self._stale_angle_frames == 1:
+                        self.get_logger().warn(
+                            f'frame at {stamp:.3f} s: the nearest joint state is {found.age_s * 1e3:.0f} ms '
+                            'away (joint states lost, or the node further behind than its history): its '
+                            'plate angles are a guess (counted as frames_without_current_joint_state)')
             started, started_cpu = time.perf_counter(), time.thread_time()
             try:
                 result = self.tracker.process(image, stamp, *angles)
@@ -242,7 +265,6 @@ class VisionNode(Node):
                 return
             self.process_s.append(time.perf_counter() - started)
             self.process_cpu_s.append(time.thread_time() - started_cpu)
-            self._last_stamp = stamp
             self._last_msg = None
             self._format_error = None
             if result.status is TrackStatus.LOST and self._last_status is not TrackStatus.LOST:
@@ -282,7 +304,9 @@ class VisionNode(Node):
                 status.level, status.message = DiagnosticStatus.OK, self._last_status.value
             status.values = [KeyValue(key=k, value=str(v)) for k, v in (
                 ('frames', self._frames), ('tracked_frames', self._tracked), ('lost_events', self._lost_events),
-                ('frame_rate_hz', f'{rate:.1f}'), ('status', self._last_status.value))]
+                ('frame_rate_hz', f'{rate:.1f}'), ('frames_without_current_joint_state', self._stale_angle_frames),
+                ('frames_waited_for_joint_state', self._sync.waited),
+                ('status', self._last_status.value))]
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [status]
@@ -310,7 +334,8 @@ def report_timing(node: VisionNode) -> None:
     if node.process_s:
         ms = np.array(node.process_s) * 1e3
         cpu = np.array(node.process_cpu_s) * 1e3
-        print(f'vision: {ms.size} frames, {node._tracked} tracked, {node._lost_events} lost events; '
+        print(f'vision: {ms.size} frames, {node._tracked} tracked, {node._lost_events} lost events, '
+              f'{node._stale_angle_frames} without a current joint state ({node._sync.waited} waited for one); '
               f'detection+estimation p50 {np.percentile(ms, 50):.3f} ms, p99 {np.percentile(ms, 99):.3f} ms '
               f'(CPU time p50 {np.percentile(cpu, 50):.3f} ms, p99 {np.percentile(cpu, 99):.3f} ms)', flush=True)
 

@@ -21,7 +21,7 @@ FEEDER = textwrap.dedent('''
     rclpy.init()
     n = rclpy.create_node('feeder')
     pub = n.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
-    joints = n.create_publisher(JointState, 'plate/joint_states', qos_profile_sensor_data)
+    joints = n.create_publisher(JointState, 'plate/joint_states', 10)      # reliable, as the driver's
     odom, diags = [], []
     n.create_subscription(Odometry, 'ball/state', lambda m: odom.append(
         [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.pose.pose.position.x, m.pose.pose.position.y,
@@ -35,11 +35,12 @@ FEEDER = textwrap.dedent('''
     q = np.array([0.05, -0.04, 0.02, 0.03])
     for k in range(360):          # 3 s of 120 Hz sim time: 1.5 s visible, 0.75 s hidden, 0.75 s mono8
         js = JointState(name=['plate_x', 'plate_y'], position=[0.02, 0.03])
+        js.header.stamp.sec, js.header.stamp.nanosec = k // 120, int((k % 120) / 120 * 1e9)
         joints.publish(js)
         img = cam.render(q, None, k, ball_visible=not 180 <= k < 270)
         enc = 'bgr8' if k < 270 else 'mono8'
         m = Image(height=240, width=320, encoding=enc, step=960, data=img.tobytes())
-        m.header.stamp.sec, m.header.stamp.nanosec = k // 120, int((k % 120) / 120 * 1e9)
+        m.header.stamp = js.header.stamp
         pub.publish(m)
         end = time.time() + 1 / 120
         while time.time() < end:
@@ -67,7 +68,7 @@ def test_node_publishes_stops_when_lost_and_reports_bad_encoding_once():
         log, _ = node.communicate(timeout=10)
     assert node.returncode == 0, log
     odom = result['odom']
-    assert len(odom) > 30
+    assert len(odom) > 30, log
     t, x, y, frame, child, cov_p, cov_v = [o for o in odom if o[0] < 1.5][-1]   # last frame with the ball
     assert (frame, child) == ('plate', 'ball')
     assert abs(x - 0.05) < 1e-3 and abs(y + 0.04) < 1e-3
@@ -77,6 +78,9 @@ def test_node_publishes_stops_when_lost_and_reports_bad_encoding_once():
     assert any('lost' in d for d in result['diags'])
     assert any("unsupported image encoding 'mono8'" in d for d in result['diags'])
     assert log.count("unsupported image encoding 'mono8'") == 1, log
+    # the joint states (reliable, as the driver publishes them) reached the node, each frame's own
+    assert not any('no plate/joint_states' in d for d in result['diags']), result['diags']
+    assert ' 0 without a current joint state' in log, log
 
 
 LISTENER = textwrap.dedent('''
