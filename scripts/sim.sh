@@ -14,7 +14,8 @@
 # keep up with them and loses the end of the run (docs/vision.md, "Camera in the loop").
 # --camera-open-loop: the same camera and vision node, but the loop runs on the simulator's
 # ball/state and the estimates go to vision/ball/state (recorded): the tracker judged against the
-# truth without steering it (nothing waits for the vision node).
+# truth without steering it (in lockstep the simulator still waits for each period's estimate, so
+# the vision node keeps up; in real time nothing waits for it).
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
@@ -80,8 +81,10 @@ if [ "$camera" = 1 ]; then
   sim_camera="-p camera.enable:=true -p publish_ball_state:=false" camera_meta=",camera=virtual"
   readers=4
   if [ "$open_loop" = 1 ]; then
-    # the simulator keeps publishing ball/state and does not wait for estimates
+    # the simulator keeps publishing ball/state; in lockstep it waits for each period's estimate
+    # (steering nothing) so that the vision node keeps up with the frames
     sim_camera="-p camera.enable:=true" camera_meta=",camera=virtual-open-loop"
+    [ "$realtime" = 1 ] || sim_camera+=" -p camera.pace_with_vision:=true"
   fi
   # lockstep: no frame may be lost (the loop waits for its estimate); real time: newest frames win
   if [ "$realtime" = 1 ]; then vision_args="-p image_qos:=sensor_data"; else vision_args="-p image_qos:=reliable"; fi
@@ -99,6 +102,7 @@ fi
 # would wait for it until its timeout).
 gate_topics="/plate/effort_command,/controller/x/internals,/controller/y/internals,/reference/x,/reference/y,/ball/state"
 [ "$realtime" = 1 ] || gate_topics+=",/clock"
+[ "$open_loop" = 1 ] && gate_topics+=",/vision/ball/state"     # the vision node's estimates, recorded
 recorder_gate=" -p start_gate.topic:=/plate/joint_states -p start_gate.after:=[$gate_topics]"
 
 # name  package  executable  arguments...

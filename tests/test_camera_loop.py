@@ -155,17 +155,17 @@ def test_open_loop_camera_tracks_without_steering(tmp_path, truth_run):
     assert '/ground_truth/ball/state' not in counts
     run = read_bag(out / 'run.mcap')
     assert np.unique(run.get('ball/state').t).size == SAMPLES      # (a re-sent sample repeats its stamp)
-    # nothing waits for the vision node: it may join after the first frames, and a frame it has
-    # not taken when 120 newer ones are out is dropped (with 5 kept a busy 2-core machine lost 7 %,
-    # with 30 it lost 3 %: the node lagged 0.5 s, and the gaps cost up to 9 mm of error)
-    assert FRAMES // 2 <= counts['/vision/ball/state'] <= FRAMES
+    # the simulator waits for each period's estimate (camera.pace_with_vision), steering nothing:
+    # one estimate per frame. (Left to lag, the node fell 0.5 s behind the frames and took the
+    # joint states of up to 418 frames in 961 late: errors up to 8 mm.)
+    assert counts['/vision/ball/state'] == FRAMES
+    assert json.loads((out / 'metrics.json').read_text()).get('truncated') is False
     # the controllers never saw an estimate: the run is the ground-truth run, bit for bit
     proc_t, out_t = truth_run
     assert proc_t.returncode == 0, proc_t.stderr
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics['rms_tracking_m'] == json.loads((out_t / 'metrics.json').read_text())['rms_tracking_m']
     _, err = _bench().vision_error(run, 0.2, 'vision/ball/state', 'ball/state')
-    # the accuracy requirement holds; single errors run higher than in the loop (max 2.6 mm once
-    # here): nothing waits for the node, which on a busy machine drops a frame now and then and
-    # reads its joint states best effort
-    assert np.sqrt(np.mean(err ** 2)) < 0.5e-3 and err.max() < 5e-3
+    # the tracker's accuracy, as in the loop (docs/vision.md: 0.14 mm RMS, max 0.33 mm)
+    assert np.sqrt(np.mean(err ** 2)) < 0.5e-3 and err.max() < 1.5e-3
+    assert ' 0 without a current joint state' in (out / 'logs' / 'vision.log').read_text()

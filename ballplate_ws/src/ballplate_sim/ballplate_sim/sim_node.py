@@ -133,6 +133,10 @@ class SimNode(Node):
         self.estimate_timeout = declare(self, 'camera.estimate_timeout', 0.5, 'Lockstep: wall seconds to wait '
                                         'for the vision estimate of a period\'s last frame before the next '
                                         'sample goes out anyway (the ball may be lost).', (0.0, 600.0))
+        self.pace_with_vision = declare(self, 'camera.pace_with_vision', False, 'Lockstep with publish_ball_state '
+                                        '(camera open loop): wait for each period\'s vision estimate on '
+                                        'vision/ball/state as if it were the loop\'s, so the vision node '
+                                        'keeps up (it steers nothing).', read_only=True)
         hide_ball = declare(self, 'camera.hide_ball', '', "Simulated intervals 'start:end,...' (s) in which "
                             'the ball is hidden from the camera (a hand over it).', read_only=True)
         init = [declare(self, f'initial.{n}', 0.0, f'Initial {n} (m, rad, m/s, rad/s).', (-1.0, 1.0))
@@ -165,15 +169,22 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK_QOS) if self.time_mode == 'lockstep' else None
         self.create_subscription(JointState, itf.TOPIC_EFFORT_COMMAND, self._on_command, COMMAND_QOS, raw=True)
         # Lockstep with a vision node providing ball/state: its estimates release the next sample.
-        self.wait_estimates = self.camera is not None and not self.publish_ball_state and self.time_mode == 'lockstep'
+        # In a camera open loop (the simulator's ball/state steers) they may pace the run too: a
+        # vision node left to lag behind 230 frames/s overflowed its transport, and the joint
+        # states its eq. 2 needs came late (docs/vision.md, "Camera in the loop").
+        self.wait_estimates = self.camera is not None and self.time_mode == 'lockstep' and (
+            not self.publish_ball_state or self.pace_with_vision)
+        self.estimate_topic = itf.TOPIC_BALL_STATE if not self.publish_ball_state else itf.TOPIC_VISION_ESTIMATE
         if self.camera is not None:
             self.pub_image = self.create_publisher(Image, itf.TOPIC_IMAGE, IMAGE_QOS)
             self.pub_info = self.create_publisher(CameraInfo, itf.TOPIC_CAMERA_INFO, IMAGE_QOS)
             if self.publish_ball_state:
                 self.get_logger().warning('camera.enable with publish_ball_state true: the simulator publishes '
-                                          'ball/state itself and does not wait for vision estimates')
+                                          'ball/state itself' + (f' and waits for the estimates on {self.estimate_topic}'
+                                                                 if self.wait_estimates else
+                                                                 ' and does not wait for vision estimates'))
         if self.wait_estimates:
-            self.create_subscription(Odometry, itf.TOPIC_BALL_STATE, self._on_estimate, SAMPLE_QOS, raw=True)
+            self.create_subscription(Odometry, self.estimate_topic, self._on_estimate, SAMPLE_QOS, raw=True)
 
         self.k = 0
         self.commands = {}            # lockstep: joint -> effort for the current step
@@ -387,7 +398,7 @@ class SimNode(Node):
         if ready and self.wait_estimates:
             # the vision node: reading frames and publishing the ball state the loop waits for
             ready = (self.count_subscribers(itf.TOPIC_IMAGE) >= 1
-                     and self.count_publishers(itf.TOPIC_BALL_STATE) >= 1)
+                     and self.count_publishers(self.estimate_topic) >= 1)
         return ready
 
     def _lockstep_watchdog(self) -> None:
