@@ -142,3 +142,78 @@ def test_capture_input_reads_a_video_file_at_the_requested_rate(tmp_path):
     # the end of the file: a clear error in the diagnostics, logged once
     assert any('read failed' in message for message, _ in result['diags'])
     assert log.count('read failed') == 1, log
+
+
+AHEAD = textwrap.dedent('''
+    import json, time, numpy as np, rclpy
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image, JointState
+    from nav_msgs.msg import Odometry
+    from ballplate_sim.camera import VirtualCamera
+    rclpy.init()
+    n = rclpy.create_node('feeder')
+    pub = n.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
+    joints = n.create_publisher(JointState, 'plate/joint_states', 10)
+    odom = []
+    n.create_subscription(Odometry, 'ball/state', lambda m: odom.append(
+        [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.pose.pose.position.x, m.pose.pose.position.y,
+         time.time()]), 10)
+    deadline = time.time() + 20
+    while (pub.get_subscription_count() == 0 or joints.get_subscription_count() == 0
+           or n.count_publishers('ball/state') == 0) and time.time() < deadline:
+        rclpy.spin_once(n, timeout_sec=0.05)
+    end = time.time() + 0.5
+    while time.time() < end:
+        rclpy.spin_once(n, timeout_sec=0.02)
+    cam = VirtualCamera()
+
+    def spin(seconds):
+        end = time.time() + seconds
+        while time.time() < end:
+            rclpy.spin_once(n, timeout_sec=0.005)
+
+    def joint_state(t, angles):
+        js = JointState(name=['plate_x', 'plate_y'], position=list(angles), velocity=[0.0, 0.0])
+        js.header.stamp.sec, js.header.stamp.nanosec = 0, int(t * 1e9)
+        joints.publish(js)
+
+    def frame(t, angles):
+        img = cam.render([0.05, -0.04, *angles], None, 0)
+        m = Image(height=240, width=320, encoding='bgr8', step=960, data=img.tobytes())
+        m.header.stamp.sec, m.header.stamp.nanosec = 0, int(t * 1e9)
+        pub.publish(m)
+
+    for k in range(3):                            # level plate, joint state before each frame
+        joint_state(0.01 * k, (0.0, 0.0)); spin(0.02); frame(0.01 * k, (0.0, 0.0)); spin(0.05)
+    frame(0.1, (0.2, -0.2))                       # the plate has tilted; its joint state comes later
+    spin(0.04)
+    sent = time.time()
+    joint_state(0.1, (0.2, -0.2))
+    spin(1.0)
+    print(json.dumps({'odom': odom, 'joint_state_sent': sent}))
+    n.destroy_node(); rclpy.try_shutdown()
+''')
+
+
+def test_a_frame_ahead_of_its_joint_state_waits_for_it():
+    # frames and joint states travel on two topics: a frame that arrives before the joint state of
+    # its time is held (joint_wait, 0.1 s) until it comes, and then tracked on the right angles
+    # (on the previous, level ones the estimate would be off by ~5 mm)
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(150, 230)),
+               PYTHONUNBUFFERED='1')
+    node = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node'], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        feeder = subprocess.run([sys.executable, '-c', AHEAD], env=env, capture_output=True, text=True, timeout=60)
+        assert feeder.returncode == 0, feeder.stderr
+        result = json.loads(feeder.stdout.strip().splitlines()[-1])
+    finally:
+        node.send_signal(signal.SIGINT)
+        log, _ = node.communicate(timeout=10)
+    assert node.returncode == 0, log
+    tilted = [o for o in result['odom'] if abs(o[0] - 0.1) < 1e-6]
+    assert len(tilted) == 1, (result['odom'], log)
+    _, x, y, received = tilted[0]
+    assert received > result['joint_state_sent'], 'the estimate waited for the joint state'
+    assert abs(x - 0.05) < 0.5e-3 and abs(y + 0.04) < 0.5e-3, (x, y)
+    assert ' 0 without a current joint state (1 waited for one)' in log, log
