@@ -53,20 +53,26 @@ FEEDER = textwrap.dedent('''
 ''')
 
 
-def test_node_publishes_stops_when_lost_and_reports_bad_encoding_once():
+def _node_fed_by(feeder_script: str, *node_args: str) -> tuple[dict, str]:
+    """Start the vision node, run a feeder process against it; (the feeder's JSON, the node's log)."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(150, 230)),
                PYTHONUNBUFFERED='1')
-    node = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node', '--ros-args',
-                             '-p', 'diagnostics_period:=0.25'], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    node = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node', '--ros-args', *node_args],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        feeder = subprocess.run([sys.executable, '-c', FEEDER], env=env, capture_output=True, text=True, timeout=60)
+        feeder = subprocess.run([sys.executable, '-c', feeder_script], env=env, capture_output=True, text=True,
+                                timeout=60)
         assert feeder.returncode == 0, feeder.stderr
         result = json.loads(feeder.stdout.strip().splitlines()[-1])
     finally:
         node.send_signal(signal.SIGINT)
         log, _ = node.communicate(timeout=10)
     assert node.returncode == 0, log
+    return result, log
+
+
+def test_node_publishes_stops_when_lost_and_reports_bad_encoding_once():
+    result, log = _node_fed_by(FEEDER, '-p', 'diagnostics_period:=0.25')
     odom = result['odom']
     assert len(odom) > 30, log
     t, x, y, frame, child, cov_p, cov_v = [o for o in odom if o[0] < 1.5][-1]   # last frame with the ball
@@ -199,18 +205,7 @@ def test_a_frame_ahead_of_its_joint_state_waits_for_it():
     # frames and joint states travel on two topics: a frame that arrives before the joint state of
     # its time is held (joint_wait, 0.1 s) until it comes, and then tracked on the right angles
     # (on the previous, level ones the estimate would be off by ~5 mm)
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(150, 230)),
-               PYTHONUNBUFFERED='1')
-    node = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node'], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        feeder = subprocess.run([sys.executable, '-c', AHEAD], env=env, capture_output=True, text=True, timeout=60)
-        assert feeder.returncode == 0, feeder.stderr
-        result = json.loads(feeder.stdout.strip().splitlines()[-1])
-    finally:
-        node.send_signal(signal.SIGINT)
-        log, _ = node.communicate(timeout=10)
-    assert node.returncode == 0, log
+    result, log = _node_fed_by(AHEAD)
     tilted = [o for o in result['odom'] if abs(o[0] - 0.1) < 1e-6]
     assert len(tilted) == 1, (result['odom'], log)
     _, x, y, received = tilted[0]
