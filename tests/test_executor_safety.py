@@ -75,7 +75,7 @@ def _start_slow(executor, mode):
                BALLPLATE_EXECUTOR=executor, PYTHONUNBUFFERED='1')
     proc = subprocess.Popen([sys.executable, '-c', SLOW, mode], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    assert proc.stdout.readline().strip() == 'callback started', proc.stderr.read() if proc.poll() else ''
+    assert proc.stdout.readline().strip() == 'callback started', proc.stderr.read() if proc.poll() is not None else ''
     return proc
 
 

@@ -38,7 +38,7 @@ from ballplate_common.rosutil import declare, run_node, stamp_to_ns, steady_cloc
 from .camera_model import CameraConfig
 from .detection import DetectorConfig, ImageFormatError, decode_image
 from .estimator import FilterConfig
-from .joint_history import AngleHistory, FrameAngleSync
+from .joint_history import DEFAULT_MAX_EXTRAPOLATION_S, AngleHistory, FrameAngleSync
 from .tracker import BallTracker, TrackerConfig, TrackStatus
 
 #: Odometry covariance for what a camera on a plate does not observe (z is pinned to r).
@@ -75,7 +75,8 @@ class VisionNode(Node):
           'driver) or sensor_data (best effort: any driver, but a busy node may lose joint states).',
           choices=('reliable', 'sensor_data'), read_only=True)
         d('joint_wait', 0.1, 'Longest wall time a frame waits for the joint state of its time (a frame '
-          'whose nearest joint state is older than 50 ms waits; 0: never), s.', (0.0, 1.0), read_only=True)
+          f'whose nearest joint state is older than {DEFAULT_MAX_EXTRAPOLATION_S * 1e3:g} ms waits; 0: never), s.',
+          (0.0, 1.0), read_only=True)
         d('image_qos', 'sensor_data', 'camera/image_raw subscription: sensor_data (best effort, any camera '
           'driver) or reliable (the lockstep simulator: no frame lost on the wire).',
           choices=('sensor_data', 'reliable'), read_only=True)
@@ -92,6 +93,10 @@ class VisionNode(Node):
             pixel_sigma=g('pixel_sigma'), lost_timeout=g('lost_timeout'))
         self.tracker = BallTracker(self.camera, config)
         self._lock = threading.Lock()
+        # held from releasing frames to tracking them (taken before _lock, never inside it): with
+        # V4L2 input frames arrive on the capture thread and joint states on the executor's, and
+        # frames released in one call must reach the tracker before those of the next
+        self._release_lock = threading.Lock()
         self._angles: tuple[float, float] | None = None
         self._joints = AngleHistory()
         self._sync = FrameAngleSync(self._joints, max_wait_s=g('joint_wait'))
@@ -151,10 +156,12 @@ class VisionNode(Node):
         except IndexError:
             rates = (0.0, 0.0)
         if all(math.isfinite(a) for a in angles):
-            with self._lock:
-                self._angles = angles
-                ready = self._sync.add_joint(stamp_to_ns(msg.header.stamp) * 1e-9, angles, rates, time.monotonic())
-            self._track_all(ready)
+            with self._release_lock:
+                with self._lock:
+                    self._angles = angles
+                    ready = self._sync.add_joint(stamp_to_ns(msg.header.stamp) * 1e-9, angles, rates,
+                                                 time.monotonic())
+                self._track_all(ready)
 
     def _on_image(self, data: bytes) -> None:
         # raw subscription: ballplate_common.cdr reads the header and leaves the pixels a view
@@ -218,26 +225,28 @@ class VisionNode(Node):
         # seconds as sec + nanosec * 1e-9, the way a Time message reads: the tracker's timeouts
         # compare differences of these, and frames on the 1 ms grid sit exactly on its boundaries
         stamp = stamp_ns // 1_000_000_000 + 1e-9 * (stamp_ns % 1_000_000_000)
-        with self._lock:
-            if stamp == self._last_submitted:            # a re-sent frame: answer it again, once tracked
-                if self._last_msg is not None and not self._sync.pending:
-                    self.pub_state.publish(self._last_msg)
-                return
-            self._last_submitted = stamp
-            self._frames += 1
-            self._rate_window.append(time.monotonic())
-            del self._rate_window[:-240]
-            ready = self._sync.submit((image, stamp_ns, stamp), stamp, time.monotonic())
-            if self._sync.pending and self._expiry_timer.is_canceled():
-                self._expiry_timer.reset()
-        self._track_all(ready)
+        with self._release_lock:
+            with self._lock:
+                if stamp == self._last_submitted:        # a re-sent frame: answer it again, once tracked
+                    if self._last_msg is not None and not self._sync.pending:
+                        self.pub_state.publish(self._last_msg)
+                    return
+                self._last_submitted = stamp
+                self._frames += 1
+                self._rate_window.append(time.monotonic())
+                del self._rate_window[:-240]
+                ready = self._sync.submit((image, stamp_ns, stamp), stamp, time.monotonic())
+                if self._sync.pending and self._expiry_timer.is_canceled():
+                    self._expiry_timer.reset()
+            self._track_all(ready)
 
     def _expire_waiting_frames(self) -> None:
-        with self._lock:
-            ready = self._sync.expire(time.monotonic())
-            if not self._sync.pending:
-                self._expiry_timer.cancel()
-        self._track_all(ready)
+        with self._release_lock:
+            with self._lock:
+                ready = self._sync.expire(time.monotonic())
+                if not self._sync.pending:
+                    self._expiry_timer.cancel()
+            self._track_all(ready)
 
     def _track_all(self, frames) -> None:
         for image, stamp_ns, stamp in frames:
