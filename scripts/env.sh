@@ -7,9 +7,29 @@ _bp_repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 export BALLPLATE_REPO="$_bp_repo"
 export BALLPLATE_WS="$_bp_repo/ballplate_ws"
 
-# DDS discovery stays on loopback unless the caller chose otherwise, and each run gets a domain
-# of its own so parallel runs (and tests) never hear each other.
-export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+# DDS stays on this host: the project's Fast DDS profile (shared memory + UDP on 127.0.0.1, no
+# multicast, 127.0.0.1 as the initial peer) with SYSTEM_DEFAULT, so that the rmw takes discovery
+# from the profile (with LOCALHOST, rmw_fastrtps adds a transport of its own on every interface:
+# docs/reliability.md, "Network"). A caller's LOCALHOST means the same and gets the profile too.
+# Anything wider is the user's explicit choice: BALLPLATE_DDS_OPEN=1 keeps their own settings.
+export BALLPLATE_DDS_PROFILE="$_bp_repo/ballplate_ws/src/ballplate_common/ballplate_common/config/fastdds_loopback.xml"
+if [ "${BALLPLATE_DDS_OPEN:-}" = 1 ]; then
+  echo "ballplate: note: BALLPLATE_DDS_OPEN=1: DDS as configured by ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-SUBNET (default)}${FASTRTPS_DEFAULT_PROFILES_FILE:+ and $FASTRTPS_DEFAULT_PROFILES_FILE}, reachable beyond this host" >&2
+else
+  case "${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}" in
+    LOCALHOST|SYSTEM_DEFAULT) ;;
+    *) echo "error: ROS_AUTOMATIC_DISCOVERY_RANGE=$ROS_AUTOMATIC_DISCOVERY_RANGE would open the graph beyond this host; set BALLPLATE_DDS_OPEN=1 to do that on purpose (docs/reliability.md, \"Network\")" >&2
+       return 1 2>/dev/null || exit 1;;
+  esac
+  if [ -n "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ] && [ "$FASTRTPS_DEFAULT_PROFILES_FILE" != "$BALLPLATE_DDS_PROFILE" ]; then
+    echo "error: FASTRTPS_DEFAULT_PROFILES_FILE=$FASTRTPS_DEFAULT_PROFILES_FILE replaces ballplate's loopback profile; set BALLPLATE_DDS_OPEN=1 to use a profile of your own" >&2
+    return 1 2>/dev/null || exit 1
+  fi
+  [ -r "$BALLPLATE_DDS_PROFILE" ] || { echo "error: the loopback DDS profile $BALLPLATE_DDS_PROFILE is missing" >&2; return 1 2>/dev/null || exit 1; }
+  export FASTRTPS_DEFAULT_PROFILES_FILE="$BALLPLATE_DDS_PROFILE"
+  export ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT
+fi
+# Each run gets a domain of its own so parallel runs (and tests) never hear each other.
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 90) + 10 ))}"
 
 if [ -z "${BALLPLATE_USE_VENV:-}" ] && command -v ros2 >/dev/null 2>&1 && [ -f "$BALLPLATE_WS/install/setup.bash" ]; then

@@ -1,0 +1,55 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  ballplate's default Fast DDS profile: every participant talks over shared memory and UDP on
+  127.0.0.1 only, and finds its peers on this host only (docs/reliability.md, "Network").
+
+  scripts/env.sh loads it (FASTRTPS_DEFAULT_PROFILES_FILE) together with
+  ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT, so that the rmw takes its discovery from this file.
+  Why not LOCALHOST: with LOCALHOST, rmw_fastrtps (8.4.3, Jazzy) appends a UDPv4 transport of its
+  own without an interface allowlist to whatever a profile declares, and that transport opens
+  sockets on 0.0.0.0 and on every external address. This file does what LOCALHOST does
+  (no multicast, 127.0.0.1 as the initial peer, up to 32 participants probed) with the allowlist.
+  ballplate_common.netguard checks at every node's start that it took effect.
+
+  Opening the graph to a LAN is a deliberate act: BALLPLATE_DDS_OPEN=1 (docs/reliability.md).
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>ballplate_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>ballplate_udp_loopback</transport_id>
+        <type>UDPv4</type>
+        <!-- the participants of one host a peer probes (rmw's LOCALHOST value) -->
+        <maxInitialPeersRange>32</maxInitialPeersRange>
+        <interfaceWhiteList>
+          <address>127.0.0.1</address>
+        </interfaceWhiteList>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="ballplate_loopback" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <!-- a unicast metatraffic locator and no multicast one: no multicast socket is created -->
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </metatrafficUnicastLocatorList>
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+        </builtin>
+        <defaultUnicastLocatorList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </defaultUnicastLocatorList>
+        <userTransports>
+          <transport_id>ballplate_shm</transport_id>
+          <transport_id>ballplate_udp_loopback</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>

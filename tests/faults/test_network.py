@@ -1,0 +1,105 @@
+"""Item 5 of the fault list: DDS sockets on every interface.
+
+Two real rclpy processes (a talker and a listener) on one domain, under three environments; their
+sockets are read from /proc (ballplate_common.netguard), not from what DDS says of itself:
+  * what the scripts did before the profile: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST alone
+    -> Fast DDS binds its unicast ports on 0.0.0.0 (reachable from the LAN);
+  * the profile with LOCALHOST -> rmw_fastrtps adds a UDP transport of its own without an
+    allowlist (sockets on 0.0.0.0 and the external address): why env.sh pairs it with SYSTEM_DEFAULT;
+  * scripts/env.sh's pair (the profile + SYSTEM_DEFAULT) -> every socket on 127.0.0.1, and the two
+    processes still discover each other and exchange messages (the graph works).
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from ballplate_common import netguard
+from ballplate_common.testing import graph_env
+
+pytestmark = pytest.mark.integration
+REPO = Path(__file__).resolve().parents[2]
+
+PEER = textwrap.dedent('''
+    import sys, time, rclpy
+    from std_msgs.msg import String
+    rclpy.init()
+    node = rclpy.create_node(sys.argv[1])
+    got = []
+    if sys.argv[1] == 'talker':
+        pub = node.create_publisher(String, 'probe', 10)
+        node.create_timer(0.05, lambda: pub.publish(String(data='hello')))
+    else:
+        node.create_subscription(String, 'probe', lambda m: got.append(m.data), 10)
+    print('up', flush=True)
+    end = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print(f'received {len(got)}', flush=True)
+''')
+
+
+def run_pair(env: dict, seconds: float = 4.0):
+    """Start talker and listener; after 2 s read both processes' sockets; return them and the count received."""
+    procs = [subprocess.Popen([sys.executable, '-c', PEER, role, str(seconds)], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for role in ('talker', 'listener')]
+    try:
+        for proc in procs:
+            assert proc.stdout.readline().strip() == 'up', proc.stderr.read()
+        time.sleep(2.0)
+        sockets = [netguard.process_sockets(proc.pid) for proc in procs]
+        outs = [proc.communicate(timeout=30)[0] for proc in procs]
+    finally:
+        for proc in procs:
+            proc.kill()
+    received = int(outs[1].split('received ')[-1])
+    return sockets, received
+
+
+def environment(profile: bool, discovery_range: str) -> dict:
+    env = graph_env()
+    env.pop(netguard.OPEN_ENV, None)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range
+    if profile:
+        env[netguard.PROFILE_ENV] = str(netguard.PROFILE_PATH)
+    else:
+        env.pop(netguard.PROFILE_ENV, None)
+    return env
+
+
+def test_localhost_discovery_alone_binds_every_interface():
+    sockets, received = run_pair(environment(profile=False, discovery_range='LOCALHOST'))
+    assert received > 0
+    for held in sockets:
+        exposed = [s for s in held if not s.loopback]
+        assert any(s.address == '0.0.0.0' for s in exposed), held
+
+
+def test_the_profile_under_localhost_still_gets_rmws_own_transport():
+    sockets, _ = run_pair(environment(profile=True, discovery_range='LOCALHOST'))
+    assert all(any(not s.loopback for s in held) for held in sockets), sockets
+
+
+def env_of_the_scripts() -> dict:
+    """The environment scripts/env.sh gives every node (sourced in bash, as the scripts do)."""
+    base = graph_env()
+    for name in (netguard.PROFILE_ENV, netguard.OPEN_ENV, 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
+        base.pop(name, None)
+    out = subprocess.run(['bash', '-c', f'source {REPO}/scripts/env.sh && env -0'], env=base,
+                         capture_output=True, check=True).stdout
+    return dict(item.split('=', 1) for item in out.decode().split('\0') if '=' in item)
+
+
+def test_the_scripts_profile_keeps_every_socket_on_loopback_and_the_graph_talks():
+    env = env_of_the_scripts()
+    assert env.get(netguard.PROFILE_ENV) == str(netguard.PROFILE_PATH)
+    sockets, received = run_pair(env)
+    assert received >= 10                      # 20 Hz for ~2 s after discovery
+    for held in sockets:
+        assert held, 'no sockets seen: /proc not readable?'
+        assert [s for s in held if not s.loopback] == []
