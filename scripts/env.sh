@@ -14,6 +14,9 @@ export BALLPLATE_WS="$_bp_repo/ballplate_ws"
 # Anything wider is the user's explicit choice: BALLPLATE_DDS_OPEN=1 keeps their own settings.
 export BALLPLATE_DDS_PROFILE="$_bp_repo/ballplate_ws/src/ballplate_common/ballplate_common/config/fastdds_loopback.xml"
 if [ "${BALLPLATE_DDS_OPEN:-}" = 1 ]; then
+  # a shell that sourced env.sh before still exports the loopback profile: drop it
+  [ "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" != "$BALLPLATE_DDS_PROFILE" ] || unset FASTRTPS_DEFAULT_PROFILES_FILE
+  [ "${ROS_AUTOMATIC_DISCOVERY_RANGE:-}" != SYSTEM_DEFAULT ] || unset ROS_AUTOMATIC_DISCOVERY_RANGE
   echo "ballplate: note: BALLPLATE_DDS_OPEN=1: DDS as configured by ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-SUBNET (default)}${FASTRTPS_DEFAULT_PROFILES_FILE:+ and $FASTRTPS_DEFAULT_PROFILES_FILE}, reachable beyond this host" >&2
 else
   case "${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}" in
