@@ -51,11 +51,9 @@ from ballplate_common.actuation import Actuation
 from ballplate_common.params import PlantParams
 
 from . import control_table as ct
-from .emulator import EmulatedBus
+from .emulator import REPORTED_REGISTERS, EmulatedBus
 
 #: Registers reported on exit, per motor.
-REPORTED_REGISTERS = ('torque_enable', 'goal_current', 'present_current', 'bus_watchdog',
-                      'hardware_error_status', 'operating_mode', 'current_limit', 'present_position')
 #: A hook gap longer than this is a stall of the emulating process (the emulator thread normally
 #: runs every <= 2 ms). The real plate would not wait, but that stall belongs to the host running
 #: the emulation, not to the rig under test: the plant integrates STALL_S of it and the rest of

@@ -31,14 +31,22 @@ Temperature Limit(31) trips the overheating bit), and ``disconnect()``/``reconne
 whole port (the symlink disappears and comes back on a new pty).
 
 Run ``python -m ballplate_driver.emulator`` to get a bus in a terminal (it prints the path).
+As a process of its own (the fault tests run it so), ``--control SOCKET`` opens a Unix socket
+that takes one command per line and answers one JSON line (``control()`` is the client):
+``dump`` (every motor's registers, as ``register_dump``), ``writes`` (the register writes since the
+last ``writes``), ``disconnect``, ``reconnect``, ``offline ID 0|1``, ``hardware_error ID BITS``;
+``--hold`` keeps the shafts where they are (a plate jig: goal currents do not move them), and
+``--dump FILE`` writes the registers on exit.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import select
 import signal
+import socket
 import sys
 import tempfile
 import threading
@@ -52,6 +60,10 @@ from . import control_table as ct
 from . import protocol as p2
 
 TABLE_SIZE = 662   # addresses 0..661 (Indirect Data 56 is the last entry)
+
+#: Registers in a register dump (the emulator's --control ``dump`` and emulated_plant's report).
+REPORTED_REGISTERS = ('torque_enable', 'goal_current', 'present_current', 'bus_watchdog',
+                      'hardware_error_status', 'operating_mode', 'current_limit', 'present_position')
 
 #: Reflected inertia on a motor shaft, kg m^2: rotor/gears are small next to the plate, whose
 #: I_p = 4.315e-3 kg m^2 (corrected Table 2) seen through the linkage is (d/l)^2 I_p = 6.9e-4.
@@ -560,13 +572,111 @@ def _u16(data: bytes, offset: int) -> int:
     return data[offset] | (data[offset + 1] << 8)
 
 
+def register_dump(bus: EmulatedBus) -> dict:
+    """The motors' registers as the motors would report them now (JSON-ready)."""
+    motors = {}
+    for dxl_id, motor in sorted(bus.motors.items()):
+        values = {name: motor.get(name) for name in REPORTED_REGISTERS}
+        values.update(reboots=motor.reboots, packets_seen=motor.packets_seen, offline=motor.offline)
+        motors[str(dxl_id)] = values
+    return {'connected': bus.connected, 'port': bus.port, 'motors': motors}
+
+
+class ControlServer:
+    """The --control socket of a standalone emulator: fault injection and register reads from
+    another process (a test), one command per line, one JSON answer per line."""
+
+    def __init__(self, bus: EmulatedBus, path: str) -> None:
+        self.bus = bus
+        self.path = path
+        self._seen = {dxl_id: 0 for dxl_id in bus.motors}   # write_log entries already reported
+        if os.path.lexists(path):
+            os.unlink(path)
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.bind(path)
+        self.sock.listen(4)
+        self._thread = threading.Thread(target=self._serve, name='xm430-control', daemon=True)
+        self._thread.start()
+
+    def handle(self, line: str) -> dict:
+        words = line.split()
+        if not words:
+            return {'error': 'empty command'}
+        cmd, args = words[0], words[1:]
+        try:
+            if cmd == 'dump':
+                return register_dump(self.bus)
+            if cmd == 'writes':
+                out = {}
+                for dxl_id, motor in self.bus.motors.items():
+                    with motor.lock:
+                        log = motor.write_log[self._seen[dxl_id]:]
+                        self._seen[dxl_id] += len(log)
+                    out[str(dxl_id)] = [list(entry) for entry in log]
+                return out
+            if cmd == 'disconnect':
+                self.bus.disconnect()
+                return {'ok': True, 'connected': self.bus.connected}
+            if cmd == 'reconnect':
+                self.bus.reconnect()
+                return {'ok': True, 'connected': self.bus.connected, 'port': self.bus.port}
+            if cmd == 'offline' and len(args) == 2:
+                self.bus.motor(int(args[0])).offline = bool(int(args[1]))
+                return {'ok': True}
+            if cmd == 'hardware_error' and len(args) == 2:
+                self.bus.motor(int(args[0])).inject_hardware_error(int(args[1], 0))
+                return {'ok': True}
+        except (KeyError, ValueError) as exc:
+            return {'error': f'{line.strip()!r}: {exc}'}
+        return {'error': f'unknown command {line.strip()!r}'}
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                return   # closed
+            with conn, conn.makefile('rw', encoding='utf-8') as f:
+                for line in f:
+                    f.write(json.dumps(self.handle(line)) + '\n')
+                    f.flush()
+
+    def close(self) -> None:
+        self.sock.close()
+        if os.path.lexists(self.path):
+            os.unlink(self.path)
+
+
+def control(path: str, command: str, timeout: float = 5.0) -> dict:
+    """Send one command to a standalone emulator's --control socket; its JSON answer."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+        sock.settimeout(timeout)
+        sock.connect(path)
+        with sock.makefile('rw', encoding='utf-8') as f:
+            f.write(command + '\n')
+            f.flush()
+            answer = json.loads(f.readline())
+    if 'error' in answer:
+        raise ValueError(f'emulator control: {answer["error"]}')
+    return answer
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description='Emulated XM430-W210-T Protocol 2.0 bus on a pty.')
     parser.add_argument('--ids', type=int, nargs='+', default=[1, 2], help='motor IDs (default 1 2)')
     parser.add_argument('--link', default=os.path.join(tempfile.gettempdir(), 'ttyXM430'),
                         help='stable symlink to the pty slave (default %(default)s); "" for none')
+    parser.add_argument('--control', default='', metavar='SOCKET',
+                        help='Unix socket for fault injection and register reads (see the module doc)')
+    parser.add_argument('--hold', action='store_true',
+                        help='hold the shafts at their positions (no motor dynamics)')
+    parser.add_argument('--dump', default='', metavar='FILE', help='write the registers (JSON) here on exit')
     args = parser.parse_args(argv)
     bus = EmulatedBus(args.ids, link_path=args.link or None).start()
+    if args.hold:
+        for motor in bus.motors.values():
+            motor.couple()
+    server = ControlServer(bus, args.control) if args.control else None
     print(bus.port, flush=True)
     print(f'# emulated XM430-W210 IDs {args.ids} on {bus._slave_name}; Ctrl-C to stop',
           file=sys.stderr, flush=True)
@@ -578,6 +688,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        if server is not None:
+            server.close()
+        if args.dump:
+            with open(args.dump, 'w', encoding='utf-8') as f:
+                json.dump(register_dump(bus), f, indent=1)
         bus.stop()
     return 0
 
