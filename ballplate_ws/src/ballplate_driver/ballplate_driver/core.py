@@ -1,13 +1,23 @@
 """The driver's decisions, without ROS: unit conversions through the linkage and eq. 53, the
-state machine, safety checks and the per-cycle sequence (sync read -> joint states -> latest
-commands -> sync write). ``driver_node`` only moves messages in and out of ``DriverCore``.
+state machine, safety checks, the command gate and the per-cycle sequence (sync read -> joint
+states -> latest commands -> sync write). ``driver_node`` only moves messages in and out of
+``DriverCore``.
 
 States::
 
-    disconnected --start-up ok--> running --hardware alert--> hardware_fault --reset ok--> running
-         ^                          |  \\--N consecutive bus errors--> comm_fault --reconnect ok--^
-         +---- (port reopened every reconnect_period) --------------------+
-    any --shutdown()--> stopped (torque off)
+    disconnected --start-up ok--> running --hardware alert--> hardware_fault --~/reset ok--> running
+         ^ (start-up retried every        |
+         |  reconnect_period)             +--N consecutive bus errors--> torque off + read back
+                                                  confirmed: standby     not confirmed: comm_fault
+    comm_fault --every reconnect_period: reopen, torque off, read back, confirmed--> standby
+    standby (bus up, joint states published, torque off) --~/reset: start-up ok--> running
+    any --shutdown()--> stopped (torque off written, Torque Enable(64) read back from every motor)
+
+Torque comes back on only through a start-up: the first one when the driver starts, afterwards
+only on an explicit ``~/reset``: after a comm fault the driver reconnects and publishes joint
+states with torque off. "Torque off confirmed" always means every motor answered a read of Torque
+Enable(64) with 0 (``verify_torque_off``); anything else is reported as not confirmed, with the
+reason per motor.
 
 Joint conventions: the plate angle of joint j is (d/l) * theta_m with theta_m = sign_j *
 (ticks - zero_offset_j) * 2 pi / 4096; a plate torque tau_j asks the motor for
@@ -35,10 +45,17 @@ DISCONNECTED = 'disconnected'
 RUNNING = 'running'
 COMM_FAULT = 'comm_fault'
 HARDWARE_FAULT = 'hardware_fault'
+STANDBY = 'standby'
 STOPPED = 'stopped'
 
 # diagnostic levels (the numbers of diagnostic_msgs/DiagnosticStatus)
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+# exit codes of the driver and of the torque_off tool (docs/hardware.md; scripts/hw.sh relies on them)
+EXIT_OK = 0               #: clean, torque off confirmed by read-back
+EXIT_FAILURE = 1          #: another failure, torque off confirmed
+EXIT_BAD_CONFIG = 2       #: bad configuration, the bus was not touched
+EXIT_NOT_CONFIRMED = 3    #: torque off not confirmed
 
 
 @dataclass(frozen=True)
@@ -136,6 +153,7 @@ class JointSample:
 class _Command:
     effort: float
     received: float
+    stamp_ns: int
 
 
 @dataclass
@@ -144,6 +162,120 @@ class DiagnosticEntry:
     level: int
     message: str
     values: dict[str, str]
+
+
+class CommandRejected(ValueError):
+    """An effort command the driver refused; ``kind`` is one of REJECT_KINDS."""
+
+    def __init__(self, kind: str, text: str) -> None:
+        super().__init__(text)
+        self.kind = kind
+
+
+#: why a command can be refused (each has its own counter, all add to ``rejected_commands``,
+#: except unknown joints, counted in ``unknown_joints`` as before)
+REJECT_KINDS = ('nonfinite', 'stale_stamp', 'future_stamp', 'no_sample', 'malformed')
+
+
+def stamp_verdict(stamp_ns: int, published_ns: Sequence[int], period_ns: int) -> str | None:
+    """Does a command stamped ``stamp_ns`` answer a sample this driver published?
+
+    ``published_ns``: the stamps of the last two published samples, oldest first (t_{k-1}, t_k).
+    A command must lie within the current period [t_k, t_k + T) or the one before
+    [t_{k-1}, t_k): a controller copies the stamp of the sample it answers, so its command carries
+    t_k, or t_{k-1} when it answers one period late; anything older answers a sample that is gone,
+    anything from t_k + T on answers a sample that does not exist yet (a 1970 stamp, a clock from
+    another machine, a replayed bag). Returns None when accepted, else 'stale_stamp',
+    'future_stamp' or 'no_sample' (nothing published yet).
+    """
+    if not published_ns:
+        return 'no_sample'
+    if stamp_ns < published_ns[0]:
+        return 'stale_stamp'
+    if stamp_ns >= published_ns[-1] + period_ns:
+        return 'future_stamp'
+    return None
+
+
+def format_ids(ids: Sequence[int]) -> str:
+    return ('ID ' if len(ids) == 1 else 'IDs ') + ', '.join(str(i) for i in ids)
+
+
+@dataclass(frozen=True)
+class TorqueOffReport:
+    """What a torque-off attempt read back: per motor ID, Torque Enable(64) as read (an int) or
+    the reason it could not be read (a str)."""
+    read_back: dict[int, int | str]
+
+    @property
+    def confirmed(self) -> bool:
+        return bool(self.read_back) and all(v == 0 for v in self.read_back.values())
+
+    def problems(self) -> str:
+        """Per motor, what is not known to be off ('' when confirmed)."""
+        parts = []
+        for dxl_id, value in self.read_back.items():
+            if value == 0:
+                parts.append(f'ID {dxl_id} read back Torque Enable 0')
+            elif isinstance(value, int):
+                parts.append(f'ID {dxl_id} read back Torque Enable {value} (torque still ON)')
+            else:
+                parts.append(f'ID {dxl_id} unknown: {value}')
+        return '; '.join(parts)
+
+    def line(self, watchdog_note: str) -> str:
+        """The one line of the output contract (docs/hardware.md, "Torque off and exit codes")."""
+        if self.confirmed:
+            return f'torque off confirmed: {format_ids(list(self.read_back))} read back Torque Enable 0'
+        return f'torque off NOT confirmed: {self.problems()}; {watchdog_note}'
+
+
+def watchdog_note(bus_watchdog_s: float | None, certain: bool = True) -> str:
+    """What still protects the rig when torque-off is not confirmed (e-Manual, Bus Watchdog(98)):
+    the watchdog stops a motor that receives no instruction for its time, but Torque Enable stays
+    1 (only the goal values become read-only), so the supply switch is the remedy. ``certain``:
+    this driver armed it (False for the torque_off tool, which only knows the configured value)."""
+    if bus_watchdog_s is None:
+        return ('no Bus Watchdog was armed by this driver: the motors keep whatever torque and goal '
+                'current they had; switch the motor supply off')
+    armed = 'armed at start-up' if certain else 'if the driver armed it'
+    return (f"the motors' Bus Watchdog ({bus_watchdog_s * 1e3:.0f} ms, {armed}) stops their motion when "
+            'no instruction arrives but leaves Torque Enable 1: switch the motor supply off')
+
+
+def verify_torque_off(bus: 'Bus', port_name: str) -> TorqueOffReport:
+    """Goal Current 0 and Torque Enable 0 to every motor, then read Torque Enable(64) back.
+
+    Opens the port if it is closed. If a motor could not be read (not: read back 1), the port is
+    closed and opened once more and the whole sequence repeated: after an unplug the old file
+    descriptor stays dead even when the device is back. Leaves the port open when it opened.
+    """
+    ids = tuple(bus.motor_ids)
+    read_back: dict[int, int | str] = {}
+    for attempt in range(2):
+        if attempt or not bus.is_open:
+            bus.close()
+            try:
+                bus.open()
+            except BusError as exc:
+                reason = f'port {port_name} cannot be opened ({exc})'
+                # keep what the first attempt read; the rest stays unknown for this reason
+                return TorqueOffReport({i: read_back[i] if isinstance(read_back.get(i), int) else reason
+                                        for i in ids})
+        try:
+            bus.write_goal_currents({i: 0 for i in ids})   # sync write: no reply, not a proof
+        except BusError:
+            pass
+        bus.torque_off()       # its failures show in the read-back below
+        read_back = {}
+        for dxl_id in ids:
+            try:
+                read_back[dxl_id] = int(bus.read(dxl_id, 'torque_enable'))
+            except BusError as exc:
+                read_back[dxl_id] = f'no valid reply ({exc})'
+        if all(isinstance(v, int) for v in read_back.values()):
+            break              # every motor answered: reopening cannot change what they said
+    return TorqueOffReport(read_back)
 
 
 class Conversions:
@@ -209,11 +341,19 @@ class DriverCore:
         self.rtt = _Stats()
         self.cycle_cost = _Stats()
         self.counts = dict(bus_errors=0, consecutive_errors=0, reconnects=0, watchdog_trips=0,
-                           rejected_commands=0, unknown_joints=0, stale_cycles=0, limit_cycles=0,
+                           rejected_commands=0, rejected_nonfinite=0, rejected_stale_stamps=0,
+                           rejected_future_stamps=0, unknown_joints=0, stale_cycles=0, limit_cycles=0,
                            cycles=0, hardware_faults=0)
         self._last_attempt = -math.inf
         self._last_watchdog_check = -math.inf
         self._last_cycle: float | None = None
+        self._published: deque[int] = deque(maxlen=2)   #: stamps of the last two samples published, ns
+        self.period_ns = int(round(1e9 / config.rate))
+        self.watchdog_armed = False      #: a start-up armed the motors' Bus Watchdog
+        self.state_at_stop: str | None = None
+        self.stop_reason = ''
+        self.last_torque_off: TorqueOffReport | None = None
+        self._fault_cause = ''
 
     # ------------------------------------------------------------------ helpers
     def _note(self, level: int, text: str) -> None:
@@ -229,17 +369,47 @@ class DriverCore:
         self.state, self.state_reason = state, reason
 
     # ------------------------------------------------------------------ commands
-    def set_command(self, joint: str, effort: float, now: float) -> None:
-        """Store the latest plate torque for ``joint``; bad input raises ValueError."""
+    def note_published(self, stamp_ns: int) -> None:
+        """The node published a joint-state sample stamped ``stamp_ns``: commands may answer it."""
+        self._published.append(int(stamp_ns))
+
+    def command_window(self) -> str:
+        """The accepted stamp range now, for messages: [t_{k-1}, t_k + T)."""
+        if not self._published:
+            return 'none (no joint state published yet)'
+        lo, hi = self._published[0], self._published[-1] + self.period_ns
+        return f'[{lo * 1e-9:.6f}, {hi * 1e-9:.6f}) s'
+
+    def reject(self, kind: str, text: str) -> CommandRejected:
+        """Count a refused command (``kind`` in REJECT_KINDS) and return the error to raise."""
+        self.counts['rejected_commands'] += 1
+        key = {'nonfinite': 'rejected_nonfinite', 'stale_stamp': 'rejected_stale_stamps',
+               'future_stamp': 'rejected_future_stamps', 'no_sample': 'rejected_stale_stamps'}.get(kind)
+        if key:
+            self.counts[key] += 1
+        return CommandRejected(kind, text)
+
+    def set_command(self, joint: str, effort: float, now: float, stamp_ns: int) -> None:
+        """Store the latest plate torque for ``joint``, answering the sample stamped ``stamp_ns``.
+
+        Refused (CommandRejected, counted; the last good command stays, still subject to
+        command_timeout): an unknown joint, a non-finite effort, a stamp outside the window of
+        ``stamp_verdict``.
+        """
         if joint not in JOINTS:
             self.counts['unknown_joints'] += 1
-            raise ValueError(f'unknown joint {joint!r}; expected one of {JOINTS}')
-        if not isinstance(effort, (int, float)) or not math.isfinite(effort):
-            self.counts['rejected_commands'] += 1
-            self._commands.pop(joint, None)   # a NaN/inf command voids the previous one
-            self.joint_flags[joint] = f'rejected non-finite command {effort!r}'
-            raise ValueError(f'effort for {joint} must be finite, got {effort!r}')
-        self._commands[joint] = _Command(float(effort), now)
+            raise CommandRejected('unknown_joint', f'unknown joint {joint!r}; expected one of {JOINTS}')
+        if isinstance(effort, bool) or not isinstance(effort, (int, float)) or not math.isfinite(effort):
+            raise self.reject('nonfinite', f'effort for {joint} must be finite, got {effort!r}: rejected, '
+                                           'the last good command stays')
+        verdict = stamp_verdict(stamp_ns, self._published, self.period_ns)
+        if verdict is not None:
+            what = {'stale_stamp': 'older than the previous joint state',
+                    'future_stamp': 'newer than the current period',
+                    'no_sample': 'no joint state published yet'}[verdict]
+            raise self.reject(verdict, f'command for {joint} stamped {stamp_ns * 1e-9:.9f} s rejected: '
+                                       f'{what}; accepted window {self.command_window()}')
+        self._commands[joint] = _Command(float(effort), now, int(stamp_ns))
 
     def _safe_torque(self, joint_index: int, now: float) -> float:
         """The command to apply to one joint now, or 0 with the reason recorded."""
@@ -272,7 +442,11 @@ class DriverCore:
 
     # ------------------------------------------------------------------ connection
     def connect(self, now: float) -> bool:
-        """Open the port and run the start-up sequence; True when running."""
+        """Open the port and run the start-up sequence (which ends with torque on); True when running.
+
+        Called by the cycle only while ``disconnected`` (the driver's first start-up); after a
+        fault only by ``reset``.
+        """
         self._last_attempt = now
         c = self.config
         try:
@@ -283,27 +457,58 @@ class DriverCore:
             self._hardware_fault(exc.errors, str(exc))
             return False
         except BusError as exc:
-            self.bus.close()
-            self._enter(COMM_FAULT if self.state != DISCONNECTED else DISCONNECTED,
-                        f'start-up failed: {exc}', WARN)
+            if self.state == DISCONNECTED:
+                # the sequence may have stopped after Torque Enable 1: best effort, not a claim
+                if self.bus.is_open:
+                    self.bus.torque_off(attempts=1)
+                self.bus.close()
+                self._enter(DISCONNECTED, f'start-up failed: {exc}', WARN)
+            else:
+                self._fault_torque_off(f'start-up failed: {exc}')
             return False
-        if self.state in (COMM_FAULT, DISCONNECTED) and self.counts['cycles']:
-            self.counts['reconnects'] += 1
         self.counts['consecutive_errors'] = 0
         self.hardware_errors = {}
+        self.watchdog_armed = True
         self._enter(RUNNING, f'motors {list(c.motor_ids)} in current mode, torque on, '
                              f'watchdog {c.watchdog_units * 20} ms')
         return True
 
+    def _watchdog_note(self) -> str:
+        return watchdog_note(self.config.bus_watchdog if self.watchdog_armed else None)
+
+    def _fault_torque_off(self, cause: str, recovered: str | None = None) -> bool:
+        """After losing the bus (``cause``): torque off with read-back; ``standby`` if confirmed,
+        else ``comm_fault`` with the port closed (retried every reconnect_period). ``recovered``:
+        the standby reason when this is such a retry. True if confirmed."""
+        if recovered is None:
+            self._fault_cause = cause
+        self._theta_m = None
+        self.last_goal = {i: 0 for i in self.config.motor_ids}
+        report = verify_torque_off(self.bus, self.config.port)
+        self.last_torque_off = report
+        if report.confirmed:
+            self.counts['consecutive_errors'] = 0
+            self._enter(STANDBY, f'{recovered or cause}; {report.line("")}; torque stays off until ~/reset',
+                        WARN if recovered else ERROR)
+            return True
+        self.bus.close()
+        self._enter(COMM_FAULT, f'{self._fault_cause}; {report.line(self._watchdog_note())}; retrying every '
+                                f'{self.config.reconnect_period} s', ERROR)
+        return False
+
     def _hardware_fault(self, errors: dict[int, int], text: str) -> None:
         self.hardware_errors = dict(errors)
         self.counts['hardware_faults'] += 1
-        failures = self.bus.torque_off() if self.bus.is_open else ['port closed']
-        extra = f'; torque-off failed: {failures}' if failures else '; torque off'
-        self._enter(HARDWARE_FAULT, text + extra + '; call ~/reset to reboot the motors', ERROR)
+        self._theta_m = None
+        self.last_goal = {i: 0 for i in self.config.motor_ids}
+        report = verify_torque_off(self.bus, self.config.port)
+        self.last_torque_off = report
+        note = report.line('' if report.confirmed else self._watchdog_note())
+        self._enter(HARDWARE_FAULT, f'{text}; {note}; call ~/reset to reboot the motors', ERROR)
 
     def reset(self, now: float) -> tuple[bool, str]:
-        """Explicit reset (the ~/reset service): reboot faulted motors, run start-up again."""
+        """Explicit reset (the ~/reset service), the only way torque comes back after a fault:
+        reboot faulted motors, run the start-up sequence again."""
         if self.state == STOPPED:
             return False, 'driver is stopped'
         if self.state == RUNNING:
@@ -315,8 +520,8 @@ class DriverCore:
                 self.bus.reboot(dxl_id)
         except BusError as exc:
             return False, f'reset failed: {exc}'
-        if self.state == HARDWARE_FAULT:
-            self._enter(DISCONNECTED, 'reset requested')
+        self._note(OK, f'reset requested in {self.state}: start-up (torque on)')
+        # a failed start-up leaves standby or comm_fault (connect), never a retry on its own
         # commands received before the fault do not survive it
         self._commands.clear()
         ok = self.connect(now)
@@ -327,10 +532,18 @@ class DriverCore:
         """One control period: returns the joint sample to publish, if the bus gave one."""
         if self.state == STOPPED:
             return None
-        if self.state in (DISCONNECTED, COMM_FAULT):
+        if self.state == DISCONNECTED:
             if now - self._last_attempt >= self.config.reconnect_period:
                 self.connect(now)
             if self.state != RUNNING:
+                return None
+        elif self.state == COMM_FAULT:
+            # the bus may come back, but torque does not: only ~/reset runs the start-up
+            if now - self._last_attempt >= self.config.reconnect_period:
+                self._last_attempt = now
+                if self._fault_torque_off(self._fault_cause, f'bus back after a comm fault ({self._fault_cause})'):
+                    self.counts['reconnects'] += 1
+            if self.state != STANDBY:
                 return None
         gap = None if self._last_cycle is None else now - self._last_cycle
         self._last_cycle = now
@@ -348,7 +561,7 @@ class DriverCore:
         self._theta_m = self.conv.motor_angles([fb.position for fb in ordered])
         sample = self.conv.joint_sample(ordered)
 
-        if self.state == RUNNING:
+        if self.state in (RUNNING, STANDBY):
             alerts = [fb.dxl_id for fb in ordered if fb.alert]
             if alerts:
                 self._on_alert(alerts)
@@ -411,31 +624,44 @@ class DriverCore:
         if n < self.config.max_consecutive_errors:
             self._note(WARN, f'{text} ({n}/{self.config.max_consecutive_errors})')
             return None
-        failures = self.bus.torque_off(attempts=1) if self.bus.is_open else ['port closed']
-        self.bus.close()
-        self._theta_m = None
-        self._enter(COMM_FAULT, f'{text}; {n} consecutive bus errors; torque-off '
-                                f'{"failed" if failures else "sent"}; reconnecting every '
-                                f'{self.config.reconnect_period} s', ERROR)
+        self._fault_torque_off(f'{text}; {n} consecutive bus errors')
         self._last_attempt = self._last_cycle or 0.0   # next reconnection one period from now
 
-    def shutdown(self) -> list[str]:
-        """Torque off and stop; returns what could not be done."""
-        failures = []
-        if self.bus.is_open:
-            try:
-                self.bus.write_goal_currents({i: 0 for i in self.config.motor_ids})
-            except BusError as exc:
-                failures.append(str(exc))
-            failures += self.bus.torque_off()
-            self.bus.close()
-        self._enter(STOPPED, 'shut down, torque off' if not failures else f'shut down; {failures}')
-        return failures
+    def shutdown(self) -> TorqueOffReport:
+        """Torque off with read-back (reopening the port if needed), close, stop.
+
+        Returns the report; ``state_at_stop`` keeps the state the driver was in."""
+        if self.state == STOPPED and self.last_torque_off is not None:
+            return self.last_torque_off
+        self.state_at_stop, self.stop_reason = self.state, self.state_reason
+        report = verify_torque_off(self.bus, self.config.port)
+        self.last_torque_off = report
+        self.bus.close()
+        self._enter(STOPPED, report.line('' if report.confirmed else self._watchdog_note()),
+                    OK if report.confirmed else ERROR)
+        return report
+
+    def shutdown_line(self) -> str:
+        """The output contract's line for the last shutdown."""
+        report = self.last_torque_off
+        if report is None:
+            return 'torque off NOT confirmed: the driver did not shut down the bus; ' + self._watchdog_note()
+        return report.line('' if report.confirmed else self._watchdog_note())
+
+    def exit_code(self, failed: bool = False) -> int:
+        """0 clean and confirmed; 3 torque off not confirmed; 1 confirmed off but the driver failed
+        (``failed``: an exception) or was not running when stopped (a fault, standby, never up)."""
+        if self.last_torque_off is None or not self.last_torque_off.confirmed:
+            return EXIT_NOT_CONFIRMED
+        if failed or self.state_at_stop != RUNNING:
+            return EXIT_FAILURE
+        return EXIT_OK
 
     # ------------------------------------------------------------------ diagnostics
     def diagnostics(self, now: float) -> list[DiagnosticEntry]:
         c = self.config
-        level = {RUNNING: OK, DISCONNECTED: WARN, COMM_FAULT: ERROR, HARDWARE_FAULT: ERROR, STOPPED: WARN}[self.state]
+        level = {RUNNING: OK, DISCONNECTED: WARN, COMM_FAULT: ERROR, HARDWARE_FAULT: ERROR, STANDBY: WARN,
+                 STOPPED: WARN}[self.state]
         p50, p99 = self.rtt.percentile(50), self.rtt.percentile(99)
         entries = [DiagnosticEntry('ballplate_driver: bus', level, f'{self.state}: {self.state_reason}', {
             'port': c.port, 'baud_rate': str(c.baud_rate), 'state': self.state,

@@ -4,21 +4,28 @@ Every decision is made in ``core.DriverCore``; this node only converts messages.
 
   publishes   plate/joint_states  sensor_msgs/JointState  plate_x, plate_y: rad, rad/s, N m
               /diagnostics        diagnostic_msgs/DiagnosticArray
-  subscribes  plate/effort_command sensor_msgs/JointState  one joint name + effort (N m)
-  service     ~/reset             std_srvs/Trigger  reboot faulted motors, start up again
+  subscribes  plate/effort_command sensor_msgs/JointState  one joint name + effort (N m), stamped
+                                  with the joint state it answers (accepted within the current
+                                  period or the one before: core.stamp_verdict)
+  service     ~/reset             std_srvs/Trigger  reboot faulted motors, start up again (the only
+                                  way torque comes back after a fault)
 
     python -m ballplate_driver.driver_node --ros-args -p port:=/dev/ttyUSB0 \
         --params-file ballplate_driver/config/driver.yaml
+
+On exit (SIGINT, SIGTERM, an exception) the driver writes torque off, reads Torque Enable back
+from every motor and prints one line starting ``torque off confirmed:`` or ``torque off NOT
+confirmed:`` to stderr (and its log); the exit code is 0 (clean, confirmed), 1 (confirmed, but
+the driver failed or was not running), 2 (bad configuration, bus not touched) or 3 (not confirmed).
 """
 from __future__ import annotations
 
 import sys
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -26,10 +33,11 @@ from std_srvs.srv import Trigger
 
 from ballplate_common.actuation import Actuation
 from ballplate_common.interfaces import PLATE_FRAME, TOPIC_EFFORT_COMMAND, TOPIC_JOINT_STATES
+from ballplate_common.rosutil import run_node, stamp_to_ns
 
 from . import control_table as ct
 from .bus import DynamixelBus
-from .core import DriverConfig, DriverCore, ERROR, WARN
+from .core import EXIT_BAD_CONFIG, ERROR, STOPPED, WARN, CommandRejected, DriverConfig, DriverCore
 
 #: Samples go out reliable (a reliable writer also serves best-effort readers, e.g. controllers
 #: reading with qos_profile_sensor_data, and a recorder asking for reliable); commands are read
@@ -85,9 +93,18 @@ PARAMETERS = {
 class DriverNode(Node):
     def __init__(self) -> None:
         super().__init__('ballplate_driver')
-        for name, (default, descriptor) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
-        self.config = self._read_config()
+        self.config_error: str | None = None
+        self.core: DriverCore | None = None
+        try:
+            for name, (default, descriptor) in PARAMETERS.items():
+                self.declare_parameter(name, default, descriptor)
+            self.config = self._read_config()
+        except (ValueError, TypeError, ParameterException) as exc:
+            # before the bus is touched: run_node's loop ends at once (done), exit code 2
+            self.config_error = f'{type(exc).__name__}: {exc}'
+            self.get_logger().error(f'bad configuration: {self.config_error}')
+            self.done, self.exit_code = True, EXIT_BAD_CONFIG
+            return
         c = self.config
         self.bus = DynamixelBus(c.port, c.baud_rate, c.motor_ids, c.usb_latency_ms)
         self.core = DriverCore(c, self.bus)
@@ -124,11 +141,16 @@ class DriverNode(Node):
             self.get_logger().warn(f'effort command with {len(msg.name)} names and {len(msg.effort)} efforts '
                                    'ignored', throttle_duration_sec=1.0)
             return
+        stamp_ns = stamp_to_ns(msg.header.stamp)
         for name, effort in zip(msg.name, msg.effort):
             try:
-                self.core.set_command(name, effort, now)
-            except ValueError as exc:
-                self.get_logger().warn(str(exc), throttle_duration_sec=1.0)
+                self.core.set_command(name, effort, now, stamp_ns)
+            except CommandRejected as exc:
+                # a throttled call site hides only its own kind: stamps apart from the rest
+                if exc.kind in ('stale_stamp', 'future_stamp', 'no_sample'):
+                    self.get_logger().warning(str(exc), throttle_duration_sec=1.0)
+                else:
+                    self.get_logger().warning(str(exc), throttle_duration_sec=1.0)
 
     def _on_timer(self) -> None:
         t0 = time.perf_counter()
@@ -144,6 +166,7 @@ class DriverNode(Node):
             msg.effort = [float(x) for x in sample.effort]
             if self.context.ok():   # a signal may shut the context down mid-callback
                 self.pub_joints.publish(msg)
+                self.core.note_published(stamp_to_ns(stamp))
         self.core.cycle_cost.add(time.perf_counter() - t0)
         self._flush_log()
 
@@ -173,39 +196,53 @@ class DriverNode(Node):
         self._flush_log()
         return response
 
-    def shutdown_motors(self) -> None:
-        failures = self.core.shutdown()
-        text = f'torque off incomplete: {failures}' if failures else 'torque off'
-        if self.context.ok() and failures:
-            self.get_logger().error(text)
-        elif self.context.ok():
-            self.get_logger().info(text)
-        else:   # after a signal the context is gone and /rosout with it
-            print(f'[ballplate_driver] {text}', file=sys.stderr, flush=True)
+    def shutdown_motors(self) -> str:
+        """Torque off with read-back (run_node's on_exit); prints and logs the contract's line."""
+        if self.core is None:
+            line = (f'torque off NOT confirmed: bad configuration, the bus was not touched: {self.config_error}; '
+                    'the motors are in whatever state they were left in')
+        else:
+            try:
+                if self.core.state != STOPPED:
+                    self.core.shutdown()
+                self._flush_log()
+            except Exception as exc:  # noqa: BLE001 - the line must still be printed
+                print(f'ballplate_driver: shutdown failed: {type(exc).__name__}: {exc}', file=sys.stderr)
+            line = self.core.shutdown_line()
+        if self.context.ok():
+            if line.startswith('torque off confirmed'):
+                self.get_logger().info(line)
+            else:
+                self.get_logger().error(line)
+        # the contract: one stderr line that begins with 'torque off ' (the log record above is
+        # prefixed with its severity and node name)
+        print(line, file=sys.stderr, flush=True)
+        return line
+
+    def final_exit_code(self, spin_code: int) -> int:
+        if self.core is None:
+            return EXIT_BAD_CONFIG
+        return self.core.exit_code(failed=spin_code != 0)
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
-    node = None
-    code = 0
+    made: list[DriverNode] = []
+
+    def make() -> DriverNode:
+        made.append(DriverNode())
+        return made[-1]
+
     try:
-        node = DriverNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:  # any failure: torque off below, then report
-        if node is not None and not node.context.ok():
-            pass   # a callback raced the shutdown of the context (SIGINT/SIGTERM): a normal exit
-        else:
-            code = 1
-            print(f'ballplate_driver: {type(exc).__name__}: {exc}', file=sys.stderr)
-            raise
-    finally:
-        if node is not None:
-            node.shutdown_motors()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+        code = run_node(make, args=args, on_exit=lambda node: node.shutdown_motors())
+    except Exception as exc:  # noqa: BLE001 - e.g. bad --ros-args: rclpy.init raises
+        print(f'ballplate_driver: {type(exc).__name__}: {exc}', file=sys.stderr, flush=True)
+        code = 1
+    if not made:
+        # the node was never made (bad arguments, rclpy failure): nothing touched the bus
+        print('torque off NOT confirmed: the driver failed before it touched the bus; the motors are '
+              'in whatever state they were left in', file=sys.stderr, flush=True)
+        return EXIT_BAD_CONFIG
+    return made[-1].final_exit_code(code)
 
 
 if __name__ == '__main__':

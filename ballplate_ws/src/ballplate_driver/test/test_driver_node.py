@@ -69,9 +69,20 @@ class Harness:
     def spin(self):
         self.executor.spin_once(timeout_sec=0.01)
 
+    def bus_status(self):
+        """The driver's last 'bus' diagnostic, as a dict of its values."""
+        for array in reversed(self.diags):
+            for s in array.status:
+                if s.name == 'ballplate_driver: bus':
+                    return {kv.key: kv.value for kv in s.values}
+        return {}
+
     def command(self, joint, effort):
+        """As a controller does: answer the latest joint state, with its stamp."""
+        if not self.joints:
+            return
         msg = JointState()
-        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.header.stamp = self.joints[-1].header.stamp
         msg.name, msg.effort = [joint], [effort]
         self.pub.publish(msg)
 
@@ -144,7 +155,7 @@ def test_start_up_commands_joint_states_safety_and_sigterm(harness):
     # stale: commands stop -> zero within command_timeout (0.1 s) + a cycle
     time.sleep(0.3)
     assert emu.motor(2).get('goal_current') == 0
-    # NaN: refused, zero current
+    # NaN: refused and counted; the last good command stays only until command_timeout (NaNs renew nothing)
     h.hold_until('plate_y', 0.1, lambda: emu.motor(2).get('goal_current') == 103)
     h.hold('plate_y', float('nan'), 0.2)
     assert emu.motor(2).get('goal_current') == 0
@@ -194,15 +205,21 @@ def test_watchdog_trips_when_the_driver_stalls(harness):
     assert h.torque() == [0, 0]
 
 
-def test_port_disappears_then_driver_reconnects(harness):
+def test_port_disappears_then_driver_reconnects_with_torque_off_until_reset(harness):
     h, emu = harness, harness.emu
     emu.disconnect()
     time.sleep(0.5)
-    for motor in emu.motors.values():          # as if power-cycled with the cable
-        motor.write(64, bytes([0]))
     emu.reconnect()
-    wait_for(lambda: h.torque() == [1, 1], 5.0)
-    wait_for(lambda: h.diags and any(kv.key == 'reconnects' and kv.value == '1'
-                                     for s in h.diags[-1].status for kv in s.values), spin=h.spin)
+    wait_for(lambda: h.bus_status().get('state') == 'standby' and h.bus_status().get('reconnects') == '1',
+             5.0, spin=h.spin)
+    assert h.torque() == [0, 0]                # back on the bus, torque off read back, not on again
+    n = len(h.joints)
+    wait_for(lambda: len(h.joints) > n + 5, spin=h.spin)   # joint states flow in standby
+    client = h.node.create_client(Trigger, 'ballplate_driver/reset')
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    wait_for(future.done, spin=h.spin)
+    assert future.result().success, future.result().message
+    assert h.torque() == [1, 1]
     assert h.stop() == 0
     assert h.torque() == [0, 0]

@@ -9,7 +9,7 @@ import pytest
 from ballplate_common.actuation import Actuation
 from ballplate_driver import control_table as ct
 from ballplate_driver.bus import DynamixelBus
-from ballplate_driver.core import COMM_FAULT, HARDWARE_FAULT, RUNNING, DriverConfig, DriverCore
+from ballplate_driver.core import COMM_FAULT, HARDWARE_FAULT, RUNNING, STANDBY, DriverConfig, DriverCore
 from ballplate_driver.emulator import EmulatedBus, EmulatedMotor
 
 
@@ -172,7 +172,8 @@ def test_cycle_writes_the_hand_computed_current_and_reads_the_linkage(emu):
     emu.motor(1).set_position_ticks(2048 + 100)      # plate_x
     emu.motor(2).set_position_ticks(2048)
     now = time.monotonic()
-    core.set_command('plate_y', 0.1, now)
+    core.note_published(1_000_000_000)
+    core.set_command('plate_y', 0.1, now, 1_000_000_000)
     sample = core.cycle(now)
     assert sample.position[0] == pytest.approx(0.4 * 100 * 2 * math.pi / 4096)
     time.sleep(0.01)
@@ -191,11 +192,17 @@ def test_lost_port_leads_to_comm_fault_and_reconnects(emu):
     emu.disconnect()
     core.cycle(now + 0.01)
     core.cycle(now + 0.02)
-    assert core.state == COMM_FAULT
+    assert core.state == COMM_FAULT and not core.last_torque_off.confirmed
+    assert emu.motor(1).get('torque_enable') == 1      # unplugged: nothing reached the motors
     emu.reconnect()
     core.cycle(now + 0.1)
-    assert core.state == RUNNING and core.counts['reconnects'] == 1
-    assert emu.motor(1).get('torque_enable') == 1
+    # back on the bus with torque off (read back), joint states again; torque only on ~/reset
+    assert core.state == STANDBY and core.counts['reconnects'] == 1
+    assert emu.motor(1).get('torque_enable') == 0 and emu.motor(2).get('torque_enable') == 0
+    assert core.cycle(now + 0.11) is not None
+    ok, message = core.reset(now + 0.12)
+    assert ok, message
+    assert emu.motor(1).get('torque_enable') == 1 and emu.motor(2).get('torque_enable') == 1
     bus.close()
 
 
@@ -210,7 +217,7 @@ def test_alert_in_sync_read_turns_torque_off(emu):
     ok, message = core.reset(now + 0.02)
     assert ok, message
     assert emu.motor(1).reboots == 1 and emu.motor(1).get('torque_enable') == 1
-    core.shutdown()
+    assert core.shutdown().read_back == {1: 0, 2: 0}
     assert emu.motor(1).get('torque_enable') == 0 and emu.motor(2).get('torque_enable') == 0
 
 
@@ -219,5 +226,5 @@ def test_torque_off_works_after_an_abandoned_transaction(emu):
     core, bus = make_core(emu)
     core.cycle(time.monotonic())
     bus.port.is_using = True
-    assert core.shutdown() == []
+    assert core.shutdown().confirmed
     assert emu.motor(1).get('torque_enable') == 0 and emu.motor(2).get('torque_enable') == 0
