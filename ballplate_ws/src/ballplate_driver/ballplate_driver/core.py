@@ -213,14 +213,17 @@ class TorqueOffReport:
 
     def problems(self) -> str:
         """Per motor, what is not known to be off ('' when confirmed)."""
-        parts = []
+        groups: dict[int | str, list[int]] = {}      # motors with the same answer share one entry
         for dxl_id, value in self.read_back.items():
+            groups.setdefault(value, []).append(dxl_id)
+        parts = []
+        for value, ids in groups.items():
             if value == 0:
-                parts.append(f'ID {dxl_id} read back Torque Enable 0')
+                parts.append(f'{format_ids(ids)} read back Torque Enable 0')
             elif isinstance(value, int):
-                parts.append(f'ID {dxl_id} read back Torque Enable {value} (torque still ON)')
+                parts.append(f'{format_ids(ids)} read back Torque Enable {value} (torque still ON)')
             else:
-                parts.append(f'ID {dxl_id} unknown: {value}')
+                parts.append(f'{format_ids(ids)} unknown: {value}')
         return '; '.join(parts)
 
     def line(self, watchdog_note: str) -> str:

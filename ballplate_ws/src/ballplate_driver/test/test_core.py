@@ -347,7 +347,7 @@ def test_shutdown_after_an_unplug_is_not_confirmed():
     core.shutdown()
     line = core.shutdown_line()
     assert line.startswith('torque off NOT confirmed: ')
-    assert 'ID 1 unknown: port /dev/ttyUSB0 cannot be opened (no such port)' in line
+    assert 'IDs 1, 2 unknown: port /dev/ttyUSB0 cannot be opened (no such port)' in line
     assert "Bus Watchdog (100 ms, armed at start-up)" in line and 'leaves Torque Enable 1' in line
     assert core.exit_code() == 3 and bus.torque == {1: 1, 2: 1}
 
