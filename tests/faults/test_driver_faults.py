@@ -286,3 +286,16 @@ def test_sigkill_of_the_driver_then_the_tool_turns_torque_off(rig):
     assert contract_lines(err) == ['torque off confirmed: IDs 1, 2 read back Torque Enable 0'], err
     assert rc == 0
     assert rig.registers('torque_enable') == [0, 0]
+
+
+@pytest.mark.parametrize('override, expected', [('motor_ids:=[1, 1]', 'motor_ids must be two different IDs'),
+                                                ('rate:=1000.0', 'rate')])
+def test_bad_configuration_exits_2_with_the_contract_line(tmp_path, override, expected):
+    # no emulator: the bus must not be touched, the port need not exist
+    done = subprocess.run([sys.executable, '-m', 'ballplate_driver.driver_node', '--ros-args',
+                           '--params-file', str(DRIVER_YAML), '-p', f'port:={tmp_path / "none"}', '-p', override],
+                          env=graph_env(), capture_output=True, text=True, timeout=60)
+    lines = contract_lines(done.stderr)
+    assert len(lines) == 1, done.stderr[-2000:]
+    assert lines[0].startswith('torque off NOT confirmed: bad configuration, the bus was not touched: ')
+    assert expected in lines[0] and done.returncode == 2
