@@ -1,11 +1,13 @@
 """Driver cycle cost and emulated bus round trip, p50/p99.
 
-  compute: DriverCore.cycle on an in-memory bus (conversions, safety, state machine), no I/O
+  compute: DriverCore.cycle on an in-memory bus (conversions, safety, state machine), no I/O;
+           set_command for a command answering the latest sample (the stamp gate included)
+  shutdown: torque off + read back of Torque Enable from both motors over the emulator's pty
   bus:     one Sync Read (21 B x 2 motors) + one Sync Write of Goal Current through dynamixel_sdk
            over the emulator's pty -- the pty and the emulator thread, not a 1 Mbps wire
            (a real bus adds ~0.7 ms of wire time at 1 Mbps plus the USB latency timer)
 
-    python bench/bench_driver.py [--cycles 2000]
+    python bench/bench_driver.py [--cycles 2000] [--usb-latency-ms 4.0]
 """
 import argparse
 import subprocess
@@ -14,8 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from ballplate_driver.bus import DynamixelBus, Feedback
-from ballplate_driver.core import DriverConfig, DriverCore
+from ballplate_driver.bus import BusError, DynamixelBus, Feedback
+from ballplate_driver.core import DriverConfig, DriverCore, verify_torque_off
 
 
 class MemoryBus:
@@ -47,20 +49,27 @@ def report(name, samples):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument('--cycles', type=int, default=2000)
+    ap.add_argument('--usb-latency-ms', type=float, default=4.0,
+                    help="the driver's usb_latency_ms: reply allowance (default %(default)s, as driver.yaml)")
     args = ap.parse_args(argv)
 
     core = DriverCore(DriverConfig(), MemoryBus())
     t = 0.0
     core.cycle(t)
-    costs = []
+    costs, commands = [], []
     for k in range(args.cycles):
         t += 0.01
-        core.set_command('plate_x', 0.05, t)
-        core.set_command('plate_y', -0.05, t)
+        stamp = int(t * 1e9)
+        core.note_published(stamp)
+        t0 = time.perf_counter()
+        core.set_command('plate_x', 0.05, t, stamp)
+        commands.append(time.perf_counter() - t0)
+        core.set_command('plate_y', -0.05, t, stamp)
         t0 = time.perf_counter()
         core.cycle(t)
         costs.append(time.perf_counter() - t0)
     report('compute: DriverCore.cycle', costs)
+    report('compute: DriverCore.set_command', commands)
 
     with tempfile.TemporaryDirectory() as tmp:
         # the emulator runs in its own process, as in the node tests: in one process the SDK's
@@ -70,19 +79,29 @@ def main(argv=None):
                                stdout=subprocess.PIPE, text=True)
         try:
             assert emu.stdout.readline().strip() == link
-            bus = DynamixelBus(link, 1_000_000, (1, 2))
+            bus = DynamixelBus(link, 1_000_000, (1, 2), args.usb_latency_ms)
             bus.open()
             bus.start_up(371, 5, 0)
-            reads, writes, cycles = [], [], []
+            reads, writes, cycles, lost = [], [], [], 0
             for k in range(args.cycles):
                 t0 = time.perf_counter()
-                bus.read_feedback()
+                try:
+                    bus.read_feedback()
+                except BusError:      # a reply later than the allowance (a loaded machine): counted
+                    lost += 1
+                    continue
                 t1 = time.perf_counter()
                 bus.write_goal_currents({1: 10, 2: -10})
                 t2 = time.perf_counter()
                 reads.append(t1 - t0), writes.append(t2 - t1), cycles.append(t2 - t0)
                 time.sleep(0.002)
-            bus.torque_off()
+            shutdowns = []
+            for k in range(max(1, args.cycles // 100)):
+                bus.start_up(371, 5, 0)
+                t0 = time.perf_counter()
+                report_ = verify_torque_off(bus, link)
+                shutdowns.append(time.perf_counter() - t0)
+                assert report_.confirmed, report_.problems()
             bus.close()
         finally:
             emu.terminate()
@@ -90,6 +109,8 @@ def main(argv=None):
     report('bus: sync read (round trip)', reads)
     report('bus: sync write (tx only)', writes)
     report('bus: read + write per cycle', cycles)
+    print(f'# sync reads without a reply within the {args.usb_latency_ms} ms allowance: {lost} of {args.cycles}')
+    report('shutdown: torque off + read back', shutdowns)
     print(f'# wire time at 1 Mbps for the same bytes: '
           f'{(14 + 2 * (11 + 21) + 20) * 10 / 1e6 * 1e3:.3f} ms (10 bits/byte, no return delay)')
     return 0
