@@ -26,6 +26,9 @@ from . import control_table as ct
 
 #: Longest wait of one poll for reply bytes, s (the SDK checks its timeout between polls).
 POLL_S = 0.0005
+#: A result code of ours (the SDK's are 0 and negative ones down to -9000): a status packet of
+#: the wrong length for the read that was sent.
+_WRONG_LENGTH = -90001
 
 
 class BusError(RuntimeError):
@@ -186,13 +189,40 @@ class DynamixelBus:
         self._check(what, result, error)
 
     def read(self, dxl_id: int, name: str) -> int:
+        """One register, from a status packet of exactly that register's length.
+
+        The SDK's readTxRx takes the first bytes of any status packet from the motor's ID: a reply
+        to an earlier request that came after its timeout (a Sync Read's 21 bytes, say) would be
+        read as this register (Torque Enable "155" was seen on a loaded machine). A reply of the
+        wrong length is dropped, the input flushed and the read sent once more.
+        """
         reg = ct.REGISTERS[name]
-        fn = {1: self.packet.read1ByteTxRx, 2: self.packet.read2ByteTxRx,
-              4: self.packet.read4ByteTxRx}[reg.size]
         what = f'read {name}({reg.address}) from ID {dxl_id}'
-        value, result, error = self._call(what, fn, self.port, dxl_id, reg.address)
+        for attempt in range(2):
+            data, result, error = self._call(what, self._read_exact, dxl_id, reg.address, reg.size)
+            if result != _WRONG_LENGTH:
+                break
+            self._call(what, self._require_port().clearPort)
+        if result == _WRONG_LENGTH:
+            raise BusError(f'{what}: replies of the wrong length (late replies to earlier requests)')
         self._check(what, result, error)
+        value = int.from_bytes(bytes(data), 'little')
         return ct.to_signed(value, reg.size) if reg.signed else value
+
+    def _read_exact(self, dxl_id: int, address: int, length: int):
+        """readTxRx of the SDK, with the status packet's length checked: (data, result, error)."""
+        tx = [0] * 14
+        tx[sdk.PKT_ID] = dxl_id
+        tx[sdk.PKT_LENGTH_L], tx[sdk.PKT_LENGTH_H] = 7, 0
+        tx[sdk.PKT_INSTRUCTION] = sdk.INST_READ
+        tx[sdk.PKT_PARAMETER0:sdk.PKT_PARAMETER0 + 4] = [address & 0xFF, address >> 8, length & 0xFF, length >> 8]
+        rx, result, error = self.packet.txRxPacket(self.port, tx)
+        if result != sdk.COMM_SUCCESS:
+            return [], result, error
+        # Protocol 2.0 status packet: LENGTH = instruction + error + parameters + CRC = length + 4
+        if rx[sdk.PKT_LENGTH_L] | (rx[sdk.PKT_LENGTH_H] << 8) != length + 4:
+            return [], _WRONG_LENGTH, 0
+        return rx[sdk.PKT_PARAMETER0 + 1:sdk.PKT_PARAMETER0 + 1 + length], result, rx[sdk.PKT_ERROR]
 
     def reboot(self, dxl_id: int) -> None:
         result, error = self._call(f'reboot ID {dxl_id}', self.packet.reboot, self.port, dxl_id)

@@ -273,7 +273,9 @@ def verify_torque_off(bus: 'Bus', port_name: str) -> TorqueOffReport:
         read_back = {}
         for dxl_id in ids:
             try:
-                read_back[dxl_id] = int(bus.read(dxl_id, 'torque_enable'))
+                value = int(bus.read(dxl_id, 'torque_enable'))
+                # Torque Enable holds 0 or 1: anything else is a reply that is not this one's
+                read_back[dxl_id] = value if value in (0, 1) else f'implausible reply: Torque Enable {value}'
             except BusError as exc:
                 read_back[dxl_id] = f'no valid reply ({exc})'
         if all(isinstance(v, int) for v in read_back.values()):

@@ -392,3 +392,11 @@ def test_first_start_up_failure_stays_disconnected():
     core = DriverCore(DriverConfig(), bus)
     core.cycle(0.0)
     assert core.state == DISCONNECTED and 'no such port' in core.state_reason
+
+
+def test_a_torque_enable_other_than_0_or_1_is_no_confirmation():
+    core, bus = running_core()
+    bus.stuck_on, bus.torque[1] = {1}, 155     # a reply that is not Torque Enable (a late packet)
+    report = core.shutdown()
+    assert report.read_back[1] == 'implausible reply: Torque Enable 155' and not report.confirmed
+    assert core.exit_code() == 3

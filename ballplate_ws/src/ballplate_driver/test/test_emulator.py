@@ -228,3 +228,23 @@ def test_torque_off_works_after_an_abandoned_transaction(emu):
     bus.port.is_using = True
     assert core.shutdown().confirmed
     assert emu.motor(1).get('torque_enable') == 0 and emu.motor(2).get('torque_enable') == 0
+
+
+def test_a_late_reply_of_another_length_is_not_read_as_the_register(emu):
+    # a Sync Read's reply arriving after its timeout, during the next read: the SDK takes the
+    # first byte of any status packet from that ID (Torque Enable "155" seen on a loaded machine)
+    bus = DynamixelBus(emu.port, 1_000_000, (1, 2), 16.0)
+    bus.open()
+    real, calls = bus.packet.txRxPacket, []
+
+    def late_reply_first(port, tx):
+        calls.append(tx[sdk.PKT_INSTRUCTION])
+        rx, result, error = real(port, tx)
+        if len(calls) == 1:     # ID 1's 21 feedback bytes instead of the 1-byte reply
+            rx = [0xFF, 0xFF, 0xFD, 0x00, 1, 25, 0, 0x55, 0] + [155] * 21 + [0, 0]
+        return rx, result, error
+    bus.packet.txRxPacket = late_reply_first
+    try:
+        assert bus.read(1, 'torque_enable') == 0 and len(calls) == 2
+    finally:
+        bus.close()
