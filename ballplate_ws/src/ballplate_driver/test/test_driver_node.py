@@ -57,7 +57,8 @@ class Harness:
         self.node = rclpy.create_node('driver_test', context=self.ctx)
         self.pub = self.node.create_publisher(JointState, 'plate/effort_command', 10)
         self.joints, self.diags = [], []
-        self.node.create_subscription(JointState, 'plate/joint_states', self.joints.append, qos_profile_sensor_data)
+        self.answer = None         # (joint, effort) answered to every joint state, as a controller does
+        self.node.create_subscription(JointState, 'plate/joint_states', self._on_joints, qos_profile_sensor_data)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, 10)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
@@ -77,32 +78,33 @@ class Harness:
                     return {kv.key: kv.value for kv in s.values}
         return {}
 
-    def command(self, joint, effort):
-        """As a controller does: answer the latest joint state, with its stamp."""
-        if not self.joints:
-            return
-        msg = JointState()
-        msg.header.stamp = self.joints[-1].header.stamp
-        msg.name, msg.effort = [joint], [effort]
-        self.pub.publish(msg)
+    def _on_joints(self, msg):
+        """As a controller does: answer each joint state at once, with its stamp."""
+        self.joints.append(msg)
+        if self.answer is not None:
+            cmd = JointState()
+            cmd.header.stamp = msg.header.stamp
+            cmd.name, cmd.effort = [self.answer[0]], [self.answer[1]]
+            self.pub.publish(cmd)
 
     def hold_until(self, joint, effort, predicate, timeout=3.0):
-        """Command at ~100 Hz until ``predicate()`` holds, then for 0.1 s more."""
+        """Answer every joint state with this command until ``predicate()`` holds, then 0.1 s more."""
         end = time.monotonic() + timeout
+        self.answer = (joint, effort)
         while not predicate():
             if time.monotonic() > end:
+                self.answer = None
                 raise AssertionError(f'commanding {joint}={effort}: condition not met in {timeout} s')
-            self.command(joint, effort)
             self.spin()
-            time.sleep(0.01)
         self.hold(joint, effort, 0.1)
 
     def hold(self, joint, effort, seconds):
+        """Answer every joint state with this command for ``seconds``, then stop commanding."""
         end = time.monotonic() + seconds
+        self.answer = (joint, effort)
         while time.monotonic() < end:
-            self.command(joint, effort)
             self.spin()
-            time.sleep(0.01)
+        self.answer = None
 
     def stop(self, sig=signal.SIGTERM):
         if self.proc.poll() is None:
