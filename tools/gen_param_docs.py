@@ -44,6 +44,7 @@ COMMON = ('use_sim_time',)
 NOT_NODES = {'experiment', 'analyze', 'calibrate', 'xm430_emulator', 'report',
              'replay',           # a node, but configured by its command line (no ROS parameters)
              'emulated_plant'}   # the test rig of the emulated hardware run (docs/hardware.md)
+NOT_NODES |= {'torque_off'}   # ballplate_driver's one-shot torque-off tool, no ROS (docs/hardware.md)
 
 
 def _type_name(value) -> str:
