@@ -57,7 +57,8 @@ class Harness:
         self.node = rclpy.create_node('driver_test', context=self.ctx)
         self.pub = self.node.create_publisher(JointState, 'plate/effort_command', 10)
         self.joints, self.diags = [], []
-        self.node.create_subscription(JointState, 'plate/joint_states', self.joints.append, qos_profile_sensor_data)
+        self.answer = None         # (joint, effort) answered to every joint state, as a controller does
+        self.node.create_subscription(JointState, 'plate/joint_states', self._on_joints, qos_profile_sensor_data)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, 10)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
@@ -69,29 +70,41 @@ class Harness:
     def spin(self):
         self.executor.spin_once(timeout_sec=0.01)
 
-    def command(self, joint, effort):
-        msg = JointState()
-        msg.header.stamp = self.node.get_clock().now().to_msg()
-        msg.name, msg.effort = [joint], [effort]
-        self.pub.publish(msg)
+    def bus_status(self):
+        """The driver's last 'bus' diagnostic, as a dict of its values."""
+        for array in reversed(self.diags):
+            for s in array.status:
+                if s.name == 'ballplate_driver: bus':
+                    return {kv.key: kv.value for kv in s.values}
+        return {}
+
+    def _on_joints(self, msg):
+        """As a controller does: answer each joint state at once, with its stamp."""
+        self.joints.append(msg)
+        if self.answer is not None:
+            cmd = JointState()
+            cmd.header.stamp = msg.header.stamp
+            cmd.name, cmd.effort = [self.answer[0]], [self.answer[1]]
+            self.pub.publish(cmd)
 
     def hold_until(self, joint, effort, predicate, timeout=3.0):
-        """Command at ~100 Hz until ``predicate()`` holds, then for 0.1 s more."""
+        """Answer every joint state with this command until ``predicate()`` holds, then 0.1 s more."""
         end = time.monotonic() + timeout
+        self.answer = (joint, effort)
         while not predicate():
             if time.monotonic() > end:
+                self.answer = None
                 raise AssertionError(f'commanding {joint}={effort}: condition not met in {timeout} s')
-            self.command(joint, effort)
             self.spin()
-            time.sleep(0.01)
         self.hold(joint, effort, 0.1)
 
     def hold(self, joint, effort, seconds):
+        """Answer every joint state with this command for ``seconds``, then stop commanding."""
         end = time.monotonic() + seconds
+        self.answer = (joint, effort)
         while time.monotonic() < end:
-            self.command(joint, effort)
             self.spin()
-            time.sleep(0.01)
+        self.answer = None
 
     def stop(self, sig=signal.SIGTERM):
         if self.proc.poll() is None:
@@ -144,7 +157,7 @@ def test_start_up_commands_joint_states_safety_and_sigterm(harness):
     # stale: commands stop -> zero within command_timeout (0.1 s) + a cycle
     time.sleep(0.3)
     assert emu.motor(2).get('goal_current') == 0
-    # NaN: refused, zero current
+    # NaN: refused and counted; the last good command stays only until command_timeout (NaNs renew nothing)
     h.hold_until('plate_y', 0.1, lambda: emu.motor(2).get('goal_current') == 103)
     h.hold('plate_y', float('nan'), 0.2)
     assert emu.motor(2).get('goal_current') == 0
@@ -194,15 +207,21 @@ def test_watchdog_trips_when_the_driver_stalls(harness):
     assert h.torque() == [0, 0]
 
 
-def test_port_disappears_then_driver_reconnects(harness):
+def test_port_disappears_then_driver_reconnects_with_torque_off_until_reset(harness):
     h, emu = harness, harness.emu
     emu.disconnect()
     time.sleep(0.5)
-    for motor in emu.motors.values():          # as if power-cycled with the cable
-        motor.write(64, bytes([0]))
     emu.reconnect()
-    wait_for(lambda: h.torque() == [1, 1], 5.0)
-    wait_for(lambda: h.diags and any(kv.key == 'reconnects' and kv.value == '1'
-                                     for s in h.diags[-1].status for kv in s.values), spin=h.spin)
+    wait_for(lambda: h.bus_status().get('state') == 'standby' and h.bus_status().get('reconnects') == '1',
+             5.0, spin=h.spin)
+    assert h.torque() == [0, 0]                # back on the bus, torque off read back, not on again
+    n = len(h.joints)
+    wait_for(lambda: len(h.joints) > n + 5, spin=h.spin)   # joint states flow in standby
+    client = h.node.create_client(Trigger, 'ballplate_driver/reset')
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    wait_for(future.done, spin=h.spin)
+    assert future.result().success, future.result().message
+    assert h.torque() == [1, 1]
     assert h.stop() == 0
     assert h.torque() == [0, 0]
