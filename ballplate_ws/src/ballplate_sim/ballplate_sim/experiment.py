@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -129,18 +130,62 @@ def parse_set(items) -> Dict[str, Any]:
     return out
 
 
+#: the plant's integration step, s (run()'s default): the control period is a whole multiple of it
+PLANT_DT = 1e-3
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0 (a negative, zero or NaN duration or period
+    raised a traceback from deep inside the run)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number of seconds') from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f'{text!r}: must be a finite number of seconds > 0')
+    return value
+
+
+def control_period(text: str) -> float:
+    value = positive_seconds(text)
+    steps = round(value / PLANT_DT)
+    if steps < 1 or abs(steps * PLANT_DT - value) > 1e-9:
+        raise argparse.ArgumentTypeError(f'{text!r}: must be a whole multiple of the plant step {PLANT_DT:g} s')
+    return value
+
+
+def non_negative_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number of seconds') from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f'{text!r}: must be a finite number of seconds >= 0')
+    return value
+
+
+def seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f'{text!r}: must be an integer in [0, 2^32)')
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='experiment', description=__doc__.split('\n\n')[0])
     p.add_argument('scenario', choices=sorted(SCENARIOS))
     p.add_argument('--controller', choices=('afl', 'aflnn'), default='aflnn')
     p.add_argument('--profile', choices=sorted(PROFILES), default='ideal')
-    p.add_argument('--duration', type=float, help='simulated seconds (scenario default otherwise)')
-    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--duration', type=positive_seconds, help='simulated seconds (scenario default otherwise)')
+    p.add_argument('--seed', type=seed, default=0)
     p.add_argument('--target', type=float, nargs=2, metavar=('X', 'Y'), help='stabilize target, m')
     p.add_argument('--radius', type=float, help='circle radius, m')
     p.add_argument('--omega', type=float, help='circle angular rate, rad/s')
-    p.add_argument('--control-period', type=float, default=0.01, help='s (zero-order hold)')
-    p.add_argument('--steady-state-from', type=float, help='start of the steady-state window, s')
+    p.add_argument('--control-period', type=control_period, default=0.01, help='s (zero-order hold)')
+    p.add_argument('--steady-state-from', type=non_negative_seconds, help='start of the steady-state window, s')
     p.add_argument('--plant-params', help='YAML plant parameter file (overrides --profile)')
     p.add_argument('--design-params', help="YAML file of the controllers' design model (default: paper)")
     p.add_argument('--set', action='append', metavar='KEY=VALUE', help='controller parameter (AxisConfig)')
@@ -151,7 +196,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.duration is not None and args.duration < 2 * args.control_period:
+        # the metrics need two samples at least
+        parser.error(f'argument --duration: {args.duration:g}: must be at least two control periods '
+                     f'({2 * args.control_period:g} s)')
     try:
         scenario = get_scenario(args.scenario).with_overrides(
             duration_s=args.duration, steady_state_from_s=args.steady_state_from,

@@ -52,3 +52,20 @@ def test_bad_arguments_get_a_clear_error(args, text):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert text in proc.stderr
+
+
+@pytest.mark.parametrize('args, option', [
+    (['--duration', '-1'], '--duration'), (['--duration', 'nan'], '--duration'), (['--duration', '0'], '--duration'),
+    (['--duration', 'inf'], '--duration'), (['--duration', '0.01'], '--duration'),
+    (['--control-period', '0'], '--control-period'), (['--control-period', '-0.01'], '--control-period'),
+    (['--control-period', 'nan'], '--control-period'), (['--control-period', '0.0015'], '--control-period'),
+    (['--seed', '-1'], '--seed'), (['--steady-state-from', 'nan'], '--steady-state-from')])
+def test_bad_numbers_are_argparse_errors_naming_the_option(args, option):
+    # issue 11 item 6: each of these printed a traceback (ValueError/OverflowError from the run)
+    proc = subprocess.run([sys.executable, '-m', 'ballplate_sim.experiment', 'stabilize', *args, '--quiet'],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert 'Traceback' not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert lines[-1].startswith(f'experiment: error: argument {option}'), lines[-1]
+    assert proc.stdout == ''
