@@ -11,7 +11,14 @@ would; truth plus the profile's noise and delay) and ``ground_truth/ball/state``
   ``resend_period`` while waiting, so a best-effort sample lost on the wire costs time, not the
   run (controllers answer a repeated stamp with their cached command).
 * ``realtime``: a wall timer steps the plant and holds the last command (zero-order hold);
-  the latency from a sample's stamp to its command's arrival is measured.
+  the latency from a sample's stamp to its command's arrival is measured. A command older than
+  ``realtime_command_timeout`` is stale and ``realtime_stale_policy`` applies to its joint
+  (zero torque, or a PD that levels the plate from the joint state; docs/graph.md, "Stalls").
+
+Commands are judged by ballplate_common.command_gate: a non-finite effort is rejected (the last
+good command stays), and a command must carry the stamp of a sample this simulator published
+(lockstep: the step's; real time: the current period's or the one before). Rejections are
+counted in /diagnostics and the exit summary and logged (throttled) with the stamp and window.
 
 Virtual camera (``camera.enable``; docs/vision.md, "Camera in the loop"): renders what the
 overhead camera sees (``ballplate_sim.camera.VirtualCamera``) and publishes ``camera/image_raw``
@@ -42,12 +49,15 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
+from ballplate_common.command_gate import FUTURE, NO_SAMPLE, STALE, UNMATCHED, CommandGate
 from ballplate_common.rosutil import (declare, declare_plant_params, ns_to_stamp, run_node,
                                      steady_clock, stream_qos)
 from ballplate_sim.integrator import PlantSim
 from ballplate_sim.sensors import BallSensor
 
 COMMAND_QOS = stream_qos()
+#: rejections for a stamp that answers no current sample (lockstep: a late answer, not an error)
+STAMP_REASONS = (STALE, FUTURE, UNMATCHED, NO_SAMPLE)
 # Samples go out reliable (a reliable writer serves best-effort readers too); controllers read
 # them with qos_profile_sensor_data like any sensor stream.
 SAMPLE_QOS = stream_qos()
@@ -111,8 +121,16 @@ class SimNode(Node):
                                   choices=('abort', 'zero'))
         self.resend_period = declare(self, 'resend_period', 0.2, 'Wall seconds between re-sends of an '
                                      'unanswered lockstep sample.', (0.005, 10.0))
-        self.realtime_timeout = declare(self, 'realtime_command_timeout', 0.1, 'Realtime: a command older '
-                                        'than this (s) is replaced by zero torque.', (0.001, 10.0))
+        self.realtime_timeout = declare(self, 'realtime_command_timeout', 0.1, 'Realtime: the last command '
+                                        'is held this long (s); an older one is stale and '
+                                        'realtime_stale_policy applies.', (0.001, 10.0))
+        self.stale_policy = declare(self, 'realtime_stale_policy', 'level', 'Realtime, a joint whose command '
+                                    'is stale: zero (no torque: the plate falls with the ball) or level (a PD '
+                                    'on the joint state levels the plate, as a driver could; the ball coasts). '
+                                    'docs/graph.md, "Stalls".', choices=('zero', 'level'))
+        level_bw = declare(self, 'level.bandwidth', 30.0, 'Realtime, stale policy level: natural frequency '
+                           '(rad/s, critically damped) of the levelling PD; its gains come from the plate '
+                           'inertias, kp = I w^2, kd = 2 I w.', (1.0, 200.0))
         self.wait_subscribers = declare(self, 'wait_for_subscribers', 2, 'Lockstep: start once this many '
                                         'readers subscribe to plate/joint_states.', (0, 64))
         self.wait_publishers = declare(self, 'wait_for_command_publishers', 2, 'Lockstep: start once this '
@@ -153,6 +171,11 @@ class SimNode(Node):
             self, 'realtime_max_catchup', 0.05, 'Real time: the most wall time (s) one tick integrates '
             'after a stall; beyond it simulated time lags the wall clock.', (0.001, 10.0), read_only=True) / self.dt))
         self.sensor = BallSensor.from_params(self.params, self.period, np.random.default_rng(self.seed))
+        # levelling PD per joint (theta_x about x: I_px; theta_y: I_py), critically damped
+        self.level_gains = [(inertia * level_bw ** 2, 2.0 * inertia * level_bw)
+                            for inertia in (self.params.I_px, self.params.I_py)]
+        # real time: the current sample or the one before; lockstep: exactly the step's stamp
+        self.gate = CommandGate((itf.JOINT_X, itf.JOINT_Y), window=1 if self.time_mode == 'lockstep' else 2)
         self.dt_ns = int(round(self.dt * 1e9))
         self.camera = None
         if self.camera_enable:
@@ -200,7 +223,12 @@ class SimNode(Node):
         self.sample_sent_wall = 0.0
         self.step_started_wall = 0.0
         self.wall_start = time.monotonic()
-        self.counts = {'steps': 0, 'resends': 0, 'late_commands': 0, 'rejected_commands': 0, 'overruns': 0}
+        self.counts = {'steps': 0, 'resends': 0, 'late_commands': 0, 'rejected_commands': 0,
+                       'rejected_non_finite': 0, 'rejected_stamp': 0, 'rejected_unknown_joint': 0,
+                       'rejected_malformed': 0, 'overruns': 0}
+        if self.time_mode == 'realtime':
+            # ticks with at least one joint's command stale, and the oldest command held (ms)
+            self.counts.update(stale_ticks=0, max_command_age_ms=0)
         if self.camera is not None:
             self.counts.update(frames=0, frame_resends=0, estimates_missed=0)
         self.awaiting_ns = None       # lockstep: stamp of the frame whose estimate releases the sample
@@ -319,6 +347,7 @@ class SimNode(Node):
     def _publish_samples(self, stamp_ns: int, fresh: bool = True) -> None:
         if fresh:
             self._make_samples(stamp_ns)
+            self.gate.sample_published(stamp_ns)
         for publisher, msg in self.samples:
             # a re-send is for the readers that must answer; ground truth (for the recorder,
             # over a reliable link) goes out once per sample
@@ -338,35 +367,39 @@ class SimNode(Node):
         try:
             msg = cdr.decode_joint_state(data)
         except ValueError as exc:
-            self.counts['rejected_commands'] += 1
-            self.get_logger().error(f'effort command not readable: {exc}', throttle_duration_sec=2.0)
+            self._reject('malformed', f'effort command not readable: {exc}')
             return
         if len(msg.name) != len(msg.effort) or not msg.name:
-            self.counts['rejected_commands'] += 1
-            self.get_logger().error('effort command needs equal-length name and effort arrays',
-                                    throttle_duration_sec=2.0)
+            self._reject('malformed', 'effort command needs equal-length name and effort arrays')
             return
         stamp_ns = msg.stamp_ns
+        lockstep = self.time_mode == 'lockstep'
         for name, effort in zip(msg.name, msg.effort):
-            if name not in (itf.JOINT_X, itf.JOINT_Y) or not math.isfinite(effort):
-                self.counts['rejected_commands'] += 1
-                self.get_logger().error(f'rejected command {name}={effort}: unknown joint or not finite; '
-                                        'treated as zero torque', throttle_duration_sec=2.0)
-                effort = 0.0
-                if name not in (itf.JOINT_X, itf.JOINT_Y):
-                    continue
-            if self.time_mode == 'lockstep':
-                if stamp_ns == self._now_ns() and self.started:
-                    self.commands[name] = float(effort)
-                else:
+            verdict = self.gate.judge(name, effort, stamp_ns)
+            if not verdict:
+                if lockstep and verdict.reason in STAMP_REASONS:
+                    # an answer to an earlier (re-sent) step: normal in lockstep, not applied
                     self.counts['late_commands'] += 1
+                else:
+                    # rejected, never stored: the last good command stays in force
+                    self._reject('stamp' if verdict.reason in STAMP_REASONS else verdict.reason,
+                                 self.gate.describe(name, effort, stamp_ns, verdict))
+                continue
+            if lockstep:
+                if self.started:
+                    self.commands[name] = float(effort)
             else:
                 now_ns = self.get_clock().now().nanoseconds
                 self.latest[name] = (float(effort), time.monotonic())
                 self.latencies_ns.append(now_ns - stamp_ns)
-        if (self.time_mode == 'lockstep' and self.started and self.awaiting_ns is None
+        if (lockstep and self.started and self.awaiting_ns is None
                 and len(self.commands) == 2):
             self._lockstep_advance()
+
+    def _reject(self, reason: str, text: str) -> None:
+        self.counts['rejected_commands'] += 1
+        self.counts[f'rejected_{reason}'] += 1
+        self.get_logger().warning(text, throttle_duration_sec=2.0)
 
     # ------------------------------------------------------------------ lockstep
     def _ready_to_start(self, wall: float) -> bool:
@@ -504,12 +537,31 @@ class SimNode(Node):
                                       f'simulated time drops {(n - self.max_catchup_steps) * self.dt * 1e3:.0f} ms',
                                       throttle_duration_sec=2.0)
             n = self.max_catchup_steps
-        tau = []
-        for joint in (itf.JOINT_X, itf.JOINT_Y):
-            effort, received = self.latest.get(joint, (0.0, -math.inf))
-            tau.append(effort if wall - received <= self.realtime_timeout else 0.0)
-        self.sim.run(tuple(tau), n)
+        self.sim.run(self._realtime_torques(wall), n)
         return n
+
+    def _realtime_torques(self, wall: float) -> tuple:
+        """Each joint's last accepted command while it is fresh; once older than
+        realtime_command_timeout, the stale policy: zero, or level (PD to the plate's zero angle
+        from the joint state, held over the tick as a driver's cycle would)."""
+        tau, stale = [], False
+        for i, joint in enumerate((itf.JOINT_X, itf.JOINT_Y)):
+            effort, received = self.latest.get(joint, (0.0, -math.inf))
+            age = wall - received
+            if age <= self.realtime_timeout:
+                tau.append(effort)
+                if math.isfinite(age):
+                    self.counts['max_command_age_ms'] = max(self.counts['max_command_age_ms'], int(age * 1e3))
+                continue
+            stale = True
+            if self.stale_policy == 'level':
+                kp, kd = self.level_gains[i]
+                tau.append(-kp * float(self.sim.q[2 + i]) - kd * float(self.sim.qd[2 + i]))
+            else:
+                tau.append(0.0)
+        if stale and self.started:
+            self.counts['stale_ticks'] += 1
+        return tuple(tau)
 
     def _realtime_camera_tick(self) -> None:
         if self.done or self.last_wall is None:
