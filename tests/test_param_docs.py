@@ -49,8 +49,9 @@ def sections(text: str) -> dict:
 
 def test_every_declared_parameter_is_documented_under_its_node(declared):
     documented = sections(DOC.read_text())
-    assert set(declared) <= set(documented), 'a node has no section: run tools/gen_param_docs.py'
-    for node, info in declared.items():
+    nodes = {node: info for node, info in declared.items() if node not in load_generator().REGISTRY_ONLY}
+    assert set(nodes) <= set(documented), 'a node has no section: run tools/gen_param_docs.py'
+    for node, info in nodes.items():
         missing = sorted(set(info['parameters']) - set(documented[node]))
         assert not missing, f'{node}: undocumented {missing}: run python tools/gen_param_docs.py'
         stale = sorted(set(documented[node]) - set(info['parameters']))
@@ -73,3 +74,11 @@ def test_every_console_script_is_a_documented_node_or_a_known_tool():
         scripts |= set(re.findall(r"'(\w+) = [\w.]+:main'", setup.read_text()))
     unknown = scripts - set(gen.NODES) - gen.NOT_NODES
     assert not unknown, f'console scripts neither in NODES nor NOT_NODES of {GEN.name}: {unknown}'
+
+
+def test_the_parameter_registry_is_exactly_what_the_generator_writes(declared):
+    # rosutil.run_node and ballplate_common.param_check take a name missing here for a misspelling
+    gen = load_generator()
+    assert set(declared) == set(gen.NODES) | set(gen.REGISTRY_ONLY)
+    assert gen.REGISTRY.read_text() == gen.render_registry(declared), \
+        f'{gen.REGISTRY.name} is stale: run python tools/gen_param_docs.py'

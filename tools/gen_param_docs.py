@@ -1,9 +1,13 @@
 #!/usr/bin/env python3
 """Write docs/parameters.md from the parameters every node really declares.
 
-    python tools/gen_param_docs.py            # (re)write docs/parameters.md
-    python tools/gen_param_docs.py --check    # exit 1 if docs/parameters.md is out of date
+    python tools/gen_param_docs.py            # (re)write docs/parameters.md and the registry
+    python tools/gen_param_docs.py --check    # exit 1 if either is out of date
     python tools/gen_param_docs.py --json     # the collected parameters as JSON, to stdout
+
+The registry, ballplate_common/config/parameter_names.json, lists every node's parameter names
+(the documented nodes and REGISTRY_ONLY ones): rosutil.run_node and ballplate_common.param_check
+take a parameter no node declares for a misspelling (issue 11 item 4a).
 
 Each node class is instantiated in this process (rclpy, one node at a time, never spun), with
 only the overrides it needs to start without hardware (the recorder's output file in a temporary
@@ -27,6 +31,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 DOC = REPO / 'docs' / 'parameters.md'
+REGISTRY = REPO / 'ballplate_ws' / 'src' / 'ballplate_common' / 'ballplate_common' / 'config' / 'parameter_names.json'
 
 #: executable -> (package, module, class, overrides needing a run-time value)
 NODES = {
@@ -37,6 +42,11 @@ NODES = {
                  {'output': '{tmp}/params.mcap'}),
     'driver': ('ballplate_driver', 'ballplate_driver.driver_node', 'DriverNode', {'port': '{port}'}),
     'vision': ('ballplate_vision', 'ballplate_vision.vision_node', 'VisionNode', {}),
+}
+#: nodes in the registry but not in docs/parameters.md (a test rig; its parameters are in docs/hardware.md)
+REGISTRY_ONLY = {
+    'emulated_plant': ('ballplate_driver', 'ballplate_driver.emulated_plant', '_make_node',
+                       {'port_link': '{tmp}/ttyXM430'}),
 }
 #: declared by rclpy on every node; documented once
 COMMON = ('use_sim_time',)
@@ -75,7 +85,7 @@ def collect_node(executable: str, tmp: str, port: str) -> dict:
     import rclpy
     from rclpy.node import Node
 
-    package, module, cls_name, overrides = NODES[executable]
+    package, module, cls_name, overrides = {**NODES, **REGISTRY_ONLY}[executable]
     cls = getattr(importlib.import_module(module), cls_name)
     defaults: dict[str, object] = {}
     original = Node.declare_parameters
@@ -114,6 +124,8 @@ def collect_node(executable: str, tmp: str, port: str) -> dict:
                 }
             return {'package': package, 'module': module, 'class': cls_name, 'parameters': out}
         finally:
+            if hasattr(node, 'finish'):
+                node.finish()               # the emulated plant's bus thread
             node.destroy_node()
     finally:
         Node.declare_parameters = original
@@ -127,11 +139,18 @@ def collect() -> dict:
 
     nodes = {}
     with tempfile.TemporaryDirectory() as tmp, EmulatedBus() as bus:
-        for executable in NODES:
+        for executable in {**NODES, **REGISTRY_ONLY}:
             # rclpy loggers print the nodes' start-up lines; keep stdout for --json
             with contextlib.redirect_stdout(sys.stderr):
                 nodes[executable] = collect_node(executable, tmp, bus.port)
     return nodes
+
+
+def render_registry(nodes: dict) -> str:
+    """The registry: {nodes: {executable: [parameter names]}} (rclpy's use_sim_time left out)."""
+    data = {'generated_by': 'tools/gen_param_docs.py; do not edit',
+            'nodes': {name: sorted(info['parameters']) for name, info in sorted(nodes.items())}}
+    return json.dumps(data, indent=1) + '\n'
 
 
 def _cell(text: str) -> str:
@@ -152,6 +171,8 @@ def render(nodes: dict) -> str:
         '',
     ]
     for executable, info in nodes.items():
+        if executable in REGISTRY_ONLY:
+            continue
         lines += [f'## `{executable}`', '',
                   f'`ros2 run {info["package"]} {executable}` — `{info["module"]}.{info["class"]}`, '
                   f'{len(info["parameters"])} parameters.', '',
@@ -173,24 +194,27 @@ def main(argv=None) -> int:
     group.add_argument('--check', action='store_true', help=f'fail if {DOC.relative_to(REPO)} is stale')
     group.add_argument('--json', action='store_true', help='print the collected parameters as JSON')
     ap.add_argument('--output', type=Path, default=DOC)
+    ap.add_argument('--registry', type=Path, default=REGISTRY)
     opts = ap.parse_args(argv)
     nodes = collect()
     if opts.json:
         print(json.dumps(nodes, default=str))
         return 0
-    text = render(nodes)
+    outputs = {opts.output: render(nodes), opts.registry: render_registry(nodes)}
     if opts.check:
-        current = opts.output.read_text() if opts.output.exists() else ''
-        if current != text:
-            diff = difflib.unified_diff(current.splitlines(), text.splitlines(), str(opts.output),
-                                        'generated', lineterm='', n=0)
-            print('\n'.join(list(diff)[:40]), file=sys.stderr)
-            print(f'error: {opts.output} is out of date: run python tools/gen_param_docs.py',
-                  file=sys.stderr)
-            return 1
-        return 0
-    opts.output.write_text(text)
-    print(f'wrote {opts.output}', file=sys.stderr)
+        stale = 0
+        for path, text in outputs.items():
+            current = path.read_text() if path.exists() else ''
+            if current != text:
+                diff = difflib.unified_diff(current.splitlines(), text.splitlines(), str(path),
+                                            'generated', lineterm='', n=0)
+                print('\n'.join(list(diff)[:40]), file=sys.stderr)
+                print(f'error: {path} is out of date: run python tools/gen_param_docs.py', file=sys.stderr)
+                stale += 1
+        return 1 if stale else 0
+    for path, text in outputs.items():
+        path.write_text(text)
+        print(f'wrote {path}', file=sys.stderr)
     return 0
 
 

@@ -11,10 +11,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob(package_name + '/config/*.yaml')),
+        ('share/' + package_name + '/config', glob(package_name + '/config/*.yaml') + glob(package_name + '/config/*.json')),
     ],
     install_requires=['setuptools'],
-    package_data={package_name: ['config/*.yaml']},
+    package_data={package_name: ['config/*.yaml', 'config/*.json']},
     zip_safe=False,
     maintainer='ballplate developers',
     maintainer_email='dev@ballplate.invalid',

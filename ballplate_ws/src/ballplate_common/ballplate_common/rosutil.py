@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import signal
+import sys
 from typing import Any, Callable, Optional, Sequence
 
 
@@ -114,6 +115,26 @@ def all_finite(values) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+class UnknownParameters(Exception):
+    """Parameter overrides no ballplate node declares (run_node exits 2 naming each)."""
+
+
+def undeclared_overrides(node) -> list[str]:
+    """One message per parameter override (``--params-file``, ``-p``) the node did not declare and no
+    other ballplate node declares either (ballplate_common.param_check): a misspelt key is named
+    with the node's nearest valid name. rclpy keeps a node's overrides, the ones its name matched,
+    wildcard sections included, in ``Node._parameter_overrides``."""
+    from ballplate_common.param_check import load_registry, undeclared, unknown_message
+
+    declared = set(node._parameters)
+    try:
+        registry = load_registry()
+    except ValueError as exc:
+        return [f'cannot check the parameter overrides: {exc}']
+    return [unknown_message(key, node.get_name(), declared)
+            for key in undeclared(node._parameter_overrides, declared, registry)]
+
+
 def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[str] = None,
              on_exit: Optional[Callable[[Any], None]] = None) -> int:
     """The Jazzy spin pattern (ros2/demos talker): init, spin in try, destroy, try_shutdown.
@@ -126,7 +147,8 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
     KeyboardInterrupt, to break out of a callback that does not return. ``on_exit(node)`` runs
     before the node is destroyed whatever ended the spin (used to zero motors, finish files),
     with further signals ignored. Returns the process exit code: ``node.exit_code`` if the node
-    set one, else 0.
+    set one, else 0; 2, without spinning, when a parameter override is unknown
+    (undeclared_overrides: a misspelt key in a --params file ran with the default, silently).
     """
     import os
 
@@ -155,6 +177,9 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
     code = 0
     try:
         node = make_node()
+        unknown = undeclared_overrides(node)
+        if unknown:
+            raise UnknownParameters('\n'.join(f'{node.get_name()}: error: {text}' for text in unknown))
         if executor_kind == 'events':
             from rclpy.experimental import EventsExecutor
             executor = EventsExecutor()
@@ -168,6 +193,9 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
             spinning[0] = False
             executor.remove_node(node)
         code = int(getattr(node, 'exit_code', 0) or 0)
+    except UnknownParameters as exc:
+        print(exc, file=sys.stderr, flush=True)
+        code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         code = int(getattr(node, 'exit_code', 0) or 0) if node is not None else 0
     except Exception as exc:  # noqa: BLE001 - a node must end in a safe, visible state
