@@ -131,6 +131,10 @@ class SimNode(Node):
         level_bw = declare(self, 'level.bandwidth', 30.0, 'Realtime, stale policy level: natural frequency '
                            '(rad/s, critically damped) of the levelling PD; its gains come from the plate '
                            'inertias, kp = I w^2, kd = 2 I w.', (1.0, 200.0))
+        self.load_tc = declare(self, 'level.load_time_constant', 1.0, 'Realtime, stale policy level: time '
+                               'constant (s) of the running mean of each joint\'s accepted commands, held as '
+                               'the levelling PD\'s feed-forward (the static load: the ball\'s weight '
+                               'where it rests); 0: none.', (0.0, 60.0))
         self.wait_subscribers = declare(self, 'wait_for_subscribers', 2, 'Lockstep: start once this many '
                                         'readers subscribe to plate/joint_states.', (0, 64))
         self.wait_publishers = declare(self, 'wait_for_command_publishers', 2, 'Lockstep: start once this '
@@ -212,6 +216,7 @@ class SimNode(Node):
         self.k = 0
         self.commands = {}            # lockstep: joint -> effort for the current step
         self.latest = {}              # realtime: joint -> (effort, receive wall time)
+        self.load = {}                # realtime: joint -> (running mean of its commands, wall time)
         self.latencies_ns = []
         self.answer_s = []            # lockstep: wall time from a step's samples to both commands
         self.integrate_s = []         # wall time of one control period's integration
@@ -390,11 +395,22 @@ class SimNode(Node):
                     self.commands[name] = float(effort)
             else:
                 now_ns = self.get_clock().now().nanoseconds
-                self.latest[name] = (float(effort), time.monotonic())
+                wall = time.monotonic()
+                self._update_load(name, float(effort), wall)
+                self.latest[name] = (float(effort), wall)
                 self.latencies_ns.append(now_ns - stamp_ns)
         if (lockstep and self.started and self.awaiting_ns is None
                 and len(self.commands) == 2):
             self._lockstep_advance()
+
+    def _update_load(self, joint: str, effort: float, wall: float) -> None:
+        """Running mean of a joint's accepted commands (time constant level.load_time_constant): on a
+        ball at rest it is the torque that holds the ball's weight, on a circle the oscillating
+        part averages out."""
+        mean, last = self.load.get(joint, (effort, wall))
+        if self.load_tc > 0:
+            mean += (effort - mean) * (1.0 - math.exp(-(wall - last) / self.load_tc))
+        self.load[joint] = (mean, wall)
 
     def _reject(self, reason: str, text: str) -> None:
         self.counts['rejected_commands'] += 1
@@ -543,20 +559,22 @@ class SimNode(Node):
     def _realtime_torques(self, wall: float) -> tuple:
         """Each joint's last accepted command while it is fresh; once older than
         realtime_command_timeout, the stale policy: zero, or level (PD to the plate's zero angle
-        from the joint state, held over the tick as a driver's cycle would)."""
+        from the joint state, held over the tick as a driver's cycle would, plus the running mean
+        of the joint's commands as feed-forward)."""
         tau, stale = [], False
         for i, joint in enumerate((itf.JOINT_X, itf.JOINT_Y)):
             effort, received = self.latest.get(joint, (0.0, -math.inf))
             age = wall - received
+            if math.isfinite(age) and self.started:
+                self.counts['max_command_age_ms'] = max(self.counts['max_command_age_ms'], int(age * 1e3))
             if age <= self.realtime_timeout:
                 tau.append(effort)
-                if math.isfinite(age):
-                    self.counts['max_command_age_ms'] = max(self.counts['max_command_age_ms'], int(age * 1e3))
                 continue
             stale = True
             if self.stale_policy == 'level':
                 kp, kd = self.level_gains[i]
-                tau.append(-kp * float(self.sim.q[2 + i]) - kd * float(self.sim.qd[2 + i]))
+                load = self.load.get(joint, (0.0, 0.0))[0] if self.load_tc > 0 else 0.0
+                tau.append(load - kp * float(self.sim.q[2 + i]) - kd * float(self.sim.qd[2 + i]))
             else:
                 tau.append(0.0)
         if stale and self.started:
@@ -607,6 +625,7 @@ class SimNode(Node):
 
     def _fail(self, text: str) -> None:
         self.get_logger().error(text)
+        self.get_logger().info(f'stopped at {self.sim.t:.2f} s simulated: {self.counts}')
         self.status = (DiagnosticStatus.ERROR, text)
         self._publish_diagnostics()
         self.exit_code = 2
