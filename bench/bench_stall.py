@@ -22,7 +22,8 @@ commands over LOAD s as feed-forward, level.load_time_constant; 0: the bare PD).
 is "hold the last command for a bounded 0.5 s". Printed per cell: the ball kept on the plate (|x|, |y| < 0.15 m, the
 plate's half side) and the largest tracking error |p - p_d| from the stall to 3 s after it
 (the clean run, stall 0, gives the baseline), from the run's bag (ball truth); and the
-simulator's stale-tick count and oldest command held.
+simulator's stale-tick count, oldest command held and longest overrun of its own (a simulator
+that stalls with the controller does not test the policy: the plant stood still too).
 """
 from __future__ import annotations
 
@@ -147,7 +148,7 @@ def run_cell(scenario: str, spec: str, seconds: float, args, work: Path) -> dict
     window = (t >= start) & (t <= start + seconds + AFTER_S)
     err = np.linalg.norm(p - ref, axis=1)
     summary = ready[0].read_text(errors='replace') if not args.hw else ''
-    counts = re.findall(r"'(stale_ticks|max_command_age_ms)': (\d+)", summary)
+    counts = re.findall(r"'(stale_ticks|max_command_age_ms|max_overrun_ms)': (\d+)", summary)
     return {'scenario': scenario, 'policy': spec, 'stall_s': seconds,
             'kept': bool(np.all(np.abs(p) < PLATE_HALF)), 'max_error_mm': float(err[window].max() * 1e3)
             if window.any() else float('nan'), 'sim_exit': proc.returncode, **{k: int(v) for k, v in counts}}
@@ -171,7 +172,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = args.work or Path(tmp)
         print(f'{"scenario":10s} {"policy":13s} {"stall s":>7s} {"kept":>5s} {"max err mm":>10s} '
-              f'{"stale ticks":>11s} {"oldest cmd ms":>13s}', flush=True)
+              f'{"stale ticks":>11s} {"oldest cmd ms":>13s} {"sim overrun ms":>14s}', flush=True)
         for scenario in args.scenarios:
             for spec in args.policies:
                 for seconds in args.stalls:
@@ -179,7 +180,7 @@ def main(argv=None) -> int:
                     rows.append(row)
                     print(f'{scenario:10s} {row["policy"]:13s} {seconds:7.2f} {"yes" if row["kept"] else "NO":>5s} '
                           f'{row["max_error_mm"]:10.1f} {row.get("stale_ticks", -1):11d} '
-                          f'{row.get("max_command_age_ms", -1):13d}', flush=True)
+                          f'{row.get("max_command_age_ms", -1):13d} {row.get("max_overrun_ms", -1):14d}', flush=True)
     if args.json:
         print(json.dumps(rows))
     return 0

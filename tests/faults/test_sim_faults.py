@@ -7,7 +7,8 @@
   both are rejected and counted (command_gate) and the run is as a clean one.
 * A stall of one controller: SIGSTOP of controller_x for 0.6 s. On main the simulator gave its
   joint zero torque after 0.1 s and the ball left the plate (a 0.35 s stall already did,
-  bench/bench_stall.py); the default stale policy now levels the plate and the ball stays.
+  bench/bench_stall.py); now the last command is held 0.3 s, then the plate is levelled (with
+  the joint's mean command as feed-forward) and the ball stays.
 
 Bounds: a clean real-time stabilise run settles within 0.4 mm of (0.1, -0.1) m
 (bench/bench_stall.py, stall 0); the plate's half side is 0.15 m.
@@ -193,5 +194,5 @@ def test_a_stopped_controller_is_ridden_out_by_the_levelling_policy(tmp_path):
     assert code == 0, run.output()
     assert_ball_held(run.out, start)
     diag = last_sim_diagnostics(run.out)
-    # the stall was seen: commands held > 0.5 s, dozens of ticks under the stale policy
-    assert int(diag['max_command_age_ms']) >= 500 and int(diag['stale_ticks']) >= 30, diag
+    # the stall was seen: a command held > 0.5 s, ~0.3 s of ticks under the stale policy
+    assert int(diag['max_command_age_ms']) >= 500 and int(diag['stale_ticks']) >= 15, diag

@@ -121,7 +121,10 @@ class SimNode(Node):
                                   choices=('abort', 'zero'))
         self.resend_period = declare(self, 'resend_period', 0.2, 'Wall seconds between re-sends of an '
                                      'unanswered lockstep sample.', (0.005, 10.0))
-        self.realtime_timeout = declare(self, 'realtime_command_timeout', 0.1, 'Realtime: the last command '
+        # 0.3 s hold, then level: the best of bench/bench_stall.py (docs/graph.md, "Stalls"): holding
+        # a ball at rest is exact and the circle's plate swings on small torques, which levelling
+        # stops (ball lost); beyond the hold the levelled plate lets a resting ball stay ~1 s
+        self.realtime_timeout = declare(self, 'realtime_command_timeout', 0.3, 'Realtime: the last command '
                                         'is held this long (s); an older one is stale and '
                                         'realtime_stale_policy applies.', (0.001, 10.0))
         self.stale_policy = declare(self, 'realtime_stale_policy', 'level', 'Realtime, a joint whose command '
@@ -233,7 +236,7 @@ class SimNode(Node):
                        'rejected_malformed': 0, 'overruns': 0}
         if self.time_mode == 'realtime':
             # ticks with at least one joint's command stale, and the oldest command held (ms)
-            self.counts.update(stale_ticks=0, max_command_age_ms=0)
+            self.counts.update(stale_ticks=0, max_command_age_ms=0, max_overrun_ms=0)
         if self.camera is not None:
             self.counts.update(frames=0, frame_resends=0, estimates_missed=0)
         self.awaiting_ns = None       # lockstep: stamp of the frame whose estimate releases the sample
@@ -549,6 +552,7 @@ class SimNode(Node):
             # The process stalled (scheduler, swap): integrating the whole gap open loop under a
             # stale command would fling the ball; let simulated time lag the wall clock instead.
             self.counts['overruns'] += 1
+            self.counts['max_overrun_ms'] = max(self.counts['max_overrun_ms'], int((n - self.n_sub) * self.dt * 1e3))
             self.get_logger().warning(f'real-time step overran by {(n - self.n_sub) * self.dt * 1e3:.0f} ms; '
                                       f'simulated time drops {(n - self.max_catchup_steps) * self.dt * 1e3:.0f} ms',
                                       throttle_duration_sec=2.0)
