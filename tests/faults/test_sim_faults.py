@@ -154,19 +154,24 @@ def assert_ball_held(out: Path, since: float) -> None:
 
 def test_rogue_nan_and_1970_publishers_are_rejected_and_the_ball_stays(tmp_path):
     env = graph_env()
-    run = RealtimeRun(tmp_path / 'rogue', 5.0, env)
-    rogues = []
+    # the rogues publish before the graph starts (one started after the loop took seconds to be
+    # matched on a loaded machine: none of its messages reached main's simulator in a 5 s run)
+    rogues = [subprocess.Popen([sys.executable, '-c', ROGUE, kind], env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True) for kind in ('nan', '1970')]
+    run = None
     try:
+        for rogue in rogues:
+            assert rogue.stdout.readline().strip() == 'rogue up', rogue.communicate(timeout=10)[0]
+        run = RealtimeRun(tmp_path / 'rogue', 5.0, env)
         run.wait_started()
         start = time.time()
-        rogues = [subprocess.Popen([sys.executable, '-c', ROGUE, kind], env=env, stdout=subprocess.PIPE,
-                                   stderr=subprocess.STDOUT, text=True) for kind in ('nan', '1970')]
         code = run.wait()
     finally:
         for rogue in rogues:
             rogue.kill()
             rogue.wait()
-        run.stop()
+        if run is not None:
+            run.stop()
     assert code == 0, run.output()
     assert_ball_held(run.out, start)
     diag = last_sim_diagnostics(run.out)
