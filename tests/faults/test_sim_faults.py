@@ -115,7 +115,8 @@ class RealtimeRun:
         kill_leftovers(str(self.out))
 
     def output(self) -> str:
-        self.log.flush()
+        if not self.log.closed:
+            self.log.flush()
         text = (self.out.parent / f'{self.out.name}-sim_sh.log').read_text(errors='replace')
         sim = self.out / 'logs' / 'sim.log'
         return text[-3000:] + ('\n--- sim.log\n' + sim.read_text(errors='replace')[-3000:] if sim.exists() else '')
