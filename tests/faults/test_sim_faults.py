@@ -35,24 +35,28 @@ PLATE_HALF = 0.15
 SETTLED_MM = 2.0             # 5x a clean run's error, for the noise of a loaded machine
 
 ROGUE = r'''
-import math, sys, time
+import math, time
 import rclpy
 from sensor_msgs.msg import JointState
 from ballplate_common.rosutil import ns_to_stamp, stream_qos
-kind = sys.argv[1]
 rclpy.init()
-node = rclpy.create_node('rogue_' + kind)
+node = rclpy.create_node('rogue')
 pub = node.create_publisher(JointState, 'plate/effort_command', stream_qos())
-msg = JointState(name=['plate_x', 'plate_y'])
+nan, old = JointState(name=['plate_x', 'plate_y']), JointState(name=['plate_x', 'plate_y'])
+nan.effort = [math.nan, math.nan]                               # a broken controller, stamped now
+old.header.stamp, old.effort = ns_to_stamp(1), [0.5, 0.5]       # 1 ns after the epoch, 0.5 N m
 print('rogue up', flush=True)
-while rclpy.ok():
-    if kind == 'nan':          # a broken controller: NaN with the stamp of now
-        msg.header.stamp, msg.effort = node.get_clock().now().to_msg(), [math.nan, math.nan]
-    else:                      # 1 ns after the epoch, 0.5 N m on both joints
-        msg.header.stamp, msg.effort = ns_to_stamp(1), [0.5, 0.5]
-    pub.publish(msg)
-    time.sleep(0.005)          # 200 Hz
+while rclpy.ok():                                               # each at 200 Hz
+    nan.header.stamp = node.get_clock().now().to_msg()
+    pub.publish(nan)
+    pub.publish(old)
+    time.sleep(0.005)
 '''
+#: The graph runs at a raised priority where allowed (as hw.sh runs the loop): these tests are
+#: about what the simulator accepts, and the machine they run on may be loaded (load average 10+
+#: on 2 cores starved the simulator for 1.35 s once, at normal priority, voiding the test).
+NICE = ['nice', '-n', '-10'] if subprocess.run(['nice', '-n', '-10', 'true'], capture_output=True).returncode == 0 \
+    and os.geteuid() == 0 else []
 
 
 def children(pid: int) -> list[int]:
@@ -84,7 +88,7 @@ class RealtimeRun:
     def __init__(self, out: Path, duration: float, env: dict) -> None:
         self.out, self.env = out, env
         self.log = open(out.parent / f'{out.name}-sim_sh.log', 'w')
-        self.proc = subprocess.Popen([str(REPO / 'scripts' / 'sim.sh'), '--realtime', '--scenario', 'stabilize',
+        self.proc = subprocess.Popen(NICE + [str(REPO / 'scripts' / 'sim.sh'), '--realtime', '--scenario', 'stabilize',
                                       '--duration', f'{duration:.1f}', '--out', str(out)],
                                      env=env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
 
@@ -157,13 +161,13 @@ def test_rogue_nan_and_1970_publishers_are_rejected_and_the_ball_stays(tmp_path)
     env = graph_env()
     # the rogues publish before the graph starts (one started after the loop took seconds to be
     # matched on a loaded machine: none of its messages reached main's simulator in a 5 s run)
-    rogues = [subprocess.Popen([sys.executable, '-c', ROGUE, kind], env=env, stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True) for kind in ('nan', '1970')]
+    rogues = [subprocess.Popen([sys.executable, '-c', ROGUE], env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)]
     run = None
     try:
         for rogue in rogues:
             assert rogue.stdout.readline().strip() == 'rogue up', rogue.communicate(timeout=10)[0]
-        run = RealtimeRun(tmp_path / 'rogue', 5.0, env)
+        run = RealtimeRun(tmp_path / 'rogue', 6.0, env)
         run.wait_started()
         start = time.time()
         code = run.wait()
@@ -176,7 +180,7 @@ def test_rogue_nan_and_1970_publishers_are_rejected_and_the_ball_stays(tmp_path)
     assert code == 0, run.output()
     assert_ball_held(run.out, start)
     diag = last_sim_diagnostics(run.out)
-    # ~5 s of 200 Hz each (two joints per message); at least a second's worth of each kind reached it
+    # ~6 s of 200 Hz each (two joints per message); at least a second's worth of each kind reached it
     assert int(diag['rejected_non_finite']) > 400, diag
     assert int(diag['rejected_stamp']) > 400, diag
     assert int(diag['rejected_commands']) == int(diag['rejected_non_finite']) + int(diag['rejected_stamp']), diag

@@ -220,6 +220,7 @@ class SimNode(Node):
         self.commands = {}            # lockstep: joint -> effort for the current step
         self.latest = {}              # realtime: joint -> (effort, receive wall time)
         self.load = {}                # realtime: joint -> (running mean of its commands, wall time)
+        self.reject_logged = {}       # reason -> wall time of the last rejection logged
         self.latencies_ns = []
         self.answer_s = []            # lockstep: wall time from a step's samples to both commands
         self.integrate_s = []         # wall time of one control period's integration
@@ -391,7 +392,7 @@ class SimNode(Node):
                 else:
                     # rejected, never stored: the last good command stays in force
                     self._reject('stamp' if verdict.reason in STAMP_REASONS else verdict.reason,
-                                 self.gate.describe(name, effort, stamp_ns, verdict))
+                                 lambda: self.gate.describe(name, effort, stamp_ns, verdict))
                 continue
             if lockstep:
                 if self.started:
@@ -415,10 +416,15 @@ class SimNode(Node):
             mean += (effort - mean) * (1.0 - math.exp(-(wall - last) / self.load_tc))
         self.load[joint] = (mean, wall)
 
-    def _reject(self, reason: str, text: str) -> None:
+    def _reject(self, reason: str, text) -> None:
+        """Count a rejected command; log it (text: a string, or a callable making it) at most every
+        2 s per reason, so a rogue at hundreds of Hz costs the loop no string formatting."""
         self.counts['rejected_commands'] += 1
         self.counts[f'rejected_{reason}'] += 1
-        self.get_logger().warning(text, throttle_duration_sec=2.0)
+        wall = time.monotonic()
+        if wall - self.reject_logged.get(reason, -math.inf) >= 2.0:
+            self.reject_logged[reason] = wall
+            self.get_logger().warning(text() if callable(text) else text)
 
     # ------------------------------------------------------------------ lockstep
     def _ready_to_start(self, wall: float) -> bool:
