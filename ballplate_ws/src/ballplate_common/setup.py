@@ -11,10 +11,11 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob(package_name + '/config/*.yaml') + glob(package_name + '/config/*.xml')),
+        ('share/' + package_name + '/config', glob(package_name + '/config/*.yaml')
+         + glob(package_name + '/config/*.json') + glob(package_name + '/config/*.xml')),
     ],
     install_requires=['setuptools'],
-    package_data={package_name: ['config/*.yaml', 'config/*.xml']},
+    package_data={package_name: ['config/*.yaml', 'config/*.json', 'config/*.xml']},
     zip_safe=False,
     maintainer='ballplate developers',
     maintainer_email='dev@ballplate.invalid',
