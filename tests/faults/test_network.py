@@ -103,3 +103,22 @@ def test_the_scripts_profile_keeps_every_socket_on_loopback_and_the_graph_talks(
     for held in sockets:
         assert held, 'no sockets seen: /proc not readable?'
         assert [s for s in held if not s.loopback] == []
+
+
+def test_a_node_whose_profile_did_not_hold_refuses_to_start():
+    """The profile set but defeated (LOCALHOST makes rmw add its open transport): the node names the
+    sockets and exits 2 before it spins; the same node under env.sh's environment starts."""
+    exe = REPO / 'ballplate_ws' / 'install' / 'ballplate_control' / 'lib' / 'ballplate_control' / 'reference'
+    env = environment(profile=True, discovery_range='LOCALHOST')
+    proc = subprocess.run([str(exe)], env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert 'sockets beyond loopback' in proc.stderr and '0.0.0.0' in proc.stderr, proc.stderr
+    started = subprocess.Popen([str(exe)], env=env_of_the_scripts(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True)
+    try:
+        time.sleep(3.0)
+        assert started.poll() is None, started.communicate()[0]
+    finally:
+        started.terminate()
+        out = started.communicate(timeout=30)[0]
+    assert 'sockets beyond loopback' not in out, out

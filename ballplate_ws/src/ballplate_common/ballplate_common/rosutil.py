@@ -115,8 +115,28 @@ def all_finite(values) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-class UnknownParameters(Exception):
+class RefusedToStart(Exception):
+    """A node that must not run as configured (run_node exits 2 with the text, without spinning)."""
+
+
+class UnknownParameters(RefusedToStart):
     """Parameter overrides no ballplate node declares (run_node exits 2 naming each)."""
+
+
+def check_network(node) -> None:
+    """Refuse to run a node whose sockets reach beyond loopback while the project's loopback
+    profile is meant to hold (ballplate_common.netguard: a profile that did not load); without the
+    profile (a node started by hand, not through scripts/env.sh) say so once and run."""
+    import os
+
+    from ballplate_common import netguard
+
+    problem = netguard.loopback_problem()
+    if problem is None:
+        return
+    if os.environ.get(netguard.PROFILE_ENV):
+        raise RefusedToStart(f'{node.get_name()}: error: {problem}')
+    print(f'{node.get_name()}: warning: {problem}', file=sys.stderr, flush=True)
 
 
 def undeclared_overrides(node) -> list[str]:
@@ -148,7 +168,9 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
     before the node is destroyed whatever ended the spin (used to zero motors, finish files),
     with further signals ignored. Returns the process exit code: ``node.exit_code`` if the node
     set one, else 0; 2, without spinning, when a parameter override is unknown
-    (undeclared_overrides: a misspelt key in a --params file ran with the default, silently).
+    (undeclared_overrides: a misspelt key in a --params file ran with the default, silently) or
+    the node's sockets reach beyond loopback although the loopback DDS profile is set
+    (check_network).
     """
     import os
 
@@ -180,6 +202,7 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
         unknown = undeclared_overrides(node)
         if unknown:
             raise UnknownParameters('\n'.join(f'{node.get_name()}: error: {text}' for text in unknown))
+        check_network(node)
         if executor_kind == 'events':
             from rclpy.experimental import EventsExecutor
             executor = EventsExecutor()
@@ -193,7 +216,7 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
             spinning[0] = False
             executor.remove_node(node)
         code = int(getattr(node, 'exit_code', 0) or 0)
-    except UnknownParameters as exc:
+    except RefusedToStart as exc:
         print(exc, file=sys.stderr, flush=True)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
