@@ -32,8 +32,12 @@ else
   export FASTRTPS_DEFAULT_PROFILES_FILE="$BALLPLATE_DDS_PROFILE"
   export ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT
 fi
-# Each run gets a domain of its own so parallel runs (and tests) never hear each other.
-export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 90) + 10 ))}"
+# Each run holds a domain of its own (a lock per domain id, scripts/lib/domain.sh) so parallel
+# runs and tests never hear each other; a ROS_DOMAIN_ID set by hand that another run holds is an
+# error (status 2).
+# shellcheck disable=SC1091
+source "$_bp_repo/scripts/lib/domain.sh"
+bp_claim_domain "$(basename "$0")" || return 2 2>/dev/null || exit 2
 
 if [ -z "${BALLPLATE_USE_VENV:-}" ] && command -v ros2 >/dev/null 2>&1 && [ -f "$BALLPLATE_WS/install/setup.bash" ]; then
   BALLPLATE_ROS=system

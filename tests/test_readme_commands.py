@@ -9,7 +9,6 @@ command nobody ran.
 from __future__ import annotations
 
 import os
-import random
 import re
 import shlex
 import shutil
@@ -19,6 +18,8 @@ import tempfile
 from pathlib import Path
 
 import pytest
+
+from ballplate_common.testing import graph_env
 
 REPO = Path(__file__).resolve().parents[1]
 WS = REPO / 'ballplate_ws'
@@ -57,8 +58,9 @@ def commands_of(block: str) -> list[list[str]]:
 
 
 def env() -> dict:
-    e = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-             ROS_DOMAIN_ID=str(random.randint(10, 99)))
+    # a claimed domain (marked, so the scripts neither claim it again nor probe it for 1 s); it
+    # is held while the returned dict is referenced, i.e. for the subprocess.run it is passed to
+    e = graph_env()
     e['PATH'] = f'{Path(sys.executable).parent}{os.pathsep}{e.get("PATH", "")}'
     return e
 

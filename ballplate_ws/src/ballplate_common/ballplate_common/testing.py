@@ -1,19 +1,114 @@
 """Helpers for tests that start real process trees on DDS (the integration tests): an
 environment on loopback with a domain of the test's own, and finding or killing what a run left
-behind. Plain Python, no rclpy."""
+behind. Plain Python, no rclpy.
+
+Domains: claim_domain()/graph_env() take the same per-domain locks as scripts/lib/domain.sh,
+so a test's graph and every script run on the machine get domains of their own."""
 from __future__ import annotations
 
+import fcntl
 import os
-import random
 import signal
+import sys
+import time
 from pathlib import Path
 
+DEFAULT_DOMAIN_IDS = (10, 99)
 
-def graph_env(**extra) -> dict:
-    """os.environ with loopback-only discovery and a random ROS_DOMAIN_ID (10-99)."""
-    env = dict(os.environ)
+
+def domain_lock_dir() -> Path:
+    """Where the per-domain lock files live (the same place as scripts/lib/domain.sh's)."""
+    explicit = os.environ.get('BALLPLATE_DOMAIN_LOCK_DIR')
+    return Path(explicit) if explicit else Path(os.environ.get('XDG_RUNTIME_DIR') or '/tmp') / 'ballplate-domains'
+
+
+def domain_ids() -> range:
+    """The ids to claim from: BALLPLATE_DOMAIN_IDS=LO-HI, default 10-99 (as domain.sh)."""
+    text = os.environ.get('BALLPLATE_DOMAIN_IDS', '')
+    lo, hi = (int(v) for v in text.split('-')) if text else DEFAULT_DOMAIN_IDS
+    return range(lo, hi + 1)
+
+
+class DomainClaim:
+    """A ROS_DOMAIN_ID held with flock(2) on <lock dir>/<id>.lock until release() (or garbage
+    collection): no other claim, from Python or from the scripts, gets it meanwhile."""
+
+    def __init__(self, domain: int, fd: int):
+        self.domain, self._fd = domain, fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)          # closing the only descriptor drops the lock
+            self._fd = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def __del__(self):
+        self.release()
+
+
+def try_claim(domain: int, who: str = 'test') -> DomainClaim | None:
+    """Claim exactly this domain, or None when another run holds it."""
+    directory = domain_lock_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(directory / f'{domain}.lock', os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        return None                     # another user's file
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    note = f'{who}, pid {os.getpid()}, since {time.strftime("%Y-%m-%d %H:%M:%S")}\n'.encode()
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, note, 0)
+    return DomainClaim(domain, fd)
+
+
+def ports_in_use(domain: int) -> bool:
+    """A UDP socket on this host in the domain's RTPS port range (7400 + 250 d ... + 249, the
+    default mapping): a DDS participant that took no lock is on that domain (as domain.sh)."""
+    lo = 7400 + 250 * domain
+    for table in ('/proc/net/udp', '/proc/net/udp6'):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        if any(lo <= int(line.split()[1].rsplit(':', 1)[1], 16) < lo + 250 for line in lines):
+            return True
+    return False
+
+
+def claim_domain(who: str = 'test') -> DomainClaim:
+    """The first free domain of domain_ids(), starting at one derived from the PID, skipping ids
+    whose ports are in use (as domain.sh)."""
+    ids = domain_ids()
+    for k in range(len(ids)):
+        claim = try_claim(ids[(os.getpid() + k) % len(ids)], who)
+        if claim is not None and not ports_in_use(claim.domain):
+            return claim
+        if claim is not None:
+            claim.release()
+    raise RuntimeError(f'every ROS_DOMAIN_ID in {ids.start}-{ids.stop - 1} is held by another ballplate run '
+                       f'(see {domain_lock_dir()})')
+
+
+class GraphEnv(dict):
+    """An environment dict that holds its domain's claim for as long as it is referenced."""
+    claim: DomainClaim
+
+
+def graph_env(**extra) -> GraphEnv:
+    """os.environ with loopback-only discovery and a ROS_DOMAIN_ID claimed for this environment:
+    held (and marked BALLPLATE_DOMAIN_CLAIMED, so scripts/sim.sh and hw.sh do not claim it again)
+    until the returned dict is dropped or env.claim.release() is called."""
+    env = GraphEnv(os.environ)
+    env.claim = claim_domain(f'graph_env in {Path(sys.argv[0]).name}')
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(random.randint(10, 99))
+    env['ROS_DOMAIN_ID'] = env['BALLPLATE_DOMAIN_CLAIMED'] = str(env.claim.domain)
     env.update(extra)
     return env
 
