@@ -68,28 +68,4 @@ bp_exe() {
   fi
 }
 
-# bp_analyze_run SCRIPT OUT SCENARIO: OUT/metrics.json and the figures from OUT/run.mcap alone,
-# then the metrics line. Returns 1 with a clear error when there is no bag or analysis fails.
-bp_analyze_run() {
-  local script="$1" out="$2" scenario="$3"
-  [ -s "$out/run.mcap" ] || { echo "$script: error: no bag was recorded (see $out/logs/recorder.log)" >&2; return 1; }
-  "$BALLPLATE_PYTHON" -m ballplate_record.analyze "$out/run.mcap" --scenario "$scenario" --out "$out" --json \
-      >"$out/logs/analyze.log" 2>&1 || { cat "$out/logs/analyze.log" >&2; echo "$script: error: analysis failed" >&2; return 1; }
-  tail -n 1 "$out/logs/analyze.log" > "$out/metrics.json"
-  "$BALLPLATE_PYTHON" -c '
-import json, sys
-m = json.load(open(sys.argv[1]))
-keys = ("rms_tracking_m", "rms_radial_m", "steady_state_error_m", "final_position_m", "diverged")
-print("metrics: " + ", ".join(f"{k} = {m[k]}" for k in keys if k in m))' "$out/metrics.json"
-}
-
-# bp_print_outputs OUT: where a newcomer finds the run's bag, metrics, figures and logs.
-bp_print_outputs() {
-  local figures
-  figures="$(find "$1" -maxdepth 1 -name '*.png' | sort | paste -sd ',' | sed 's/,/, /g')"
-  echo "bag:     $1/run.mcap"
-  echo "metrics: $1/metrics.json"
-  echo "figures: $figures"
-  echo "logs:    $1/logs"
-}
 unset _bp_pkg

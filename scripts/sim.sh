@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # A simulated run of the whole node graph: simulator, reference, one controller per axis and the
 # recorder, each its own process, on DDS over loopback. Records DIR/run.mcap, then writes
-# DIR/metrics.json and figures from the bag alone.
+# DIR/metrics.json and figures from the bag alone. A node that ends early, a truncated bag or
+# one with another graph's nodes fails the run (exit 1, the cause named; docs/graph.md).
 #
 #   scripts/sim.sh [--scenario stabilize|circle|circle-slow] [--controller afl|aflnn]
 #                  [--duration S] [--realtime] [--profile ideal|hardware] [--seed N]
@@ -19,7 +20,7 @@
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
-usage() { sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,18p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 die() { echo "sim.sh: error: $*" >&2; exit 2; }
 
 scenario=circle controller=aflnn duration="" realtime=0 profile=ideal seed=0 params="" out="" dry_run=0
@@ -57,7 +58,11 @@ case "$profile" in ideal) plant_set=paper;; hardware) plant_set=hardware;; *) di
 
 "$repo/scripts/setup.sh"
 # shellcheck disable=SC1091
-source "$repo/scripts/env.sh"
+source "$repo/scripts/env.sh"            # loopback DDS, a ROS_DOMAIN_ID held for this run
+# shellcheck disable=SC1091
+source "$repo/scripts/lib/supervise.sh"
+bp_script=sim.sh
+bp_check_params "$params"
 
 if [ -z "$duration" ]; then
   duration="$("$BALLPLATE_PYTHON" -c "from ballplate_control.scenarios import get_scenario; print(get_scenario('$scenario').duration_s)")"
@@ -66,8 +71,8 @@ fi
 [[ "$duration" == *.* ]] || duration="$duration.0"
 out="${out:-$repo/out/$scenario-$controller-$profile-$(date +%Y%m%d-%H%M%S)}"
 mkdir -p "$out/logs"
-out="$(cd "$out" && pwd)"
-rm -f "$out/run.mcap"
+out="$(cd "$out" && pwd)" bp_out="$out"
+rm -f "$out/run.mcap" "$out/logs/pids"
 
 if [ "$realtime" = 1 ]; then time_args=(-p time_mode:=realtime); sim_time=false; else time_args=(-p time_mode:=lockstep); sim_time=true; fi
 common=(-p "use_sim_time:=$sim_time")
@@ -113,72 +118,41 @@ graph=(
   "controller_y|ballplate_control|controller|-r __node:=controller_y -p axis:='y' -p mode:=$controller -p seed:=$seed"
 )
 [ "$camera" = 1 ] && graph+=("vision|ballplate_vision|vision|$vision_args")
-# the simulator last: the script waits for it
+# the simulator last: its end is the run's end
 graph+=("sim|ballplate_sim|sim|-p use_sim_time:=false -p profile:=$plant_set -p duration:=$duration -p seed:=$seed -p wait_for_subscribers:=$readers $sim_camera ${time_args[*]}")
+names=(); for entry in "${graph[@]}"; do names+=("${entry%%|*}"); done
+graph[0]+="$(bp_expected_nodes "${names[@]}")"
 
+if [ "$dry_run" = 1 ]; then
+  for entry in "${graph[@]}"; do
+    IFS='|' read -r name pkg exe args <<<"$entry"
+    # shellcheck disable=SC2206,SC2207
+    cmd=($(bp_exe "$pkg" "$exe") --ros-args "${common[@]}" ${args}); echo "${cmd[*]}"
+  done
+  exit 0
+fi
+bp_check_domain
 echo "ballplate: $scenario / $controller / $profile, $duration s $([ "$realtime" = 1 ] && echo real-time || echo lockstep)$([ "$camera" = 1 ] && { [ "$open_loop" = 1 ] && echo ", camera open loop" || echo ", camera in the loop"; })," \
      "ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($BALLPLATE_ROS ROS), output in $out"
 
-pids=() names=()
-# SIGTERM to every node; one still there 5 s later is killed (and named), so a node that hangs on
-# its way out cannot hang the script
-stop_nodes() {
-  for i in "${!pids[@]}"; do kill -TERM -- "-${pids[$i]}" 2>/dev/null || true; done
-  for _ in $(seq 50); do
-    alive=0; for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && alive=1; done
-    [ "$alive" = 0 ] && break; sleep 0.1
-  done
-  for i in "${!pids[@]}"; do
-    if kill -0 "${pids[$i]}" 2>/dev/null; then
-      echo "sim.sh: ${names[$i]} ignored SIGTERM; killing it" >&2
-      kill -KILL -- "-${pids[$i]}" 2>/dev/null || true
-    fi
-  done
-  for p in "${pids[@]}"; do wait "$p" 2>/dev/null || true; done
-  pids=()
-}
-cleanup() {
-  local code=$?
-  trap - INT TERM EXIT
-  stop_nodes
-  exit "$code"
-}
-trap cleanup EXIT
-trap 'echo "sim.sh: interrupted" >&2; exit 130' INT TERM
-
+bp_traps
+trap 'bp_stop' EXIT                 # whatever ends the script, no node outlives it
 for entry in "${graph[@]}"; do
   IFS='|' read -r name pkg exe args <<<"$entry"
-  # shellcheck disable=SC2206
-  cmd=($(bp_exe "$pkg" "$exe") --ros-args "${common[@]}" ${args})
-  if [ "$dry_run" = 1 ]; then echo "${cmd[*]}"; continue; fi
-  setsid "${cmd[@]}" >"$out/logs/$name.log" 2>&1 &
-  pids+=($!) names+=("$name")
+  # shellcheck disable=SC2046,SC2086
+  bp_start "$name" $(bp_exe "$pkg" "$exe") --ros-args "${common[@]}" ${args}
 done
-[ "$dry_run" = 1 ] && exit 0
 
-sim_pid="${pids[-1]}"
-status=0
-while kill -0 "$sim_pid" 2>/dev/null; do
-  for i in "${!pids[@]}"; do
-    if [ "${pids[$i]}" != "$sim_pid" ] && ! kill -0 "${pids[$i]}" 2>/dev/null; then
-      wait "${pids[$i]}" 2>/dev/null && rc=0 || rc=$?
-      [ "${died[$i]:-}" ] || echo "sim.sh: ${names[$i]} exited early (code $rc): see $out/logs/${names[$i]}.log" >&2
-      died[$i]=1
-    fi
-  done
-  sleep 0.2
-done
-wait "$sim_pid" && status=0 || status=$?
-if [ "$status" != 0 ]; then
-  echo "sim.sh: error: the simulator stopped with code $status:" >&2
+# The simulator paces the run; any other node ending first stops it (bp_watch names it).
+bp_watch sim ""
+if [ "$bp_end" = lead ] && [ "${bp_rc[sim]}" != 0 ]; then
+  bp_died sim "stopped with $(bp_status_text "${bp_rc[sim]}")"
   grep -E 'ERROR|error|fatal' "$out/logs/sim.log" | tail -n 5 >&2 || true
 fi
-
-# Stop the rest (the recorder finishes run.mcap on SIGTERM) before analysing the bag; first a moment
-# for the recorder to write what it has received but not yet processed (the final samples).
-sleep "${BALLPLATE_RECORDER_DRAIN_S:-0.5}"
-stop_nodes
-
-bp_analyze_run sim.sh "$out" "$scenario" || exit 1
-bp_print_outputs "$out"
-exit "$status"
+# A moment for the recorder to write what it has received (the final samples), then the rest
+# stop (the recorder finishes run.mcap on SIGTERM) before the bag is analysed.
+[ "$bp_end" != lead ] || sleep "${BALLPLATE_RECORDER_DRAIN_S:-0.5}"
+# shellcheck disable=SC2119
+bp_stop
+bp_check_exits
+bp_conclude "$scenario" 1

@@ -98,8 +98,10 @@ def test_killed_controller_is_reported_and_the_script_cleans_up(tmp_path):
         if proc.poll() is None:
             proc.kill()
             kill_leftovers(str(tmp_path))
-    assert proc.returncode != 0
-    assert 'no command for plate_x' in stderr, stderr
+    # the run stops at once, naming the node (before, the simulator waited command_timeout for
+    # its command and then stopped with 'no command for plate_x')
+    assert proc.returncode == 1
+    assert 'controller_y exited during the run (code 137, killed by SIGKILL)' in stderr, stderr
     time.sleep(0.5)
     assert processes_mentioning(str(tmp_path)) == []
 
