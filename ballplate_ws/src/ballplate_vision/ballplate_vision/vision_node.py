@@ -33,7 +33,7 @@ from ballplate_common import cdr
 from ballplate_common.interfaces import (BALL_FRAME, JOINT_X, JOINT_Y, PLATE_FRAME, TOPIC_BALL_STATE,
                                          TOPIC_IMAGE, TOPIC_JOINT_STATES)
 from ballplate_common.params import PlantParams
-from ballplate_common.rosutil import declare, run_node, stamp_to_ns, steady_clock
+from ballplate_common.rosutil import declare, run_node, stamp_to_ns, steady_clock, stream_qos
 
 from .camera_model import CameraConfig
 from .detection import DetectorConfig, ImageFormatError, decode_image
@@ -114,7 +114,9 @@ class VisionNode(Node):
         self._error_logged: set[str] = set()
         self._rate_window: list[float] = []
 
-        self.pub_state = self.create_publisher(Odometry, TOPIC_BALL_STATE, 10)
+        # the graph's stream QoS (depth QUEUE_DEPTH, as the simulator's ball/state): with depth 10 a
+        # recorder stalled 0.1 s could not get back the estimates lost in transport (CI: 957 of 961)
+        self.pub_state = self.create_publisher(Odometry, TOPIC_BALL_STATE, stream_qos())
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # deep: a node that falls behind its frames (camera open loop on a busy machine) must still
         # find the joint state of each frame's period, not only the newest five; reliable (the
