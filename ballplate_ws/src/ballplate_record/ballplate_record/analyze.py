@@ -8,7 +8,9 @@ Metrics are ``ballplate_common.metrics.compute_metrics`` on the recorded ball/st
 stamps, relative to the first sample that has a reference) against the reference interpolated at
 those instants, so the keys equal the headless runner's; plus ``scenario``, ``controller``,
 ``profile``, ``seed`` from the bag's 'ballplate' metadata record when present, ``bag``,
-``truncated``, ``missing_topics``, ``start_time_ns`` (t = 0 on the file's clock), ``figures``.
+``truncated``, ``missing_topics``, ``start_time_ns`` (t = 0 on the file's clock), ``figures``,
+and what the bag lost and whose graph it holds (:func:`integrity`: ``lost_chunks``,
+``dds_lost``, ``frames``, ``lost_messages``, ``foreign_nodes``, ``data_complete``).
 When the bag has ``ground_truth/ball/state`` the headline metrics are computed on it and the same
 metrics on ``ball/state`` go under ``measured``; ``metrics_from`` names the topic used. The
 steady-state window defaults to the scenario's (ballplate_control.scenarios).
@@ -30,7 +32,9 @@ import numpy as np
 from ballplate_common import metrics as M
 from ballplate_common.interfaces import TOPIC_BALL_STATE, TOPIC_GROUND_TRUTH, TOPIC_JOINT_STATES
 
-from .bag import TOPIC_INTERNALS, TOPIC_REFERENCE, BagError, RunData, Series, contract_problems, load_run
+from . import census
+from .bag import (TOPIC_INTERNALS, TOPIC_REFERENCE, BagError, RunData, Series, contract_problems,
+                  frame_check, load_run)
 
 from ballplate_control.scenarios import SCENARIOS as SCENARIO_DEFS
 
@@ -125,9 +129,101 @@ def analyse(run: RunData, scenario: str | None = None, *, steady_from_s: float |
         tb, pb, pdb = aligned(ball)
         if tb.size >= 2:
             result['measured'] = M.compute_metrics(tb - t0, pb, pdb, kind, steady_from_s, **kwargs)
+    start_ns = run.origin_ns + round(t0 * 1e9)
     result.update(bag=str(run.path), truncated=run.truncated, missing_topics=run.missing,
-                  start_time_ns=run.origin_ns + round(t0 * 1e9))
+                  start_time_ns=start_ns)
+    result.update(integrity(run, start_ns))
     return result, {'t0': t0, 't': t - t0, 'p': p, 'p_d': p_d, 'kind': kind}
+
+
+RECORDER_METADATA = 'ballplate_record'
+
+
+def _json_field(record: dict, key: str, default):
+    try:
+        return json.loads(record.get(key, '')) if record.get(key) else default
+    except ValueError:
+        raise BagError(f"metadata {RECORDER_METADATA!r}: {key} is not JSON") from None
+
+
+def integrity(run: RunData, start_ns: int) -> dict[str, Any]:
+    """What the bag lost and whose it is; times in s from ``start_ns`` (the metrics' t = 0).
+
+    - ``lost_chunks``: unreadable chunks, each {from_s, to_s, messages: {topic: n}, error}
+      (receive times; the metrics were computed without these samples);
+    - ``dds_lost``: per topic, messages DDS reported lost to the recorder (its
+      'ballplate_record' record); ``recorder_finished``: that record says the recorder finished
+      the file (False for a killed recorder or a bag from before the record existed);
+    - ``frames``: per camera topic, recorded vs expected from the stamps, the gaps
+      [[after_s, before_s, frames]], and what the recorder received;
+    - ``lost_messages``: the sum of all the above (+ messages of channels whose definition was lost);
+    - ``foreign_nodes``: nodes in the recorded graph that were not this run's (the recorder's
+      'ballplate_graph' census; [] when clean or when no census was asked: ``graph_census``);
+    - ``data_complete``: not truncated, nothing lost, no frame missing.
+    """
+    def rel(ns):
+        return None if ns is None else round((ns - start_ns) * 1e-9, 6)
+
+    lost_chunks = [{'from_s': rel(c['from_ns']), 'to_s': rel(c['to_ns']), 'messages': c['messages'],
+                    'error': c['error']} for c in run.lost_chunks]
+    record = run.metadata.get(RECORDER_METADATA) or {}
+    received = _json_field(record, 'received', {})
+    dds_lost = {t: int(n) for t, n in _json_field(record, 'lost', {}).items() if int(n)}
+    frames = {}
+    for topic, stamps in sorted(run.stamps.items()):
+        check = frame_check(stamps)
+        check['gaps'] = [[rel(round(a * 1e9)), rel(round(b * 1e9)), n] for a, b, n in check['gaps']]
+        if topic in received:
+            check['received'] = int(received[topic])
+        frames[topic] = check
+    lost = (sum(sum(c['messages'].values()) for c in lost_chunks) + sum(dds_lost.values())
+            + run.unknown_channel_messages)
+    graph = census.read_metadata(run.metadata.get(census.METADATA_NAME))
+    return {
+        'lost_chunks': lost_chunks,
+        'dds_lost': dds_lost,
+        'recorder_finished': record.get('finished') == 'true',
+        'frames': frames,
+        'lost_messages': int(lost),
+        'graph_census': graph is not None and bool(graph['expected']),
+        'foreign_nodes': graph['foreign'] if graph else [],
+        'foreign_reasons': graph['reasons'] if graph else {},
+        'data_complete': (not run.truncated and lost == 0
+                          and not any(f['missing'] or f['gaps'] for f in frames.values())),
+    }
+
+
+def integrity_lines(result: dict[str, Any]) -> list[str]:
+    """The human summary of :func:`integrity`: one line per finding, a line saying so if none."""
+    lines = []
+    if result.get('foreign_nodes'):
+        reasons = result.get('foreign_reasons', {})
+        lines.append('graph: FOREIGN NODES ' + ', '.join(f'{n} ({reasons.get(n, "not expected")})'
+                                                        for n in result['foreign_nodes'])
+                     + ': this bag may hold another run\'s messages')
+    elif result.get('graph_census'):
+        lines.append('graph: only this run\'s nodes')
+    for chunk in result.get('lost_chunks', []):
+        span = ('time unknown' if chunk['from_s'] is None
+                else f"t = {chunk['from_s']:.3f} .. {chunk['to_s']:.3f} s")
+        what = ', '.join(f'{t} {n}' for t, n in chunk['messages'].items()) or 'messages unknown'
+        lines.append(f'data: LOST an unreadable chunk, {span} ({what}): {chunk["error"]}')
+    for topic, n in result.get('dds_lost', {}).items():
+        lines.append(f'data: LOST {n} messages of {topic} in transport (the recorder\'s count)')
+    for topic, f in result.get('frames', {}).items():
+        text = f"frames: {topic} {f['recorded']} recorded of {f['expected']} expected from the stamps"
+        if 'received' in f:
+            text += f", {f['received']} received"
+        if f['gaps']:
+            text += '; GAPS ' + ', '.join(f'{n} after t = {a:.3f} s' for a, _, n in f['gaps'][:10])
+            if len(f['gaps']) > 10:
+                text += f' (and {len(f["gaps"]) - 10} more)'
+        lines.append(text)
+    if result.get('truncated'):
+        lines.append('data: TRUNCATED file (the recorder did not finish it)')
+    if not result.get('data_complete', True):
+        lines.append('data: the metrics are computed on what the bag still has')
+    return lines
 
 
 # ----------------------------------------------------------------------------- figures
@@ -207,11 +303,13 @@ def main(argv=None) -> int:
     except (BagError, ValueError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 1
+    for line in integrity_lines(result):
+        print(line)
     if opts.json:
         print(json.dumps(result, allow_nan=False))
     else:
         for key, value in result.items():
-            if key not in ('ground_truth', 'measured'):
+            if key not in ('ground_truth', 'measured', 'frames', 'foreign_reasons', 'lost_chunks'):
                 print(f'{key:22s} {_fmt(value)}')
     return 0
 

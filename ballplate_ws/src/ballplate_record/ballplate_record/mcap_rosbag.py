@@ -22,12 +22,16 @@ import re
 import struct
 import sys
 import time
+import zlib
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
+import lz4.frame
 import yaml
+import zstandard
+from mcap.records import Chunk, ChunkIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 ROS_DISTRO_DEFAULT = 'jazzy'
 BAG_METADATA_VERSION = 9  #: Jazzy's rosbag2 BagMetadata version (QoS policies as strings)
@@ -193,6 +197,87 @@ def bag_metadata_yaml(ros_distro: str, storage_identifier: str = 'mcap') -> str:
 
 
 # --------------------------------------------------------------------- the writer
+#: zstd levels :class:`BagWriter` accepts (zstd's own range; negative levels are its fast modes)
+ZSTD_LEVELS = (-7, 22)
+#: lz4 frame levels (0-2: the fast compressor, 3-16: high compression)
+LZ4_LEVELS = (0, 16)
+
+
+class _LevelWriter(Writer):
+    """mcap's Writer with a chosen compression level (mcap 1.6.0 compresses every chunk with
+    zstd's and lz4's default levels and has no option for it).
+
+    Overrides Writer's private chunk finaliser: the same records in the same order (Chunk,
+    then its MessageIndex records, the ChunkIndex kept for the summary), only the compressor
+    differs. The names are mcap 1.6.0's (requirements.txt pins it); test_mcap_rosbag reads
+    files written at several levels with mcap's own reader.
+    """
+
+    def __init__(self, *args, level: int | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._compression_type = kwargs.get('compression', CompressionType.ZSTD)
+        self.set_level(level)
+        self.compress_s = 0.0      #: CPU seconds spent compressing chunks (this thread)
+
+    def set_level(self, level: int | None) -> None:
+        """The level of the chunks finished from now on (None: the library's default)."""
+        compression = self._compression_type
+        if compression == CompressionType.ZSTD:
+            self._compress = (zstandard.ZstdCompressor(level=level).compress if level is not None
+                              else zstandard.compress)
+        elif compression == CompressionType.LZ4:
+            self._compress = ((lambda d: lz4.frame.compress(d, compression_level=level))
+                              if level is not None else lz4.frame.compress)
+        else:
+            self._compress = None
+        self._compression_name = {CompressionType.ZSTD: 'zstd', CompressionType.LZ4: 'lz4'}.get(
+            compression, '')
+
+    def _Writer__finalize_chunk(self):     # noqa: N802 (overrides Writer.__finalize_chunk)
+        builder = self._Writer__chunk_builder
+        if not builder or builder.num_messages == 0:
+            return
+        self._Writer__statistics.chunk_count += 1
+        chunk_data = builder.end()
+        t0 = time.thread_time()
+        compressed = self._compress(chunk_data) if self._compress else chunk_data
+        self.compress_s += time.thread_time() - t0
+        chunk = Chunk(compression=self._compression_name, data=compressed,
+                      message_start_time=builder.message_start_time,
+                      message_end_time=builder.message_end_time,
+                      uncompressed_crc=zlib.crc32(chunk_data) if self._Writer__enable_crcs else 0,
+                      uncompressed_size=len(chunk_data))
+        records, stream = self._Writer__record_builder, self._Writer__stream
+        self._Writer__flush()
+        start = stream.tell()
+        chunk.write(records)
+        index = ChunkIndex(message_start_time=chunk.message_start_time,
+                           message_end_time=chunk.message_end_time, chunk_start_offset=start,
+                           chunk_length=records.count, message_index_offsets={},
+                           message_index_length=0, compression=chunk.compression,
+                           compressed_size=len(compressed), uncompressed_size=chunk.uncompressed_size)
+        self._Writer__flush()
+        index_start = stream.tell()
+        if self._Writer__index_types & IndexType.MESSAGE:
+            for channel_id, message_index in builder.message_indices.items():
+                index.message_index_offsets[channel_id] = index_start + records.count
+                message_index.write(records)
+        index.message_index_length = records.count
+        self._Writer__flush()
+        self._Writer__chunk_indices.append(index)
+        builder.reset()
+
+
+def _check_level(compression: str, level: int | None) -> None:
+    if level is None:
+        return
+    low, high = {'zstd': ZSTD_LEVELS, 'lz4': LZ4_LEVELS}.get(compression, (None, None))
+    if low is None:
+        raise ValueError(f'compression {compression!r} has no level')
+    if isinstance(level, bool) or not isinstance(level, int) or not low <= level <= high:
+        raise ValueError(f'{compression} level must be an integer in [{low}, {high}], got {level!r}')
+
+
 class BagWriter:
     """An MCAP writer for raw CDR messages that closes chunks by size *and* by age.
 
@@ -202,19 +287,22 @@ class BagWriter:
     """
 
     def __init__(self, path: str | os.PathLike, *, compression: str = 'zstd',
+                 compression_level: int | None = None,
                  chunk_size: int = 1024 * 1024, chunk_interval_s: float = 0.5,
                  ros_distro: str | None = None, library: str = 'ballplate_record',
                  clock: Callable[[], float] = time.monotonic):
         if compression not in COMPRESSIONS:
             raise ValueError(f'unknown compression {compression!r}; known: {", ".join(COMPRESSIONS)}')
+        _check_level(compression, compression_level)
         if not (chunk_interval_s > 0.0):
             raise ValueError(f'chunk_interval_s must be > 0, got {chunk_interval_s!r}')
         if chunk_size <= 0:
             raise ValueError(f'chunk_size must be > 0, got {chunk_size!r}')
         self.path = Path(path)
         self._stream = open(self.path, 'wb')
-        self._writer = Writer(self._stream, chunk_size=chunk_size,
-                              compression=COMPRESSIONS[compression])
+        self.compression, self.compression_level = compression, compression_level
+        self._writer = _LevelWriter(self._stream, chunk_size=chunk_size,
+                                    compression=COMPRESSIONS[compression], level=compression_level)
         self._writer.start(profile='ros2', library=library)
         self._clock = clock
         self._interval = float(chunk_interval_s)
@@ -274,6 +362,18 @@ class BagWriter:
     def flush(self) -> None:
         self._writer.flush()   # finishes the chunk in progress and flushes the stream
         self._chunk_opened_at = None
+
+    def set_compression_level(self, level: int | None) -> None:
+        """Compress the chunks closed from now on at `level` (the recorder lowers zstd's level
+        when an image topic joins)."""
+        _check_level(self.compression, level)
+        self._writer.set_level(level)
+        self.compression_level = level
+
+    @property
+    def compress_cpu_s(self) -> float:
+        """CPU seconds spent compressing chunks so far."""
+        return self._writer.compress_s
 
     def finish(self) -> None:
         """Write the last chunk, indexes, summary and footer; close the file. Idempotent."""

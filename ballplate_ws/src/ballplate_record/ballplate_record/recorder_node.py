@@ -9,12 +9,20 @@ Parameters:
                                  (bounds what SIGKILL loses; see docs/recording.md)
   chunk_size (1048576)           ... or when it reaches this many bytes
   compression ('zstd')           zstd | lz4 | none
-  qos_depth (1000)               subscription history depth (KEEP_LAST)
+  compression_level (0)          0 = auto: zstd level 3 (zstd's default), level 1 once a
+                                 sensor_msgs/Image topic is recorded (docs/recording.md, "Images");
+                                 else the zstd (-7..22) or lz4 (0..16) level
+  qos_history ('keep_all')       keep_all: the recorder's reader never drops what it received
+                                 (see "What is never lost" below); keep_last: qos_depth deep
+  qos_depth (1000)               subscription history depth with qos_history keep_last
   run_metadata (string[], [])    'key=value' items written as the MCAP metadata record
                                  'ballplate' (scenario, controller, profile, seed, ...)
   start_gate.after (string[])    topics whose every writer must be matched before ...
   start_gate.topic (string, '')  ... this topic is subscribed (its readers start a lockstep run)
   start_gate.timeout_s (20.0)    open the gate anyway after this long, with a warning
+  graph.expected_nodes (string[], [])  the run's node names; [] = no census. A node of another
+                                 name in the graph, or an expected name held twice, is logged as
+                                 an error once and listed in the 'ballplate_graph' record
 
 The start gate exists because DDS discovery is pairwise: the simulator may see every node while
 the recorder has not yet discovered one of them (one pair took 3 s, the participant announcement
@@ -34,24 +42,41 @@ sequence number is not available.
 A topic is subscribed once it has a publisher, with the QoS rosbag2 would request: reliable only
 if every publisher offers reliable, transient-local only if every publisher does (a reliable
 subscription does not hear a best-effort publisher).
+
+What is never lost: the reader keeps all (KEEP_ALL) it has received until the executor takes it,
+so nothing the recorder received is dropped on its side (a KEEP_LAST 1000 reader silently lost
+4 800 of 12 000 messages after a 1 s hold at 3 kHz); when it falls behind, DDS flow control
+holds the rest in the publisher's history. What a publisher could no longer re-send (its
+KEEP_LAST history overwritten: interfaces.QUEUE_DEPTH samples, 2 s at 100 Hz, 1 s of camera
+frames) DDS reports as lost: counted per topic, logged as an error, and written with the received
+counts in the 'ballplate_record' metadata record (at the first loss of a topic and at the end).
 """
 from __future__ import annotations
 
 import importlib
+import json
 import signal
 import sys
 import time
 
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ballplate_common.rosutil import declare, run_node, steady_clock
 
-from .mcap_rosbag import (BagWriter, DefinitionNotFound, cdr_header_stamp_ns,
+from . import census as census_mod
+from .mcap_rosbag import (LZ4_LEVELS, BagWriter, DefinitionNotFound, cdr_header_stamp_ns,
                           full_message_definition, qos_profile_dict, qos_profiles_yaml,
                           starts_with_header)
 
 HIDDEN_TOPICS = ('/rosout', '/parameter_events')
+IMAGE_TYPES = ('sensor_msgs/msg/Image',)
+#: zstd level with image topics (compression_level 0): docs/recording.md, "Images" (level 3 cost
+#: 4x the CPU per frame for 17 % less file)
+ZSTD_LEVEL_IMAGES = 1
+#: name of the metadata record with the recorder's own counts
+SUMMARY_METADATA = 'ballplate_record'
 
 
 def message_class(type_name: str):
@@ -106,15 +131,34 @@ class Recorder(Node):
                              (1024, 1 << 30), read_only=True)
         compression = declare(self, 'compression', 'zstd', 'Chunk compression.',
                               choices=('zstd', 'lz4', 'none'), read_only=True)
-        self._depth = declare(self, 'qos_depth', 1000, 'Subscription history depth.', (1, 100000),
-                              read_only=True)
+        level = declare(self, 'compression_level', 0, 'Compression level; 0 = auto (zstd: 3, or '
+                        f'{ZSTD_LEVEL_IMAGES} once an image topic is recorded; lz4: its default).',
+                        (-7, 22), read_only=True)
+        if level and compression == 'none':
+            raise ValueError("compression_level needs compression zstd or lz4 (compression is 'none')")
+        if level and compression == 'lz4' and not LZ4_LEVELS[0] <= level <= LZ4_LEVELS[1]:
+            raise ValueError(f'compression_level {level} is not an lz4 level ({LZ4_LEVELS[0]}..{LZ4_LEVELS[1]})')
+        self._auto_level = level == 0 and compression == 'zstd'
+        self._history = declare(self, 'qos_history', 'keep_all', 'Subscription history: keep_all '
+                                '(nothing received is dropped) or keep_last (qos_depth).',
+                                choices=('keep_all', 'keep_last'), read_only=True)
+        self._depth = declare(self, 'qos_depth', 1000, 'Subscription history depth with '
+                              'qos_history keep_last.', (1, 100000), read_only=True)
+        expected_nodes = [n for n in declare(
+            self, 'graph.expected_nodes', [''], 'The run\'s node names ("" = no census); any other '
+            'node in the graph, or an expected name held twice, is an error logged once and listed '
+            'in the ballplate_graph metadata record.', read_only=True) if n]
         run_metadata = parse_run_metadata(
             [m for m in declare(self, 'run_metadata', [''], "'key=value' items written as the "
                                 "'ballplate' metadata record.", read_only=True) if m])
         self.bag = BagWriter(output, compression=compression, chunk_size=chunk_size,
-                             chunk_interval_s=interval)
+                             chunk_interval_s=interval, compression_level=level or None)
         if run_metadata:
             self.bag.add_metadata('ballplate', run_metadata)
+        self._received: dict[str, list[int]] = {}    # topic -> [messages received]
+        self._lost: dict[str, int] = {}              # topic -> messages DDS reported lost
+        self._census = (census_mod.GraphCensus.of(expected_nodes, self.get_fully_qualified_name())
+                        if expected_nodes else None)
         self._gate_topic = self._absolute(declare(
             self, 'start_gate.topic', '', 'Topic subscribed only once every start_gate.after topic '
             'has all its writers matched ("" = no gate).', read_only=True))
@@ -176,8 +220,18 @@ class Recorder(Node):
             return topic in self._topics or topic.lstrip('/') in self._topics
         return self._include_hidden or topic not in HIDDEN_TOPICS
 
+    def _take_census(self) -> None:
+        new = self._census.observe(self.get_node_names_and_namespaces())
+        for node, reason in new:
+            self.get_logger().error(f'foreign node in the recorded graph: {node} ({reason}); '
+                                    f'expected only {", ".join(sorted(self._census.expected))}')
+        if new:     # on record at once: a recorder killed later still leaves the evidence
+            self.bag.add_metadata(census_mod.METADATA_NAME, self._census.metadata())
+
     def _discover(self) -> None:
         self._check_gate()
+        if self._census is not None:
+            self._take_census()
         for topic, types in self.get_topic_names_and_types():
             if topic in self._skipped or not self._wanted(topic):
                 continue
@@ -225,8 +279,12 @@ class Recorder(Node):
             offered_qos_profiles=qos_profiles_yaml(endpoint_qos_dict(o) for o in offers),
             topic_type_hash='' if type_hash == 'INVALID' else type_hash)
         clock, bag = self.get_clock(), self.bag
+        if self._auto_level and type_name in IMAGE_TYPES and \
+                self.bag.compression_level != ZSTD_LEVEL_IMAGES:
+            self.bag.set_compression_level(ZSTD_LEVEL_IMAGES)
+            self.get_logger().info(f'{topic} is an image topic: zstd level {ZSTD_LEVEL_IMAGES}')
 
-        received = [0]
+        received = self._received.setdefault(topic, [0])
 
         def on_message(data: bytes) -> None:
             now = clock.now().nanoseconds
@@ -239,11 +297,35 @@ class Recorder(Node):
 
     def _create(self, topic: str, reliability, durability) -> None:
         msg_type, on_message = self._callbacks[topic]
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self._depth,
+        history = HistoryPolicy.KEEP_ALL if self._history == 'keep_all' else HistoryPolicy.KEEP_LAST
+        qos = QoSProfile(history=history, depth=self._depth,
                          reliability=reliability, durability=durability)
-        self._subs[topic] = (self.create_subscription(msg_type, topic, on_message, qos, raw=True),
+        base = self._lost.get(topic, 0)       # a resubscription's counter starts at 0 again
+
+        def on_lost(info) -> None:
+            before = self._lost.get(topic, 0)
+            self._lost[topic] = base + info.total_count
+            if before == 0 or self._lost[topic] // 100 > before // 100:    # the first, then every 100
+                self.get_logger().error(f'{topic}: {self._lost[topic]} messages lost in transport '
+                                        '(the publisher could no longer re-send them)')
+            if before == 0:
+                self.bag.add_metadata(SUMMARY_METADATA, self.summary(finished=False))
+
+        events = SubscriptionEventCallbacks(message_lost=on_lost)
+        self._subs[topic] = (self.create_subscription(msg_type, topic, on_message, qos, raw=True,
+                                                      event_callbacks=events),
                              reliability, durability)
         self.get_logger().info(f'recording {topic} {reliability.short_key}/{durability.short_key}')
+
+    def summary(self, finished: bool) -> dict[str, str]:
+        """The 'ballplate_record' record: what the recorder received and what DDS reported lost
+        per topic (JSON objects), and how the file was written."""
+        return {'received': json.dumps({t: n[0] for t, n in sorted(self._received.items())}),
+                'lost': json.dumps(dict(sorted(self._lost.items()))),
+                'finished': 'true' if finished else 'false',
+                'compression': self.bag.compression,
+                'compression_level': str(self.bag.compression_level or 'default'),
+                'qos_history': self._history}
 
     def _maybe_downgrade(self, topic: str, publishers) -> None:
         """A publisher that joins later with a weaker QoS would not be heard: resubscribe."""
@@ -261,7 +343,18 @@ class Recorder(Node):
                          want_dur if weaker_dur else durability)
 
     def close(self) -> None:
+        if self.bag.finished:
+            return
+        if self._census is not None:
+            self.bag.add_metadata(census_mod.METADATA_NAME, self._census.metadata())
+        self.bag.add_metadata(SUMMARY_METADATA, self.summary(finished=True))
+        lost = {t: n for t, n in self._lost.items() if n}
+        if lost:
+            self.get_logger().error('messages lost in transport: '
+                                    + ', '.join(f'{t} {n}' for t, n in sorted(lost.items())))
         self.bag.finish()
+        self.get_logger().info(f'{self.bag.path}: {self.bag.message_count} messages, '
+                               f'compression CPU {self.bag.compress_cpu_s:.2f} s')
 
 
 def _finish(node: Recorder) -> None:

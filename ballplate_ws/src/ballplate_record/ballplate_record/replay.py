@@ -47,7 +47,7 @@ import yaml
 
 from ballplate_common import interfaces as itf
 
-from .bag import BagError, read_records
+from .bag import CONTRACT_TYPES, BagError, contract_topic, read_records
 
 CLOCK_TOPIC = '/clock'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
@@ -170,6 +170,7 @@ class ReplaySource:
     truncated: bool
     recorded_topics: dict[str, tuple[str, int]] = field(default_factory=dict)  #: all: type, count
     answers_per_stamp: dict[str, int] = field(default_factory=dict)  #: recorded topic -> joints
+    lost: list[str] = field(default_factory=list)      #: unreadable chunks, described
 
 
 def schema_starts_with_header(definition: str) -> bool:
@@ -236,6 +237,7 @@ def load_source(path: str | Path, topics: Sequence[str] | None = None,
             what = 'no schema' if schema is None else f'schema {schema.name!r} ({schema.encoding})'
             raise BagError(f'{path}: {name} has {what}, not a ROS 2 pkg/msg/Type '
                            '(exclude it with --exclude)')
+        _check_contract(path, name, schema.name)
         definition = schema.data.decode('utf-8', errors='replace')
         topic = ReplayTopic(recorded=name, name=remaps.get(name, name), type_name=schema.name,
                             qos=replay_qos(channel.metadata.get('offered_qos_profiles', ''),
@@ -267,6 +269,13 @@ def load_source(path: str | Path, topics: Sequence[str] | None = None,
         messages.append(ReplayMessage(topic.name, data, int(message.log_time),
                                       int(message.log_time if time_ns is None else time_ns),
                                       index, rank))
+    for channel in raw.channels.values():       # a replayed contract topic without messages too
+        name = absolute(channel.topic)
+        if channel.id not in kept and not ((wanted is not None and name not in wanted)
+                                           or name in dropped):
+            schema = raw.schemas.get(channel.schema_id)
+            if schema is not None:
+                _check_contract(path, name, schema.name)
     recorded = {}
     for cid, channel in raw.channels.items():
         schema = raw.schemas.get(channel.schema_id)
@@ -286,7 +295,20 @@ def load_source(path: str | Path, topics: Sequence[str] | None = None,
     if clashes:
         raise BagError(f'{path}: several recorded topics would be published on {", ".join(clashes)}')
     return ReplaySource(path=path, topics={t.name: t for t in kept.values()}, messages=messages,
-                        truncated=raw.truncated, recorded_topics=recorded, answers_per_stamp=answers)
+                        truncated=raw.truncated, recorded_topics=recorded, answers_per_stamp=answers,
+                        lost=[c.describe(raw.channels) for c in raw.lost_chunks])
+
+
+def _check_contract(path: Path, name: str, type_name: str) -> None:
+    """A contract topic (ballplate_common.interfaces) must have its contract type: a controller
+    fed a foreign type on ball/state would not start or would misread it."""
+    contract = contract_topic(name)
+    if contract is None:
+        return
+    expected = CONTRACT_TYPES[contract]
+    if type_name not in (expected, expected.replace('/msg/', '/')):
+        raise BagError(f'{path}: {name} has type {type_name}, expected {expected} (the topic '
+                       f'contract, docs/recording.md); leave it out with --exclude {name}')
 
 
 def _first_joint_name(data: bytes) -> str | None:
@@ -392,6 +414,7 @@ def lockstep_plan(source: ReplaySource, step_topic: str = DEFAULT_STEP_TOPIC) ->
 
 def describe(source: ReplaySource) -> str:
     lines = [f'{source.path}' + (' (truncated: replaying what it has)' if source.truncated else '')]
+    lines += [f'  lost: {text}' for text in source.lost]
     for name, (type_name, count) in sorted(source.recorded_topics.items()):
         mark = ''
         for t in source.topics.values():
@@ -683,6 +706,8 @@ def main(argv=None) -> int:
     if source.truncated:
         print(f'note: {source.path} is truncated (no footer): replaying its complete records',
               file=sys.stderr)
+    for text in source.lost:
+        print(f'note: {source.path}: {text}; replaying the other chunks', file=sys.stderr)
     if opts.list:
         print(describe(source))
         return 0
