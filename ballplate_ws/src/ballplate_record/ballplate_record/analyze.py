@@ -152,14 +152,17 @@ def integrity(run: RunData, start_ns: int) -> dict[str, Any]:
     - ``lost_chunks``: unreadable chunks, each {from_s, to_s, messages: {topic: n}, error}
       (receive times; the metrics were computed without these samples);
     - ``dds_lost``: per topic, messages DDS reported lost to the recorder (its
-      'ballplate_record' record); ``recorder_finished``: that record says the recorder finished
+      'ballplate_record' record; ``dds_lost_before_start``: reported before the topic's first
+      message, i.e. published before the recorder joined, not counted as lost); ``recorder_finished``: that record says the recorder finished
       the file (False for a killed recorder or a bag from before the record existed);
     - ``frames``: per camera topic, recorded vs expected from the stamps, the gaps
       [[after_s, before_s, frames]], and what the recorder received;
     - ``lost_messages``: the sum of all the above (+ messages of channels whose definition was lost);
     - ``foreign_nodes``: nodes in the recorded graph that were not this run's (the recorder's
       'ballplate_graph' census; [] when clean or when no census was asked: ``graph_census``);
-    - ``data_complete``: not truncated, nothing lost, no frame missing.
+    - ``data_complete``: not truncated and nothing lost. (Frames missing from the stamps of a
+      stream the recorder received whole -- ``received`` == ``recorded``, nothing in ``dds_lost``
+      -- were never published: a real-time camera timer that fell behind.)
     """
     def rel(ns):
         return None if ns is None else round((ns - start_ns) * 1e-9, 6)
@@ -169,6 +172,7 @@ def integrity(run: RunData, start_ns: int) -> dict[str, Any]:
     record = run.metadata.get(RECORDER_METADATA) or {}
     received = _json_field(record, 'received', {})
     dds_lost = {t: int(n) for t, n in _json_field(record, 'lost', {}).items() if int(n)}
+    before_start = {t: int(n) for t, n in _json_field(record, 'lost_before_start', {}).items() if int(n)}
     frames = {}
     for topic, stamps in sorted(run.stamps.items()):
         check = frame_check(stamps)
@@ -182,14 +186,14 @@ def integrity(run: RunData, start_ns: int) -> dict[str, Any]:
     return {
         'lost_chunks': lost_chunks,
         'dds_lost': dds_lost,
+        'dds_lost_before_start': before_start,
         'recorder_finished': record.get('finished') == 'true',
         'frames': frames,
         'lost_messages': int(lost),
         'graph_census': graph is not None and bool(graph['expected']),
         'foreign_nodes': graph['foreign'] if graph else [],
         'foreign_reasons': graph['reasons'] if graph else {},
-        'data_complete': (not run.truncated and lost == 0
-                          and not any(f['missing'] or f['gaps'] for f in frames.values())),
+        'data_complete': not run.truncated and lost == 0,
     }
 
 
@@ -215,9 +219,12 @@ def integrity_lines(result: dict[str, Any]) -> list[str]:
         if 'received' in f:
             text += f", {f['received']} received"
         if f['gaps']:
-            text += '; GAPS ' + ', '.join(f'{n} after t = {a:.3f} s' for a, _, n in f['gaps'][:10])
+            text += '; gaps in the stamps: ' + ', '.join(f'{n} after t = {a:.3f} s'
+                                                       for a, _, n in f['gaps'][:10])
             if len(f['gaps']) > 10:
                 text += f' (and {len(f["gaps"]) - 10} more)'
+            if f.get('received') == f['recorded'] and topic not in result.get('dds_lost', {}):
+                text += ' (all received were recorded: those frames were never published)'
         lines.append(text)
     if result.get('truncated'):
         lines.append('data: TRUNCATED file (the recorder did not finish it)')
@@ -309,7 +316,8 @@ def main(argv=None) -> int:
         print(json.dumps(result, allow_nan=False))
     else:
         for key, value in result.items():
-            if key not in ('ground_truth', 'measured', 'frames', 'foreign_reasons', 'lost_chunks'):
+            if key not in ('ground_truth', 'measured', 'frames', 'foreign_reasons', 'lost_chunks',
+                           'dds_lost_before_start'):
                 print(f'{key:22s} {_fmt(value)}')
     return 0
 

@@ -498,10 +498,11 @@ def frame_check(stamps_ns: np.ndarray, rate_hz: float | None = None) -> dict:
     gaps: ``{'recorded', 'expected', 'missing', 'period_s', 'gaps': [[after_s, before_s, n]]}``
     (times in s of the stamps, absolute; the caller shifts them).
 
-    The period is 1/rate_hz, else the mean of the intervals up to 1.5x their median (frames
-    on a 1 ms plant grid come 8 and 9 ms apart at 120 Hz, so the median alone is off by 4 %);
-    an interval of more than 1.5 periods is a gap of round(interval / period) - 1 frames.
-    Repeated stamps (re-sent frames) count once.
+    Each interval is a whole number k_i >= 1 of periods, k_i = round(interval / period); the
+    period is 1/rate_hz, else the one that makes the k_i add up to the run's span (from the
+    median interval, three rounds: frames on a 1 ms plant grid come 8 and 9 ms apart at 120 Hz,
+    so the median alone is 4 % off, and a real-time timer's stamps jitter). An interval of
+    k_i > 1 is a gap of k_i - 1 frames. Repeated stamps (re-sent frames) count once.
     """
     t = np.unique(np.asarray(stamps_ns, dtype=np.int64))
     out = {'recorded': int(t.size), 'expected': int(t.size), 'missing': 0, 'period_s': None,
@@ -512,14 +513,13 @@ def frame_check(stamps_ns: np.ndarray, rate_hz: float | None = None) -> dict:
     if rate_hz:
         period = 1e9 / float(rate_hz)
     else:
-        regular = dt[dt <= 1.5 * np.median(dt)]
-        period = float(regular.mean())
-    expected = int(round((t[-1] - t[0]) / period)) + 1
-    gaps = []
-    for i in np.flatnonzero(dt > 1.5 * period):
-        gaps.append([float(t[i]) * 1e-9, float(t[i + 1]) * 1e-9, int(round(dt[i] / period)) - 1])
-    out.update(expected=expected, missing=max(0, expected - int(t.size)), period_s=period * 1e-9,
-               gaps=gaps)
+        period = float(np.median(dt))
+        for _ in range(3):
+            period = float(dt.sum() / np.maximum(1.0, np.round(dt / period)).sum())
+    k = np.maximum(1, np.round(dt / period)).astype(int)
+    gaps = [[float(t[i]) * 1e-9, float(t[i + 1]) * 1e-9, int(k[i] - 1)] for i in np.flatnonzero(k > 1)]
+    expected = int(k.sum()) + 1
+    out.update(expected=expected, missing=expected - int(t.size), period_s=period * 1e-9, gaps=gaps)
     return out
 
 

@@ -157,6 +157,7 @@ class Recorder(Node):
             self.bag.add_metadata('ballplate', run_metadata)
         self._received: dict[str, list[int]] = {}    # topic -> [messages received]
         self._lost: dict[str, int] = {}              # topic -> messages DDS reported lost
+        self._lost_before_start: dict[str, int] = {}  # ... before the topic's first message
         self._census = (census_mod.GraphCensus.of(expected_nodes, self.get_fully_qualified_name())
                         if expected_nodes else None)
         self._gate_topic = self._absolute(declare(
@@ -300,15 +301,23 @@ class Recorder(Node):
         history = HistoryPolicy.KEEP_ALL if self._history == 'keep_all' else HistoryPolicy.KEEP_LAST
         qos = QoSProfile(history=history, depth=self._depth,
                          reliability=reliability, durability=durability)
-        base = self._lost.get(topic, 0)       # a resubscription's counter starts at 0 again
+        received = self._received.setdefault(topic, [0])
+        counted = [0]                         # this subscription's total_count so far
 
         def on_lost(info) -> None:
-            before = self._lost.get(topic, 0)
-            self._lost[topic] = base + info.total_count
-            if before == 0 or self._lost[topic] // 100 > before // 100:    # the first, then every 100
+            delta, counted[0] = info.total_count - counted[0], info.total_count
+            if received[0] == 0:
+                # reported before the topic's first message arrived: what a transient-local
+                # writer published before the recorder joined and no longer holds (2 references
+                # in a real-time run), not a loss from the recording
+                self._lost_before_start[topic] = self._lost_before_start.get(topic, 0) + delta
+                return
+            previous = self._lost.get(topic, 0)
+            self._lost[topic] = previous + delta
+            if previous == 0 or self._lost[topic] // 100 > previous // 100:   # the first, then every 100
                 self.get_logger().error(f'{topic}: {self._lost[topic]} messages lost in transport '
                                         '(the publisher could no longer re-send them)')
-            if before == 0:
+            if previous == 0:
                 self.bag.add_metadata(SUMMARY_METADATA, self.summary(finished=False))
 
         events = SubscriptionEventCallbacks(message_lost=on_lost)
@@ -322,6 +331,7 @@ class Recorder(Node):
         per topic (JSON objects), and how the file was written."""
         return {'received': json.dumps({t: n[0] for t, n in sorted(self._received.items())}),
                 'lost': json.dumps(dict(sorted(self._lost.items()))),
+                'lost_before_start': json.dumps(dict(sorted(self._lost_before_start.items()))),
                 'finished': 'true' if finished else 'false',
                 'compression': self.bag.compression,
                 'compression_level': str(self.bag.compression_level or 'default'),
