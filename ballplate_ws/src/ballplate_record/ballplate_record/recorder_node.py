@@ -173,6 +173,7 @@ class Recorder(Node):
         if unrecorded:
             raise ValueError(f'start_gate.after topics {unrecorded} are not recorded (topics)')
         self._gate_open = not self._gate_after
+        self._cpu_at_gate = time.process_time()
         self._t_start = time.monotonic()
         self._subs: dict[str, tuple] = {}       # topic -> (subscription, reliability, durability)
         self._callbacks: dict[str, tuple] = {}
@@ -215,6 +216,7 @@ class Recorder(Node):
         else:
             self.get_logger().info(f'start gate open after {waited:.1f} s: every writer of '
                                    f'{", ".join(self._gate_after)} matched')
+        self._cpu_at_gate = time.process_time()
 
     def _wanted(self, topic: str) -> bool:
         if self._topics:
@@ -363,8 +365,10 @@ class Recorder(Node):
             self.get_logger().error('messages lost in transport: '
                                     + ', '.join(f'{t} {n}' for t, n in sorted(lost.items())))
         self.bag.finish()
-        self.get_logger().info(f'{self.bag.path}: {self.bag.message_count} messages, '
-                               f'compression CPU {self.bag.compress_cpu_s:.2f} s')
+        cpu = time.process_time()
+        self.get_logger().info(f'{self.bag.path}: {self.bag.message_count} messages; process CPU '
+                               f'{cpu:.2f} s, {cpu - self._cpu_at_gate:.2f} s since the start gate '
+                               f'opened, {self.bag.compress_cpu_s:.2f} s of it compressing')
 
 
 def _finish(node: Recorder) -> None:
