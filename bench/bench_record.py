@@ -13,10 +13,12 @@ compression parameters through a --params file) and prints frames published (the
 count) and recorded, what DDS reported lost, the bag's MB per simulated second (= MB/s
 sustained in real time) and the recorder's CPU per frame (its process CPU from the start gate
 to the end, all topics, over the frames; and the part spent compressing).
-``--recompress BAG`` re-chunks the camera frames of a recorded bag offline with each codec,
+``--open-loop`` uses ``--camera-open-loop`` (the same frames, the loop on the simulator's
+ball/state: a loaded machine makes a real-time camera-in-the-loop run lose the ball, and the
+simulator then ends the run). ``--recompress BAG`` re-chunks the camera frames of a recorded bag offline with each codec,
 level and chunk size: the size ratio and the CPU per frame of the compressor alone.
 
-    python bench/bench_record.py --images 60 --compressions none lz4 zstd:1 zstd:3
+    python bench/bench_record.py --images 60 [--open-loop] --compressions none lz4 zstd:1 zstd:3
     python bench/bench_record.py --recompress out/.../run.mcap
 """
 import argparse
@@ -86,7 +88,8 @@ REPO = Path(__file__).resolve().parents[1]
 IMAGE_TOPIC = '/camera/image_raw'
 
 
-def image_run(seconds: float, compression: str, workdir: Path) -> dict:
+def image_run(seconds: float, compression: str, workdir: Path, open_loop: bool = False,
+              scenario: str = 'circle') -> dict:
     """One sim.sh --camera --realtime --record-images run with the recorder's compression set."""
     codec, _, level = compression.partition(':')
     out = workdir / compression.replace(':', '_')
@@ -95,8 +98,9 @@ def image_run(seconds: float, compression: str, workdir: Path) -> dict:
                       f'    compression: {codec}\n    compression_level: {int(level or 0)}\n')
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_DOMAIN_ID=str(random.randint(100, 200)))
-    proc = subprocess.run([str(REPO / 'scripts' / 'sim.sh'), '--scenario', 'circle', '--duration',
-                           str(seconds), '--camera', '--realtime', '--record-images', '--params',
+    proc = subprocess.run([str(REPO / 'scripts' / 'sim.sh'), '--scenario', scenario, '--duration',
+                           str(seconds), '--camera-open-loop' if open_loop else '--camera',
+                           '--realtime', '--record-images', '--params',
                            str(params), '--out', str(out)], env=env, capture_output=True, text=True,
                           timeout=seconds * 10 + 300)
     sim_log = (out / 'logs' / 'sim.log').read_text()
@@ -154,6 +158,9 @@ def main() -> int:
     ap.add_argument('--executors', default='events,single')
     ap.add_argument('--images', type=float, metavar='S', help='image mode: S s real-time camera runs')
     ap.add_argument('--compressions', nargs='+', default=['none', 'lz4', 'zstd:1', 'zstd:3'])
+    ap.add_argument('--open-loop', action='store_true', help='image mode: --camera-open-loop (the '
+                    'same frames; a real-time run on a loaded machine that loses the ball ends early)')
+    ap.add_argument('--scenario', default='circle', help='image mode: sim.sh --scenario')
     ap.add_argument('--recompress', type=Path, metavar='BAG')
     opts = ap.parse_args()
     if opts.recompress:
@@ -161,11 +168,11 @@ def main() -> int:
         return 0
     if opts.images:
         print(f'{"compression":>11} {"published":>9} {"recorded":>8} {"lost":>5} {"MB/s":>6} '
-              f'{"CPU ms/frame":>12} {"compress":>8}  (sim.sh --camera --realtime --record-images '
-              f'--duration {opts.images:g})')
+              f'{"CPU ms/frame":>12} {"compress":>8}  (sim.sh --camera{"-open-loop" if opts.open_loop else ""} '
+              f'--realtime --record-images --duration {opts.images:g} --scenario {opts.scenario})')
         with tempfile.TemporaryDirectory() as tmp:
             for compression in opts.compressions:
-                r = image_run(opts.images, compression, Path(tmp))
+                r = image_run(opts.images, compression, Path(tmp), opts.open_loop, opts.scenario)
                 print(f'{r["compression"]:>11} {r["published"]:>9d} {r["recorded"]:>8d} {r["dds_lost"]:>5d} '
                       f'{r["mb_per_s"]:>6.2f} {r["cpu_ms_per_frame"]:>12.3f} {r["compress_ms_per_frame"]:>8.3f}'
                       + ('' if r['exit'] == 0 else f'  (sim.sh exit {r["exit"]})'), flush=True)

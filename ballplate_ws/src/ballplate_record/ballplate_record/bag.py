@@ -502,7 +502,9 @@ def frame_check(stamps_ns: np.ndarray, rate_hz: float | None = None) -> dict:
     period is 1/rate_hz, else the one that makes the k_i add up to the run's span (from the
     median interval, three rounds: frames on a 1 ms plant grid come 8 and 9 ms apart at 120 Hz,
     so the median alone is 4 % off, and a real-time timer's stamps jitter). An interval of
-    k_i > 1 is a gap of k_i - 1 frames. Repeated stamps (re-sent frames) count once.
+    k_i > 1 is a gap of k_i - 1 frames. Repeated stamps (re-sent frames) count once. Right while
+    each interval is within half a period of a whole number of periods (stamps jittering by
+    less than a quarter period).
     """
     t = np.unique(np.asarray(stamps_ns, dtype=np.int64))
     out = {'recorded': int(t.size), 'expected': int(t.size), 'missing': 0, 'period_s': None,
