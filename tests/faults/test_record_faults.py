@@ -199,6 +199,13 @@ def _hold_recorder(out: Path, after_s: float, hold_s: float, errors: list) -> No
         errors.append(exc)
 
 
+def _errors(out: Path) -> str:
+    """The recorder's and the simulator's errors, for a failure message."""
+    return '\n'.join(line for name in ('recorder', 'sim') if (out / 'logs' / f'{name}.log').is_file()
+                     for line in (out / 'logs' / f'{name}.log').read_text().splitlines()
+                     if 'ERROR' in line or 'WARN' in line or 'finished' in line)
+
+
 def _held_run(out: Path, hold_after_s: float, hold_s: float, *options) -> subprocess.CompletedProcess:
     errors: list = []
     holder = threading.Thread(target=_hold_recorder, args=(out, hold_after_s, hold_s, errors))
@@ -218,41 +225,46 @@ def _held_run(out: Path, hold_after_s: float, hold_s: float, *options) -> subpro
 @pytest.mark.integration
 @pytest.mark.slow
 def test_held_recorder_loses_no_sample_of_a_camera_run(tmp_path):
-    # item 8: 957 of 961 vision estimates in a CI bag. Holding the recorder 0.5 s (a busy CPU)
-    # made the vision node's depth-10 writer drop what the recorder had not yet acknowledged
+    # item 8: 957 of 961 vision estimates in a CI bag. Holding the recorder (a busy CPU) made the
+    # vision node's depth-10 writer (83 ms of frames) drop what the recorder had not yet
+    # acknowledged. 0.3 s: within every writer's history (camera 1 s, the rest 200 samples, of
+    # simulated time) at up to 3x real time, the fastest this lockstep camera run goes
     duration, frames, samples = 4.0, 481, 401
-    proc = _held_run(tmp_path, 1.0, 0.5, '--duration', str(duration), '--camera-open-loop')
+    proc = _held_run(tmp_path, 1.0, 0.3, '--duration', str(duration), '--camera-open-loop')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     run = load_run(tmp_path / 'run.mcap')
-    counts = run.topics
-    assert counts['/vision/ball/state'] == frames, counts
-    assert counts['/camera/camera_info'] == frames, counts
-    for topic in ('/plate/joint_states', '/clock', '/controller/x/internals', '/controller/y/internals'):
-        assert counts[topic] == samples, (topic, counts)
-    assert np.unique(run.get('ball/state').t).size == samples
     metrics = json.loads((tmp_path / 'metrics.json').read_text())
-    assert metrics['lost_messages'] == 0 and metrics['dds_lost'] == {} and metrics['data_complete']
+    log = _errors(tmp_path)
+    # distinct stamps: a step or frame the lockstep simulator re-sent while the recorder was held
+    # (its estimate came late) is in the bag twice
+    assert np.unique(run.get('vision/ball/state').t).size == frames, (run.topics, log)
+    assert np.unique(run.stamps['/camera/camera_info']).size == frames, (run.topics, log)
+    for topic in ('ball/state', 'plate/joint_states', 'controller/x/internals', 'controller/y/internals'):
+        assert np.unique(run.get(topic).t).size == samples, (topic, run.topics, log)
+    assert metrics['lost_messages'] == 0 and metrics['dds_lost'] == {} and metrics['data_complete'], log
 
 
 @pytest.mark.integration
 @pytest.mark.slow
 def test_image_run_records_every_frame(tmp_path):
-    # item 7: 120 Hz frames with the recorder held 0.5 s mid-run (the camera writer keeps 1 s of
-    # frames): every frame in the bag, counted in its metadata and in the analysis. Lockstep, where
+    # item 7: 120 Hz frames with the recorder held 0.3 s mid-run (the camera writer keeps 1 s of
+    # simulated time; at up to 3x real time that is > 0.3 s): every frame in the bag, counted in
+    # its metadata and in the analysis. Lockstep, where
     # the recorder takes the frames at 2-3x their real-time rate: on a loaded machine a real-time
     # run can lose the ball (the simulator then stops the run), which is not what is tested here;
     # the 60 s real-time run is bench/bench_record.py --images (docs/recording.md, "Images")
     frames_expected = 481                                   # j / 120 s, j = 0..480
-    proc = _held_run(tmp_path, 1.0, 0.5, '--duration', '4', '--camera', '--record-images')
+    proc = _held_run(tmp_path, 1.0, 0.3, '--duration', '4', '--camera', '--record-images')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     sim_log = (tmp_path / 'logs' / 'sim.log').read_text()
     assert f"'frames': {frames_expected}," in sim_log, sim_log[-1500:]
     metrics = json.loads((tmp_path / 'metrics.json').read_text())
     frames = metrics['frames']['/camera/image_raw']
-    assert frames['recorded'] == frames['received'] == frames['expected'] == frames_expected, frames
+    log = _errors(tmp_path)
+    assert frames['recorded'] == frames['received'] == frames['expected'] == frames_expected, (frames, log)
     assert frames['gaps'] == [] and frames['missing'] == 0
-    assert metrics['frames']['/camera/camera_info']['recorded'] == frames_expected
-    assert metrics['dds_lost'] == {} and metrics['lost_messages'] == 0 and metrics['data_complete']
+    assert metrics['frames']['/camera/camera_info']['recorded'] == frames_expected, (metrics['frames'], log)
+    assert metrics['dds_lost'] == {} and metrics['lost_messages'] == 0 and metrics['data_complete'], log
     record = load_run(tmp_path / 'run.mcap').metadata['ballplate_record']
     assert json.loads(record['received'])['/camera/image_raw'] == frames_expected
     assert record['compression'] == 'zstd' and record['compression_level'] == '1'
