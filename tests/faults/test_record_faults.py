@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -146,7 +147,10 @@ while time.monotonic() < end:
 @pytest.mark.integration
 def test_foreign_nodes_in_the_recorded_graph_are_named(tmp_path):
     bag = tmp_path / 'run.mcap'
-    env = graph_env(PYTHONUNBUFFERED='1')
+    # a domain above graph_env's 10-99: a neighbour's run on ours would be a foreign node the
+    # test did not put there (the domain collision this census exists for: it saw a second
+    # /recorder once)
+    env = graph_env(PYTHONUNBUFFERED='1', ROS_DOMAIN_ID=str(random.randint(201, 232)))
     rec = subprocess.Popen([sys.executable, '-m', 'ballplate_record.recorder_node', '--ros-args',
                             '-p', f'output:={bag}', '-p', 'graph.expected_nodes:=[synthetic_publisher]'],
                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
