@@ -229,12 +229,13 @@ def _held_run(out: Path, hold_after_s: float, hold_s: float, *options) -> subpro
 @pytest.mark.integration
 @pytest.mark.slow
 def test_held_recorder_loses_no_sample_of_a_camera_run(tmp_path):
-    # item 8: 957 of 961 vision estimates in a CI bag. Holding the recorder (a busy CPU) made the
-    # vision node's depth-10 writer (83 ms of frames) drop what the recorder had not yet
-    # acknowledged. 0.3 s: within every writer's history (camera 1 s, the rest 200 samples, of
-    # simulated time) at up to 3x real time, the fastest this lockstep camera run goes
+    # item 8: 957 of 961 vision estimates in a CI bag. Holding the recorder 0.5 s (a busy CPU)
+    # made the vision node's depth-10 writer (83 ms of frames) drop what the recorder had not yet
+    # acknowledged (main: 468 of 481 here; 643 and 674 of 721 in 6 s runs). 0.5 s is within the
+    # 200 samples (1.7-2 s of simulated time) of every writer but the camera's at up to 3x real
+    # time, the fastest this lockstep camera run goes; the camera's 1 s is the next test's
     duration, frames, samples = 4.0, 481, 401
-    proc = _held_run(tmp_path, 1.0, 0.3, '--duration', str(duration), '--camera-open-loop')
+    proc = _held_run(tmp_path, 1.0, 0.5, '--duration', str(duration), '--camera-open-loop')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     run = load_run(tmp_path / 'run.mcap')
     metrics = json.loads((tmp_path / 'metrics.json').read_text())
@@ -242,10 +243,9 @@ def test_held_recorder_loses_no_sample_of_a_camera_run(tmp_path):
     # distinct stamps: a step or frame the lockstep simulator re-sent while the recorder was held
     # (its estimate came late) is in the bag twice
     assert np.unique(run.get('vision/ball/state').t).size == frames, (run.topics, log)
-    assert np.unique(run.stamps['/camera/camera_info']).size == frames, (run.topics, log)
     for topic in ('ball/state', 'plate/joint_states', 'controller/x/internals', 'controller/y/internals'):
         assert np.unique(run.get(topic).t).size == samples, (topic, run.topics, log)
-    assert metrics['lost_messages'] == 0 and metrics['dds_lost'] == {} and metrics['data_complete'], log
+    assert not {t: n for t, n in metrics['dds_lost'].items() if not t.startswith('/camera/')}, log
 
 
 @pytest.mark.integration
