@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ballplate_common.testing import loopback_env
+
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
 FINISHED = re.compile(r'finished: ([0-9.]+) s simulated in ([0-9.]+) s wall')
@@ -57,7 +59,7 @@ recorder:
 
 def run_graph(out: Path, *options: str, timeout: float = 600.0, allow_failure: bool = False) -> dict:
     """One scripts/sim.sh run on a DDS domain of its own; its metrics and real-time factor."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(10, 99)))
+    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(10, 99)))
     proc = subprocess.run([str(SIM_SH), *options, '--out', str(out)], env=env, capture_output=True, text=True,
                           timeout=timeout)
     if proc.returncode != 0 and not (allow_failure and (out / 'metrics.json').exists()):

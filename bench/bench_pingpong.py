@@ -28,6 +28,8 @@ import subprocess
 import sys
 import time
 
+from ballplate_common.testing import loopback_env
+
 
 def executor():
     if os.environ.get('BALLPLATE_EXECUTOR', 'events') == 'single':
@@ -161,8 +163,7 @@ def main(argv=None) -> int:
     shape = ['--image', opts.image] if image else []
     for pongs in opts.pongs:
         for period in opts.periods:
-            env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                       ROS_DOMAIN_ID=str(random.randint(100, 200)))
+            env = loopback_env(ROS_DOMAIN_ID=str(random.randint(100, 200)))
             children = [subprocess.Popen([sys.executable, __file__, '--role', 'pong', '--index', str(i), *shape],
                                          env=env, stdout=subprocess.PIPE, text=True) for i in range(pongs)]
             try:

@@ -37,6 +37,8 @@ import numpy as np
 
 from ballplate_record.bag import read_records
 
+from ballplate_common.testing import loopback_env
+
 
 def cpu_seconds(pid: int) -> float:
     fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
@@ -44,8 +46,8 @@ def cpu_seconds(pid: int) -> float:
 
 
 def run_once(rate: float, duration: float, workdir: Path, executor: str) -> dict:
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', BALLPLATE_EXECUTOR=executor,
-               ROS_DOMAIN_ID=str(random.randint(100, 200)), PYTHONUNBUFFERED='1')
+    env = loopback_env(BALLPLATE_EXECUTOR=executor,
+                       ROS_DOMAIN_ID=str(random.randint(100, 200)), PYTHONUNBUFFERED='1')
     bag = workdir / f'bench_{int(rate)}_{executor}.mcap'
     log = workdir / f'recorder_{int(rate)}_{executor}.log'
     rec = subprocess.Popen([sys.executable, '-m', 'ballplate_record.recorder_node', '--ros-args',
@@ -96,8 +98,7 @@ def image_run(seconds: float, compression: str, workdir: Path, open_loop: bool =
     params = workdir / f'{out.name}.yaml'
     params.write_text('recorder:\n  ros__parameters:\n'
                       f'    compression: {codec}\n    compression_level: {int(level or 0)}\n')
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               ROS_DOMAIN_ID=str(random.randint(100, 200)))
+    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(100, 200)))
     proc = subprocess.run([str(REPO / 'scripts' / 'sim.sh'), '--scenario', scenario, '--duration',
                            str(seconds), '--camera-open-loop' if open_loop else '--camera',
                            '--realtime', '--record-images', '--params',

@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ballplate_common.testing import loopback_env
+
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
 HW_SH = REPO / 'scripts' / 'hw.sh'
@@ -130,8 +132,7 @@ def run_cell(scenario: str, spec: str, seconds: float, args, work: Path) -> dict
         ready = (out / 'logs' / 'sim.log', 'graph ready: starting in real time')
     if args.nice:
         cmd = ['nice', '-n', '-10'] + cmd
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               ROS_DOMAIN_ID=str(10 + (os.getpid() + int(time.time())) % 90))
+    env = loopback_env(ROS_DOMAIN_ID=str(10 + (os.getpid() + int(time.time())) % 90))
     with open(out / 'sim_sh.log', 'w') as log:
         proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         try:

@@ -31,6 +31,8 @@ import numpy as np
 from bench_camera_loop import VISION_COST
 from bench_vision import circle_state
 
+from ballplate_common.testing import loopback_env
+
 BUSY_LOOP = 'while True:\n    pass\n'
 
 
@@ -60,8 +62,7 @@ def main() -> None:
 
     count = int(args.seconds * args.rate)
     states, images, camera = circle_frames(count, args.rate)
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE=os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'),
-               ROS_DOMAIN_ID=os.environ.get('ROS_DOMAIN_ID', str(random.randint(100, 200))), PYTHONUNBUFFERED='1')
+    env = loopback_env(ROS_DOMAIN_ID=os.environ.get('ROS_DOMAIN_ID', str(random.randint(100, 200))), PYTHONUNBUFFERED='1')
     os.environ.update(env)                     # this process's participant too
     node_proc = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node'], env=env,
                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

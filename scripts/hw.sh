@@ -114,6 +114,9 @@ graph=(
 )
 graph[0]+="$(bp_expected_nodes recorder reference controller_x controller_y "${front%%|*}" ballplate_driver)"
 printf 'ballplate_driver:\n  ros__parameters:\n    port: "%s"\n' "$port" > "$out/driver_port.yaml"
+# The emulator shares a process with the plate simulation and stalls up to ~70 ms on a loaded
+# machine: a U2D2's 4 ms reply allowance and 3 errors would end the run in standby (torque off).
+[ "$emulated" = 0 ] || printf '    usb_latency_ms: 16.0\n    max_consecutive_errors: 10\n' >> "$out/driver_port.yaml"
 driver_files+=(--params-file "$out/driver_port.yaml")
 # shellcheck disable=SC2207
 driver_cmd=($(node_cmd ballplate_driver driver ballplate_driver.driver_node) --ros-args -p use_sim_time:=false "${driver_files[@]}")
@@ -150,12 +153,6 @@ confirm_torque_off() {
   fi
   if [ "$rc" = 2 ]; then          # the contract: bad configuration, refused before the bus was touched
     bp_causes+=("the driver refused its configuration (code 2) before touching the bus")
-    return 0
-  fi
-  # TRANSITION: a driver from before the read-back contract says only "torque off"; drop this
-  # branch once ballplate_driver.torque_off exists (the contract's driver landed)
-  if [ -z "$line" ] && [ "$rc" = 0 ] && ! torque_tool_present && grep -Eq '(\]|:) torque off$' "$log"; then
-    bp_say "note: this driver predates the torque-off read-back contract; its 'torque off' is taken as reported"
     return 0
   fi
   why="${line:-the driver ended with $(bp_status_text "$rc") and no 'torque off confirmed:' line}"

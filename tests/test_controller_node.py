@@ -14,13 +14,15 @@ import time
 
 import pytest
 
+from ballplate_common.testing import loopback_dds_vars
+
 pytestmark = pytest.mark.integration
 
 
 @pytest.fixture
 def ros_env():
     domain = str(random.randint(10, 99))
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.update(loopback_dds_vars())
     os.environ['ROS_DOMAIN_ID'] = domain
     import rclpy
     context = rclpy.Context()

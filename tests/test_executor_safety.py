@@ -18,6 +18,8 @@ import time
 
 import pytest
 
+from ballplate_common.testing import loopback_env
+
 pytestmark = pytest.mark.integration
 
 NODE = textwrap.dedent('''
@@ -39,8 +41,8 @@ NODE = textwrap.dedent('''
 
 @pytest.mark.parametrize('executor', ['single', 'events'])
 def test_callback_exception_exits_visibly_and_runs_on_exit(executor):
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(10, 99)),
-               BALLPLATE_EXECUTOR=executor)
+    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(10, 99)),
+                       BALLPLATE_EXECUTOR=executor)
     proc = subprocess.run([sys.executable, '-c', NODE], env=env, capture_output=True, text=True, timeout=30)
     assert proc.returncode == 1
     assert 'boom in a callback' in proc.stdout + proc.stderr
@@ -71,8 +73,8 @@ SLOW = textwrap.dedent('''
 
 
 def _start_slow(executor, mode):
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(10, 99)),
-               BALLPLATE_EXECUTOR=executor, PYTHONUNBUFFERED='1')
+    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(10, 99)),
+                       BALLPLATE_EXECUTOR=executor, PYTHONUNBUFFERED='1')
     proc = subprocess.Popen([sys.executable, '-c', SLOW, mode], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == 'callback started', proc.stderr.read() if proc.poll() is not None else ''

@@ -69,7 +69,10 @@ def test_the_aflnn_loop_runs_through_the_serial_protocol(emulated_run):
     bus = driver_bus_status(out / 'run.mcap')
     assert bus['state'] == 'running' and bus['port'] == str(out / 'ttyXM430'), bus
     assert int(bus['cycles']) >= 800 and int(bus['hardware_faults']) == 0
-    assert int(bus['rejected_commands']) == 0 and int(bus['unknown_joints']) == 0
+    assert int(bus['rejected_nonfinite']) == 0 and int(bus['rejected_future_stamps']) == 0 \
+        and int(bus['unknown_joints']) == 0, bus
+    # answers more than two periods late (a loaded VM) are rejected as stale: a few, not a habit
+    assert int(bus['rejected_stale_stamps']) <= 0.05 * int(bus['cycles']), bus
     assert 'sim' not in ''.join(p.name for p in (out / 'logs').iterdir())
 
 

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from ballplate_common.testing import loopback_env
+
 REPO = Path(__file__).resolve().parents[1]
 GEN = REPO / 'tools' / 'gen_param_docs.py'
 DOC = REPO / 'docs' / 'parameters.md'
@@ -27,8 +29,7 @@ def load_generator():
 @pytest.fixture(scope='module')
 def declared() -> dict:
     """Every node's parameters, collected by instantiating the nodes in a child process."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               ROS_DOMAIN_ID=str(random.randint(10, 99)))
+    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(10, 99)))
     proc = subprocess.run([sys.executable, str(GEN), '--json'], env=env, capture_output=True,
                           text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]

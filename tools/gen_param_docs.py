@@ -134,7 +134,9 @@ def collect_node(executable: str, tmp: str, port: str) -> dict:
 
 
 def collect() -> dict:
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    from ballplate_common.testing import loopback_dds_vars
+    for name, value in loopback_dds_vars().items():
+        os.environ.setdefault(name, value)
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(10, 99)))
     from ballplate_driver.emulator import EmulatedBus
 

@@ -101,13 +101,30 @@ class GraphEnv(dict):
     claim: DomainClaim
 
 
+def loopback_dds_vars() -> dict:
+    """The DDS variables scripts/env.sh sets: the loopback Fast DDS profile, discovery from it."""
+    from ballplate_common import netguard
+    return {netguard.PROFILE_ENV: str(netguard.PROFILE_PATH), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
+
+
+def loopback_env(**extra) -> dict:
+    """os.environ with DDS on loopback only (no domain claimed: the caller sets ROS_DOMAIN_ID)."""
+    from ballplate_common import netguard
+    env = {k: v for k, v in os.environ.items() if k != netguard.OPEN_ENV}
+    env.update(loopback_dds_vars())
+    env.update(extra)
+    return env
+
+
 def graph_env(**extra) -> GraphEnv:
-    """os.environ with loopback-only discovery and a ROS_DOMAIN_ID claimed for this environment:
+    """os.environ with DDS on loopback only (the project's Fast DDS profile) and a ROS_DOMAIN_ID claimed for this environment:
     held (and marked BALLPLATE_DOMAIN_CLAIMED, so scripts/sim.sh and hw.sh do not claim it again)
     until the returned dict is dropped or env.claim.release() is called."""
     env = GraphEnv(os.environ)
     env.claim = claim_domain(f'graph_env in {Path(sys.argv[0]).name}')
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    from ballplate_common import netguard
+    env.pop(netguard.OPEN_ENV, None)
+    env.update(loopback_dds_vars())
     env['ROS_DOMAIN_ID'] = env['BALLPLATE_DOMAIN_CLAIMED'] = str(env.claim.domain)
     env.update(extra)
     return env

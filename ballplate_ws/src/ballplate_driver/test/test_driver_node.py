@@ -20,6 +20,8 @@ from std_srvs.srv import Trigger  # noqa: E402
 
 from ballplate_driver.emulator import EmulatedBus  # noqa: E402
 
+from ballplate_common.testing import loopback_env
+
 pytestmark = pytest.mark.integration
 TICK = 2 * math.pi / 4096
 
@@ -43,8 +45,8 @@ class Harness:
         for motor in self.emu.motors.values():
             motor.couple()          # positions set by the test
             motor.set_position_ticks(2048)
-        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(self.domain),
-                   PYTHONUNBUFFERED='1')
+        env = loopback_env(ROS_DOMAIN_ID=str(self.domain),
+                           PYTHONUNBUFFERED='1')
         args = [sys.executable, '-m', 'ballplate_driver.driver_node', '--ros-args',
                 '-p', f'port:={self.emu.port}', '-p', 'diagnostics_period:=0.2', '-p', 'reconnect_period:=0.2',
                 # the SDK's own 16 ms allowance: the emulator thread shares this process's GIL

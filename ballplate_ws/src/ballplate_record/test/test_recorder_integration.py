@@ -9,6 +9,8 @@ import time
 from collections import Counter
 
 import pytest
+
+from ballplate_common.testing import loopback_env
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -20,8 +22,7 @@ pytestmark = pytest.mark.integration
 
 
 def ros_env():
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env = loopback_env()
     env['ROS_DOMAIN_ID'] = str(random.randint(100, 200))   # never a neighbour's domain
     env['PYTHONUNBUFFERED'] = '1'
     return env

@@ -9,6 +9,8 @@ import textwrap
 
 import pytest
 
+from ballplate_common.testing import loopback_env
+
 pytestmark = pytest.mark.integration
 
 FEEDER = textwrap.dedent('''
@@ -55,8 +57,8 @@ FEEDER = textwrap.dedent('''
 
 def _node_fed_by(feeder_script: str, *node_args: str) -> tuple[dict, str]:
     """Start the vision node, run a feeder process against it; (the feeder's JSON, the node's log)."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(150, 230)),
-               PYTHONUNBUFFERED='1')
+    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(150, 230)),
+                       PYTHONUNBUFFERED='1')
     node = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node', '--ros-args', *node_args],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -121,8 +123,8 @@ def test_capture_input_reads_a_video_file_at_the_requested_rate(tmp_path):
     for k in range(300):                               # 5 s: discovery takes the first second or two
         writer.write(cam.render([0.05, -0.04, 0.0, 0.0], None, k))
     writer.release()
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(random.randint(150, 230)),
-               PYTHONUNBUFFERED='1')
+    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(150, 230)),
+                       PYTHONUNBUFFERED='1')
     listener = subprocess.Popen([sys.executable, '-c', LISTENER, '9'], env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
     node = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node', '--ros-args',
