@@ -11,8 +11,8 @@
 #
 # --camera: the simulator renders the virtual camera (camera/image_raw, camera_info at 120 Hz) and
 # the vision node provides ball/state; the simulator's truth goes to ground_truth/ball/state.
-# The frames themselves (27 MB/s) are recorded only with --record-images: the recorder does not
-# keep up with them and loses the end of the run (docs/vision.md, "Camera in the loop").
+# The frames themselves (27.7 MB/s raw, 17-21 MB/s with the recorder's zstd level 1) are recorded
+# only with --record-images, every one counted (docs/recording.md, "Images").
 # --camera-open-loop: the same camera and vision node, but the loop runs on the simulator's
 # ball/state and the estimates go to vision/ball/state (recorded): the tracker judged against the
 # truth without steering it (in lockstep the simulator still waits for each period's estimate, so

@@ -137,10 +137,6 @@ bp_check_exits() {
 # bp_check_params FILE: unknown keys in a --params file are an error before anything starts
 bp_check_params() {
   [ -n "$1" ] || return 0
-  if ! "$BALLPLATE_PYTHON" -c 'import importlib.util as u, sys; sys.exit(u.find_spec("ballplate_common.param_check") is None)' 2>/dev/null; then
-    bp_say "note: $1 is not checked for unknown parameters (ballplate_common.param_check is not installed)"
-    return 0
-  fi
   "$BALLPLATE_PYTHON" -m ballplate_common.param_check "$1" || { bp_say "error: '$1' was not accepted (above); nothing was started"; exit 2; }
 }
 

@@ -81,3 +81,19 @@ def test_param_check_names_every_misspelt_key_of_a_file(tmp_path):
     clean = subprocess.run([sys.executable, '-m', 'ballplate_common.param_check', str(good)],
                            capture_output=True, text=True, timeout=60)
     assert (clean.returncode, clean.stdout, clean.stderr) == (0, '', '')
+
+
+def test_sim_sh_refuses_a_params_file_with_a_misspelt_key(tmp_path):
+    """The scripts check --params files before anything starts: exit 2, the key named, no node log."""
+    from pathlib import Path
+    params = tmp_path / 'typo.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    controller:\n      nn:\n        etaa: 0.5\n'
+                      'sim:\n  ros__parameters:\n    duraton: 3.0\n')
+    out = tmp_path / 'run'
+    sim_sh = Path(__file__).resolve().parents[2] / 'scripts' / 'sim.sh'
+    proc = subprocess.run([str(sim_sh), '--duration', '2', '--params', str(params), '--out', str(out)],
+                          env=graph_env(), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "unknown parameter 'duraton'" in proc.stderr and "'duration'" in proc.stderr, proc.stderr
+    assert "'nn.etaa'" in proc.stderr or "'controller.nn.etaa'" in proc.stderr, proc.stderr
+    assert not (out / 'logs' / 'sim.log').exists() and not (out / 'run.mcap').exists()
