@@ -95,7 +95,8 @@ class Rig:
         rclpy.init(context=self.ctx, domain_id=int(self.env['ROS_DOMAIN_ID']))
         self.node = rclpy.create_node('driver_fault_test', context=self.ctx)
         self.joints, self.diags = [], []
-        self.answer = None           # effort answered to every joint state (a well-behaved controller)
+        self.answer = None           # effort answered to the newest joint state (a well-behaved controller)
+        self._answered = None
         self.pub = self.node.create_publisher(JointState, 'plate/effort_command', 10)
         self.node.create_subscription(JointState, 'plate/joint_states', self._on_joints, qos_profile_sensor_data)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, 10)
@@ -141,7 +142,22 @@ class Rig:
         return [dump['motors'][str(i)][name] for i in (1, 2)]
 
     def spin(self) -> None:
+        """Take every callback that is ready, then answer the newest joint state only, as a
+        controller on the 'latest' input policy does: answering a backlog one sample per call (a
+        slow test process) would answer only samples older than the driver's window."""
         self.executor.spin_once(timeout_sec=0.01)
+        for _ in range(200):
+            before = len(self.joints) + len(self.diags)
+            self.executor.spin_once(timeout_sec=0)
+            if len(self.joints) + len(self.diags) == before:
+                break
+        newest = self.joints[-1] if self.joints else None
+        if self.answer is not None and newest is not None and newest is not self._answered:
+            cmd = JointState()
+            cmd.header.stamp = newest.header.stamp    # the stamp of the sample it answers
+            cmd.name, cmd.effort = ['plate_y'], [self.answer]
+            self.pub.publish(cmd)
+            self._answered = newest
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -150,11 +166,6 @@ class Rig:
 
     def _on_joints(self, msg: JointState) -> None:
         self.joints.append(msg)
-        if self.answer is not None:
-            cmd = JointState()
-            cmd.header.stamp = msg.header.stamp       # the stamp of the sample it answers
-            cmd.name, cmd.effort = ['plate_y'], [self.answer]
-            self.pub.publish(cmd)
 
     def bus_status(self) -> dict:
         for array in reversed(self.diags):

@@ -177,7 +177,9 @@ def test_rogue_nan_and_1970_publishers_are_rejected_and_the_ball_stays(tmp_path)
             rogue.wait()
         if run is not None:
             run.stop()
-    assert code == 0, run.output()
+    # the rogue is a node of another graph in this run's: the run says so and fails (the recorder's
+    # census, docs/recording.md "Whose graph"), and the physics held all the same
+    assert code == 1 and 'nodes not of this run: /rogue' in run.output(), run.output()
     assert_ball_held(run.out, start)
     diag = last_sim_diagnostics(run.out)
     # ~6 s of 200 Hz each (two joints per message); at least a second's worth of each kind reached it
@@ -201,7 +203,9 @@ def test_a_stopped_controller_is_ridden_out_by_the_levelling_policy(tmp_path):
         code = run.wait()
     finally:
         run.stop()
-    assert code == 0, run.output()
+    # the rogue is a node of another graph in this run's: the run says so and fails (the recorder's
+    # census, docs/recording.md "Whose graph"), and the physics held all the same
+    assert code == 1 and 'nodes not of this run: /rogue' in run.output(), run.output()
     assert_ball_held(run.out, start)
     diag = last_sim_diagnostics(run.out)
     # the stall was seen: a command held > 0.5 s, ~0.3 s of ticks under the stale policy
