@@ -122,3 +122,54 @@ def test_a_node_whose_profile_did_not_hold_refuses_to_start():
         started.terminate()
         out = started.communicate(timeout=30)[0]
     assert 'sockets beyond loopback' not in out, out
+
+
+FRAMES = textwrap.dedent('''
+    import sys, time, rclpy
+    from sensor_msgs.msg import Image
+    rclpy.init()
+    node = rclpy.create_node('frames_' + sys.argv[1])
+    got = []
+    if sys.argv[1] == 'pub':
+        pub = node.create_publisher(Image, 'frames', 10)
+        msg = Image(height=240, width=320, encoding='bgr8', step=960, data=bytes(230400))
+        while pub.get_subscription_count() == 0:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        print('up', flush=True)
+        for _ in range(600):
+            pub.publish(msg)
+            rclpy.spin_once(node, timeout_sec=0.002)
+        time.sleep(1.0)
+    else:
+        node.create_subscription(Image, 'frames', lambda m: got.append(1), 10)
+        end = time.monotonic() + float(sys.argv[2])
+        while time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        print(f'received {len(got)}', flush=True)
+''')
+
+
+def udp_out_datagrams() -> int:
+    lines = [line.split() for line in Path('/proc/net/snmp').read_text().splitlines() if line.startswith('Udp:')]
+    return int(lines[1][lines[0].index('OutDatagrams')])
+
+
+def test_frames_between_processes_go_over_shared_memory():
+    """320x240 frames between two processes under env.sh's environment travel over shared memory,
+    not UDP on 127.0.0.1: a frame over UDP is >= 4 datagrams (64 KiB each), so 600 frames would be
+    >= 2400; over shared memory only discovery and heartbeats use UDP. (A profile that named a
+    defaultUnicastLocatorList sent every frame over UDP, and the kernel dropped some of them.)"""
+    env = env_of_the_scripts()
+    sub = subprocess.Popen([sys.executable, '-c', FRAMES, 'sub', '12'], env=env, stdout=subprocess.PIPE, text=True)
+    pub = subprocess.Popen([sys.executable, '-c', FRAMES, 'pub'], env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert pub.stdout.readline().strip() == 'up'
+        before = udp_out_datagrams()
+        pub.wait(timeout=60)
+        after = udp_out_datagrams()
+        received = int(sub.communicate(timeout=60)[0].split('received ')[-1])
+    finally:
+        for proc in (sub, pub):
+            proc.kill()
+    assert received > 100, received
+    assert after - before < received, (after - before, received)

@@ -9,6 +9,9 @@
   own without an interface allowlist to whatever a profile declares, and that transport opens
   sockets on 0.0.0.0 and on every external address. This file does what LOCALHOST does
   (no multicast, 127.0.0.1 as the initial peer, up to 32 participants probed) with the allowlist.
+  No defaultUnicastLocatorList: naming a UDP locator there announces only it, and user data
+  between processes then went over UDP instead of shared memory (a 4 s stream of 320x240 frames:
+  2370 UDP datagrams and 36 receive-buffer drops, against 603 and 0 without it).
   ballplate_common.netguard checks at every node's start that it took effect.
 
   Opening the graph to a LAN is a deliberate act: BALLPLATE_DDS_OPEN=1 (docs/reliability.md).
@@ -41,9 +44,6 @@
             <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
           </initialPeersList>
         </builtin>
-        <defaultUnicastLocatorList>
-          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-        </defaultUnicastLocatorList>
         <userTransports>
           <transport_id>ballplate_shm</transport_id>
           <transport_id>ballplate_udp_loopback</transport_id>
