@@ -51,5 +51,16 @@
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
+    <!-- Every writer's default (rmw sets the ROS QoS on top; these timings it leaves alone). A
+         reliable sample that a reader missed (its shared-memory port full on a loaded machine) is
+         repaired after the writer's next heartbeat: Fast DDS's default period is 3 s, which made a
+         lockstep controller wait 2 s for a lost reference and answer zero torque (a CI failure of
+         test_graph); 50 ms repairs it within a few control periods. Heartbeats go out only while
+         a writer has samples not yet acknowledged. -->
+    <data_writer profile_name="ballplate_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
