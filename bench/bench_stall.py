@@ -40,36 +40,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ballplate_common.testing import loopback_env
+from ballplate_common.testing import loopback_env, node_process
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
 HW_SH = REPO / 'scripts' / 'hw.sh'
 PLATE_HALF = 0.15          # m, the plate's half side (emulated_plant's plate_half_size)
 AFTER_S = 3.0              # s of run after the stall, and the error window
-
-
-def children(pid: int) -> list[int]:
-    out = []
-    for proc in Path('/proc').iterdir():
-        if proc.name.isdigit():
-            try:
-                if int((proc / 'stat').read_text().rsplit(')', 1)[1].split()[1]) == pid:
-                    out.append(int(proc.name))
-            except (OSError, IndexError, ValueError):
-                pass
-    return out
-
-
-def find_controller(script_pid: int, node: str = 'controller_x') -> int:
-    """The controller process among sim.sh's children (never another run's: other runs share the machine)."""
-    for pid in children(script_pid):
-        try:
-            if f'__node:={node}' in Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode():
-                return pid
-        except OSError:
-            pass
-    raise RuntimeError(f'no {node} under pid {script_pid}')
 
 
 def wait_for_line(path: Path, text: str, timeout: float, proc) -> None:
@@ -140,7 +117,7 @@ def run_cell(scenario: str, spec: str, seconds: float, args, work: Path) -> dict
             time.sleep(args.stall_at)
             start = time.time()
             if seconds > 0:
-                stall(find_controller(proc.pid), args.kind, seconds, args.hogs)
+                stall(node_process(proc.pid), args.kind, seconds, args.hogs)
             proc.wait(timeout=duration + 120)
         finally:
             if proc.poll() is None:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from ballplate_common.testing import graph_env
+from ballplate_common.testing import graph_env, wait_for
 
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -34,18 +34,6 @@ DRIVER_YAML = Path(__file__).resolve().parents[2] / 'ballplate_ws/src/ballplate_
 GOOD_EFFORT, GOOD_UNITS, ROGUE_UNITS = 0.1, 103, 149
 assert round((0.4 * GOOD_EFFORT + 0.32) / 1.3 / 2.69e-3) == GOOD_UNITS
 assert round((0.4 * 0.5 + 0.32) / 1.3 / 2.69e-3) == ROGUE_UNITS
-
-
-def wait_for(predicate, timeout, what, spin=None):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if spin is not None:
-            spin()
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.01)
-    raise AssertionError(f'{what}: not within {timeout} s')
 
 
 def goal_writes(log: list) -> list[int]:

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ballplate_common.testing import graph_env, kill_leftovers
+from ballplate_common.testing import graph_env, kill_leftovers, node_process
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -57,29 +57,6 @@ while rclpy.ok():                                               # each at 200 Hz
 #: on 2 cores starved the simulator for 1.35 s once, at normal priority, voiding the test).
 NICE = ['nice', '-n', '-10'] if subprocess.run(['nice', '-n', '-10', 'true'], capture_output=True).returncode == 0 \
     and os.geteuid() == 0 else []
-
-
-def children(pid: int) -> list[int]:
-    out = []
-    for proc in Path('/proc').iterdir():
-        if proc.name.isdigit():
-            try:
-                if int((proc / 'stat').read_text().rsplit(')', 1)[1].split()[1]) == pid:
-                    out.append(int(proc.name))
-            except (OSError, IndexError, ValueError):
-                pass
-    return out
-
-
-def controller_pid(script_pid: int, node: str) -> int:
-    """This run's controller (other runs may share the machine): a child of our sim.sh."""
-    for pid in children(script_pid):
-        try:
-            if f'__node:={node}' in Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode():
-                return pid
-        except OSError:
-            pass
-    raise AssertionError(f'no {node} process under sim.sh ({script_pid})')
 
 
 class RealtimeRun:
@@ -195,7 +172,7 @@ def test_a_stopped_controller_is_ridden_out_by_the_levelling_policy(tmp_path):
     try:
         run.wait_started()
         time.sleep(3.0)                       # the ball has settled at the target
-        pid = controller_pid(run.proc.pid, 'controller_x')
+        pid = node_process(run.proc.pid, 'controller_x')
         start = time.time()
         os.kill(pid, signal.SIGSTOP)
         time.sleep(0.6)

@@ -145,6 +145,45 @@ def processes_mentioning(text: str) -> list:
     return pids
 
 
+def children(pid: int) -> list[int]:
+    """PIDs of the live processes whose parent is ``pid`` (from /proc/<pid>/stat)."""
+    out = []
+    for proc in Path('/proc').iterdir():
+        if proc.name.isdigit():
+            try:
+                if int((proc / 'stat').read_text().rsplit(')', 1)[1].split()[1]) == pid:
+                    out.append(int(proc.name))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def node_process(script_pid: int, node: str) -> int:
+    """The process of node ``node`` (started with ``-r __node:=<node>``) among a script's children:
+    this run's, never another run's on the same machine."""
+    for pid in children(script_pid):
+        try:
+            if f'__node:={node}' in Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode():
+                return pid
+        except OSError:
+            pass
+    raise RuntimeError(f'no {node} under pid {script_pid}')
+
+
+def wait_for(predicate, timeout: float, what: str = 'condition', spin=None):
+    """Poll ``predicate`` (calling ``spin`` first each time) until it is truthy; its value, or
+    AssertionError naming ``what`` after ``timeout`` s."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if spin is not None:
+            spin()
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.01)
+    raise AssertionError(f'{what}: not within {timeout} s')
+
+
 def kill_leftovers(text: str) -> None:
     """SIGKILL whatever still mentions text, so a failed run cannot disturb later tests."""
     for pid in processes_mentioning(text):

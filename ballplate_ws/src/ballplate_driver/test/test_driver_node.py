@@ -20,22 +20,14 @@ from std_srvs.srv import Trigger  # noqa: E402
 
 from ballplate_driver.emulator import EmulatedBus  # noqa: E402
 
-from ballplate_common.testing import loopback_env
+from ballplate_common.testing import loopback_env, wait_for as _wait_for
 
 pytestmark = pytest.mark.integration
 TICK = 2 * math.pi / 4096
 
 
 def wait_for(predicate, timeout=5.0, spin=None):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if spin is not None:
-            spin()
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.01)
-    raise AssertionError('condition not met within %.1f s' % timeout)
+    return _wait_for(predicate, timeout, 'condition', spin)
 
 
 class Harness:

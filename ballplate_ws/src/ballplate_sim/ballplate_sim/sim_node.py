@@ -52,6 +52,7 @@ from ballplate_common import interfaces as itf
 from ballplate_common.command_gate import FUTURE, NO_SAMPLE, STALE, UNMATCHED, CommandGate
 from ballplate_common.rosutil import (declare, declare_plant_params, ns_to_stamp, run_node,
                                      steady_clock, stream_qos)
+from ballplate_common.stale_policy import StaleCommandPolicy
 from ballplate_sim.integrator import PlantSim
 from ballplate_sim.sensors import BallSensor
 
@@ -178,9 +179,9 @@ class SimNode(Node):
             self, 'realtime_max_catchup', 0.05, 'Real time: the most wall time (s) one tick integrates '
             'after a stall; beyond it simulated time lags the wall clock.', (0.001, 10.0), read_only=True) / self.dt))
         self.sensor = BallSensor.from_params(self.params, self.period, np.random.default_rng(self.seed))
-        # levelling PD per joint (theta_x about x: I_px; theta_y: I_py), critically damped
-        self.level_gains = [(inertia * level_bw ** 2, 2.0 * inertia * level_bw)
-                            for inertia in (self.params.I_px, self.params.I_py)]
+        # the levelling PD about each joint's plate inertia (theta_x about x: I_px; theta_y: I_py)
+        self.stale = StaleCommandPolicy((itf.JOINT_X, itf.JOINT_Y), self.realtime_timeout, self.stale_policy,
+                                        (self.params.I_px, self.params.I_py), level_bw, self.load_tc)
         # real time: the current sample or the one before; lockstep: exactly the step's stamp
         self.gate = CommandGate((itf.JOINT_X, itf.JOINT_Y), window=1 if self.time_mode == 'lockstep' else 2)
         self.dt_ns = int(round(self.dt * 1e9))
@@ -218,8 +219,6 @@ class SimNode(Node):
 
         self.k = 0
         self.commands = {}            # lockstep: joint -> effort for the current step
-        self.latest = {}              # realtime: joint -> (effort, receive wall time)
-        self.load = {}                # realtime: joint -> (running mean of its commands, wall time)
         self.reject_logged = {}       # reason -> wall time of the last rejection logged
         self.latencies_ns = []
         self.answer_s = []            # lockstep: wall time from a step's samples to both commands
@@ -400,21 +399,11 @@ class SimNode(Node):
             else:
                 now_ns = self.get_clock().now().nanoseconds
                 wall = time.monotonic()
-                self._update_load(name, float(effort), wall)
-                self.latest[name] = (float(effort), wall)
+                self.stale.accepted(name, float(effort), wall)
                 self.latencies_ns.append(now_ns - stamp_ns)
         if (lockstep and self.started and self.awaiting_ns is None
                 and len(self.commands) == 2):
             self._lockstep_advance()
-
-    def _update_load(self, joint: str, effort: float, wall: float) -> None:
-        """Running mean of a joint's accepted commands (time constant level.load_time_constant): on a
-        ball at rest it is the torque that holds the ball's weight, on a circle the oscillating
-        part averages out."""
-        mean, last = self.load.get(joint, (effort, wall))
-        if self.load_tc > 0:
-            mean += (effort - mean) * (1.0 - math.exp(-(wall - last) / self.load_tc))
-        self.load[joint] = (mean, wall)
 
     def _reject(self, reason: str, text) -> None:
         """Count a rejected command; log it (text: a string, or a callable making it) at most every
@@ -573,20 +562,12 @@ class SimNode(Node):
         of the joint's commands as feed-forward)."""
         tau, stale = [], False
         for i, joint in enumerate((itf.JOINT_X, itf.JOINT_Y)):
-            effort, received = self.latest.get(joint, (0.0, -math.inf))
-            age = wall - received
+            age = self.stale.age(joint, wall)
             if math.isfinite(age) and self.started:
                 self.counts['max_command_age_ms'] = max(self.counts['max_command_age_ms'], int(age * 1e3))
-            if age <= self.realtime_timeout:
-                tau.append(effort)
-                continue
-            stale = True
-            if self.stale_policy == 'level':
-                kp, kd = self.level_gains[i]
-                load = self.load.get(joint, (0.0, 0.0))[0] if self.load_tc > 0 else 0.0
-                tau.append(load - kp * float(self.sim.q[2 + i]) - kd * float(self.sim.qd[2 + i]))
-            else:
-                tau.append(0.0)
+            torque, joint_stale = self.stale.torque(i, wall, float(self.sim.q[2 + i]), float(self.sim.qd[2 + i]))
+            tau.append(torque)
+            stale = stale or joint_stale
         if stale and self.started:
             self.counts['stale_ticks'] += 1
         return tuple(tau)
