@@ -235,6 +235,24 @@ def read_records(path: str | Path, topics: Iterable[str] | None = None
         lost: LostChunk | None = None       # the lost chunk whose message indexes may follow
         last_ns = None                      # log time of the last message read
 
+        def take(record):
+            """A Channel or Schema goes into raw; a Message -> its channel when it is to be yielded
+            (None for an unknown channel, counted, or an unwanted topic)."""
+            nonlocal last_ns
+            if isinstance(record, Channel):
+                raw.channels[record.id] = record
+            elif isinstance(record, Schema):
+                raw.schemas[record.id] = record
+            elif isinstance(record, Message):
+                channel = raw.channels.get(record.channel_id)
+                if channel is None:
+                    raw.unknown_channel_messages += 1
+                    return None
+                last_ns = record.log_time
+                if wanted is None or channel.topic in wanted:
+                    return channel
+            return None
+
         def close_lost(next_ns):
             nonlocal lost
             if lost is not None and lost.start_ns is None:
@@ -294,18 +312,9 @@ def read_records(path: str | Path, topics: Iterable[str] | None = None
                         raw.lost_chunks.append(lost)
                         continue
                     for record in records:
-                        if isinstance(record, Message):
-                            channel = raw.channels.get(record.channel_id)
-                            if channel is None:
-                                raw.unknown_channel_messages += 1
-                                continue
-                            last_ns = record.log_time
-                            if wanted is None or channel.topic in wanted:
-                                yield channel, record
-                        elif isinstance(record, Channel):
-                            raw.channels[record.id] = record
-                        elif isinstance(record, Schema):
-                            raw.schemas[record.id] = record
+                        channel = take(record)
+                        if channel is not None:
+                            yield channel, record
                     continue
                 try:
                     record = _parse(opcode, body)
@@ -317,17 +326,10 @@ def read_records(path: str | Path, topics: Iterable[str] | None = None
                     continue
                 if isinstance(record, Message):
                     close_lost(record.log_time)
-                    channel = raw.channels.get(record.channel_id)
-                    if channel is None:
-                        raw.unknown_channel_messages += 1
-                    else:
-                        last_ns = record.log_time
-                        if wanted is None or channel.topic in wanted:
-                            yield channel, record
-                elif isinstance(record, Channel):
-                    raw.channels[record.id] = record
-                elif isinstance(record, Schema):
-                    raw.schemas[record.id] = record
+                if isinstance(record, (Message, Channel, Schema)):
+                    channel = take(record)
+                    if channel is not None:
+                        yield channel, record
                 elif isinstance(record, Metadata):
                     raw.metadata[record.name] = dict(record.metadata)
                 elif isinstance(record, Statistics):
