@@ -25,41 +25,8 @@ REPO = Path(__file__).resolve().parents[2]
 HW_SH = REPO / 'scripts' / 'hw.sh'
 SIM_SH = REPO / 'scripts' / 'sim.sh'
 
-# Stands in for `python -m ballplate_driver.torque_off` (the driver helper's tool) until it lands:
-# the same contract (read the driver's YAML files, write Torque Enable 0, read it back, one
-# 'torque off [NOT ]confirmed:' line, exit 0 or 3), through the driver's own bus class.
-TORQUE_OFF_STANDIN = '''
-import sys, yaml
-from ballplate_driver.bus import DynamixelBus
-cfg = {}
-for i, arg in enumerate(sys.argv):
-    if arg == '--params-file':
-        doc = yaml.safe_load(open(sys.argv[i + 1])) or {}
-        for section in ('/**', 'ballplate_driver'):
-            cfg.update((doc.get(section) or {}).get('ros__parameters') or {})
-bus = DynamixelBus(cfg['port'], int(cfg['baud_rate']), tuple(cfg['motor_ids']))
-try:
-    bus.open()
-    bus.torque_off()
-    back = {i: bus.read(i, 'torque_enable') for i in bus.motor_ids}
-except Exception as exc:
-    print(f'torque off NOT confirmed: {exc}', file=sys.stderr)
-    sys.exit(3)
-if all(v == 0 for v in back.values()):
-    print('torque off confirmed: IDs ' + ', '.join(map(str, back)) + ' read back Torque Enable 0', file=sys.stderr)
-    sys.exit(0)
-print(f'torque off NOT confirmed: read back {back}', file=sys.stderr)
-sys.exit(3)
-'''
-
-
 NODE_MARKERS = {'controller_x': b'__node:=controller_x', 'driver': b'ballplate_driver/driver\0',
                 'recorder': b'ballplate_record/recorder\0'}
-
-
-def have_torque_off_tool() -> bool:
-    import importlib.util
-    return importlib.util.find_spec('ballplate_driver.torque_off') is not None
 
 
 class Run:
@@ -168,12 +135,7 @@ def test_hw_a_controller_killed_stops_the_run_at_once_torque_off(tmp_path):
 @pytest.mark.integration
 @pytest.mark.slow
 def test_hw_the_driver_killed_torque_off_by_the_tool_read_back(tmp_path):
-    extra = {}
-    if not have_torque_off_tool():
-        standin = tmp_path / 'torque_off_standin.py'
-        standin.write_text(TORQUE_OFF_STANDIN)
-        extra['BALLPLATE_TORQUE_OFF_CMD'] = f'{sys.executable} {standin}'
-    run = hw_run(tmp_path, **extra)
+    run = hw_run(tmp_path)
     run.kill('driver')
     code = run.finish()
     assert code == 1, run.stderr
@@ -206,8 +168,9 @@ def test_hw_ctrl_c_still_checks_the_registers_and_analyses_the_bag(tmp_path):
 @pytest.mark.slow
 def test_sim_a_recorder_killed_mid_run_fails_and_says_truncated(tmp_path):
     run = Run(SIM_SH, ['--realtime', '--scenario', 'stabilize', '--duration', '20'], tmp_path, graph_env())
-    run.wait_for('logs/recorder.log', 'start gate open')
-    time.sleep(2.5)         # some chunks flushed (every 0.5 s), so that the bag can be analysed
+    # killed once the bag holds a second of samples (a fixed sleep after the start gate was not
+    # enough on a loaded machine: the simulator may start seconds later, and the bag was empty)
+    wait_for_bag_samples(run.out / 'run.mcap', '/ball/state', 100)
     run.kill('recorder')
     code = run.finish()
     assert code == 1, run.stdout + run.stderr
@@ -218,6 +181,22 @@ def test_sim_a_recorder_killed_mid_run_fails_and_says_truncated(tmp_path):
     assert metrics['truncated'] is True and metrics['run_exit_code'] == 1
     assert metrics['duration_s'] < 10          # what the bag holds, not the 20 s asked for
     assert 'metrics: RMS tracking error' in run.stdout
+
+
+def wait_for_bag_samples(path: Path, topic: str, count: int, timeout: float = 90.0) -> None:
+    """Until the (unfinished) bag at path holds count messages on topic, read as analysis would."""
+    from ballplate_record.bag import BagError, read_records
+    deadline, seen = time.monotonic() + timeout, 0
+    while time.monotonic() < deadline:
+        try:
+            _, records = read_records(path, [topic])
+            seen = sum(1 for _ in records)
+        except (OSError, BagError):
+            seen = 0
+        if seen >= count:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f'{path} held {seen} of {count} messages on {topic} after {timeout} s')
 
 
 def free_window() -> int:
