@@ -5,7 +5,7 @@
     python bench/reproduce.py --section paper ablation ...   # selected sections
 
 Sections: paper, sensitivity, period, seeds, ablation, search, hardware.
-Every closed-loop run goes through ballplate_sim.experiment.run (the headless runner) except the
+Every closed-loop run goes through ballplate_bringup.experiment.run (the headless runner) except the
 model ablation, which needs plants the simulator does not offer (terms of eq. 16 switched off):
 that section runs the same loop (measure at t_k, both AxisControllers, zero-order hold, RK4 at
 1 ms) on its own models and first checks that its loop on the full model gives the runner's
@@ -26,9 +26,9 @@ import numpy as np
 from ballplate_common.metrics import compute_metrics
 from ballplate_common.params import PlantParams
 from ballplate_control.axis_controller import AxisConfig, AxisController
-from ballplate_control.scenarios import axis_seed, get_scenario
+from ballplate_common.scenarios import axis_seed, get_scenario
 from ballplate_sim import plant as plant_mod
-from ballplate_sim.experiment import run
+from ballplate_bringup.experiment import run
 from ballplate_sim.simplified import simplified_accelerations
 
 REPO = Path(__file__).resolve().parents[1]

@@ -74,7 +74,7 @@ bp_script=hw.sh
 bp_check_params "$params"
 
 if [ -z "$duration" ]; then
-  duration="$("$BALLPLATE_PYTHON" -c "from ballplate_control.scenarios import get_scenario; print(get_scenario('$scenario').duration_s)")"
+  duration="$("$BALLPLATE_PYTHON" -c "from ballplate_common.scenarios import get_scenario; print(get_scenario('$scenario').duration_s)")"
 fi
 [[ "$duration" == *.* ]] || duration="$duration.0"
 out="${out:-$repo/out/hw-$scenario-$controller-$run_profile-$(date +%Y%m%d-%H%M%S)}"
@@ -100,7 +100,7 @@ if [ "$emulated" = 1 ]; then
   port="$out/ttyXM430"
   registers="$out/emulator_registers.json"
   # the plate and its motors (and the camera: ball/state) instead of the hardware
-  front="emulated_plant|ballplate_driver|emulated_plant|ballplate_driver.emulated_plant|-p port_link:=$port -p register_report:=$registers -p profile:=$plant_set -p seed:=$seed"
+  front="emulated_plant|ballplate_bringup|emulated_plant|ballplate_bringup.emulated_plant|-p port_link:=$port -p register_report:=$registers -p profile:=$plant_set -p seed:=$seed"
 else
   front="vision|ballplate_vision|vision|ballplate_vision.vision_node|-p input:=v4l2 -p device:=$camera_device"
 fi

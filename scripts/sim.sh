@@ -65,7 +65,7 @@ bp_script=sim.sh
 bp_check_params "$params"
 
 if [ -z "$duration" ]; then
-  duration="$("$BALLPLATE_PYTHON" -c "from ballplate_control.scenarios import get_scenario; print(get_scenario('$scenario').duration_s)")"
+  duration="$("$BALLPLATE_PYTHON" -c "from ballplate_common.scenarios import get_scenario; print(get_scenario('$scenario').duration_s)")"
 fi
 # ROS float parameters need a decimal point on the command line.
 [[ "$duration" == *.* ]] || duration="$duration.0"

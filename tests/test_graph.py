@@ -63,7 +63,7 @@ def test_lockstep_metrics_equal_the_headless_runner(lockstep_run):
     proc, out = lockstep_run
     assert proc.returncode == 0, proc.stderr
     graph = json.loads((out / 'metrics.json').read_text())
-    headless = subprocess.run([sys.executable, '-m', 'ballplate_sim.experiment', 'stabilize', '--controller',
+    headless = subprocess.run([sys.executable, '-m', 'ballplate_bringup.experiment', 'stabilize', '--controller',
                                'aflnn', '--duration', '3', '--seed', '3', '--json', '--quiet'],
                               capture_output=True, text=True, timeout=120)
     assert headless.returncode == 0, headless.stderr

@@ -1,7 +1,7 @@
 """The hardware run end to end without hardware: scripts/hw.sh --emulated.
 
 The real driver speaks Protocol 2.0 over a pty to the XM430 emulator, which is coupled to the
-simulated plate (ballplate_driver.emulated_plant); the controllers close the loop in real time
+simulated plate (ballplate_bringup.emulated_plant); the controllers close the loop in real time
 over DDS on loopback. Scenario circle-slow, the paper's hardware circle (Fig. 11: R = 0.08 m,
 2 rad/s): the fast circle (6 rad/s) needs ~0.31 rad of tilt, beyond the driver's 0.25 rad limit.
 """

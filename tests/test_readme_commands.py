@@ -27,7 +27,7 @@ DOCUMENTS = [REPO / 'README.md', REPO / 'docker' / 'README.md', REPO / 'docs' / 
 #: scripts with a --dry-run that prints instead of running
 DRY_RUN_SCRIPTS = {'scripts/sim.sh', 'scripts/hw.sh', 'scripts/analyze.sh', 'docker/run.sh'}
 #: command-line tools (argparse) among the console scripts and modules: --help is safe to run
-CLI_MODULES = {'ballplate_sim.experiment', 'ballplate_record.analyze', 'ballplate_record.report',
+CLI_MODULES = {'ballplate_bringup.experiment', 'ballplate_record.analyze', 'ballplate_record.report',
                'ballplate_record.replay', 'ballplate_vision.calibrate', 'ballplate_driver.emulator',
                'ballplate_record.synthetic'}
 CLI_EXECUTABLES = {'experiment', 'analyze', 'report', 'replay', 'calibrate', 'xm430_emulator'}

@@ -45,7 +45,7 @@ NODES = {
 }
 #: nodes in the registry but not in docs/parameters.md (a test rig; its parameters are in docs/hardware.md)
 REGISTRY_ONLY = {
-    'emulated_plant': ('ballplate_driver', 'ballplate_driver.emulated_plant', '_make_node',
+    'emulated_plant': ('ballplate_bringup', 'ballplate_bringup.emulated_plant', '_make_node',
                        {'port_link': '{tmp}/ttyXM430'}),
 }
 #: declared by rclpy on every node; documented once

@@ -9,14 +9,11 @@
 
   <exec_depend>ballplate_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>nav_msgs</exec_depend>
-  <!-- emulated_plant (tests and the emulated hardware run only) couples the emulator to the simulated plate -->
-  <exec_depend>ballplate_sim</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_srvs</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>dynamixel_sdk</exec_depend>
   <test_depend>python3-pytest</test_depend>
 

@@ -24,7 +24,6 @@ setup(
         'console_scripts': [
             'driver = ballplate_driver.driver_node:main',
             'xm430_emulator = ballplate_driver.emulator:main',
-            'emulated_plant = ballplate_driver.emulated_plant:main',
             'torque_off = ballplate_driver.torque_off:main',
         ],
     },

@@ -23,7 +23,6 @@ setup(
     entry_points={
         'console_scripts': [
             'sim = ballplate_sim.sim_node:main',
-            'experiment = ballplate_sim.experiment:main',
         ],
     },
 )

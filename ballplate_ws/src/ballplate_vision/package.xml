@@ -9,15 +9,11 @@
 
   <exec_depend>ballplate_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
-  <!-- The tests render frames with ballplate_sim.camera; not declared as a test_depend, since
-       ballplate_sim depends on this package and colcon would see a cycle. -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

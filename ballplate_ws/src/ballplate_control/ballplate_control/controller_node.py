@@ -25,7 +25,7 @@ from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import declare, declare_plant_params, run_node, steady_clock, stream_qos
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.inputs import STALE, WAIT, InputBuffer
-from ballplate_control.scenarios import axis_seed
+from ballplate_common.scenarios import axis_seed
 
 COMMAND_QOS = stream_qos()
 REFERENCE_QOS = stream_qos(transient=True)   # transient-local: a late controller still gets the t = 0 reference

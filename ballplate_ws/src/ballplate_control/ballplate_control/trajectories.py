@@ -21,9 +21,12 @@ on each axis; bad parameters raise ValueError.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ballplate_common.scenarios import Scenario
 
 PLATE_HALF_WIDTH = 0.15   #: m; default bound on |x_d|, |y_d|
 KINDS = ('fixed', 'circle', 'figure8', 'square')
@@ -249,3 +252,8 @@ def make_trajectory(kind: str, **params) -> Trajectory:
         return factory(**params)
     except TypeError as exc:      # unexpected keyword
         raise ValueError(f'bad parameters for {kind!r} trajectory: {exc}') from None
+
+
+def scenario_trajectory(scenario: Scenario) -> Trajectory:
+    """The reference of a named scenario (ballplate_common.scenarios): its kind and parameters."""
+    return make_trajectory(scenario.trajectory, **scenario.trajectory_params)

@@ -21,7 +21,11 @@ def emu(tmp_path):
 
 
 @pytest.fixture
-def sdk_port(emu):
+def sdk_port(emu, monkeypatch):
+    # The SDK waits 2 x 16 ms (LATENCY_TIMER, a USB adapter's) + 2 ms for a reply; the emulator's
+    # thread on a loaded 2-core machine sometimes answers later, which read as a timeout and a 0
+    # (seen in CI). 100 ms keeps a missing reply a timeout, only later.
+    monkeypatch.setattr(sdk.port_handler, 'LATENCY_TIMER', 100)
     port = sdk.PortHandler(emu.port)
     assert port.openPort() and port.setBaudRate(1_000_000)
     yield port, sdk.PacketHandler(2.0)

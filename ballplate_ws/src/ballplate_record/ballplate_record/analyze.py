@@ -13,7 +13,7 @@ and what the bag lost and whose graph it holds (:func:`integrity`: ``lost_chunks
 ``dds_lost``, ``frames``, ``lost_messages``, ``foreign_nodes``, ``data_complete``).
 When the bag has ``ground_truth/ball/state`` the headline metrics are computed on it and the same
 metrics on ``ball/state`` go under ``measured``; ``metrics_from`` names the topic used. The
-steady-state window defaults to the scenario's (ballplate_control.scenarios).
+steady-state window defaults to the scenario's (ballplate_common.scenarios).
 
 The scenario comes from --scenario, else the metadata, else the reference (constant: stabilize,
 moving: circle). A stabilize run without reference topics needs --target (or metadata 'target'
@@ -36,7 +36,7 @@ from . import census
 from .bag import (TOPIC_INTERNALS, TOPIC_REFERENCE, BagError, RunData, Series, contract_problems,
                   frame_check, load_run)
 
-from ballplate_control.scenarios import SCENARIOS as SCENARIO_DEFS
+from ballplate_common.scenarios import SCENARIOS as SCENARIO_DEFS
 
 SCENARIOS = tuple(SCENARIO_DEFS)
 METADATA_KEYS = ('scenario', 'controller', 'profile', 'seed')

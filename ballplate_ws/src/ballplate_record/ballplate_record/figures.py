@@ -1,6 +1,6 @@
 """Figures in the style of the paper's Figs. 6-8, from one run's time series.
 
-The headless runner (ballplate_sim.experiment) and the bag analysis (analyze) both call
+The headless runner (ballplate_bringup.experiment) and the bag analysis (analyze) both call
 :func:`plot_run` with the same series layout, so their figures are the same figures:
 
 ``t`` (N,) s; ``position``, ``reference`` (N, 2) m, ball axes x, y; ``plate_angle`` (N, 2) rad,

@@ -1,7 +1,7 @@
 """Virtual camera: renders the tilted plate and the ball as the overhead camera of Sect. 4.2 sees them.
 
 Pure numpy/OpenCV, no rclpy. Geometry (shared with the tracker through
-``ballplate_vision.camera_model``): world z up with the plate pivot at the origin, plate frame =
+``ballplate_common.camera_model``): world z up with the plate pivot at the origin, plate frame =
 world rotated by R_1^0 = Rx(theta_x) Ry(theta_y) (eq. 2), ball centre at [x, y, h + r] in the plate
 frame. The camera is a pinhole with OpenCV plumb_bob distortion; by default 0.48 m above the plate
 centre looking down, 320x240, f = 320 px (the 240 px side sees 0.36 m at the plate).
@@ -25,8 +25,8 @@ import cv2
 import numpy as np
 
 from ballplate_common.params import PlantParams
-from ballplate_vision.camera_model import CameraConfig, CameraModel
-from ballplate_vision.geometry import PlatePlane, ball_centre_world, plate_rotation
+from ballplate_common.camera_model import CameraConfig, CameraModel
+from ballplate_common.camera_geometry import PlatePlane, ball_centre_world, plate_rotation
 
 _SHIFT = 4                 # fixed-point bits for sub-pixel OpenCV drawing
 _SCALE = float(1 << _SHIFT)

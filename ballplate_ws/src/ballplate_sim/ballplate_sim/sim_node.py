@@ -264,7 +264,7 @@ class SimNode(Node):
     # ------------------------------------------------------------------ camera
     def _setup_camera(self, config_path: str, hidden: list) -> None:
         from ballplate_sim.camera import RenderConfig, VirtualCamera
-        from ballplate_vision.camera_model import CameraConfig
+        from ballplate_common.camera_model import CameraConfig
 
         config = CameraConfig.from_yaml(config_path) if config_path else CameraConfig.looking_down()
         config = config.replace(rate_hz=float(self.camera_rate))

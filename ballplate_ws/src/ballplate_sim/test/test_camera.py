@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ballplate_sim.camera import Distractor, RenderConfig, VirtualCamera, _ball_kernel_numba
-from ballplate_vision.camera_model import CameraConfig
-from ballplate_vision.geometry import ball_centre_world, sphere_silhouette_offset
+from ballplate_common.camera_model import CameraConfig
+from ballplate_common.camera_geometry import ball_centre_world, sphere_silhouette_offset
 
 R_BALL = 0.013
 FLAT = dict(ambient=1.0, diffuse=0.0, specular=0.0, noise_sigma=0.0, clutter=False)

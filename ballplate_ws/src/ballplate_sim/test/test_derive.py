@@ -1,4 +1,5 @@
 """The sympy derivation: committed generated code is current, and the model reduces to eqs. 17/18."""
+import numpy as np
 import sympy as sp
 
 from ballplate_sim import derive
@@ -83,3 +84,12 @@ def test_mass_matrix_entries_named_in_the_paper_notes():
     assert sp.simplify(M[0, 3] - (I_b / r + m * r)) == 0
     assert sp.simplify(M[3, 3] - (I_py + I_b + m * (x ** 2 + r ** 2))) == 0
     assert sp.simplify(M[0, 0] - (m + I_b / r ** 2)) == 0
+
+
+def test_numeric_eq2_matches_the_simulators_symbolic_one():
+    """The camera geometry's eq. 2 (ballplate_common) is the plant's symbolic rotation."""
+    from ballplate_common.camera_geometry import plate_rotation
+    a, b = sp.symbols('a b', real=True)
+    symbolic = sp.lambdify((a, b), derive.rotation(a, b), 'numpy')
+    for tx, ty in ((0.3, -0.2), (-0.05, 0.4)):
+        assert np.allclose(plate_rotation(tx, ty), np.array(symbolic(tx, ty), dtype=float))

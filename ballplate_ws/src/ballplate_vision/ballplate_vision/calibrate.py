@@ -27,7 +27,7 @@ from typing import Iterable, Sequence
 import cv2
 import numpy as np
 
-from .camera_model import CameraConfig, CameraModel
+from ballplate_common.camera_model import CameraConfig, CameraModel
 
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
 

@@ -22,10 +22,10 @@ import numpy as np
 
 from ballplate_common.params import PlantParams
 
-from .camera_model import CameraConfig, CameraModel
+from ballplate_common.camera_model import CameraConfig, CameraModel
 from .detection import BallDetector, DetectorConfig, check_image
 from .estimator import BallKalmanFilter, FilterConfig
-from .geometry import PlatePlane, sphere_centroid_scale
+from ballplate_common.camera_geometry import PlatePlane, sphere_centroid_scale
 
 
 class TrackStatus(str, Enum):

@@ -35,7 +35,7 @@ from ballplate_common.interfaces import (BALL_FRAME, JOINT_X, JOINT_Y, PLATE_FRA
 from ballplate_common.params import PlantParams
 from ballplate_common.rosutil import declare, run_node, stamp_to_ns, steady_clock, stream_qos
 
-from .camera_model import CameraConfig
+from ballplate_common.camera_model import CameraConfig
 from .detection import DetectorConfig, ImageFormatError, decode_image
 from .estimator import FilterConfig
 from .joint_history import DEFAULT_MAX_EXTRAPOLATION_S, AngleHistory, FrameAngleSync

@@ -14,6 +14,7 @@ from typing import Any, Dict
 class Scenario:
     name: str
     trajectory: str                      #: kind for ballplate_control.trajectories.make_trajectory
+    #: (built by ballplate_control.trajectories.scenario_trajectory: this module is data only)
     trajectory_params: Dict[str, Any] = field(default_factory=dict)
     duration_s: float = 20.0
     steady_state_from_s: float = 10.0
@@ -31,10 +32,6 @@ class Scenario:
             if key not in self.__dataclass_fields__ and value is not None:
                 traj[key] = value
         return replace(self, trajectory_params=traj, **top)
-
-    def make_trajectory(self):
-        from ballplate_control.trajectories import make_trajectory
-        return make_trajectory(self.trajectory, **self.trajectory_params)
 
 
 SCENARIOS: Dict[str, Scenario] = {

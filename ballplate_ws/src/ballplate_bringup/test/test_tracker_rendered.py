@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ballplate_sim.camera import Distractor, RenderConfig, VirtualCamera
-from ballplate_vision.camera_model import CameraConfig
+from ballplate_common.camera_model import CameraConfig
 from ballplate_vision.detection import BallDetector, ImageFormatError, decode_image
 from ballplate_vision.tracker import BallTracker, TrackerConfig, TrackStatus
 
@@ -213,7 +213,7 @@ def test_sudden_acceleration_is_followed_not_gated_out(cam):
 
 @pytest.mark.parametrize('tx,ty', [(0.0, 0.0), (0.06, -0.04)])
 def test_plate_plane_and_measurement_covariance_against_independent_computations(tx, ty):
-    from ballplate_vision.geometry import intersect_ball_plane
+    from ballplate_common.camera_geometry import intersect_ball_plane
     cfg = CameraConfig.looking_down(distortion=(-0.1, 0.02, 0.0005, -0.001, 0.0), plate_surface_offset=0.01)
     tracker = BallTracker(cfg, TrackerConfig(sphere_correction=False, pixel_sigma=0.2))
     plane = tracker.plane(tx, ty)

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from ballplate_vision.camera_model import CameraConfig, CameraModel
-from ballplate_vision.geometry import (ball_centre_world, correct_sphere_centroid, intersect_ball_plane,
+from ballplate_common.camera_model import CameraConfig, CameraModel
+from ballplate_common.camera_geometry import (ball_centre_world, correct_sphere_centroid, intersect_ball_plane,
                                        plate_rotation, plate_rotation_rate, sphere_silhouette_offset)
 
 
@@ -79,15 +79,6 @@ def test_centroid_correction_inverts_the_offset():
 def test_parallel_ray_is_an_error():
     with pytest.raises(ValueError, match='parallel'):
         intersect_ball_plane(np.array([0, 0, 0.48]), np.array([1.0, 0, 0]), 0, 0, 0.013)
-
-
-def test_numeric_eq2_matches_the_simulators_symbolic_one():
-    sp = pytest.importorskip('sympy')
-    from ballplate_sim.derive import rotation
-    a, b = sp.symbols('a b', real=True)
-    symbolic = sp.lambdify((a, b), rotation(a, b), 'numpy')
-    for tx, ty in ((0.3, -0.2), (-0.05, 0.4)):
-        assert np.allclose(plate_rotation(tx, ty), np.array(symbolic(tx, ty), dtype=float))
 
 
 @pytest.mark.parametrize('dist', [(0, 0, 0, 0, 0), (-0.25, 0.08, 0.001, -0.002, 0.01)])

@@ -33,7 +33,7 @@ On exit the final control-table values of every motor (Torque Enable, Goal Curre
 Hardware Error Status, ...) and the run's statistics are written to ``register_report`` (JSON),
 which is how scripts/hw.sh checks that the driver left the motors torque-off.
 
-    python -m ballplate_driver.emulated_plant --ros-args -p port_link:=/tmp/ttyXM430 \\
+    python -m ballplate_bringup.emulated_plant --ros-args -p port_link:=/tmp/ttyXM430 \\
         -p register_report:=/tmp/registers.json [-p profile:=hardware]
 """
 from __future__ import annotations
@@ -50,8 +50,8 @@ import numpy as np
 from ballplate_common.actuation import Actuation
 from ballplate_common.params import PlantParams
 
-from . import control_table as ct
-from .emulator import REPORTED_REGISTERS, EmulatedBus
+from ballplate_driver import control_table as ct
+from ballplate_driver.emulator import REPORTED_REGISTERS, EmulatedBus
 
 #: Registers reported on exit, per motor.
 #: A hook gap longer than this is a stall of the emulating process (the emulator thread normally

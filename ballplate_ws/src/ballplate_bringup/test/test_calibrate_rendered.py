@@ -7,8 +7,8 @@ import pytest
 
 from ballplate_sim.camera import RenderConfig, VirtualCamera
 from ballplate_vision.calibrate import board_points, main, parse_board
-from ballplate_vision.camera_model import CameraConfig, CameraModel
-from ballplate_vision.geometry import ball_centre_world, plate_rotation
+from ballplate_common.camera_model import CameraConfig, CameraModel
+from ballplate_common.camera_geometry import ball_centre_world, plate_rotation
 from ballplate_vision.tracker import BallTracker
 
 BOARD, SQUARE = (9, 6), 0.025

@@ -1,6 +1,6 @@
 """Headless closed-loop runner: the paper's simulations (Sect. 5) without ROS.
 
-    python -m ballplate_sim.experiment SCENARIO --controller {afl,aflnn} [--profile {ideal,hardware}]
+    python -m ballplate_bringup.experiment SCENARIO --controller {afl,aflnn} [--profile {ideal,hardware}]
         [--duration S] [--seed N] [--json] [--out DIR] [--target X Y] [--radius R] [--omega W]
         [--control-period T] [--set controller.KEY=VALUE ...]
 
@@ -25,8 +25,9 @@ import numpy as np
 from ballplate_common import interfaces as itf
 from ballplate_common.metrics import METRIC_KEYS, compute_metrics
 from ballplate_common.params import PlantParams
+from ballplate_common.scenarios import SCENARIOS, Scenario, axis_seed, get_scenario
 from ballplate_control.axis_controller import AxisConfig, AxisController
-from ballplate_control.scenarios import SCENARIOS, Scenario, axis_seed, get_scenario
+from ballplate_control.trajectories import scenario_trajectory
 from ballplate_sim.integrator import PlantSim
 from ballplate_sim.sensors import BallSensor
 
@@ -58,7 +59,7 @@ def run(scenario: Scenario, controller: str = 'aflnn', profile: str = 'ideal', s
     n_sub = int(round(control_period / dt))
     if n_sub < 1 or abs(n_sub * dt - control_period) > 1e-9:
         raise ValueError(f'control period {control_period} s must be a whole multiple of dt {dt} s')
-    trajectory = scenario.make_trajectory()
+    trajectory = scenario_trajectory(scenario)
     sim = PlantSim(plant, dt=dt)
     sensor = BallSensor.from_params(plant, control_period, np.random.default_rng(seed))
     laws = {axis: AxisController(axis=axis, mode=controller, config=config, design=design,
@@ -206,7 +207,7 @@ def main(argv=None) -> int:
         scenario = get_scenario(args.scenario).with_overrides(
             duration_s=args.duration, steady_state_from_s=args.steady_state_from,
             target=tuple(args.target) if args.target else None, radius=args.radius, omega=args.omega)
-        scenario.make_trajectory()       # validate trajectory parameters before running
+        scenario_trajectory(scenario)       # validate trajectory parameters before running
         plant = PlantParams.from_yaml(args.plant_params) if args.plant_params else None
         design = PlantParams.from_yaml(args.design_params) if args.design_params else None
         config = AxisConfig.from_mapping(parse_set(args.set)) if args.set else None

@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from ballplate_control.scenarios import get_scenario
-from ballplate_sim.experiment import main, run
+from ballplate_common.scenarios import get_scenario
+from ballplate_bringup.experiment import main, run
 
 REQUIRED_KEYS = {'scenario', 'controller', 'profile', 'rms_radial_m', 'rms_tracking_m', 'steady_state_error_m',
                  'final_position_m', 'steady_state_from_s', 'diverged'}
@@ -48,7 +48,7 @@ def test_a_ball_leaving_the_plate_is_reported_as_diverged(capsys):
 @pytest.mark.parametrize('args, text', [(['--radius', '0.3'], 'beyond the plate'), (['--omega', '-1'], 'omega'),
                                         (['--set', 'nn.no_such_key=1'], 'unknown controller parameter')])
 def test_bad_arguments_get_a_clear_error(args, text):
-    proc = subprocess.run([sys.executable, '-m', 'ballplate_sim.experiment', 'circle', *args, '--quiet'],
+    proc = subprocess.run([sys.executable, '-m', 'ballplate_bringup.experiment', 'circle', *args, '--quiet'],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert text in proc.stderr
@@ -62,7 +62,7 @@ def test_bad_arguments_get_a_clear_error(args, text):
     (['--seed', '-1'], '--seed'), (['--steady-state-from', 'nan'], '--steady-state-from')])
 def test_bad_numbers_are_argparse_errors_naming_the_option(args, option):
     # issue 11 item 6: each of these printed a traceback (ValueError/OverflowError from the run)
-    proc = subprocess.run([sys.executable, '-m', 'ballplate_sim.experiment', 'stabilize', *args, '--quiet'],
+    proc = subprocess.run([sys.executable, '-m', 'ballplate_bringup.experiment', 'stabilize', *args, '--quiet'],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr
     assert 'Traceback' not in proc.stderr
