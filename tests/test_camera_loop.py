@@ -164,7 +164,10 @@ def test_open_loop_camera_tracks_without_steering(tmp_path, truth_run):
     proc_t, out_t = truth_run
     assert proc_t.returncode == 0, proc_t.stderr
     metrics = json.loads((out / 'metrics.json').read_text())
-    assert metrics['rms_tracking_m'] == json.loads((out_t / 'metrics.json').read_text())['rms_tracking_m']
+    summaries = [line for run_out in (out, out_t) for name in ('controller_x', 'controller_y')
+                 for line in (run_out / 'logs' / f'{name}.log').read_text().splitlines() if 'zero torque' in line
+                 or line.startswith(f'{name}: ')]
+    assert metrics['rms_tracking_m'] == json.loads((out_t / 'metrics.json').read_text())['rms_tracking_m'], summaries
     _, err = _bench().vision_error(run, 0.2, 'vision/ball/state', 'ball/state')
     # the tracker's accuracy, as in the loop (docs/vision.md: 0.14 mm RMS, max 0.33 mm)
     assert np.sqrt(np.mean(err ** 2)) < 0.5e-3 and err.max() < 1.5e-3

@@ -3,8 +3,11 @@
 Selectable by scenario or trajectory kind; retargetable while running by a parameter change
 (``ros2 param set /reference target_x 0.05``) or by a goal on ``reference/goal``
 (geometry_msgs/PointStamped), always through the smooth blend of ballplate_control.reference.
-It publishes on a timer of the node clock, so with ``use_sim_time`` it follows ``/clock``; it
-also publishes once at start-up so the first sample (t = 0) has its reference.
+It publishes on a timer of the node clock and, with ``use_sim_time``, on every ``/clock`` message
+as well (a lockstep simulator waits for the controllers, which wait for this node's reference: a
+sim-time timer that missed its wake-up stalled that loop for the controllers' 2 s sync timeout,
+and they answered with zero torque); it also publishes once at start-up so the first sample
+(t = 0) has its reference.
 """
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ import math
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from ballplate_common import cdr
@@ -82,20 +86,26 @@ class ReferenceNode(Node):
         now_ns = self.get_clock().now().nanoseconds
         self.next_stamp_ns = now_ns - now_ns % self.period_ns    # the grid point at or before now
         self.create_timer(1.0 / rate, self._publish)
+        if self.get_parameter('use_sim_time').value:
+            # the time itself, not the node clock: this callback may run before the time source's
+            self.create_subscription(Clock, '/clock', lambda msg: self._publish(
+                msg.clock.sec * 1_000_000_000 + msg.clock.nanosec), stream_qos())
         self._publish()                  # the first sample (t = 0 in simulation) has its reference
         self.get_logger().info(f'reference: scenario {scenario_name}, {self.values}')
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _publish(self) -> None:
+    def _publish(self, now_ns: int | None = None) -> None:
         """Publish every grid stamp up to now + lookahead that has not been published yet.
 
         A timer on a simulated clock fires once however far /clock jumped, and a busy machine
         delays it: catching up on the grid (k / rate) means every control sample's reference is
         on the wire, in order, whatever the timer did, so a lockstep run stays deterministic.
         """
-        horizon_ns = self.get_clock().now().nanoseconds + self.lookahead_ns
+        if now_ns is None:
+            now_ns = self.get_clock().now().nanoseconds
+        horizon_ns = now_ns + self.lookahead_ns
         burst = 0
         while self.next_stamp_ns <= horizon_ns and burst < MAX_CATCH_UP:
             self._publish_at(self.next_stamp_ns)
