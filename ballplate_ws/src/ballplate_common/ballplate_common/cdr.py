@@ -13,6 +13,10 @@ publishers given ``bytes`` and subscriptions created with ``raw=True``:
   into the received buffer, no copy)
 * any message that starts with a ``std_msgs/Header``: :func:`with_stamp` re-stamps a message
   serialised once (a constant ``CameraInfo`` per frame)
+* any message that starts with a ``builtin_interfaces/Time`` (a Header's stamp, a Clock's value):
+  :func:`leading_time_ns` and :func:`header_stamp_ns` read it, in either byte order (recorded
+  bags); :func:`definition_starts_with_header` tells from a ``ros2msg`` definition whether a type
+  is one of them
 
 Format: the 4-byte encapsulation header (CDR little endian, options 0), then the fields in
 order, each primitive aligned to its size relative to the byte after the header, strings as
@@ -22,6 +26,7 @@ against ``rclpy.serialization``, both ways. Plain Python, no rclpy.
 """
 from __future__ import annotations
 
+import re
 import struct
 from typing import NamedTuple, Sequence
 
@@ -32,6 +37,9 @@ _U32 = struct.Struct('<I')
 _ODOM_DOUBLES = 7 + 36 + 6 + 36          # pose, pose covariance, twist, twist covariance
 _ODOM = struct.Struct(f'<{_ODOM_DOUBLES}d')
 _ZERO36 = (0.0,) * 36
+#: a constant of a .msg definition: TYPE NAME=value (not a field)
+_CONSTANT = re.compile(r'^\S+\s+[A-Za-z0-9_]+\s*=')
+_HEADER_TYPES = frozenset({'std_msgs/Header', 'std_msgs/msg/Header'})
 
 
 class JointStateFields(NamedTuple):
@@ -244,3 +252,43 @@ def decode_image(data: bytes) -> ImageFields:
                            memoryview(data)[r.pos:r.pos + count])
     except (struct.error, UnicodeDecodeError, IndexError) as exc:
         raise ValueError(f'malformed Image: {exc}') from None
+
+
+# ----------------------------------------------------------------------------- stamps, any type
+def leading_time_ns(data: bytes | memoryview) -> int | None:
+    """The builtin_interfaces/Time right after the encapsulation header, in ns: a Header's stamp
+    (a type :func:`definition_starts_with_header`), a Clock's value; None if the buffer is too short.
+
+    The encapsulation header's second byte says the byte order (1 little endian, 0 big endian: a
+    bag may come from another machine); sec is an int32 and nanosec a uint32, both 4-aligned right
+    after it.
+    """
+    if len(data) < _HEADER + 8:
+        return None
+    sec, nanosec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, _HEADER)
+    return sec * 1_000_000_000 + nanosec
+
+
+def header_stamp_ns(data: bytes | memoryview) -> int | None:
+    """:func:`leading_time_ns`, but None for a zero stamp too: a Header nobody stamped (the
+    recorder and the analysis use the receive time instead)."""
+    return leading_time_ns(data) or None
+
+
+def definition_starts_with_header(type_name: str, definition: str) -> bool:
+    """True if the first field of a ros2msg definition (a .msg text, or rosbag2's concatenation of
+    them) is a std_msgs/Header, so that its CDR starts with the stamp (:func:`leading_time_ns`).
+
+    Comments, blank lines and constants are not fields; a bare ``Header`` is std_msgs' own only
+    inside std_msgs (elsewhere it names the package's own type); a definition whose first line is
+    rosbag2's delimiter of the dependencies has no field of its own.
+    """
+    for line in definition.splitlines():
+        line = line.split('#', 1)[0].strip()
+        if not line or _CONSTANT.match(line):
+            continue
+        if line.startswith('=' * 10):
+            return False
+        field_type = line.split()[0]
+        return field_type in _HEADER_TYPES or (field_type == 'Header' and type_name.startswith('std_msgs/'))
+    return False

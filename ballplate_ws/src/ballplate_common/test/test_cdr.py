@@ -133,3 +133,47 @@ def test_covariances_and_restamping():
     restamped = deserialize_message(cdr.with_stamp(serialize_message(info), 7_000_000_001), CameraInfo)
     info.header.stamp = ns_to_stamp(7_000_000_001)
     assert restamped == info
+
+
+def test_leading_time_is_the_stamp_rclpy_serialised():
+    for stamp in (0, 1, 999_999_999, 1_000_000_000, 3_010_000_000, 1_797_223_172_834_774_916,
+                  -1_500_000_000):       # Time(sec=-2, nanosec=5e8): sec is signed
+        msg = JointState(name=['plate_x'], effort=[0.5])
+        msg.header.stamp = ns_to_stamp(stamp)
+        assert cdr.leading_time_ns(serialize_message(msg)) == stamp
+        odom = Odometry()
+        odom.header.stamp = ns_to_stamp(stamp)
+        assert cdr.leading_time_ns(serialize_message(odom)) == stamp
+        assert cdr.leading_time_ns(serialize_message(Clock(clock=ns_to_stamp(stamp)))) == stamp
+        assert cdr.leading_time_ns(cdr.encode_clock(stamp)) == stamp
+    # an unset stamp is 0, and None for header_stamp_ns (the receive time stands in)
+    assert cdr.leading_time_ns(serialize_message(JointState())) == 0
+    assert cdr.header_stamp_ns(serialize_message(JointState())) is None
+    odom.header.stamp = ns_to_stamp(1234 * 10**9 + 567_000_001)
+    assert cdr.header_stamp_ns(serialize_message(odom)) == 1234 * 10**9 + 567_000_001
+    # big endian (encapsulation 0x00 0x00), written by hand: sec 3, nanosec 10 ms
+    assert cdr.leading_time_ns(b'\x00\x00\x00\x00' + bytes([0, 0, 0, 3, 0, 0x98, 0x96, 0x80])) == 3_010_000_000
+    assert cdr.leading_time_ns(cdr.encode_clock(5)[:11]) is None
+    assert cdr.header_stamp_ns(b'') is None
+
+
+def test_a_clock_encodes_as_rclpy_serialises_it():
+    for stamp in (0, 1, 10_000_000, 3_010_000_000, (2**31 - 1) * 10**9 + 999_999_999):
+        assert cdr.encode_clock(stamp) == serialize_message(Clock(clock=ns_to_stamp(stamp)))
+
+
+def test_which_definitions_start_with_a_header():
+    header = 'std_msgs/Header header\n'
+    assert cdr.definition_starts_with_header('sensor_msgs/msg/JointState', header + 'string[] name\n')
+    assert cdr.definition_starts_with_header('pkg/msg/T', '# a comment\n\nuint8 A=1\nint32 B = 2\n'
+                                             'std_msgs/msg/Header h  # first field\nfloat64 x\n')
+    assert not cdr.definition_starts_with_header('rosgraph_msgs/msg/Clock',
+                                                 'builtin_interfaces/Time clock\n')
+    assert not cdr.definition_starts_with_header('pkg/msg/T', 'float64 x\n' + header)
+    # a bare Header is std_msgs' own only inside std_msgs
+    assert cdr.definition_starts_with_header('std_msgs/msg/Stamped', 'Header header\n')
+    assert not cdr.definition_starts_with_header('pkg/msg/T', 'Header header\n')
+    # no field of its own before rosbag2's delimiter (an empty message), or none at all
+    assert not cdr.definition_starts_with_header('pkg/msg/Empty', '=' * 80 + '\nMSG: std_msgs/Header\n'
+                                                 + header)
+    assert not cdr.definition_starts_with_header('pkg/msg/Empty', '# nothing\n')

@@ -38,11 +38,10 @@ from mcap.stream_reader import get_chunk_data_stream
 from mcap_ros2.decoder import DecoderFactory
 
 from ballplate_common import interfaces as itf
+from ballplate_common.cdr import header_stamp_ns
 from ballplate_common.interfaces import (INTERNALS_NAMES, JOINT_X, JOINT_Y, REFERENCE_NAMES,
                                          TOPIC_BALL_STATE, TOPIC_EFFORT_COMMAND, TOPIC_GROUND_TRUTH,
                                          TOPIC_JOINT_STATES, TOPIC_VISION_ESTIMATE)
-
-from .mcap_rosbag import cdr_header_stamp_ns
 
 TOPIC_REFERENCE = {a: itf.TOPIC_REFERENCE.format(axis=a) for a in itf.AXES}
 TOPIC_INTERNALS = {a: itf.TOPIC_INTERNALS.format(axis=a) for a in itf.AXES}
@@ -433,7 +432,7 @@ def load_run(path: str | Path) -> RunData:
     for channel, message in messages:
         counts[channel.topic] = counts.get(channel.topic, 0) + 1
         if _match_topic(channel.topic, FRAME_TOPICS) is not None:
-            stamp = cdr_header_stamp_ns(message.data)
+            stamp = header_stamp_ns(message.data)
             stamps.setdefault(channel.topic, []).append(message.log_time if stamp is None else stamp)
         name = _match_topic(channel.topic, KNOWN_TOPICS)
         if name is None:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import os
 import re
-import struct
 import sys
 import time
 import zlib
@@ -45,8 +44,6 @@ _FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
 PRIMITIVE_TYPES = frozenset({'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8',
                              'int16', 'uint16', 'int32', 'uint32', 'int64', 'uint64', 'string',
                              'wstring'})
-_CONSTANT = re.compile(r'^\S+\s+[A-Za-z0-9_]+\s*=')
-HEADER_TYPES = frozenset({'std_msgs/Header', 'std_msgs/msg/Header'})
 
 
 class DefinitionNotFound(LookupError):
@@ -109,35 +106,6 @@ def full_message_definition(type_name: str, share_dirs: Sequence[Path] | None = 
         return out
 
     return expand(type_name, 50)
-
-
-def starts_with_header(type_name: str, share_dirs: Sequence[Path] | None = None) -> bool:
-    """True if the message's first field is a std_msgs/Header (so its stamp is at CDR offset 4)."""
-    text = msg_file(type_name, share_dirs).read_text(encoding='utf-8')
-    for line in text.splitlines():
-        line = line.split('#', 1)[0].strip()
-        if not line:
-            continue
-        if _CONSTANT.match(line):
-            continue
-        ftype = line.split()[0]
-        return ftype in HEADER_TYPES or (ftype == 'Header' and type_name.startswith('std_msgs/'))
-    return False
-
-
-def cdr_header_stamp_ns(data: bytes | memoryview) -> int | None:
-    """builtin_interfaces/Time at the start of a CDR message that begins with a Header, in ns.
-
-    The 4-byte encapsulation header says the byte order (0x00 0x01 little, 0x00 0x00 big); sec is
-    an int32 and nanosec a uint32, both 4-aligned right after it. None for a zero stamp.
-    """
-    if len(data) < 12:
-        return None
-    order = '<' if data[1] == 1 else '>'
-    sec, nsec = struct.unpack_from(order + 'iI', data, 4)
-    if sec == 0 and nsec == 0:
-        return None
-    return sec * 1_000_000_000 + nsec
 
 
 # --------------------------------------------------------------------- QoS as rosbag2 writes it

@@ -63,12 +63,12 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ballplate_common.cdr import definition_starts_with_header, header_stamp_ns
 from ballplate_common.rosutil import declare, run_node, steady_clock
 
 from . import census as census_mod
-from .mcap_rosbag import (LZ4_LEVELS, BagWriter, DefinitionNotFound, cdr_header_stamp_ns,
-                          full_message_definition, qos_profile_dict, qos_profiles_yaml,
-                          starts_with_header)
+from .mcap_rosbag import (LZ4_LEVELS, BagWriter, DefinitionNotFound, full_message_definition,
+                          qos_profile_dict, qos_profiles_yaml)
 
 HIDDEN_TOPICS = ('/rosout', '/parameter_events')
 IMAGE_TYPES = ('sensor_msgs/msg/Image',)
@@ -270,7 +270,7 @@ class Recorder(Node):
         try:
             msg_type = message_class(type_name)
             definition = full_message_definition(type_name)
-            stamped = starts_with_header(type_name)
+            stamped = definition_starts_with_header(type_name, definition)
         except (ImportError, AttributeError, ValueError, DefinitionNotFound) as exc:
             self.get_logger().warning(f'not recording {topic} ({type_name}): {exc}')
             self._skipped.add(topic)
@@ -291,7 +291,7 @@ class Recorder(Node):
 
         def on_message(data: bytes) -> None:
             now = clock.now().nanoseconds
-            stamp = cdr_header_stamp_ns(data) if stamped else None
+            stamp = header_stamp_ns(data) if stamped else None
             received[0] += 1
             bag.write(channel, data, now, now if stamp is None else stamp, received[0])
 

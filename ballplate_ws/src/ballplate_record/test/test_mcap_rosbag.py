@@ -7,13 +7,13 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float64MultiArray, Header, String
 
 from ballplate_record.bag import BagError, complete_prefix, read_records
-from ballplate_record.mcap_rosbag import (DELIMITER, BagWriter, cdr_header_stamp_ns,
-                                          full_message_definition, msg_dependencies,
-                                          qos_profile_dict, qos_profiles_yaml, starts_with_header)
+from ballplate_common.cdr import definition_starts_with_header
+from ballplate_record.mcap_rosbag import (DELIMITER, BagWriter, full_message_definition,
+                                          msg_dependencies, qos_profile_dict, qos_profiles_yaml)
 
 
 def test_full_definition_layout_matches_rosbag2():
@@ -59,13 +59,17 @@ def _schema(name, text, id=1):
     return Schema(id=id, name=name, encoding='ros2msg', data=text.encode())
 
 
-def test_header_stamp_from_cdr():
-    msg = JointState()
-    msg.header.stamp.sec, msg.header.stamp.nanosec = 1234, 567_000_001
-    assert cdr_header_stamp_ns(serialize_message(msg)) == 1234 * 10 ** 9 + 567_000_001
-    assert cdr_header_stamp_ns(serialize_message(JointState())) is None
-    assert starts_with_header('sensor_msgs/msg/JointState')
-    assert not starts_with_header('std_msgs/msg/Float64MultiArray')
+@pytest.mark.parametrize('type_name, cls', [
+    ('sensor_msgs/msg/JointState', JointState), ('nav_msgs/msg/Odometry', Odometry),
+    ('sensor_msgs/msg/Image', Image), ('sensor_msgs/msg/CameraInfo', CameraInfo),
+    ('std_msgs/msg/Float64MultiArray', Float64MultiArray), ('std_msgs/msg/Header', Header),
+    ('std_msgs/msg/String', String)])
+def test_a_full_definition_starts_with_a_header_as_the_generated_class_says(type_name, cls):
+    """What the recorder and the replay read from a schema (ballplate_common.cdr), against the
+    first field of the message class rosidl generated from the same .msg."""
+    first_type = next(iter(cls.get_fields_and_field_types().values()))
+    assert definition_starts_with_header(type_name, full_message_definition(type_name)) == \
+        (first_type == 'std_msgs/Header')
 
 
 def test_qos_yaml_is_rosbag2_version_9_layout():
