@@ -20,11 +20,14 @@ from pathlib import Path
 
 import pytest
 
+from ballplate_common.cdr import encode_clock, leading_time_ns
 from ballplate_common.testing import graph_env
+from ballplate_record.bag import BagError
 from ballplate_record.mcap_rosbag import BagWriter
-from ballplate_record.replay import (CLOCK_TOPIC, BagError, absolute, clock_cdr, cdr_time_ns,
-                                     load_source, lockstep_plan, parse_remaps, replay_qos,
-                                     timed_order)
+from ballplate_record.replay_plan import (Batch, LockstepSchedule, StartGate, TimedSchedule,
+                                          lockstep_plan, published_topics, timed_order)
+from ballplate_record.replay_source import (CLOCK_TOPIC, ReplayMessage, absolute, load_source,
+                                            parse_remaps, replay_qos)
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
@@ -66,11 +69,6 @@ def write_bag(path: Path, messages, qos: str = QOS_RELIABLE) -> None:
 MS = 1_000_000
 
 
-def test_cdr_time_and_clock_round_trip():
-    assert cdr_time_ns(clock_cdr(3_010_000_000)) == 3_010_000_000
-    assert cdr_time_ns(header_cdr(5 * MS)) == 5 * MS
-
-
 def test_qos_takes_the_strongest_offer_and_recorded_depth():
     two = (QOS_RELIABLE + QOS_RELIABLE.replace('reliable', 'best_effort')
            .replace('volatile', 'transient_local').replace('depth: 0', 'depth: 7'))
@@ -100,14 +98,14 @@ def synthetic_run(tmp_path: Path) -> Path:
     msgs = [
         ('/reference/x', js, ref(0), 0), ('/reference/x', js, ref(10 * MS), 0),
         ('/plate/joint_states', js, joint_state_cdr(0, ['plate_x', 'plate_y']), 0),
-        ('/clock', cl, clock_cdr(0), 0), ('/ball/state', odo, header_cdr(0), 0),
+        ('/clock', cl, encode_clock(0), 0), ('/ball/state', odo, header_cdr(0), 0),
         ('/plate/effort_command', js, joint_state_cdr(0, ['plate_y']), 0),
         ('/plate/effort_command', js, joint_state_cdr(0, ['plate_x']), 0),
-        ('/clock', cl, clock_cdr(10 * MS), 10 * MS), ('/ball/state', odo, header_cdr(10 * MS), 10 * MS),
+        ('/clock', cl, encode_clock(10 * MS), 10 * MS), ('/ball/state', odo, header_cdr(10 * MS), 10 * MS),
         ('/plate/joint_states', js, joint_state_cdr(10 * MS, ['plate_x', 'plate_y']), 10 * MS),
         ('/plate/joint_states', js, joint_state_cdr(10 * MS, ['plate_x', 'plate_y']), 10 * MS),
         ('/reference/x', js, ref(30 * MS), 20 * MS),       # the 20 ms tick was skipped
-        ('/clock', cl, clock_cdr(20 * MS), 20 * MS), ('/ball/state', odo, header_cdr(20 * MS), 20 * MS),
+        ('/clock', cl, encode_clock(20 * MS), 20 * MS), ('/ball/state', odo, header_cdr(20 * MS), 20 * MS),
         ('/plate/joint_states', js, joint_state_cdr(20 * MS, ['plate_x', 'plate_y']), 20 * MS),
     ]
     path = tmp_path / 'synthetic.mcap'
@@ -133,7 +131,7 @@ def test_lockstep_plan_orders_by_sample_time_and_releases_what_a_step_waits_for(
 def test_lockstep_plan_synthesises_the_clock_of_a_hardware_bag(tmp_path):
     source = load_source(synthetic_run(tmp_path), ['ball/state', 'plate/joint_states'])
     batches = lockstep_plan(source)
-    clocks = [cdr_time_ns(m.data) for b in batches for m in b.messages if m.topic == CLOCK_TOPIC]
+    clocks = [leading_time_ns(m.data) for b in batches for m in b.messages if m.topic == CLOCK_TOPIC]
     assert clocks == [0, 10 * MS, 20 * MS]
 
 def test_a_zero_stamp_is_t0_on_sim_time_and_unset_on_wall_clock(tmp_path):
@@ -143,11 +141,11 @@ def test_a_zero_stamp_is_t0_on_sim_time_and_unset_on_wall_clock(tmp_path):
     js, cl = 'sensor_msgs/msg/JointState', 'rosgraph_msgs/msg/Clock'
     step = lambda t: joint_state_cdr(t, ['plate_x', 'plate_y'])        # noqa: E731
     late = tmp_path / 'late.mcap'
-    write_bag(late, [('/clock', cl, clock_cdr(0), 0), ('/clock', cl, clock_cdr(10 * MS), 10 * MS),
+    write_bag(late, [('/clock', cl, encode_clock(0), 0), ('/clock', cl, encode_clock(10 * MS), 10 * MS),
                      ('/plate/joint_states', js, step(0), 10 * MS),
                      ('/plate/joint_states', js, step(10 * MS), 10 * MS)])
     batches = lockstep_plan(load_source(late))
-    assert [(b.step_ns, cdr_time_ns(b.step.data)) for b in batches] == [(0, 0), (10 * MS, 10 * MS)]
+    assert [(b.step_ns, leading_time_ns(b.step.data)) for b in batches] == [(0, 0), (10 * MS, 10 * MS)]
     wall = tmp_path / 'wall.mcap'
     t0 = 1_800_000_000 * 10**9
     write_bag(wall, [('/plate/joint_states', js, step(0), t0 + 5 * MS),
@@ -161,6 +159,84 @@ def test_timed_order_is_the_recorded_receive_order(tmp_path):
     order = timed_order(source)
     assert [m.log_ns for m in order] == sorted(m.log_ns for m in order)
     assert len(order) == 15                           # everything, repeats included
+
+
+def message(topic: str, log_ms: int, time_ms: int | None = None) -> ReplayMessage:
+    t = log_ms if time_ms is None else time_ms
+    return ReplayMessage(topic, b'', log_ms * MS, t * MS, 0)
+
+
+def test_timed_schedule_releases_each_message_at_its_scaled_receive_time():
+    order = [message('/a', 100), message('/b', 110), message('/a', 130)]
+    timed = TimedSchedule(order, rate=2.0)                  # twice as fast: 10 ms in 5 ms
+    assert timed.due(0.0) == order[:1]                      # the first at once
+    assert timed.due(0.004) == []                           # 8 ms of recorded time
+    assert timed.due(0.006) == order[1:2]                   # 12 ms >= 10 ms
+    assert timed.due(0.014) == [] and not timed.done        # 28 ms < 30 ms
+    assert timed.due(0.016) == order[2:] and timed.done
+    assert timed.due(1.0) == []
+    with pytest.raises(ValueError):
+        TimedSchedule(order, rate=0.0)
+
+
+def test_start_gate_settles_and_times_out():
+    gate = StartGate(settle_s=0.2, timeout_s=60.0, t0=100.0)
+    assert gate.update(100.0, ready=False) == StartGate.WAIT
+    assert gate.update(100.1, ready=True) == StartGate.WAIT
+    assert gate.update(100.2, ready=False) == StartGate.WAIT    # a reader went away: settle again
+    assert gate.update(100.3, ready=True) == StartGate.WAIT
+    assert gate.update(100.45, ready=True) == StartGate.WAIT     # 0.15 s of 0.2
+    assert not gate.started
+    assert gate.update(100.6, ready=True) == StartGate.START
+    assert gate.started_at == 100.6
+    assert gate.update(500.0, ready=False) == StartGate.START   # once started, started
+    late = StartGate(settle_s=0.2, timeout_s=60.0, t0=0.0)
+    assert late.update(60.0, ready=False) == StartGate.WAIT
+    assert late.update(60.5, ready=False) == StartGate.TIMEOUT
+
+
+def lockstep_batches() -> list[Batch]:
+    step0, step10 = message('/plate/joint_states', 0), message('/plate/joint_states', 10)
+    return [Batch([message('/clock', 0), step0], 0, step0),
+            Batch([message('/clock', 10), step10], 10 * MS, step10),
+            Batch([message('/reference/x', 30)])]       # what no step waited for
+
+
+def test_lockstep_schedule_waits_for_every_joint_resends_and_times_out():
+    batches = lockstep_batches()
+    plan = LockstepSchedule(batches, answers=2, answer_timeout_s=10.0, resend_period_s=0.2)
+    assert plan.release(0.0) is batches[0]
+    assert plan.release(0.01) is None                        # step 0 awaits its answers
+    assert not plan.answer(10 * MS, ['plate_x'])             # another step's stamp: ignored
+    assert not plan.answer(0, ['plate_x'])
+    assert not plan.answer(0, ['plate_x'])                   # the same joint twice is one
+    assert plan.resend(0.1) is None
+    assert plan.resend(0.3) is batches[0].step               # 0.3 s > 0.2 s since sent
+    assert plan.resend(0.4) is None                          # 0.1 s since the re-send
+    assert plan.resend(0.55) is batches[0].step
+    assert not plan.timed_out(10.0)                          # 10 s since first sent: not over
+    assert plan.timed_out(10.01)
+    assert plan.answer(0, ['plate_y']) and plan.waiting is None
+    assert plan.release(11.0) is batches[1]
+    assert plan.answer(10 * MS, ['plate_x', 'plate_y'])      # one message may answer both
+    assert plan.release(11.1) is batches[2] and plan.waiting is None   # no step: no wait
+    assert plan.release(11.2) is None and plan.done
+
+
+def test_lockstep_schedule_without_answers_releases_every_batch():
+    batches = lockstep_batches()
+    plan = LockstepSchedule(batches, answers=0, answer_timeout_s=10.0, resend_period_s=0.2)
+    assert [plan.release(0.0) for _ in range(4)] == batches + [None]
+    assert plan.done and not plan.timed_out(100.0) and plan.resend(100.0) is None
+
+
+def test_lockstep_publishes_a_synthesised_clock_only_where_the_bag_has_none(tmp_path):
+    hardware = load_source(synthetic_run(tmp_path), ['ball/state', 'plate/joint_states'])
+    assert set(published_topics(hardware, lockstep=True)) == {CLOCK_TOPIC, '/ball/state',
+                                                              '/plate/joint_states'}
+    assert CLOCK_TOPIC not in published_topics(hardware, lockstep=False)
+    sim = load_source(synthetic_run(tmp_path), SENSOR_TOPICS[:-1])
+    assert published_topics(sim, lockstep=True) == sim.topics
 
 
 def test_bad_bags_get_clear_errors(tmp_path):
