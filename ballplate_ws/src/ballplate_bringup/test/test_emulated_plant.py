@@ -6,7 +6,7 @@ import pytest
 
 from ballplate_common.params import PlantParams
 from ballplate_driver import control_table as ct
-from ballplate_bringup.emulated_plant import PlateCoupling
+from ballplate_bringup.plate_coupling import PlateCoupling
 from ballplate_driver.emulator import EmulatedBus
 
 TICK = 2 * math.pi / 4096
