@@ -42,18 +42,16 @@ NODES = {
                  {'output': '{tmp}/params.mcap'}),
     'driver': ('ballplate_driver', 'ballplate_driver.driver_node', 'DriverNode', {'port': '{port}'}),
     'vision': ('ballplate_vision', 'ballplate_vision.vision_node', 'VisionNode', {}),
+    'emulated_plant': ('ballplate_bringup', 'ballplate_bringup.emulated_plant', 'EmulatedPlantNode',
+                       {'port_link': '{tmp}/ttyXM430'}),     # the test rig of scripts/hw.sh --emulated
 }
-#: nodes in the registry but not in docs/parameters.md (a test rig; its parameters are in docs/hardware.md)
-REGISTRY_ONLY = {
-    'emulated_plant': ('ballplate_bringup', 'ballplate_bringup.emulated_plant', '_make_node',
-                       {'port_link': '{tmp}/ttyXM430'}),
-}
+#: nodes in the registry but not in docs/parameters.md (same layout as NODES; none at present)
+REGISTRY_ONLY: dict = {}
 #: declared by rclpy on every node; documented once
 COMMON = ('use_sim_time',)
 #: console scripts that are tools, not nodes (no parameters of their own)
 NOT_NODES = {'experiment', 'analyze', 'calibrate', 'xm430_emulator', 'report',
-             'replay',           # a node, but configured by its command line (no ROS parameters)
-             'emulated_plant'}   # the test rig of the emulated hardware run (docs/hardware.md)
+             'replay'}           # a node, but configured by its command line (no ROS parameters)
 NOT_NODES |= {'torque_off'}   # ballplate_driver's one-shot torque-off tool, no ROS (docs/hardware.md)
 
 

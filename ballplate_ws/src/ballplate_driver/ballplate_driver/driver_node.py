@@ -24,7 +24,6 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -33,7 +32,7 @@ from std_srvs.srv import Trigger
 
 from ballplate_common.actuation import Actuation
 from ballplate_common.interfaces import PLATE_FRAME, TOPIC_EFFORT_COMMAND, TOPIC_JOINT_STATES
-from ballplate_common.rosutil import run_node, stamp_to_ns
+from ballplate_common.rosutil import declare, run_node, stamp_to_ns
 
 from . import control_table as ct
 from .bus import DynamixelBus
@@ -44,51 +43,6 @@ from .core import EXIT_BAD_CONFIG, ERROR, STOPPED, WARN, CommandRejected, Driver
 #: best effort: only the latest matters and a best-effort reader matches either kind of writer.
 SAMPLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
-_DEFAULT = DriverConfig()
-_ACT = _DEFAULT.actuation
-
-
-def _float(desc: str, lo: float, hi: float) -> ParameterDescriptor:
-    return ParameterDescriptor(description=desc, floating_point_range=[FloatingPointRange(
-        from_value=float(lo), to_value=float(hi), step=0.0)])
-
-
-def _int(desc: str, lo: int, hi: int) -> ParameterDescriptor:
-    return ParameterDescriptor(description=desc, integer_range=[IntegerRange(
-        from_value=int(lo), to_value=int(hi), step=1)])
-
-
-#: name -> (default, descriptor). Arrays carry no range in ROS: DriverConfig checks them.
-PARAMETERS = {
-    'port': (_DEFAULT.port, ParameterDescriptor(description='serial device of the U2D2 (or the emulator pty)')),
-    'baud_rate': (_DEFAULT.baud_rate, _int('bit/s; the motors must be set to the same (Baud Rate(8) = 3 '
-                                           'for 1 Mbps; factory default is 57600, too slow for 100 Hz)',
-                                           9600, 4_500_000)),
-    'motor_ids': (list(_DEFAULT.motor_ids), ParameterDescriptor(
-        description='[ID of the motor turning plate_x, ID of the motor turning plate_y]')),
-    'mounting_signs': (list(_DEFAULT.mounting_signs), ParameterDescriptor(
-        description='+1/-1 per motor: sign from motor ticks to the plate angle (REP 103)')),
-    'zero_offsets': (list(_DEFAULT.zero_offsets), ParameterDescriptor(
-        description='Present Position (ticks) of each motor with the plate level')),
-    'link_d': (_ACT.link_d, _float('lower link on the motor shaft, m (Table 2)', 1e-3, 1.0)),
-    'link_l': (_ACT.link_l, _float('plate centre to the upper link joint, m (Table 2)', 1e-3, 1.0)),
-    'torque_per_amp': (_ACT.torque_per_amp, _float('eq. 53 slope, N m/A', 0.01, 10.0)),
-    'torque_offset': (_ACT.torque_offset, _float('eq. 53 offset (dead band), N m', 0.0, 5.0)),
-    'current_limit': (_ACT.current_limit, _float('A; written to Current Limit(38), clamps Goal Current',
-                                                 ct.CURRENT_UNIT_A, 1193 * ct.CURRENT_UNIT_A)),
-    'angle_limits': (list(_DEFAULT.angle_limits), ParameterDescriptor(
-        description='|plate angle| limit per joint [plate_x, plate_y], rad: beyond it the joint gets zero current')),
-    'command_timeout': (_DEFAULT.command_timeout, _float('s without a fresh command -> zero current', 0.01, 0.5)),
-    'rate': (_DEFAULT.rate, _float('bus cycle rate, Hz', 1.0, 330.0)),
-    'bus_watchdog': (_DEFAULT.bus_watchdog, _float('s; Bus Watchdog(98) on the motors (20 ms units)',
-                                                   0.02, 2.54)),
-    'return_delay_us': (_DEFAULT.return_delay_us, _float('Return Delay Time(9), us (2 us units)', 0.0, 508.0)),
-    'max_consecutive_errors': (_DEFAULT.max_consecutive_errors, _int('failed cycles before comm fault', 1, 100)),
-    'reconnect_period': (_DEFAULT.reconnect_period, _float('s between reconnection attempts', 0.05, 60.0)),
-    'usb_latency_ms': (_DEFAULT.usb_latency_ms, _float('USB latency allowed in the reply timeout, ms', 0.0, 32.0)),
-    'diagnostics_period': (1.0, _float('s between /diagnostics messages', 0.05, 60.0)),
-}
-
 
 class DriverNode(Node):
     def __init__(self) -> None:
@@ -96,9 +50,7 @@ class DriverNode(Node):
         self.config_error: str | None = None
         self.core: DriverCore | None = None
         try:
-            for name, (default, descriptor) in PARAMETERS.items():
-                self.declare_parameter(name, default, descriptor)
-            self.config = self._read_config()
+            self.config = self._declare_config()
         except (ValueError, TypeError, ParameterException) as exc:
             # before the bus is touched: run_node's loop ends at once (done), exit code 2
             self.config_error = f'{type(exc).__name__}: {exc}'
@@ -114,14 +66,58 @@ class DriverNode(Node):
                                                 qos_profile_sensor_data)
         self.srv_reset = self.create_service(Trigger, '~/reset', self._on_reset)
         self.timer = self.create_timer(1.0 / c.rate, self._on_timer)
-        self.diag_timer = self.create_timer(self.get_parameter('diagnostics_period').value, self._on_diagnostics)
+        self.diag_timer = self.create_timer(self.diagnostics_period, self._on_diagnostics)
         self.get_logger().info(
             f'driver on {c.port} at {c.baud_rate} bit/s, IDs {list(c.motor_ids)} (plate_x, plate_y), '
             f'signs {list(c.mounting_signs)}, zero offsets {list(c.zero_offsets)}, {c.rate} Hz, '
             f'current limit {c.current_limit_units} units ({c.current_limit_units * ct.CURRENT_UNIT_A:.3f} A)')
 
-    def _read_config(self) -> DriverConfig:
-        v = {name: self.get_parameter(name).value for name in PARAMETERS}
+    def _declare_config(self) -> DriverConfig:
+        """Declare every parameter (``rosutil.declare``: description, range; read-only, as the
+        driver reads them once, here), then build the configuration, which checks them together
+        (arrays carry no range in ROS)."""
+        d = DriverConfig()
+        act = d.actuation
+        ro = dict(read_only=True)
+        v = dict(
+            port=declare(self, 'port', d.port, 'serial device of the U2D2 (or the emulator pty)', **ro),
+            baud_rate=declare(self, 'baud_rate', d.baud_rate, 'bit/s; the motors must be set to the same '
+                              '(Baud Rate(8) = 3 for 1 Mbps; factory default is 57600, too slow for 100 Hz)',
+                              (9600, 4_500_000, 1), **ro),
+            motor_ids=declare(self, 'motor_ids', list(d.motor_ids),
+                              '[ID of the motor turning plate_x, ID of the motor turning plate_y]', **ro),
+            mounting_signs=declare(self, 'mounting_signs', list(d.mounting_signs),
+                                   '+1/-1 per motor: sign from motor ticks to the plate angle (REP 103)', **ro),
+            zero_offsets=declare(self, 'zero_offsets', list(d.zero_offsets),
+                                 'Present Position (ticks) of each motor with the plate level', **ro),
+            link_d=declare(self, 'link_d', act.link_d, 'lower link on the motor shaft, m (Table 2)',
+                           (1e-3, 1.0), **ro),
+            link_l=declare(self, 'link_l', act.link_l, 'plate centre to the upper link joint, m (Table 2)',
+                           (1e-3, 1.0), **ro),
+            torque_per_amp=declare(self, 'torque_per_amp', act.torque_per_amp, 'eq. 53 slope, N m/A',
+                                   (0.01, 10.0), **ro),
+            torque_offset=declare(self, 'torque_offset', act.torque_offset, 'eq. 53 offset (dead band), N m',
+                                  (0.0, 5.0), **ro),
+            current_limit=declare(self, 'current_limit', act.current_limit,
+                                  'A; written to Current Limit(38), clamps Goal Current',
+                                  (ct.CURRENT_UNIT_A, 1193 * ct.CURRENT_UNIT_A), **ro),
+            angle_limits=declare(self, 'angle_limits', list(d.angle_limits), '|plate angle| limit per joint '
+                                 '[plate_x, plate_y], rad: beyond it the joint gets zero current', **ro),
+            command_timeout=declare(self, 'command_timeout', d.command_timeout,
+                                    's without a fresh command -> zero current', (0.01, 0.5), **ro),
+            rate=declare(self, 'rate', d.rate, 'bus cycle rate, Hz', (1.0, 330.0), **ro),
+            bus_watchdog=declare(self, 'bus_watchdog', d.bus_watchdog,
+                                 's; Bus Watchdog(98) on the motors (20 ms units)', (0.02, 2.54), **ro),
+            return_delay_us=declare(self, 'return_delay_us', d.return_delay_us,
+                                    'Return Delay Time(9), us (2 us units)', (0.0, 508.0), **ro),
+            max_consecutive_errors=declare(self, 'max_consecutive_errors', d.max_consecutive_errors,
+                                           'failed cycles before comm fault', (1, 100, 1), **ro),
+            reconnect_period=declare(self, 'reconnect_period', d.reconnect_period,
+                                     's between reconnection attempts', (0.05, 60.0), **ro),
+            usb_latency_ms=declare(self, 'usb_latency_ms', d.usb_latency_ms,
+                                   'USB latency allowed in the reply timeout, ms', (0.0, 32.0), **ro))
+        self.diagnostics_period = declare(self, 'diagnostics_period', 1.0, 's between /diagnostics messages',
+                                          (0.05, 60.0), **ro)
         actuation = Actuation(link_d=v['link_d'], link_l=v['link_l'], torque_per_amp=v['torque_per_amp'],
                               torque_offset=v['torque_offset'], current_limit=v['current_limit'])
         return DriverConfig(
