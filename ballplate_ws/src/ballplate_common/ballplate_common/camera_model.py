@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 import yaml
 
-from ballplate_common.params import extract_section
+from ballplate_common.params import check_fields, read_section
 
 CAMERA_FRAME = 'camera_optical'
 
@@ -125,11 +125,7 @@ class CameraConfig:
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> 'CameraConfig':
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f'unknown camera parameter(s): {", ".join(unknown)}; '
-                             f'known: {", ".join(sorted(known))}')
+        check_fields(cls, values, 'camera')
         clean = {}
         for key, value in values.items():
             clean[key] = tuple(value) if isinstance(value, (list, tuple)) else value
@@ -137,9 +133,7 @@ class CameraConfig:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> 'CameraConfig':
-        with open(path, encoding='utf-8') as stream:
-            doc = yaml.safe_load(stream)
-        return cls.from_mapping(extract_camera_mapping(doc, str(path)))
+        return cls.from_mapping(read_section(path, 'camera'))
 
     def to_mapping(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
@@ -192,11 +186,6 @@ class CameraConfig:
         return {'width': self.width, 'height': self.height, 'frame_id': self.frame_id,
                 'distortion_model': 'plumb_bob', 'D': [float(v) for v in self.distortion],
                 'K': K.ravel().tolist(), 'R': np.eye(3).ravel().tolist(), 'P': P.ravel().tolist()}
-
-
-def extract_camera_mapping(doc: Any, where: str = '<yaml>') -> Mapping[str, Any]:
-    """The ``camera`` mapping of a ROS 2 parameters document (or of a bare mapping)."""
-    return extract_section(doc, 'camera', where)
 
 
 class CameraModel:

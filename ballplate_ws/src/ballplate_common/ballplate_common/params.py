@@ -125,20 +125,14 @@ class PlantParams:
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> 'PlantParams':
         """Build from a mapping of field names; unknown names are an error, missing ones default."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f'unknown plant parameter(s): {", ".join(unknown)}; '
-                             f'known: {", ".join(sorted(known))}')
+        check_fields(cls, values, 'plant')
         return cls(**{k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
                       for k, v in values.items()})
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> 'PlantParams':
         """Read a ROS 2 parameters file (``<node>: ros__parameters: plant: {...}``) or a bare mapping."""
-        with open(path, encoding='utf-8') as stream:
-            doc = yaml.safe_load(stream)
-        return cls.from_mapping(extract_plant_mapping(doc, str(path)))
+        return cls.from_mapping(read_section(path, 'plant'))
 
     def to_mapping(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -191,6 +185,16 @@ def extract_section(doc: Any, key: str, where: str = '<yaml>', fallback_to_doc: 
     raise ValueError(f'{where}: no "{key}" parameters found (expected <node>: ros__parameters: {key}: ...)')
 
 
-def extract_plant_mapping(doc: Any, where: str = '<yaml>') -> Mapping[str, Any]:
-    """The ``plant`` mapping of a ROS 2 parameters document (first node entry that has one)."""
-    return extract_section(doc, 'plant', where)
+def read_section(path: str | Path, key: str) -> Mapping[str, Any]:
+    """The ``key`` section (:func:`extract_section`) of the YAML parameters file at `path`."""
+    with open(path, encoding='utf-8') as stream:
+        return extract_section(yaml.safe_load(stream), key, str(path))
+
+
+def check_fields(cls, values: Mapping[str, Any], what: str) -> None:
+    """ValueError naming every key of `values` that is not a field of the dataclass `cls` (a
+    misspelt name in a YAML file must not fall back to its default unnoticed)."""
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f'unknown {what} parameter(s): {", ".join(unknown)}; known: {", ".join(sorted(known))}')
