@@ -5,7 +5,6 @@ it), so the pure modules stay importable without ROS.
 """
 from __future__ import annotations
 
-import math
 import signal
 import sys
 from typing import Any, Callable, Optional, Sequence
@@ -16,8 +15,9 @@ def declare(node, name: str, default: Any, description: str,
             choices: Optional[Sequence[str]] = None):
     """Declare a parameter with a descriptor (description, range, read-only) and return its value.
 
-    ``value_range`` is (lo, hi[, step]) for ints and floats; ``choices`` is documented in the
-    description (rcl has no enum constraint) and enforced by ``check_choice``.
+    ``value_range`` is (lo, hi[, step]) for ints and floats (rclpy enforces it); ``choices`` is
+    appended to the description (rcl has no enum constraint) and enforced here: a value outside
+    them is a ValueError.
     """
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
@@ -63,14 +63,6 @@ def declare_plant_params(node, prefix: str = 'plant'):
     return PlantParams.from_mapping(values)
 
 
-def params_with_prefix(node, prefix: str) -> dict:
-    """Current values of every declared parameter named ``prefix.<name>`` as {name: value}."""
-    out = {}
-    for name, param in node.get_parameters_by_prefix(prefix).items():
-        out[name] = param.value
-    return out
-
-
 def stream_qos(transient: bool = False):
     """The QoS of the graph's own streams (samples, /clock, references, commands, internals).
 
@@ -93,15 +85,6 @@ def steady_clock():
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
-def to_stamp(seconds: float):
-    from builtin_interfaces.msg import Time
-    sec = math.floor(seconds)
-    nanosec = int(round((seconds - sec) * 1e9))
-    if nanosec >= 1_000_000_000:
-        sec, nanosec = sec + 1, nanosec - 1_000_000_000
-    return Time(sec=int(sec), nanosec=nanosec)
-
-
 def stamp_to_ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
@@ -109,10 +92,6 @@ def stamp_to_ns(stamp) -> int:
 def ns_to_stamp(ns: int):
     from builtin_interfaces.msg import Time
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
-
-
-def all_finite(values) -> bool:
-    return all(math.isfinite(v) for v in values)
 
 
 class RefusedToStart(Exception):
