@@ -1,6 +1,6 @@
 """Which ball state and reference a controller uses for a joint sample (pure, no rclpy).
 
-Two policies (architecture.md, "Time"):
+Two policies (docs/graph.md, "Time"):
 
 * latest (real time, hardware): the newest ball state and reference; an input older than its
   timeout relative to the sample makes the sample *stale* (the node commands zero torque).
