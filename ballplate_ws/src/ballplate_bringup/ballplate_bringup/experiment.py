@@ -42,6 +42,10 @@ class RunResult:
     metrics: Dict[str, Any]
 
 
+#: Where each plate joint's angle is in the plant state q = (x, y, theta_x, theta_y).
+Q_INDEX = {itf.JOINT_X: 2, itf.JOINT_Y: 3}
+
+
 def plant_for_profile(profile: str) -> PlantParams:
     try:
         return PlantParams.named(PROFILES[profile])
@@ -82,7 +86,7 @@ def run(scenario: Scenario, controller: str = 'aflnn', profile: str = 'ideal', s
             diverged_at = k
             break
         # The x-ball law tilts about y (theta_y = q[3]); the y-ball law about x (q[2]).
-        joint_index = {'x': 3, 'y': 2}
+        joint_index = {axis: Q_INDEX[itf.JOINT_FOR_AXIS[axis]] for axis in itf.AXES}
         tau = np.zeros(2)
         for i, axis in enumerate(itf.AXES):
             j = joint_index[axis]
