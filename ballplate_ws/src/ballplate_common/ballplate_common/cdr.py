@@ -177,6 +177,10 @@ class _Reader:
         self.pos += 8
         return sec * 1_000_000_000 + nanosec
 
+    def header(self) -> tuple[int, str]:
+        """A std_msgs/Header: (stamp in ns, frame_id)."""
+        return self.stamp_ns(), self.string()
+
     def u32(self) -> int:
         self.align(4)
         (value,) = _U32.unpack_from(self.data, self.pos)
@@ -207,8 +211,7 @@ def decode_joint_state(data: bytes) -> JointStateFields:
     """The fields of a serialised sensor_msgs/JointState; ValueError if it is malformed."""
     try:
         r = _Reader(data)
-        stamp = r.stamp_ns()
-        frame = r.string()
+        stamp, frame = r.header()
         count = r.u32()
         if count > len(data):
             raise ValueError('CDR name count runs past the message')
@@ -222,8 +225,7 @@ def decode_odometry(data: bytes) -> OdometryFields:
     """The fields of a serialised nav_msgs/Odometry but the covariances."""
     try:
         r = _Reader(data)
-        stamp = r.stamp_ns()
-        frame = r.string()
+        stamp, frame = r.header()
         child = r.string()
         r.align(8)
         v = _ODOM.unpack_from(data, r.pos)
@@ -236,8 +238,7 @@ def decode_image(data: bytes) -> ImageFields:
     """The fields of a serialised sensor_msgs/Image; ``data`` a view into ``data`` (no copy)."""
     try:
         r = _Reader(data)
-        stamp = r.stamp_ns()
-        frame = r.string()
+        stamp, frame = r.header()
         r.align(4)
         height, width = struct.unpack_from('<II', data, r.pos)
         r.pos += 8
