@@ -13,7 +13,7 @@ What makes the file open in ``ros2 bag play/info``, Foxglove and the ``mcap`` CL
 
 Crash safety (:class:`BagWriter`): the current chunk is closed and flushed to the OS at least every
 ``chunk_interval_s`` (and when it exceeds ``chunk_size`` bytes), so a SIGKILLed recorder leaves a
-file whose complete chunks a non-seeking reader recovers (see ``bag.read_records``).
+file whose complete chunks a non-seeking reader recovers (see ``mcap_records.read_records``).
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """What a replay publishes, read from a recorded bag: topics, their QoS, the messages (pure).
 
-:func:`load_source` opens the bag read-only (``bag.read_records``: a truncated file or a lost
+:func:`load_source` opens the bag read-only (``mcap_records.read_records``: a truncated file or a lost
 chunk still gives what it holds) and returns a :class:`ReplaySource`: the selected topics, each
 with the QoS its recorded publishers offered (:func:`replay_qos`) and whether its type starts
 with a Header, and every message with its receive time and sample time. What to publish when is
@@ -17,7 +17,8 @@ import yaml
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
 
-from .bag import CONTRACT_TYPES, BagError, contract_topic, read_records
+from .bag import CONTRACT_TYPES, contract_topic
+from .mcap_records import BagError, read_records
 
 CLOCK_TOPIC = '/clock'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'

@@ -10,7 +10,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 
-from ballplate_record.bag import BagError, complete_prefix, read_records
+from ballplate_record.mcap_records import BagError, complete_prefix, read_records
 from ballplate_common.cdr import definition_starts_with_header
 from ballplate_record.mcap_rosbag import (DELIMITER, BagWriter, full_message_definition,
                                           msg_dependencies, qos_profile_dict, qos_profiles_yaml)
