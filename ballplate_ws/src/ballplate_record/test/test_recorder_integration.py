@@ -202,20 +202,31 @@ def test_start_gate_holds_the_gate_topic_until_every_writer_is_matched(procs, tm
 
 # a JointState publisher named by argv[1] on /late with argv[2] reliability, for argv[3] seconds
 LATE_PUBLISHER = '''
-import sys, time
+import signal, sys, time
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
-rclpy.init()
-node = rclpy.create_node('late_' + sys.argv[1])
-qos = QoSProfile(depth=100, reliability=ReliabilityPolicy[sys.argv[2]])
-pub = node.create_publisher(JointState, '/late', qos)
-end = time.monotonic() + float(sys.argv[3])
-while time.monotonic() < end:
-    msg = JointState(name=[sys.argv[1]])
+name, reliability, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+node = rclpy.create_node('late_' + name)
+pub = node.create_publisher(JointState, '/late', QoSProfile(depth=100, reliability=ReliabilityPolicy[reliability]))
+deadline = time.monotonic() + 60
+while pub.get_subscription_count() < 1:      # a reader whose QoS matches ours: the recorder's
+    if time.monotonic() > deadline:
+        sys.exit('no matching reader after 60 s')
+    time.sleep(0.01)
+print('matched', flush=True)
+sent = 0
+while not stop and (count == 0 or sent < count):      # count 0: until SIGTERM
+    msg = JointState(name=[name])
     msg.header.stamp = node.get_clock().now().to_msg()
     pub.publish(msg)
+    sent += 1
     time.sleep(0.01)
+time.sleep(0.5)                              # let the last best-effort samples arrive
 node.destroy_node()
 rclpy.try_shutdown()
 '''
@@ -223,14 +234,18 @@ rclpy.try_shutdown()
 
 def test_a_later_publisher_with_weaker_qos_is_recorded_too(procs, tmp_path):
     # the recorder re-reads the publishers' QoS only when their number changes: a best-effort
-    # publisher joining a reliable one must still make it resubscribe best effort
+    # publisher joining a reliable one must still make it resubscribe best effort. Each publisher
+    # counts its messages from the moment a reader matches it (B: only once the recorder has
+    # resubscribed best effort, its reliable reader does not match B), not from its start, so a
+    # loaded machine's slow discovery cannot leave B's window empty.
     bag = tmp_path / 'late.mcap'
     rec = procs.recorder(bag, 'topics:=[/late]')
-    first = procs._start([sys.executable, '-c', LATE_PUBLISHER, 'A', 'RELIABLE', '9'])
-    time.sleep(3.0)
-    second = procs._start([sys.executable, '-c', LATE_PUBLISHER, 'B', 'BEST_EFFORT', '4'])
-    for proc in (second, first):
-        assert proc.wait(timeout=30) == 0, proc.communicate()[1]
+    first = procs._start([sys.executable, '-c', LATE_PUBLISHER, 'A', 'RELIABLE', '0'])
+    assert first.stdout.readline().strip() == 'matched', first.communicate(timeout=30)
+    second = procs._start([sys.executable, '-c', LATE_PUBLISHER, 'B', 'BEST_EFFORT', '200'])
+    assert second.wait(timeout=120) == 0, second.communicate()[1]
+    first.send_signal(signal.SIGTERM)
+    assert first.wait(timeout=30) == 0, first.communicate()[1]
     code, err = stop(rec, signal.SIGTERM)
     assert code == 0, err
     assert 'weaker QoS; resubscribing' in err
@@ -238,4 +253,4 @@ def test_a_later_publisher_with_weaker_qos_is_recorded_too(procs, tmp_path):
     factory = DecoderFactory()
     for schema, channel, message in make_reader(open(bag, 'rb')).iter_messages():
         names[factory.decoder_for(channel.message_encoding, schema)(message.data).name[0]] += 1
-    assert names['A'] > 100 and names['B'] > 100, names
+    assert names['A'] > 100 and names['B'] > 100, names      # B sent 200
