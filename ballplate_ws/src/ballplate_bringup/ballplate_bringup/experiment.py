@@ -25,13 +25,11 @@ import numpy as np
 from ballplate_common import interfaces as itf
 from ballplate_common.metrics import METRIC_KEYS, compute_metrics
 from ballplate_common.params import PlantParams
-from ballplate_common.scenarios import SCENARIOS, Scenario, axis_seed, get_scenario
+from ballplate_common.scenarios import PROFILES, SCENARIOS, Scenario, axis_seed, get_scenario
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.trajectories import scenario_trajectory
 from ballplate_sim.integrator import PlantSim
 from ballplate_sim.sensors import BallSensor
-
-PROFILES = {'ideal': 'paper', 'hardware': 'hardware'}
 
 
 @dataclass

@@ -53,6 +53,12 @@ SCENARIOS: Dict[str, Scenario] = {
 }
 
 
+#: The plant a run's ``--profile`` names: its ballplate_common.params.PlantParams.named set (the
+#: simulator's and the emulated plant's ``profile`` parameter). ideal: Table 2, exact sensing;
+#: hardware: Table 2 plus the non-ideal effects of plant_hardware.yaml (docs/plant.md).
+PROFILES: Dict[str, str] = {'ideal': 'paper', 'hardware': 'hardware'}
+
+
 def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
