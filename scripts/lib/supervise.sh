@@ -1,12 +1,12 @@
 # shellcheck shell=bash
-# The run supervisor shared by sim.sh and hw.sh (sourced after env.sh; set bp_script and bp_out).
+# The run supervisor shared by sim.sh and hw.sh (sourced after env.sh; set bp_script, then bp_graph).
 # Every node runs in its own session (setsid: a Ctrl-C to the script's group does not reach it)
 # with its own log. The run is one unit: the first node to end before the run does stops all of
 # them (named, with its exit code and the tail of its log), the stop is ordered (hw.sh stops the
 # driver first), a node still there 5 s after SIGTERM is named and killed, and the run ends with
 # one summary line and a non-zero exit whenever anything failed (docs/graph.md, "Supervision").
 
-bp_script="${bp_script:-ballplate}" bp_out="${bp_out:-}"   # the caller sets both
+bp_script="${bp_script:-ballplate}" bp_out="${bp_out:-}"   # the caller's name; bp_graph sets bp_out
 bp_pids=() bp_names=()          # nodes still to be reaped, in start order
 declare -A bp_rc=()             # exit status of each node that has ended
 declare -A bp_named=()          # nodes whose end is already among the causes
@@ -38,6 +38,37 @@ _bp_reaped() {       # _bp_reaped PID STATUS: record and forget a node that has 
     fi
   done
 }
+
+# bp_graph sim|hw OPTION...: the script's options, checked, and the graph they choose, from its one
+# description (python -m ballplate_bringup.graph_cli; bad options, names, files or devices: its
+# one-line error, exit 2, nothing started). Sets the nodes in start order (bp_nodes), the run's
+# facts as arrays run_KEY (run_out, run_scenario, run_duration, run_dry_run, run_title, run_lead;
+# hw.sh also run_emulated, run_port, run_registers, run_driver_files) and bp_out.
+bp_nodes=()
+declare -A bp_node_exe=() bp_node_args=()
+bp_graph() {
+  local table key rest pkg exe
+  table="$("$BALLPLATE_PYTHON" -m ballplate_bringup.graph_cli "$@")" || exit $?
+  while IFS='|' read -r key rest; do
+    if [[ "$key" == @* ]]; then
+      eval "run_${key#@}=($rest)"     # words quoted by shlex.quote: eval only rebuilds them
+    else
+      IFS='|' read -r pkg exe rest <<<"$rest"
+      bp_nodes+=("$key") bp_node_exe[$key]="$pkg $exe" bp_node_args[$key]="$rest"
+    fi
+  done <<<"$table"
+  bp_out="${run_out[0]}"
+}
+# bp_command NAME: bp_argv = the node's command line, its executable (bp_exe) and ROS arguments
+bp_command() {
+  # shellcheck disable=SC2086,SC2207
+  bp_argv=($(bp_exe ${bp_node_exe[$1]}))
+  eval "bp_argv+=(${bp_node_args[$1]})"
+}
+# bp_dry_run: the command lines, one per node, in start order
+bp_dry_run() { local name; for name in "${bp_nodes[@]}"; do bp_command "$name"; echo "${bp_argv[*]}"; done; }
+# bp_start_node NAME [PREFIX...]: start a node of the graph (PREFIX: e.g. nice -n -10)
+bp_start_node() { local name="$1"; shift; bp_command "$name"; bp_start "$name" "$@" "${bp_argv[@]}"; }
 
 # bp_start NAME CMD...: start a node (its pid also goes to OUT/logs/pids)
 bp_start() {
@@ -134,12 +165,6 @@ bp_check_exits() {
   done
 }
 
-# bp_check_params FILE: unknown keys in a --params file are an error before anything starts
-bp_check_params() {
-  [ -n "$1" ] || return 0
-  "$BALLPLATE_PYTHON" -m ballplate_common.param_check "$1" || { bp_say "error: '$1' was not accepted (above); nothing was started"; exit 2; }
-}
-
 # bp_check_domain: a domain set by hand (not claimed for this run by a caller) must be empty: no
 # process on this host holds its DDS ports (another graph's nodes would mix into this run's bag)
 bp_check_domain() {
@@ -150,15 +175,6 @@ bp_check_domain() {
            "Stop that graph, or unset ROS_DOMAIN_ID to get a free domain"
     exit 2
   }
-}
-
-# bp_expected_nodes NAME...: the recorder's graph census (foreign nodes end up in the metrics), as
-# recorder arguments; empty while the recorder does not have the parameter yet
-bp_expected_nodes() {
-  [ "${BALLPLATE_EXPECTED_NODES:-1}" = 1 ] || return 0
-  grep -qs 'graph.expected_nodes' "$BALLPLATE_WS/src/ballplate_record/ballplate_record/recorder_node.py" || return 0
-  local IFS=,
-  echo " -p graph.expected_nodes:=[$*]"
 }
 
 # bp_conclude SCENARIO ANALYSE: analyse the bag (ANALYSE=1), print the headline metrics and one

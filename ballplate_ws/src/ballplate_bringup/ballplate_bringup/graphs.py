@@ -1,0 +1,411 @@
+"""The node graphs of a run, each described once: its nodes, their parameters and remappings,
+and which topics each node reads and writes. ``scripts/sim.sh`` and ``scripts/hw.sh`` start what
+a graph lists (``python -m ballplate_bringup.graph_cli`` prints it for them; docs/graph.md).
+
+======================  ===========================  ===========================================
+graph                   started by                   nodes, in start order
+======================  ===========================  ===========================================
+``sim``                 sim.sh                       recorder, reference, controller_x, _y, sim
+``sim-camera``          sim.sh --camera              ... vision before sim: the loop runs on
+                                                     its estimates of the rendered frames
+``camera-open-loop``    sim.sh --camera-open-loop    ... vision before sim, its estimates on
+                                                     vision/ball/state (judged, steering nothing)
+``emulated``            hw.sh --emulated             recorder, reference, controllers,
+                                                     emulated_plant, driver
+``hardware``            hw.sh                        recorder, reference, controllers,
+                                                     vision (V4L2), driver
+======================  ===========================  ===========================================
+
+What each node reads and writes is the one fact typed per node (as its code names the topics;
+remappings applied here). From it are derived, never typed:
+
+* the simulator's start condition (lockstep): every per-sample stream it writes (``STREAMS``)
+  has as many readers as the graph has nodes reading it, and every topic it reads as many
+  writers (``wait_for.readers``/``wait_for.writers``, ``"TOPIC:COUNT"``; while ``SIM_WAIT_LISTS``
+  is off, the older ``wait_for_subscribers``: the readers of ``plate/joint_states``);
+* the recorder's topics: every topic a node of the graph reads or writes, the camera frames only
+  with ``record_images`` (an explicit list is passed only when something is left out; otherwise
+  the recorder records what it discovers, as before);
+* the recorder's start gate (simulated graphs): it subscribes to ``GATE_TOPIC``, whose readers the
+  simulator counts, only once it has heard every writer of each other recorded stream that has
+  one (discovery is pairwise: the simulator seeing a node does not mean the recorder does);
+* the recorder's census (``graph.expected_nodes``): the node names of the graph.
+
+Pure: no rclpy; the parameter values are written as on a command line (``axis:='x'``: ROS parses
+values as YAML, where a bare ``y`` is the boolean true).
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, replace
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+
+from ballplate_common import interfaces as itf
+from ballplate_common.params import PlantParams
+from ballplate_common.scenarios import PROFILES, SCENARIOS, get_scenario
+from ballplate_control.axis_controller import MODES
+
+#: Emit the simulator's start condition as ``wait_for.readers``/``wait_for.writers`` (True) or as
+#: ``wait_for_subscribers`` (False). The simulator refuses a parameter it does not declare (exit
+#: 2): on only where sim_node declares the lists.
+SIM_WAIT_LISTS = False
+
+CLOCK = '/clock'
+DIAGNOSTICS = '/diagnostics'
+REFERENCES = tuple(itf.TOPIC_REFERENCE.format(axis=a) for a in itf.AXES)
+INTERNALS = tuple(itf.TOPIC_INTERNALS.format(axis=a) for a in itf.AXES)
+
+#: The per-sample streams a run is judged by: no reader may miss their first samples, so the
+#: simulator waits for their readers and the recorder's gate for their writers. Not streams:
+#: /diagnostics (1 Hz status), camera_info (constant), reference/goal (a user's retarget).
+STREAMS = (CLOCK, itf.TOPIC_JOINT_STATES, itf.TOPIC_EFFORT_COMMAND, itf.TOPIC_BALL_STATE,
+           itf.TOPIC_GROUND_TRUTH, itf.TOPIC_VISION_ESTIMATE, *REFERENCES, *INTERNALS, itf.TOPIC_IMAGE)
+#: The order of the recorder's topic lists (the order the scripts typed them in); others follow, sorted.
+TOPIC_ORDER = (CLOCK, itf.TOPIC_JOINT_STATES, itf.TOPIC_EFFORT_COMMAND, itf.TOPIC_BALL_STATE,
+               itf.TOPIC_GROUND_TRUTH, itf.TOPIC_VISION_ESTIMATE, *REFERENCES, itf.TOPIC_REFERENCE_GOAL,
+               *INTERNALS, itf.TOPIC_IMAGE, itf.TOPIC_CAMERA_INFO, DIAGNOSTICS)
+#: The recorder subscribes to it last (its start gate); the simulator counts it among the
+#: readers of plate/joint_states, so a lockstep run starts only once the recorder hears the graph.
+GATE_TOPIC = itf.TOPIC_JOINT_STATES
+
+GRAPHS = ('sim', 'sim-camera', 'camera-open-loop', 'emulated', 'hardware')
+CAMERA_MODES = ('', 'loop', 'open-loop')            #: sim_graph(camera=...): none, --camera, --camera-open-loop
+CONTROLLERS = tuple(MODES)
+#: files an emulated run writes in its directory
+EMULATOR_PTY = 'ttyXM430'
+EMULATOR_REGISTERS = 'emulator_registers.json'
+DRIVER_PORT_FILE = 'driver_port.yaml'
+DRIVER_NODE_NAME = 'ballplate_driver'
+
+#: one command-line argument pair: ('-p', 'name:=value'), ('-r', 'from:=to') or ('--params-file', path)
+Arg = Tuple[str, str]
+
+
+class GraphError(ValueError):
+    """A choice that names no scenario, controller, profile or option combination (exit 2)."""
+
+
+def absolute(topic: str) -> str:
+    """The topic's name in the root namespace, where every node of these graphs runs."""
+    return '/' + topic.strip().lstrip('/')
+
+
+def p(name: str, value) -> Arg:
+    return ('-p', f'{name}:={value}')
+
+
+@dataclass(frozen=True)
+class Node:
+    """One process of a graph. ``reads``/``writes`` name the topics as the node's code does; the
+    graph applies the node's remappings and its ``use_sim_time`` (a /clock reader)."""
+    name: str                          #: the run's name for it: DIR/logs/NAME.log, bp_start's NAME
+    package: str
+    executable: str
+    args: Tuple[Arg, ...] = ()         #: its own arguments, in command-line order (after the graph's common ones)
+    reads: Tuple[str, ...] = ()
+    writes: Tuple[str, ...] = ()
+    ros_name: str = ''                 #: the ROS node name when it is neither a __node remap nor `name`
+    common: bool = True                #: takes the graph's common arguments (use_sim_time, the user's --params)
+
+    @property
+    def params(self) -> Dict[str, str]:
+        """{name: value as on the command line}, the last one of a name winning (as in ROS)."""
+        return dict(value.split(':=', 1) for flag, value in self.args if flag == '-p')
+
+    @property
+    def remaps(self) -> Dict[str, str]:
+        """Topic remappings {from: to} (not the node-name remap __node)."""
+        pairs = (value.split(':=', 1) for flag, value in self.args if flag == '-r')
+        return {a: b for a, b in pairs if not a.startswith('__')}
+
+    @property
+    def node_name(self) -> str:
+        for flag, value in self.args:
+            if flag == '-r' and value.startswith('__node:='):
+                return value.split(':=', 1)[1]
+        return self.ros_name or self.name
+
+    @property
+    def params_files(self) -> Tuple[str, ...]:
+        return tuple(value for flag, value in self.args if flag == '--params-file')
+
+    def with_args(self, *args: Arg, at: Optional[int] = None) -> 'Node':
+        at = len(self.args) if at is None else at
+        return replace(self, args=self.args[:at] + tuple(args) + self.args[at:])
+
+
+@dataclass(frozen=True)
+class Graph:
+    name: str                          #: one of GRAPHS
+    nodes: Tuple[Node, ...]            #: in start order
+    common: Tuple[Arg, ...] = ()       #: the arguments every node with `common` takes first
+    lead: str = ''                     #: the node whose end is the run's end ('': the run's duration)
+    duration: str = ''                 #: the run's length, s (a ROS float: with a decimal point)
+    files: Tuple[Tuple[str, str], ...] = ()   #: (path, text): written before any node starts
+
+    def node(self, name: str) -> Node:
+        for node in self.nodes:
+            if node.name == name:
+                return node
+        raise KeyError(name)
+
+    @property
+    def names(self) -> Tuple[str, ...]:
+        return tuple(node.name for node in self.nodes)
+
+    def arguments(self, node: Node) -> Tuple[Arg, ...]:
+        return (self.common if node.common else ()) + node.args
+
+    def argv(self, node: Node) -> List[str]:
+        """The node's ROS arguments: ``--ros-args`` and the pairs, flattened."""
+        return ['--ros-args'] + [word for pair in self.arguments(node) for word in pair]
+
+    def sim_time(self, node: Node) -> bool:
+        values = [v.split(':=', 1)[1] for f, v in self.arguments(node) if f == '-p' and v.startswith('use_sim_time:=')]
+        return bool(values) and values[-1] == 'true'
+
+    def _resolve(self, node: Node, topics: Iterable[str]) -> List[str]:
+        remaps = {absolute(a): b for a, b in node.remaps.items()}
+        return [remaps.get(absolute(t), t) for t in topics]
+
+    def reads(self, node: Node) -> List[str]:
+        """What the node subscribes to, remapped; a use_sim_time node reads /clock (rclpy's
+        time source subscribes to it)."""
+        out = self._resolve(node, node.reads)
+        if self.sim_time(node) and CLOCK not in out:
+            out.append(CLOCK)
+        return out
+
+    def writes(self, node: Node) -> List[str]:
+        return self._resolve(node, node.writes)
+
+    def readers(self, topic: str) -> List[str]:
+        return [n.name for n in self.nodes if absolute(topic) in map(absolute, self.reads(n))]
+
+    def writers(self, topic: str) -> List[str]:
+        return [n.name for n in self.nodes if absolute(topic) in map(absolute, self.writes(n))]
+
+    def topics(self, exclude: Sequence[str] = ()) -> List[str]:
+        """Every topic a node reads or writes (absolute, in TOPIC_ORDER), but `exclude`."""
+        found = {absolute(t) for n in self.nodes for t in self.reads(n) + self.writes(n)} - set(map(absolute, exclude))
+        order = [absolute(t) for t in TOPIC_ORDER]
+        return [t for t in order if t in found] + sorted(found - set(order))
+
+
+# ----------------------------------------------------------------------------- derived facts
+def sim_wait_lists(graph: Graph, sim: str = 'sim') -> Tuple[List[str], List[str]]:
+    """The simulator's start condition: (readers, writers), entries ``"TOPIC:COUNT"`` with the
+    topic as the simulator names it: each stream it writes with the number of nodes reading
+    it, each topic it reads with the number writing it (topics nobody else has are left out)."""
+    node = graph.node(sim)
+    others = Graph(graph.name, tuple(n for n in graph.nodes if n.name != sim), graph.common)
+    writes = [t for t in graph.writes(node) if absolute(t) in map(absolute, STREAMS)]
+    order = [absolute(t) for t in STREAMS]
+    writes.sort(key=lambda t: order.index(absolute(t)))
+    readers = [f'{t}:{len(others.readers(t))}' for t in writes if others.readers(t)]
+    writers = [f'{t}:{len(others.writers(t))}' for t in graph.reads(node) if others.writers(t)]
+    return readers, writers
+
+
+def gate_topics(graph: Graph, recorded: Sequence[str]) -> List[str]:
+    """The recorder's start_gate.after: every recorded stream with a writer, but the gate's own."""
+    streams = set(map(absolute, STREAMS)) - {absolute(GATE_TOPIC)}
+    return [t for t in recorded if t in streams and graph.writers(t)]
+
+
+def ros_list(items: Iterable[str]) -> str:
+    return '[' + ','.join(items) + ']'
+
+
+# ----------------------------------------------------------------------------- choices
+def choose(kind: str, name: str, choices: Sequence[str]) -> str:
+    if name not in choices:
+        raise GraphError(f"unknown {kind} '{name}' ({', '.join(choices)})")
+    return name
+
+
+def plant_set(profile: str) -> str:
+    """The PlantParams set (the nodes' ``profile`` parameter) of a run's --profile."""
+    return PROFILES[choose('profile', profile, tuple(PROFILES))]
+
+
+def ros_float(value) -> str:
+    """Seconds as a ROS double on a command line (it needs a decimal point: 3 -> 3.0)."""
+    text = str(value).strip()
+    if not re.fullmatch(r'[0-9]+([.][0-9]+)?', text):
+        raise GraphError(f'--duration must be a number of seconds, not {text!r}')
+    return text if '.' in text else text + '.0'
+
+
+def _duration(scenario: str, duration) -> str:
+    return ros_float(get_scenario(scenario).duration_s if duration in (None, '') else duration)
+
+
+def _truth_differs(profile_set: str) -> bool:
+    """Whether a plant's ball sensor differs from the truth (noise or delay): then the emulated
+    plant publishes ground_truth/ball/state too."""
+    params = PlantParams.named(profile_set)
+    return bool(params.ball_position_noise_std or params.ball_velocity_noise_std or params.measurement_delay)
+
+
+# ----------------------------------------------------------------------------- the nodes
+def reference_node(scenario: str) -> Node:
+    return Node('reference', 'ballplate_control', 'reference', (p('scenario', scenario),),
+                reads=(itf.TOPIC_REFERENCE_GOAL,), writes=REFERENCES)
+
+
+def controller_node(axis: str, mode: str, seed: int) -> Node:
+    # the axis quoted: a bare y is YAML's true
+    return Node(f'controller_{axis}', 'ballplate_control', 'controller',
+                (('-r', f'__node:=controller_{axis}'), p('axis', f"'{axis}'"), p('mode', mode), p('seed', seed)),
+                reads=(itf.TOPIC_BALL_STATE, itf.TOPIC_REFERENCE.format(axis=axis), itf.TOPIC_JOINT_STATES),
+                writes=(itf.TOPIC_EFFORT_COMMAND, itf.TOPIC_INTERNALS.format(axis=axis), DIAGNOSTICS))
+
+
+def vision_node(args: Sequence[Arg], frames: bool) -> Node:
+    """The tracker; `frames`: it reads camera/image_raw (input topic), else a V4L2 device."""
+    return Node('vision', 'ballplate_vision', 'vision', tuple(args),
+                reads=(itf.TOPIC_JOINT_STATES,) + ((itf.TOPIC_IMAGE,) if frames else ()),
+                writes=(itf.TOPIC_BALL_STATE, DIAGNOSTICS))
+
+
+def _metadata(scenario: str, controller: str, profile: str, seed: int, extra: str = '') -> Arg:
+    return p('run_metadata', ros_list([f'scenario={scenario}', f'controller={controller}', f'profile={profile}',
+                                       f'seed={seed}'] + ([extra] if extra else [])))
+
+
+def _with_recorder(name: str, nodes: Sequence[Node], common: Tuple[Arg, ...], out: str, metadata: Arg,
+                   record_images: bool, gate: bool, census: bool, **graph) -> Graph:
+    """The graph of `nodes` with the recorder first: its topics, start gate and census derived."""
+    others = Graph(name, tuple(nodes), common, **graph)
+    excluded = [] if record_images else [itf.TOPIC_IMAGE]
+    recorded = others.topics(exclude=excluded)
+    args = [p('output', f'{out}/run.mcap'), metadata]
+    if len(recorded) < len(others.topics()):
+        args.append(p('topics', ros_list(recorded)))        # else it records what it discovers
+    if gate:
+        args += [p('start_gate.topic', absolute(GATE_TOPIC)), p('start_gate.after', ros_list(gate_topics(others, recorded)))]
+    if census:
+        args.append(p('graph.expected_nodes', ros_list(['recorder'] + [n.node_name for n in nodes])))
+    recorder = Node('recorder', 'ballplate_record', 'recorder', tuple(args), reads=tuple(recorded))
+    return Graph(name, (recorder,) + tuple(nodes), common, **graph)
+
+
+# ----------------------------------------------------------------------------- the graphs
+def sim_graph(out: str, scenario: str = 'circle', controller: str = 'aflnn', profile: str = 'ideal',
+              seed: int = 0, duration=None, realtime: bool = False, camera: str = '', camera_config: str = '',
+              record_images: bool = False, params: str = '', census: bool = True,
+              wait_lists: Optional[bool] = None) -> Graph:
+    """The simulated graph of sim.sh: `camera` '' (sim), 'loop' (sim-camera) or 'open-loop'."""
+    choose('scenario', scenario, tuple(SCENARIOS))
+    choose('controller', controller, CONTROLLERS)
+    plant = plant_set(profile)
+    choose('camera mode', camera, CAMERA_MODES)
+    if camera_config and not camera:
+        raise GraphError('--camera-config needs --camera')
+    if record_images and not camera:
+        raise GraphError('--record-images needs --camera')
+    duration = _duration(scenario, duration)
+    lockstep = not realtime
+    wait_lists = SIM_WAIT_LISTS if wait_lists is None else wait_lists
+    common = (p('use_sim_time', 'true' if lockstep else 'false'),) + ((('--params-file', params),) if params else ())
+
+    nodes = [reference_node(scenario)] + [controller_node(axis, controller, seed) for axis in itf.AXES]
+    # the simulator: its own wall clock; the truth on ground_truth/ball/state (published only where
+    # ball/state is not the truth, but its writer is always there)
+    head = (p('use_sim_time', 'false'), p('profile', plant), p('duration', duration), p('seed', seed))
+    tail: Tuple[Arg, ...] = ()
+    writes = [itf.TOPIC_JOINT_STATES, itf.TOPIC_BALL_STATE, itf.TOPIC_GROUND_TRUTH, DIAGNOSTICS]
+    reads = [itf.TOPIC_EFFORT_COMMAND]
+    if lockstep:
+        writes.append(CLOCK)
+    metadata_extra = ''
+    if camera:
+        writes += [itf.TOPIC_IMAGE, itf.TOPIC_CAMERA_INFO]
+        # lockstep: no frame may be lost (the loop waits for its estimate); real time: newest frames win
+        vision_args = [p('image_qos', 'reliable' if lockstep else 'sensor_data')]
+        if camera == 'loop':
+            # the vision node provides ball/state; the simulator's truth goes to ground truth only
+            tail = (p('camera.enable', 'true'), p('publish_ball_state', 'false'))
+            writes.remove(itf.TOPIC_BALL_STATE)
+            estimates = itf.TOPIC_BALL_STATE
+            metadata_extra = 'camera=virtual'
+        else:
+            # the simulator keeps publishing ball/state; in lockstep it waits for each period's
+            # estimate (steering nothing) so that the vision node keeps up with the frames
+            tail = (p('camera.enable', 'true'),) + ((p('camera.pace_with_vision', 'true'),) if lockstep else ())
+            vision_args.append(('-r', f'{itf.TOPIC_BALL_STATE}:={itf.TOPIC_VISION_ESTIMATE}'))
+            estimates = itf.TOPIC_VISION_ESTIMATE
+            metadata_extra = 'camera=virtual-open-loop'
+        if lockstep:
+            reads.append(estimates)           # each period's estimate releases the next sample
+        if camera_config:
+            tail += (p('camera.config', camera_config),)
+            vision_args.append(p('camera_config', camera_config))
+        nodes.append(vision_node(vision_args, frames=True))
+    tail += (p('time_mode', 'lockstep' if lockstep else 'realtime'),)
+    # the simulator last: its end is the run's end
+    sim = Node('sim', 'ballplate_sim', 'sim', head + tail, reads=tuple(reads), writes=tuple(writes))
+    nodes.append(sim)
+    name = {'': 'sim', 'loop': 'sim-camera', 'open-loop': 'camera-open-loop'}[camera]
+    graph = _with_recorder(name, nodes, common, out, _metadata(scenario, controller, profile, seed, metadata_extra),
+                           record_images, gate=True, census=census, lead='sim', duration=duration)
+    readers, writers = sim_wait_lists(graph)
+    if wait_lists:
+        wait = (p('wait_for.readers', ros_list(readers)), p('wait_for.writers', ros_list(writers)))
+    else:                                  # the older rule: the number of joint_states readers
+        wait = (p('wait_for_subscribers', len(graph.readers(itf.TOPIC_JOINT_STATES))),)
+    sim = sim.with_args(*wait, at=len(head))
+    return replace(graph, nodes=tuple(sim if n.name == 'sim' else n for n in graph.nodes))
+
+
+def hw_graph(out: str, scenario: str = 'circle', controller: str = 'aflnn', seed: int = 0, duration=None,
+             emulated: bool = False, profile: Optional[str] = None, port: str = '/dev/ttyUSB0',
+             camera_device: str = '/dev/video0', params: str = '', driver_config: str = '',
+             census: bool = True) -> Graph:
+    """The hardware graph of hw.sh (`emulated`: the XM430 emulator and a simulated plate on a pty
+    instead of the motors and the camera). The driver starts last and stops first."""
+    choose('scenario', scenario, tuple(SCENARIOS))
+    choose('controller', controller, CONTROLLERS)
+    duration = _duration(scenario, duration)
+    common = (p('use_sim_time', 'false'),) + ((('--params-file', params),) if params else ())
+    nodes = [reference_node(scenario)] + [controller_node(axis, controller, seed) for axis in itf.AXES]
+    if emulated:
+        plant = plant_set(profile or 'ideal')
+        run_profile = f'emulated-{profile or "ideal"}'
+        port = f'{out}/{EMULATOR_PTY}'
+        # the plate and its motors (and the camera: ball/state) instead of the hardware
+        nodes.append(Node('emulated_plant', 'ballplate_bringup', 'emulated_plant',
+                          (p('port_link', port), p('register_report', f'{out}/{EMULATOR_REGISTERS}'),
+                           p('profile', plant), p('seed', seed)),
+                          writes=(itf.TOPIC_BALL_STATE,) + ((itf.TOPIC_GROUND_TRUTH,) if _truth_differs(plant) else ())))
+    else:
+        if profile:
+            raise GraphError('--profile chooses the simulated plate of --emulated; a hardware run has the real one')
+        run_profile = 'hardware'
+        nodes.append(vision_node([p('input', 'v4l2'), p('device', camera_device)], frames=False))
+    # The driver's parameter files (the torque_off tool reads the same ones): the installed
+    # driver.yaml, the rig's calibration over it, the port last. A `-p port:=` would apply to
+    # every node name, and a file's node-specific `ballplate_driver: port:` would beat it.
+    port_file = f'{out}/{DRIVER_PORT_FILE}'
+    text = f'{DRIVER_NODE_NAME}:\n  ros__parameters:\n    port: {json.dumps(port)}\n'
+    if emulated:
+        # The emulator shares a process with the plate simulation and stalls up to ~70 ms on a loaded
+        # machine: a U2D2's 4 ms reply allowance and 3 errors would end the run in standby (torque off).
+        text += '    usb_latency_ms: 16.0\n    max_consecutive_errors: 10\n'
+    files = tuple(('--params-file', f) for f in (driver_config, params, port_file) if f)
+    nodes.append(Node('driver', 'ballplate_driver', 'driver', (p('use_sim_time', 'false'),) + files,
+                      reads=(itf.TOPIC_EFFORT_COMMAND,), writes=(itf.TOPIC_JOINT_STATES, DIAGNOSTICS),
+                      ros_name=DRIVER_NODE_NAME, common=False))
+    return _with_recorder('emulated' if emulated else 'hardware', nodes, common, out,
+                          _metadata(scenario, controller, run_profile, seed), record_images=True, gate=False,
+                          census=census, duration=duration, files=((port_file, text),))
+
+
+# ----------------------------------------------------------------------------- for bash
+def table(graph: Graph, quote) -> List[str]:
+    """One line per node, ``name|package|executable|args``, args quoted by `quote` (shlex.quote)
+    so that bash rebuilds the very words: ``eval "argv=($args)"``."""
+    return [f'{n.name}|{n.package}|{n.executable}|' + ' '.join(quote(w) for w in graph.argv(n))
+            for n in graph.nodes]
