@@ -234,7 +234,7 @@ def ros_float(value) -> str:
     """Seconds as a ROS double on a command line (it needs a decimal point: 3 -> 3.0)."""
     text = str(value).strip()
     if not re.fullmatch(r'[0-9]+([.][0-9]+)?', text):
-        raise GraphError(f'--duration must be a number of seconds, not {text!r}')
+        raise GraphError('--duration must be a number of seconds')
     return text if '.' in text else text + '.0'
 
 
