@@ -125,3 +125,72 @@ def test_realtime_run_holds_the_ball_and_reports_latency(tmp_path):
     latency = json.loads(report.read_text())
     assert latency['samples'] >= 2 * 300                     # both joints, ~100 Hz for ~4 s
     assert 0.0 < latency['p50_ms'] < latency['max_ms']
+
+
+# ----------------------------------------------------------------------------- --dry-run
+def dry_run(script: Path, *args, out: Path) -> list:
+    proc = subprocess.run([str(script), *args, '--out', str(out), '--dry-run'], env=graph_env(), capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return proc.stdout.splitlines()
+
+
+def launcher(line: str, pkg: str, exe: str) -> str:
+    """The executable part of a dry-run line, checked: `ros2 run PKG EXE` where the ROS CLI
+    exists, else the file it resolves (install/PKG/lib/PKG/EXE)."""
+    head = line.split(' --ros-args ', 1)[0]
+    assert head == f'ros2 run {pkg} {exe}' or head.endswith(f'/install/{pkg}/lib/{pkg}/{exe}'), line
+    return head
+
+
+def assert_dry_run_is_the_table(lines: list, graph):
+    assert len(lines) == len(graph.nodes), lines
+    for line, node in zip(lines, graph.nodes):
+        head = launcher(line, node.package, node.executable)
+        assert line == ' '.join([head] + graph.argv(node)), node.name
+
+
+@pytest.mark.parametrize('args, kw', [
+    (['--scenario', 'stabilize', '--duration', '3', '--seed', '3'], dict(scenario='stabilize', duration='3', seed=3)),
+    (['--realtime', '--controller', 'afl', '--profile', 'hardware'], dict(realtime=True, controller='afl', profile='hardware')),
+    (['--camera'], dict(camera='loop')),
+    (['--camera-open-loop', '--realtime'], dict(camera='open-loop', realtime=True)),
+    (['--camera-open-loop', '--record-images'], dict(camera='open-loop', record_images=True)),
+])
+def test_dry_run_prints_the_graph_description(tmp_path, args, kw):
+    from ballplate_bringup.graphs import sim_graph
+    out = tmp_path / 'a run'                     # a space: the words must survive as they are
+    assert_dry_run_is_the_table(dry_run(SIM_SH, *args, out=out), sim_graph(str(out), **kw))
+    assert (out / 'logs').is_dir() and not (out / 'run.mcap').exists()
+
+
+def test_dry_run_of_the_lockstep_graph_is_what_sim_sh_always_started(tmp_path):
+    """The command lines sim.sh typed before the graph descriptions (a7c0d4e), the recorder's gate
+    now derived: the same topics and the simulator's truth."""
+    lines = dry_run(SIM_SH, '--scenario', 'stabilize', '--duration', '3', out=tmp_path)
+    tails = [line.split(' --ros-args ', 1)[1] for line in lines]
+    assert tails[1:] == [
+        '-p use_sim_time:=true -p scenario:=stabilize',
+        "-p use_sim_time:=true -r __node:=controller_x -p axis:='x' -p mode:=aflnn -p seed:=0",
+        "-p use_sim_time:=true -r __node:=controller_y -p axis:='y' -p mode:=aflnn -p seed:=0",
+        '-p use_sim_time:=true -p use_sim_time:=false -p profile:=paper -p duration:=3.0 -p seed:=0 '
+        '-p wait_for_subscribers:=3 -p time_mode:=lockstep']
+    assert tails[0] == (
+        f'-p use_sim_time:=true -p output:={tmp_path}/run.mcap '
+        '-p run_metadata:=[scenario=stabilize,controller=aflnn,profile=ideal,seed=0] '
+        '-p start_gate.topic:=/plate/joint_states -p start_gate.after:=[/clock,/plate/effort_command,/ball/state,'
+        '/ground_truth/ball/state,/reference/x,/reference/y,/controller/x/internals,/controller/y/internals] '
+        '-p graph.expected_nodes:=[recorder,reference,controller_x,controller_y,sim]')
+
+
+@pytest.mark.parametrize('args, message', [
+    (['--scenario', 'square'], "sim.sh: error: unknown scenario 'square' (stabilize, circle, circle-slow)"),
+    (['--controller', 'pid'], "sim.sh: error: unknown controller 'pid' (afl, aflnn)"),
+    (['--profile', 'real'], "sim.sh: error: unknown profile 'real' (ideal, hardware)"),
+    (['--record-images'], 'sim.sh: error: --record-images needs --camera'),
+])
+def test_bad_choices_are_refused_before_anything(tmp_path, args, message):
+    proc = subprocess.run([str(SIM_SH), *args, '--out', str(tmp_path / 'run')], env=graph_env(), capture_output=True,
+                          text=True, timeout=60)
+    assert (proc.returncode, proc.stderr.strip()) == (2, message)
+    assert not (tmp_path / 'run').exists()

@@ -150,3 +150,28 @@ def test_missing_devices_and_bad_options_are_clear_errors(tmp_path, args, messag
     assert proc.returncode == 2
     assert message in proc.stderr, proc.stderr
     assert not (tmp_path / 'logs').exists()        # nothing was started
+
+
+def test_dry_run_prints_the_graph_description(tmp_path):
+    from ballplate_bringup.graphs import hw_graph
+    out = tmp_path / 'a run'
+    proc = subprocess.run([str(HW_SH), '--emulated', '--profile', 'hardware', '--scenario', 'stabilize', '--seed', '2',
+                           '--out', str(out), '--dry-run'], env=graph_env(), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    driver_yaml = lines[-1].split('--params-file ')[1].strip()
+    assert driver_yaml.endswith('/install/ballplate_driver/share/ballplate_driver/config/driver.yaml')
+    graph = hw_graph(str(out), scenario='stabilize', seed=2, emulated=True, profile='hardware', driver_config=driver_yaml)
+    assert len(lines) == len(graph.nodes)
+    for line, node in zip(lines, graph.nodes):
+        head = line.split(' --ros-args ', 1)[0]
+        assert head == f'ros2 run {node.package} {node.executable}' or head.endswith(
+            f'/install/{node.package}/lib/{node.package}/{node.executable}'), line
+        assert line == ' '.join([head] + graph.argv(node)), node.name
+    # as hw.sh typed them before the graph descriptions (a7c0d4e)
+    assert lines[4].split(' --ros-args ')[1] == (f'-p use_sim_time:=false -p port_link:={out}/ttyXM430 -p register_report:='
+                                                 f'{out}/emulator_registers.json -p profile:=hardware -p seed:=2')
+    assert lines[5].split(' --ros-args ')[1] == (f'-p use_sim_time:=false --params-file {driver_yaml} '
+                                                 f'--params-file {out}/driver_port.yaml')
+    assert (out / 'driver_port.yaml').read_text() == (f'ballplate_driver:\n  ros__parameters:\n    port: "{out}/ttyXM430"\n'
+                                                      '    usb_latency_ms: 16.0\n    max_consecutive_errors: 10\n')
