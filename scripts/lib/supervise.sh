@@ -46,6 +46,9 @@ _bp_reaped() {       # _bp_reaped PID STATUS: record and forget a node that has 
 # hw.sh also run_emulated, run_port, run_registers, run_driver_files) and bp_out.
 bp_nodes=()
 declare -A bp_node_exe=() bp_node_args=()
+# shellcheck disable=SC2034  # the facts bp_graph sets, read by the scripts that source this file
+run_out="" run_scenario="" run_duration="" run_dry_run="" run_title="" run_lead="" run_emulated="" \
+  run_port="" run_registers="" run_driver_files=()
 bp_graph() {
   local table key rest pkg exe
   table="$("$BALLPLATE_PYTHON" -m ballplate_bringup.graph_cli "$@")" || exit $?
