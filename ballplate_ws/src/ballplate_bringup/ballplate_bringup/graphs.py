@@ -214,8 +214,10 @@ def gate_topics(graph: Graph, recorded: Sequence[str]) -> List[str]:
     return [t for t in recorded if t in streams and graph.writers(t)]
 
 
-def ros_list(items: Iterable[str]) -> str:
-    return '[' + ','.join(items) + ']'
+def ros_list(items: Iterable[str], quoted: bool = False) -> str:
+    """A string array parameter's value; `quoted` items (YAML double quotes) for those with a
+    colon: rcl's parser refuses a bare ``a:3`` inside ``[...]``."""
+    return '[' + ','.join(f'"{item}"' if quoted else item for item in items) + ']'
 
 
 # ----------------------------------------------------------------------------- choices
@@ -353,7 +355,7 @@ def sim_graph(out: str, scenario: str = 'circle', controller: str = 'aflnn', pro
                            record_images, gate=True, census=census, lead='sim', duration=duration)
     readers, writers = sim_wait_lists(graph)
     if wait_lists:
-        wait = (p('wait_for.readers', ros_list(readers)), p('wait_for.writers', ros_list(writers)))
+        wait = (p('wait_for.readers', ros_list(readers, True)), p('wait_for.writers', ros_list(writers, True)))
     else:                                  # the older rule: the number of joint_states readers
         wait = (p('wait_for_subscribers', len(graph.readers(itf.TOPIC_JOINT_STATES))),)
     sim = sim.with_args(*wait, at=len(head))

@@ -19,8 +19,13 @@ GATE_BEFORE = ['/plate/effort_command', '/controller/x/internals', '/controller/
 
 
 def waits(graph):
-    sim = graph.node('sim')
-    return sim.params.get('wait_for.readers'), sim.params.get('wait_for.writers')
+    """The simulator's wait lists, the YAML quotes of their entries checked and dropped."""
+    sim = graph.node('sim').params
+    lists = [sim.get('wait_for.readers'), sim.get('wait_for.writers')]
+    for value in lists:
+        inner = value.strip('[]')
+        assert inner == '' or all(e.startswith('"') and e.endswith('"') for e in inner.split(',')), value
+    return tuple(value.replace('"', '') for value in lists)
 
 
 def lists(**kw):
