@@ -167,14 +167,19 @@ def test_dry_run_prints_the_graph_description(tmp_path, args, kw):
 def test_dry_run_of_the_lockstep_graph_is_what_sim_sh_always_started(tmp_path):
     """The command lines sim.sh typed before the graph descriptions (a7c0d4e), the recorder's gate
     now derived: the same topics and the simulator's truth."""
+    from ballplate_bringup.graphs import SIM_WAIT_LISTS
     lines = dry_run(SIM_SH, '--scenario', 'stabilize', '--duration', '3', out=tmp_path)
     tails = [line.split(' --ros-args ', 1)[1] for line in lines]
+    # the simulator's start condition: sim.sh's readers=3, or the same graph as lists (the readers
+    # of /clock: reference, controllers, recorder)
+    wait = ('-p wait_for.readers:=["/clock:4","plate/joint_states:3","ball/state:3","ground_truth/ball/state:1"] '
+            '-p wait_for.writers:=["plate/effort_command:2"]') if SIM_WAIT_LISTS else '-p wait_for_subscribers:=3'
     assert tails[1:] == [
         '-p use_sim_time:=true -p scenario:=stabilize',
         "-p use_sim_time:=true -r __node:=controller_x -p axis:='x' -p mode:=aflnn -p seed:=0",
         "-p use_sim_time:=true -r __node:=controller_y -p axis:='y' -p mode:=aflnn -p seed:=0",
         '-p use_sim_time:=true -p use_sim_time:=false -p profile:=paper -p duration:=3.0 -p seed:=0 '
-        '-p wait_for_subscribers:=3 -p time_mode:=lockstep']
+        f'{wait} -p time_mode:=lockstep']
     assert tails[0] == (
         f'-p use_sim_time:=true -p output:={tmp_path}/run.mcap '
         '-p run_metadata:=[scenario=stabilize,controller=aflnn,profile=ideal,seed=0] '

@@ -34,7 +34,7 @@ def lists(**kw):
 
 
 def test_the_lockstep_sim_graph():
-    g = graphs.sim_graph(OUT, scenario='stabilize', controller='afl', seed=3, duration='3')
+    g = graphs.sim_graph(OUT, scenario='stabilize', controller='afl', seed=3, duration='3', wait_lists=False)
     assert g.names == ('recorder', 'reference', 'controller_x', 'controller_y', 'sim') and g.lead == 'sim'
     assert g.duration == '3.0'
     # joint_states: both controllers and the recorder (sim.sh's readers=3)
@@ -76,7 +76,7 @@ def test_real_time_has_no_clock_anywhere():
 
 
 def test_the_camera_in_the_loop():
-    g = graphs.sim_graph(OUT, camera='loop')
+    g = graphs.sim_graph(OUT, camera='loop', wait_lists=False)
     assert g.name == 'sim-camera'
     assert g.names == ('recorder', 'reference', 'controller_x', 'controller_y', 'vision', 'sim')
     # joint_states: controllers, recorder and the vision node (the plate angles of eq. 2): readers=4
