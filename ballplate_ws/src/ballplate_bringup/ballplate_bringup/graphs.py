@@ -411,3 +411,8 @@ def table(graph: Graph, quote) -> List[str]:
     so that bash rebuilds the very words: ``eval "argv=($args)"``."""
     return [f'{n.name}|{n.package}|{n.executable}|' + ' '.join(quote(w) for w in graph.argv(n))
             for n in graph.nodes]
+
+
+if __name__ == '__main__':         # python -m ballplate_bringup.graphs sim|hw OPTION...: the CLI
+    from ballplate_bringup.graph_cli import main
+    raise SystemExit(main())
