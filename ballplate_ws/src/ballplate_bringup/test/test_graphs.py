@@ -65,6 +65,41 @@ def test_the_lockstep_sim_graph_wait_lists():
     assert 'wait_for_subscribers' not in lists().node('sim').params
 
 
+def legacy_needs(kw):
+    """What the simulator waited for before the lists (sim_node at a7c0d4e, _graph_ready), with
+    sim.sh's wait_for_subscribers R = 3, or 4 with the vision node: {(kind, topic): count}."""
+    camera, lockstep = kw.get('camera', ''), not kw.get('realtime', False)
+    r = 4 if camera else 3
+    needs = {('r', 'plate/joint_states'): r, ('w', 'plate/effort_command'): 2}
+    if camera != 'loop':                       # it publishes ball/state; the open-loop vision node is no reader
+        needs[('r', 'ball/state')] = r - (1 if camera else 0)
+    if lockstep:
+        needs[('r', '/clock')] = r
+    if camera or kw.get('profile') == 'hardware':   # ball/state is not the truth (R > 2: a recorder)
+        needs[('r', 'ground_truth/ball/state')] = 1
+    if camera and lockstep:                    # the estimates release the samples
+        needs[('r', 'camera/image_raw')] = 1
+        needs[('w', 'ball/state' if camera == 'loop' else 'vision/ball/state')] = 1
+    return needs
+
+
+@pytest.mark.parametrize('kw', [dict(), dict(realtime=True), dict(profile='hardware'), dict(camera='loop'),
+                                dict(camera='loop', realtime=True), dict(camera='open-loop'),
+                                dict(camera='open-loop', realtime=True)])
+def test_the_lists_hold_at_least_what_the_simulator_waited_for(kw):
+    readers, writers = waits(lists(**kw))
+    derived = {(kind, e.rsplit(':', 1)[0]): int(e.rsplit(':', 1)[1])
+               for kind, value in (('r', readers), ('w', writers)) for e in value.strip('[]').split(',') if e}
+    for need, count in legacy_needs(kw).items():
+        assert derived.get(need, 0) >= count, (need, derived)
+    # stricter only where the graph has more: the reference's /clock, the recorder's truth
+    stricter = {need: n for need, n in derived.items() if n > legacy_needs(kw).get(need, 0)}
+    assert stricter == {k: v for k, v in {('r', '/clock'): 5 if kw.get('camera') else 4,
+                                          ('r', 'ground_truth/ball/state'): 1,
+                                          ('r', 'camera/image_raw'): 1}.items()
+                        if k in stricter}, stricter
+
+
 def test_real_time_has_no_clock_anywhere():
     g = lists(realtime=True)
     assert g.readers('/clock') == [] and g.writers('/clock') == []
