@@ -1,3 +1,6 @@
+# shellcheck shell=bash disable=SC2317
+# (SC2317: each `return N 2>/dev/null || exit N` below reaches its exit when this file is run
+# instead of sourced; shellcheck takes the exit for unreachable)
 # Sourced by every ballplate script (and by you, for a shell: `source scripts/env.sh`).
 # Puts the workspace on the path and keeps DDS on this machine's loopback.
 # Where ROS 2 Jazzy is installed system-wide and the workspace was built with its colcon

@@ -36,6 +36,7 @@ fi
 # live, so editing a module needs no rebuild; adding an executable or a data file does.
 ws="$repo/ballplate_ws"
 build_inputs=$(cd "$ws" && find src -name setup.py -o -name setup.cfg -o -name package.xml -o -path '*/config/*.yaml' -o -path '*/resource/*' | sort)
+# shellcheck disable=SC2086  # the list is split into its paths on purpose (none has a space)
 build_hash="$( (echo "$build_inputs"; cd "$ws" && cat $build_inputs) | sha256sum | cut -d' ' -f1)"
 if [ ! -d "$ws/install" ] || [ "$(cat "$venv/.build.sha256" 2>/dev/null)" != "$build_hash" ]; then
   log "building ballplate_ws with colcon"
