@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import re
 import subprocess
 import sys
@@ -36,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ballplate_common.testing import loopback_env
+from ballplate_common.testing import graph_env
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
@@ -59,7 +58,7 @@ recorder:
 
 def run_graph(out: Path, *options: str, timeout: float = 600.0, allow_failure: bool = False) -> dict:
     """One scripts/sim.sh run on a DDS domain of its own; its metrics and real-time factor."""
-    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(10, 99)))
+    env = graph_env()     # a claimed domain (sim.sh refuses a random one another run holds)
     proc = subprocess.run([str(SIM_SH), *options, '--out', str(out)], env=env, capture_output=True, text=True,
                           timeout=timeout)
     if proc.returncode != 0 and not (allow_failure and (out / 'metrics.json').exists()):

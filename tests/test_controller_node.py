@@ -7,28 +7,28 @@ from __future__ import annotations
 
 import math
 import os
-import random
 import subprocess
 import sys
 import time
 
 import pytest
 
-from ballplate_common.testing import loopback_dds_vars
+from ballplate_common.testing import claim_domain, loopback_dds_vars
 
 pytestmark = pytest.mark.integration
 
 
 @pytest.fixture
 def ros_env():
-    domain = str(random.randint(10, 99))
+    claim = claim_domain('test_controller_node')   # not a random one a running graph may hold
     os.environ.update(loopback_dds_vars())
-    os.environ['ROS_DOMAIN_ID'] = domain
+    os.environ['ROS_DOMAIN_ID'] = str(claim.domain)
     import rclpy
     context = rclpy.Context()
     rclpy.init(context=context)
     yield dict(os.environ), context
     rclpy.try_shutdown(context=context)
+    claim.release()
 
 
 def test_controller_fed_nan_keeps_running_and_publishes_zero_torque(ros_env):

@@ -9,7 +9,6 @@ recorder spinning at 100 % CPU (the exception landed inside the EventsExecutor's
 handler now only asks the spin loop to stop, so the callback running at the signal finishes.
 """
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -18,7 +17,7 @@ import time
 
 import pytest
 
-from ballplate_common.testing import loopback_env
+from ballplate_common.testing import graph_env
 
 pytestmark = pytest.mark.integration
 
@@ -41,8 +40,9 @@ NODE = textwrap.dedent('''
 
 @pytest.mark.parametrize('executor', ['single', 'events'])
 def test_callback_exception_exits_visibly_and_runs_on_exit(executor):
-    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(10, 99)),
-                       BALLPLATE_EXECUTOR=executor)
+    # a claimed domain: a random one of 10-99 could be one a script or graph_env holds (a foreign
+    # node then ends that run)
+    env = graph_env(BALLPLATE_EXECUTOR=executor)
     proc = subprocess.run([sys.executable, '-c', NODE], env=env, capture_output=True, text=True, timeout=30)
     assert proc.returncode == 1
     assert 'boom in a callback' in proc.stdout + proc.stderr
@@ -73,10 +73,10 @@ SLOW = textwrap.dedent('''
 
 
 def _start_slow(executor, mode):
-    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(10, 99)),
-                       BALLPLATE_EXECUTOR=executor, PYTHONUNBUFFERED='1')
+    env = graph_env(BALLPLATE_EXECUTOR=executor, PYTHONUNBUFFERED='1')
     proc = subprocess.Popen([sys.executable, '-c', SLOW, mode], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+    proc.domain_claim = env.claim      # held while the node runs (the lock is not inherited)
     assert proc.stdout.readline().strip() == 'callback started', proc.stderr.read() if proc.poll() is not None else ''
     return proc
 

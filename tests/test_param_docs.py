@@ -4,7 +4,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
-import random
 import re
 import subprocess
 import sys
@@ -12,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from ballplate_common.testing import loopback_env
+from ballplate_common.testing import graph_env
 
 REPO = Path(__file__).resolve().parents[1]
 GEN = REPO / 'tools' / 'gen_param_docs.py'
@@ -29,7 +28,7 @@ def load_generator():
 @pytest.fixture(scope='module')
 def declared() -> dict:
     """Every node's parameters, collected by instantiating the nodes in a child process."""
-    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(10, 99)))
+    env = graph_env()     # a claimed domain, not a random one a running graph may hold
     proc = subprocess.run([sys.executable, str(GEN), '--json'], env=env, capture_output=True,
                           text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
