@@ -220,10 +220,8 @@ def main(argv=None) -> int:
     result.metrics['wall_time_s'] = round(time.monotonic() - started, 3)
     m = result.metrics
     if not args.json:
-        print(f'{scenario.name} / {args.controller} / {args.profile}: ' + ', '.join(
-            f'{k} = {m[k]:.4g}' if isinstance(m.get(k), float) else f'{k} = {m.get(k)}'
-            for k in ('rms_tracking_m', 'rms_radial_m', 'steady_state_error_m', 'final_position_m', 'diverged')
-            if k in m))
+        from ballplate_record.summary import headline   # for a person: mm, 3 digits, the report's names
+        print(f'{scenario.name} / {args.controller} / {args.profile}: {headline(m)}')
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

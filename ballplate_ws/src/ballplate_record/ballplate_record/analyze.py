@@ -270,14 +270,6 @@ def make_figures(run: RunData, aligned: dict[str, Any], out: Path, title: str) -
 
 
 # ----------------------------------------------------------------------------- CLI
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return f'{v:.6g}'
-    if isinstance(v, list):
-        return '[' + ', '.join(_fmt(x) for x in v) + ']'
-    return str(v)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='python -m ballplate_record.analyze',
                                  description='Metrics and figures of a recorded ballplate run.')
@@ -315,10 +307,9 @@ def main(argv=None) -> int:
     if opts.json:
         print(json.dumps(result, allow_nan=False))
     else:
-        for key, value in result.items():
-            if key not in ('ground_truth', 'measured', 'frames', 'foreign_reasons', 'lost_chunks',
-                           'dds_lost_before_start'):
-                print(f'{key:22s} {_fmt(value)}')
+        from .summary import lines         # here, not at the top: summary imports report, which imports this module
+        for line in lines(result):
+            print(line)
     return 0
 
 
