@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ballplate_common.testing import loopback_env, node_process
+from ballplate_common.testing import graph_env, node_process
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
@@ -109,7 +109,7 @@ def run_cell(scenario: str, spec: str, seconds: float, args, work: Path) -> dict
         ready = (out / 'logs' / 'sim.log', 'graph ready: starting in real time')
     if args.nice:
         cmd = ['nice', '-n', '-10'] + cmd
-    env = loopback_env(ROS_DOMAIN_ID=str(10 + (os.getpid() + int(time.time())) % 90))
+    env = graph_env()      # a claimed domain, held for the run (sim.sh refuses one another run holds)
     with open(out / 'sim_sh.log', 'w') as log:
         proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         try:
@@ -117,7 +117,7 @@ def run_cell(scenario: str, spec: str, seconds: float, args, work: Path) -> dict
             time.sleep(args.stall_at)
             start = time.time()
             if seconds > 0:
-                stall(node_process(proc.pid), args.kind, seconds, args.hogs)
+                stall(node_process(proc.pid, 'controller_x'), args.kind, seconds, args.hogs)
             proc.wait(timeout=duration + 120)
         finally:
             if proc.poll() is None:
