@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import subprocess
 import sys
@@ -113,9 +112,9 @@ def realtime_latencies(run) -> dict[str, np.ndarray]:
     command = run.get('plate/effort_command:plate_y')
     order = np.argsort(est['log_t'])
     est_log, est_stamp = est['log_t'][order], est.t[order]
-    cmd_by_stamp = dict(zip(np.round(command.t * 1e9).astype(np.int64), command['log_t']))
+    cmd_by_stamp = dict(zip(np.round(command.t * 1e9).astype(np.int64), command['log_t'], strict=True))
     camera_to_command, sample_to_command = [], []
-    for stamp, received in zip(joints.t, joints['log_t']):
+    for stamp, received in zip(joints.t, joints['log_t'], strict=True):
         answer = cmd_by_stamp.get(int(round(stamp * 1e9)))
         used = np.searchsorted(est_log, received, side='right') - 1     # newest estimate already in
         if answer is None or used < 0:

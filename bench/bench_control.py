@@ -84,7 +84,7 @@ def bench_nn_python(rows: list) -> list:
     clock = time.perf_counter_ns
     out = []
     ie = 0.0
-    for t, x, xd, _, _, rx, *_ in rows:
+    for _t, x, xd, _, _, rx, *_ in rows:
         e, de = rx[0] - x, rx[1] - xd
         ie += e * DT
         t0 = clock()
@@ -105,7 +105,7 @@ def bench_nn_numpy(rows: list) -> list:
     clock = time.perf_counter_ns
     out = []
     ie = 0.0
-    for t, x, xd, _, _, rx, *_ in rows:
+    for _t, x, xd, _, _, rx, *_ in rows:
         e, de = rx[0] - x, rx[1] - xd
         ie += e * DT
         t0 = clock()
@@ -116,7 +116,7 @@ def bench_nn_numpy(rows: list) -> list:
         gW2 = np.outer(d, h)
         dj = (d @ W2) * (1.0 - h * h)
         gW1 = np.outer(dj, s)
-        for m, g, a in zip(mem, (gW1, dj, gW2, d), (W1, b1, W2, b2)):
+        for m, g, a in zip(mem, (gW1, dj, gW2, d), (W1, b1, W2, b2), strict=True):
             m *= 0.6
             m -= 0.3 * g
             a += m

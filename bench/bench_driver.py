@@ -57,7 +57,7 @@ def main(argv=None):
     t = 0.0
     core.cycle(t)
     costs, commands = [], []
-    for k in range(args.cycles):
+    for _ in range(args.cycles):
         t += 0.01
         stamp = int(t * 1e9)
         core.note_published(stamp)
@@ -83,7 +83,7 @@ def main(argv=None):
             bus.open()
             bus.start_up(371, 5, 0)
             reads, writes, cycles, lost = [], [], [], 0
-            for k in range(args.cycles):
+            for _ in range(args.cycles):
                 t0 = time.perf_counter()
                 try:
                     bus.read_feedback()
@@ -96,7 +96,7 @@ def main(argv=None):
                 reads.append(t1 - t0), writes.append(t2 - t1), cycles.append(t2 - t0)
                 time.sleep(0.002)
             shutdowns = []
-            for k in range(max(1, args.cycles // 100)):
+            for _ in range(max(1, args.cycles // 100)):
                 bus.start_up(371, 5, 0)
                 t0 = time.perf_counter()
                 report_ = verify_torque_off(bus, link)

@@ -36,7 +36,8 @@ def run(args, env_extra=None, out=None):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--duration', type=float, default=20.0, help='lockstep simulated seconds')
-    ap.add_argument('--realtime-duration', type=float, default=30.0, help='real-time run seconds (>= 25 for 5000 commands)')
+    ap.add_argument('--realtime-duration', type=float, default=30.0,
+                    help='real-time run seconds (>= 25 for 5000 commands)')
     ap.add_argument('--executors', default='single,events')
     ap.add_argument('--scenario', default='circle')
     opts = ap.parse_args(argv)

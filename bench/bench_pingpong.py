@@ -41,6 +41,7 @@ def executor():
 
 def pong(index: int, image: bool) -> None:
     import resource
+
     import rclpy
     from builtin_interfaces.msg import Time
     from sensor_msgs.msg import Image, JointState

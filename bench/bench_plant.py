@@ -56,10 +56,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as cache_dir:
         cold = startup(cache_dir)
         warm = startup(cache_dir)
-    print('numba compile (fresh NUMBA_CACHE_DIR), s: import %.2f, first accelerations %.2f, first PlantSim.run %.2f'
-          % tuple(cold[1:]))
-    print('numba cached start,                    s: import %.2f, first accelerations %.2f, first PlantSim.run %.2f'
-          % tuple(warm[1:]))
+    for what, (_, imported, first_accel, first_run) in (('compile (fresh NUMBA_CACHE_DIR),', cold),
+                                                        ('cached start,', warm)):
+        print(f'numba {what:32s} s: import {imported:.2f}, first accelerations {first_accel:.2f}, '
+              f'first PlantSim.run {first_run:.2f}')
 
     from ballplate_sim import plant
     from ballplate_sim.integrator import PlantSim

@@ -15,7 +15,8 @@ sustained in real time) and the recorder's CPU per frame (its process CPU from t
 to the end, all topics, over the frames; and the part spent compressing).
 ``--open-loop`` uses ``--camera-open-loop`` (the same frames, the loop on the simulator's
 ball/state: a loaded machine makes a real-time camera-in-the-loop run lose the ball, and the
-simulator then ends the run). ``--recompress BAG`` re-chunks the camera frames of a recorded bag offline with each codec,
+simulator then ends the run). ``--recompress BAG`` re-chunks the camera frames of a recorded bag offline with each
+codec,
 level and chunk size: the size ratio and the CPU per frame of the compressor alone.
 
     python bench/bench_record.py --images 60 [--open-loop] --compressions none lz4 zstd:1 zstd:3
@@ -35,9 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ballplate_record.bag import read_records
-
 from ballplate_common.testing import loopback_env
+from ballplate_record.bag import read_records
 
 
 def cpu_seconds(pid: int) -> float:

@@ -85,7 +85,8 @@ def ball_and_reference(bag: Path):
     run = load_run(bag)
     ball = run.get('ground_truth/ball/state') or run.get('ball/state')
     t = ball.t + run.origin_ns * 1e-9                    # wall seconds (real-time stamps)
-    ref = np.column_stack([np.interp(ball.t, run.get(f'reference/{a}').t, run.get(f'reference/{a}')['derivatives'][:, 0])
+    ref = np.column_stack([np.interp(ball.t, run.get(f'reference/{a}').t,
+                                     run.get(f'reference/{a}')['derivatives'][:, 0])
                            for a in ('x', 'y')])
     return t, ball['p'], ref
 
@@ -135,7 +136,8 @@ def run_cell(scenario: str, spec: str, seconds: float, args, work: Path) -> dict
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--scenarios', nargs='+', default=['stabilize', 'circle'])
-    ap.add_argument('--policies', nargs='+', default=['zero:0.1', 'zero:0.5', 'level:0.1:0', 'level:0.1:1', 'level:0.3:1'])
+    ap.add_argument('--policies', nargs='+',
+                    default=['zero:0.1', 'zero:0.5', 'level:0.1:0', 'level:0.1:1', 'level:0.3:1'])
     ap.add_argument('--stalls', nargs='+', type=float, default=[0.0, 0.2, 0.35, 0.5, 1.0, 2.0])
     ap.add_argument('--kind', choices=('stop', 'hog'), default='stop')
     ap.add_argument('--hogs', type=int, default=8, help='busy loops on the stalled CPU (--kind hog)')

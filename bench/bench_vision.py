@@ -17,7 +17,6 @@ import numpy as np
 from ballplate_sim.camera import VirtualCamera
 from ballplate_vision.tracker import BallTracker
 
-
 CIRCLE_RATE, CIRCLE_RADIUS, CIRCLE_TILT = 6.0, 0.06, math.radians(4.0)
 
 
@@ -62,8 +61,14 @@ def main() -> None:
         t0 = time.perf_counter()
         cam.render(still, None, rng)
         render_static_ms.append(1e3 * (time.perf_counter() - t0))
-    pct = lambda v: '%.3f / %.3f' % tuple(np.percentile(v, [50, 99]))
-    rms = lambda e: math.sqrt(np.mean(np.sum(np.square(e), axis=1)))
+
+    def pct(v):
+        p50, p99 = np.percentile(v, [50, 99])
+        return f'{p50:.3f} / {p99:.3f}'
+
+    def rms(e):
+        return math.sqrt(np.mean(np.sum(np.square(e), axis=1)))
+
     print(f'frames: {args.frames} (320x240, circle 6 rad/s R=0.06 m, plate +-4 deg)')
     print(f'render, moving plate    p50/p99 ms: {pct(render_ms)}  (background redraws: {cam.background_renders})')
     print(f'render, plate at rest   p50/p99 ms: {pct(render_static_ms)}')

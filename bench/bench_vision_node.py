@@ -27,7 +27,6 @@ import sys
 import time
 
 import numpy as np
-
 from bench_camera_loop import VISION_COST
 from bench_vision import circle_state
 
@@ -54,15 +53,16 @@ def main() -> None:
     args = parser.parse_args()
 
     import rclpy
-    from rclpy.qos import qos_profile_sensor_data
     from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image, JointState
 
     from ballplate_common import cdr
 
     count = int(args.seconds * args.rate)
     states, images, camera = circle_frames(count, args.rate)
-    env = loopback_env(ROS_DOMAIN_ID=os.environ.get('ROS_DOMAIN_ID', str(random.randint(100, 200))), PYTHONUNBUFFERED='1')
+    env = loopback_env(ROS_DOMAIN_ID=os.environ.get('ROS_DOMAIN_ID', str(random.randint(100, 200))),
+                       PYTHONUNBUFFERED='1')
     os.environ.update(env)                     # this process's participant too
     node_proc = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node'], env=env,
                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -86,7 +86,7 @@ def main() -> None:
         stamps = []
         period_ns = int(1e9 / args.rate)
         next_ns = time.monotonic_ns()
-        for (q, qd), pixels in zip(states, images):
+        for (q, qd), pixels in zip(states, images, strict=True):
             stamp_ns = time.time_ns()
             pub_joints.publish(cdr.encode_joint_state(stamp_ns, 'plate', ['plate_x', 'plate_y'],
                                                       (q[2], q[3]), (qd[2], qd[3])))

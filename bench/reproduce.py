@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ballplate_bringup.experiment import run
 from ballplate_common.metrics import compute_metrics
 from ballplate_common.params import PlantParams
-from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_common.scenarios import axis_seed, get_scenario
+from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_sim import plant as plant_mod
-from ballplate_bringup.experiment import run
 from ballplate_sim.simplified import simplified_accelerations
 
 REPO = Path(__file__).resolve().parents[1]
@@ -200,7 +200,8 @@ def section_seeds(quick):
         ms = [one(scn, ctrl, prof, seed=s, config=cfg) for s in seeds]
         div = sum(bool(m.get('diverged')) for m in ms)
         if scn == 'stabilize':
-            rows.append([scn, prof, name, 'offset |mean p - p_d|'] + spread([m.get('steady_state_error_m') for m in ms]) + [div])
+            rows.append([scn, prof, name, 'offset |mean p - p_d|']
+                        + spread([m.get('steady_state_error_m') for m in ms]) + [div])
         else:
             rows.append([scn, prof, name, 'RMS radial'] + spread([m.get('rms_radial_m') for m in ms]) + [div])
             rows.append([scn, prof, name, 'RMS tracking'] + spread([m.get('rms_tracking_m') for m in ms]) + [div])
@@ -354,7 +355,8 @@ def section_search(quick):
                 if m.get('diverged') or status(m):
                     rows.append((math.inf, math.inf, f'(Kp, Ki, Kd)0 = ({kp}, 1, {kd}), {lname}', m))
                 else:
-                    rows.append((m['rms_radial_m'], m['rms_tracking_m'], f'(Kp, Ki, Kd)0 = ({kp}, 1, {kd}), {lname}', m))
+                    rows.append((m['rms_radial_m'], m['rms_tracking_m'],
+                                 f'(Kp, Ki, Kd)0 = ({kp}, 1, {kd}), {lname}', m))
     ok = [r for r in rows if math.isfinite(r[0])]
     print(f'{len(rows)} variants, {len(rows) - len(ok)} left the plate or shut the NN off.\n')
     table(CIRCLE_HEADER, [circle_row(r[2], r[3], afl) for r in sorted(ok, key=lambda r: r[0])[:12]])
@@ -386,7 +388,8 @@ def section_hardware(quick):
         cn = one('circle-slow', 'aflnn', 'hardware', plant=p)
         fa, fn = sa['final_position_m'], sn['final_position_m']
         rows.append([label, f'({fa[0]:.4f}, {fa[1]:.4f})', f'({fn[0]:.4f}, {fn[1]:.4f})',
-                     mm(ca['rms_radial_m']), mm(cn['rms_radial_m']), mm(ca['rms_tracking_m']), mm(cn['rms_tracking_m'])])
+                     mm(ca['rms_radial_m']), mm(cn['rms_radial_m']),
+                     mm(ca['rms_tracking_m']), mm(cn['rms_tracking_m'])])
     table(['hardware plant', 'AFL final (x, y) m', 'AFLNN final (x, y) m', 'circle-slow AFL radial mm',
            'AFLNN radial mm', 'AFL tracking mm', 'AFLNN tracking mm'], rows)
     if not quick:

@@ -8,7 +8,6 @@ process exits with code 1. A SIGINT/SIGTERM handler that raised KeyboardInterrup
 recorder spinning at 100 % CPU (the exception landed inside the EventsExecutor's C++ loop); the
 handler now only asks the spin loop to stop, so the callback running at the signal finishes.
 """
-import os
 import signal
 import subprocess
 import sys

@@ -20,7 +20,8 @@ from sensor_msgs.msg import JointState
 from ballplate_common.interfaces import INTERNALS_NAMES, REFERENCE_NAMES
 from ballplate_common.rosutil import ns_to_stamp
 from ballplate_record.mcap_rosbag import BagWriter, full_message_definition
-from ballplate_record.report import build_report, main as report_main
+from ballplate_record.report import build_report
+from ballplate_record.report import main as report_main
 
 REPO = Path(__file__).resolve().parents[1]
 R, OMEGA, RATE = 0.06, math.pi, 100          # 2 s period, 100 Hz
@@ -91,7 +92,7 @@ def test_two_runs_side_by_side(two_runs, tmp_path):
     runs = build_report(list(two_runs), tmp_path)
     assert [r.label for r in runs] == ['afl-paper', 'aflnn-paper']
     assert [r.error for r in runs] == [None, None]
-    for r, delta in zip(runs, (0.002, 0.001)):
+    for r, delta in zip(runs, (0.002, 0.001), strict=True):
         metrics = json.loads((tmp_path / r.label / 'metrics.json').read_text())
         assert metrics['rms_radial_m'] == pytest.approx(delta, abs=1e-9)
         assert metrics['controller'] == r.label.split('-')[0]

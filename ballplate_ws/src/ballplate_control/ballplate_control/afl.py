@@ -26,8 +26,8 @@ Scalar ``math`` code on purpose: one evaluation is a few dozen flops and runs ev
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -98,7 +98,7 @@ class AflLaw:
 
     @classmethod
     def for_axis(cls, design, axis: str, poles: Sequence[complex] = (-7.0, -7.0, -7.0, -7.0),
-                 beta_min_fraction: float = 0.1) -> 'AflLaw':
+                 beta_min_fraction: float = 0.1) -> AflLaw:
         """Law for the 'x' axis (I_p = I_py, joint theta_y) or the 'y' axis (I_p = I_px, joint theta_x)."""
         if axis == 'x':
             I_p = design.I_py

@@ -19,10 +19,11 @@ eq. 44 uses x(n) and tau(n), both known once the command is formed).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
+
 from ballplate_common.params import PlantParams
 
 from .afl import AflLaw

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
@@ -62,7 +63,7 @@ class AflSection:
 
     @property
     def complex_poles(self) -> tuple:
-        return tuple(complex(a, b) for a, b in zip(self.poles, self.poles_imag))
+        return tuple(complex(a, b) for a, b in zip(self.poles, self.poles_imag, strict=True))
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,7 @@ class NnSection:
                 raise ValueError(f'controller parameter nn.{name} needs 3 values (Kp/e, Ki/int e, Kd/de)')
         for v in self.input_scale:
             _finite('nn.input_scale', v, positive=True)
-        for lo, hi in zip(self.gain_min, self.gain_max):
+        for lo, hi in zip(self.gain_min, self.gain_max, strict=True):
             _finite('nn.gain_min', lo)
             _finite('nn.gain_max', hi)
             if lo > hi:
@@ -247,7 +248,7 @@ class AxisConfig:
             getattr(self, name).validate()
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Any] | None) -> 'AxisConfig':
+    def from_mapping(cls, values: Mapping[str, Any] | None) -> AxisConfig:
         """Nested sections and/or dotted keys; missing names default, unknown names -> ValueError."""
         if values is None:
             return cls()
@@ -271,7 +272,7 @@ class AxisConfig:
         return cls(**{name: _SECTIONS[name](**kw) for name, kw in per_section.items()})
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> 'AxisConfig':
+    def from_yaml(cls, path: str | Path) -> AxisConfig:
         """A ROS 2 params file (``<node>: ros__parameters: controller: {...}``) or a bare mapping
         (``controller: {...}`` or the sections at top level)."""
         with open(path, encoding='utf-8') as stream:
@@ -297,7 +298,7 @@ class AxisConfig:
             out.setdefault(section, {})[leaf] = value
         return out
 
-    def replace(self, **dotted: Any) -> 'AxisConfig':
+    def replace(self, **dotted: Any) -> AxisConfig:
         """A copy with some dotted names changed: ``cfg.replace(**{'nn.eta': 0.1})``."""
         flat = self.to_flat()
         for key, value in dotted.items():

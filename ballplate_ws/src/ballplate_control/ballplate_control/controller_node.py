@@ -23,9 +23,9 @@ from sensor_msgs.msg import JointState
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import declare, declare_plant_params, run_node, steady_clock, stream_qos
+from ballplate_common.scenarios import axis_seed
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.inputs import STALE, WAIT, InputBuffer
-from ballplate_common.scenarios import axis_seed
 
 COMMAND_QOS = stream_qos()
 REFERENCE_QOS = stream_qos(transient=True)   # transient-local: a late controller still gets the t = 0 reference
@@ -46,7 +46,8 @@ def ros_value(value):
     """A declarable parameter default (ROS has no tuples or None)."""
     if isinstance(value, tuple):
         value = list(value)
-    if isinstance(value, list) and value and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+    if isinstance(value, list) and value and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
         return [float(v) for v in value]
     return value
 

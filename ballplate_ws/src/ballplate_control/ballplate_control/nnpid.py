@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import random
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -43,11 +43,11 @@ def momentum_step(params: list, grads: Sequence[float], memory: list, eta: float
     """
     # list comprehensions over zip: several times faster than an indexed loop in CPython
     if rule == 'paper':
-        params[:] = [w - eta * g + alpha * m for w, g, m in zip(params, grads, memory)]
+        params[:] = [w - eta * g + alpha * m for w, g, m in zip(params, grads, memory, strict=True)]
         memory[:] = grads
     elif rule == 'classic':
-        memory[:] = [alpha * m - eta * g for g, m in zip(grads, memory)]
-        params[:] = [w + d for w, d in zip(params, memory)]
+        memory[:] = [alpha * m - eta * g for g, m in zip(grads, memory, strict=True)]
+        params[:] = [w + d for w, d in zip(params, memory, strict=True)]
     else:
         raise ValueError(f'unknown momentum rule {rule!r}; known: {", ".join(MOMENTUM_RULES)}')
 
@@ -177,7 +177,7 @@ class PidNetwork:
             dH = (err @ W2) * (1.0 - Hid * Hid)
             gW1 = dH.T @ S / n
             gb1 = dH.mean(axis=0)
-            for v, g, a in zip(vel, (gW1, gb1, gW2, gb2), (W1, b1, W2, b2)):
+            for v, g, a in zip(vel, (gW1, gb1, gW2, gb2), (W1, b1, W2, b2), strict=True):
                 v *= momentum
                 v -= learning_rate * g
                 a += v

@@ -77,7 +77,7 @@ class _Shifted:
 class _Frozen:
     """A snapshot of a generator mid-blend, so a second retarget blends from what it followed."""
 
-    def __init__(self, generator: 'ReferenceGenerator', t_now: float) -> None:
+    def __init__(self, generator: ReferenceGenerator, t_now: float) -> None:
         self.old, self.active = generator._old, _Shifted(generator._active, generator._t_switch)
         self.t_switch, self.blend_s = generator._t_switch, generator._blend_s
 

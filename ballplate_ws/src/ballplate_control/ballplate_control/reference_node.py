@@ -18,8 +18,8 @@ from sensor_msgs.msg import JointState
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import declare, run_node, stream_qos
-from ballplate_control.reference import ReferenceGenerator
 from ballplate_common.scenarios import SCENARIOS, get_scenario
+from ballplate_control.reference import ReferenceGenerator
 from ballplate_control.trajectories import make_trajectory
 
 REFERENCE_QOS = stream_qos(transient=True)   # transient-local: a late controller still gets the t = 0 reference

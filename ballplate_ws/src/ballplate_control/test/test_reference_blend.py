@@ -34,14 +34,17 @@ def test_smoothstep_end_conditions():
     # S(0)=0, S(1)=1 and the first four derivatives vanish at both ends (degree-9 smoothstep).
     poly = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
     assert poly(0) == 0 and poly(1) == pytest.approx(1.0)
-    for n in range(1, 5):
+    for _ in range(1, 5):
         poly = poly.deriv()
         assert poly(0) == pytest.approx(0) and poly(1) == pytest.approx(0, abs=1e-9)
 
 
 def test_smoothstep_time_derivatives_match_finite_differences():
     T, u, h = 2.0, 0.37, 1e-4
-    s = lambda t: smoothstep9(t / T, T)
+
+    def s(t):
+        return smoothstep9(t / T, T)
+
     for n in range(1, 5):
         fd = (s(u * T + h)[n - 1] - s(u * T - h)[n - 1]) / (2 * h)
         assert s(u * T)[n] == pytest.approx(fd, rel=1e-5)

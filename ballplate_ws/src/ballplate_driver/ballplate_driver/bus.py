@@ -23,7 +23,6 @@ import dynamixel_sdk as sdk
 
 from . import control_table as ct
 
-
 #: Longest wait of one poll for reply bytes, s (the SDK checks its timeout between polls).
 POLL_S = 0.0005
 #: A result code of ours (the SDK's are 0 and negative ones down to -9000): a status packet of
@@ -55,7 +54,7 @@ class Feedback:
         return bool(self.status_error & ct.STATUS_ALERT_BIT)
 
     @classmethod
-    def decode(cls, dxl_id: int, error: int, block: bytes) -> 'Feedback':
+    def decode(cls, dxl_id: int, error: int, block: bytes) -> Feedback:
         return cls(dxl_id, error,
                    ct.field(block, 'present_current'), ct.field(block, 'present_velocity'),
                    ct.field(block, 'present_position'), ct.field(block, 'present_input_voltage'),
@@ -198,7 +197,7 @@ class DynamixelBus:
         """
         reg = ct.REGISTERS[name]
         what = f'read {name}({reg.address}) from ID {dxl_id}'
-        for attempt in range(2):
+        for _attempt in range(2):
             data, result, error = self._call(what, self._read_exact, dxl_id, reg.address, reg.size)
             if result != _WRONG_LENGTH:
                 break

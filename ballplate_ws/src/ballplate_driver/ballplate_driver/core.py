@@ -30,8 +30,9 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, Sequence
+from typing import Protocol
 
 from ballplate_common.actuation import Actuation
 from ballplate_common.interfaces import JOINT_X, JOINT_Y
@@ -246,7 +247,7 @@ def watchdog_note(bus_watchdog_s: float | None, certain: bool = True) -> str:
             'no instruction arrives but leaves Torque Enable 1: switch the motor supply off')
 
 
-def verify_torque_off(bus: 'Bus', port_name: str) -> TorqueOffReport:
+def verify_torque_off(bus: Bus, port_name: str) -> TorqueOffReport:
     """Goal Current 0 and Torque Enable 0 to every motor, then read Torque Enable(64) back.
 
     Opens the port if it is closed. If a motor could not be read (not: read back 1), the port is
@@ -693,7 +694,8 @@ class DriverCore:
                       'hardware_error_status': f'0x{max(hw, 0):02x}',
                       'command_age_s': f'{now - cmd.received:.3f}' if cmd else 'none'}
             if fb is not None:
-                values.update(temperature_c=str(fb.temperature), input_voltage_v=f'{fb.voltage * ct.VOLTAGE_UNIT_V:.1f}',
+                values.update(temperature_c=str(fb.temperature),
+                              input_voltage_v=f'{fb.voltage * ct.VOLTAGE_UNIT_V:.1f}',
                               present_current_a=f'{ct.units_to_amps(fb.current):.4f}',
                               present_position_ticks=str(fb.position))
             entries.append(DiagnosticEntry(f'ballplate_driver: motor {dxl_id} ({joint})', lvl, msg, values))

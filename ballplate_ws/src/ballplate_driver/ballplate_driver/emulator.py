@@ -52,7 +52,7 @@ import tempfile
 import threading
 import time
 import tty
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable
 
 from ballplate_common.actuation import Actuation
 
@@ -379,7 +379,7 @@ class EmulatedBus:
     def motor(self, dxl_id: int) -> EmulatedMotor:
         return self.motors[dxl_id]
 
-    def start(self) -> 'EmulatedBus':
+    def start(self) -> EmulatedBus:
         self._open_pty()
         self._running = True
         self._thread = threading.Thread(target=self._serve, name='xm430-emulator', daemon=True)
@@ -393,7 +393,7 @@ class EmulatedBus:
             self._thread = None
         self._close_pty()
 
-    def __enter__(self) -> 'EmulatedBus':
+    def __enter__(self) -> EmulatedBus:
         return self.start()
 
     def __exit__(self, *exc) -> None:

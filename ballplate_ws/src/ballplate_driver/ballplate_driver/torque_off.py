@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
-from .core import (EXIT_BAD_CONFIG, EXIT_NOT_CONFIRMED, EXIT_OK, DriverConfig, verify_torque_off,
-                   watchdog_note)
+from .core import EXIT_BAD_CONFIG, EXIT_NOT_CONFIRMED, EXIT_OK, DriverConfig, verify_torque_off, watchdog_note
 
 NODE_SECTIONS = ('/**', 'ballplate_driver', '/ballplate_driver')   #: in increasing precedence
 KEYS = ('port', 'baud_rate', 'motor_ids', 'usb_latency_ms', 'bus_watchdog')

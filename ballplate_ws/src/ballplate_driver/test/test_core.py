@@ -7,8 +7,19 @@ import pytest
 from ballplate_common.actuation import Actuation
 from ballplate_driver import control_table as ct
 from ballplate_driver.bus import BusError, Feedback, HardwareFault
-from ballplate_driver.core import (COMM_FAULT, DISCONNECTED, HARDWARE_FAULT, RUNNING, STANDBY, STOPPED,
-                                   CommandRejected, Conversions, DriverConfig, DriverCore, stamp_verdict)
+from ballplate_driver.core import (
+    COMM_FAULT,
+    DISCONNECTED,
+    HARDWARE_FAULT,
+    RUNNING,
+    STANDBY,
+    STOPPED,
+    CommandRejected,
+    Conversions,
+    DriverConfig,
+    DriverCore,
+    stamp_verdict,
+)
 
 
 class FakeBus:

@@ -12,15 +12,16 @@ import time
 
 import pytest
 
+# the imports below come after importorskip on purpose (E402): without rclpy the module is skipped
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
+from ballplate_common.testing import loopback_env  # noqa: E402
+from ballplate_common.testing import wait_for as _wait_for  # noqa: E402
 from ballplate_driver.emulator import EmulatedBus  # noqa: E402
-
-from ballplate_common.testing import loopback_env, wait_for as _wait_for
 
 pytestmark = pytest.mark.integration
 TICK = 2 * math.pi / 4096

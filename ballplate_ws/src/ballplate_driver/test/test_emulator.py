@@ -1,6 +1,7 @@
 """The emulated XM430 bus through the real dynamixel_sdk on a pty, and DriverCore + DynamixelBus
 on it (no ROS). Expected values come from the e-Manual's rules and hand computations."""
 import math
+import termios
 import time
 
 import dynamixel_sdk as sdk
@@ -134,7 +135,7 @@ def test_port_disappears_and_comes_back(emu):
     port = sdk.PortHandler(emu.port)
     assert port.openPort()
     emu.disconnect()
-    with pytest.raises(Exception):
+    with pytest.raises((termios.error, OSError)):    # the pty is gone: EIO from termios or the read
         sdk.PacketHandler(2.0).ping(port, 1)
     emu.reconnect()
     port2 = sdk.PortHandler(emu.port)

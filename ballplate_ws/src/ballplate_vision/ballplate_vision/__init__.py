@@ -1,1 +1,2 @@
-"""Camera ball tracking: detection, plate-frame transform (eq. 2), Kalman estimation, calibration and the vision node."""
+"""Camera ball tracking: detection, plate-frame transform (eq. 2), Kalman estimation, calibration and
+the vision node."""

@@ -16,19 +16,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
+from ballplate_common.camera_geometry import PlatePlane, sphere_centroid_scale
+from ballplate_common.camera_model import CameraConfig, CameraModel
 from ballplate_common.params import PlantParams
 
-from ballplate_common.camera_model import CameraConfig, CameraModel
 from .detection import BallDetector, DetectorConfig, check_image
 from .estimator import BallKalmanFilter, FilterConfig
-from ballplate_common.camera_geometry import PlatePlane, sphere_centroid_scale
 
 
-class TrackStatus(str, Enum):
+class TrackStatus(StrEnum):
     LOST = 'lost'             # no estimate; full-frame search
     TRACKING = 'tracking'     # this frame's measurement was fused
     COASTING = 'coasting'     # no (accepted) measurement this frame; prediction within timeout
@@ -114,7 +114,7 @@ class BallTracker:
         n = plane.normal
         nd = n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
         columns = []
-        for m, focal in zip(self.model.R_cw_rows[:2], (self.camera.fx, self.camera.fy)):
+        for m, focal in zip(self.model.R_cw_rows[:2], (self.camera.fx, self.camera.fy), strict=True):
             k = (n[0] * m[0] + n[1] * m[1] + n[2] * m[2]) / nd
             dz = plane.to_plate((s * (m[0] - d[0] * k), s * (m[1] - d[1] * k), s * (m[2] - d[2] * k)))
             columns.append((dz[0] / focal, dz[1] / focal))

@@ -17,6 +17,7 @@ at exit (p50/p99).
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 import threading
@@ -30,12 +31,19 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_
 from sensor_msgs.msg import Image, JointState
 
 from ballplate_common import cdr
-from ballplate_common.interfaces import (BALL_FRAME, JOINT_X, JOINT_Y, PLATE_FRAME, TOPIC_BALL_STATE,
-                                         TOPIC_IMAGE, TOPIC_JOINT_STATES)
+from ballplate_common.camera_model import CameraConfig
+from ballplate_common.interfaces import (
+    BALL_FRAME,
+    JOINT_X,
+    JOINT_Y,
+    PLATE_FRAME,
+    TOPIC_BALL_STATE,
+    TOPIC_IMAGE,
+    TOPIC_JOINT_STATES,
+)
 from ballplate_common.params import PlantParams
 from ballplate_common.rosutil import declare, run_node, stamp_to_ns, steady_clock, stream_qos
 
-from ballplate_common.camera_model import CameraConfig
 from .detection import DetectorConfig, ImageFormatError, decode_image
 from .estimator import FilterConfig
 from .joint_history import DEFAULT_MAX_EXTRAPOLATION_S, AngleHistory, FrameAngleSync
@@ -52,7 +60,7 @@ JOINT_READER_DEPTH = 256
 class VisionNode(Node):
     def __init__(self) -> None:
         super().__init__('vision')
-        d = lambda *a, **k: declare(self, *a, **k)
+        d = functools.partial(declare, self)
         d('camera_config', '', 'Camera YAML (calibrate output); empty: the nominal 48 cm camera.', read_only=True)
         d('input', 'topic', 'Frame source: camera/image_raw or a V4L2 device.', choices=('topic', 'v4l2'),
           read_only=True)
@@ -82,7 +90,9 @@ class VisionNode(Node):
           choices=('sensor_data', 'reliable'), read_only=True)
         d('angle_extrapolation', True, 'Carry the joint state to the frame stamp with its velocity.',
           read_only=True)
-        g = lambda name: self.get_parameter(name).value
+
+        def g(name):
+            return self.get_parameter(name).value
 
         path = g('camera_config')
         self.camera = CameraConfig.from_yaml(path) if path else CameraConfig.looking_down()

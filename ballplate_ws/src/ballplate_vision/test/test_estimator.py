@@ -2,12 +2,12 @@
 import math
 
 import numpy as np
-
-# numpy >= 2 renamed trapz; the Docker image runs on Ubuntu's numpy 1.26
-TRAPEZOID = getattr(np, 'trapezoid', None) or np.trapz
 import pytest
 
 from ballplate_vision.estimator import BallKalmanFilter, FilterConfig, _axis_matrices
+
+# numpy >= 2 renamed trapz; the Docker image runs on Ubuntu's numpy 1.26
+TRAPEZOID = getattr(np, 'trapezoid', None) or np.trapz
 
 R_MEAS = np.diag([1e-8, 1e-8])
 
@@ -27,7 +27,10 @@ def test_tracks_a_constant_acceleration_exactly_with_variable_dt():
     kf = BallKalmanFilter()
     rng = np.random.default_rng(0)
     t = 0.0
-    pos = lambda t: np.array([0.01 + 0.2 * t + 0.5 * 1.5 * t * t, -0.02 - 0.1 * t - 0.5 * 0.7 * t * t])
+
+    def pos(t):
+        return np.array([0.01 + 0.2 * t + 0.5 * 1.5 * t * t, -0.02 - 0.1 * t - 0.5 * 0.7 * t * t])
+
     kf.initialise(t, pos(t), R_MEAS)
     for _ in range(300):
         t += rng.uniform(0.004, 0.02)              # jittered frame times, occasional long gaps
