@@ -100,8 +100,9 @@ class ControllerNode(Node):
         self.create_timer(0.005, self._retry_pending, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
 
-        self.pending = None               # (stamp_ns, angle, rate, first wall time) awaiting inputs
-        self.last_answer = None           # (stamp_ns, tau)
+        #: (stamp_ns, angle, rate, first wall time) awaiting inputs
+        self.pending: tuple[int, float, float, float] | None = None
+        self.last_answer: tuple[int, float] | None = None     # (stamp_ns, tau)
         self.status = (DiagnosticStatus.OK, 'waiting for samples')
         self.counts = {'samples': 0, 'zero_torque': 0, 'rejected_inputs': 0, 'repeats': 0,
                        'waited_ball': 0, 'waited_reference': 0}
@@ -168,6 +169,8 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------ the law
     def _try_answer(self) -> None:
+        if self.pending is None:
+            return
         stamp_ns, angle, rate, since = self.pending
         selection = self.inputs.select(stamp_ns)
         if selection.status == WAIT:
@@ -182,7 +185,8 @@ class ControllerNode(Node):
         if selection.status == STALE:
             self._answer_zero(stamp_ns, selection.reason)
             return
-        ball = selection.ball
+        ball, reference = selection.ball, selection.reference
+        assert ball is not None and reference is not None      # a READY selection carries both
         problem = None
         if not (math.isfinite(angle) and math.isfinite(rate)):
             problem = f'joint {self.joint} not finite: angle={angle}, rate={rate}'
@@ -194,7 +198,7 @@ class ControllerNode(Node):
             self._answer_zero(stamp_ns, problem)
             return
         try:
-            out = self.law.update(stamp_ns * 1e-9, ball.position, ball.velocity, angle, rate, selection.reference)
+            out = self.law.update(stamp_ns * 1e-9, ball.position, ball.velocity, angle, rate, reference)
         except Exception as exc:  # noqa: BLE001 - any failure of the law is a zero-torque sample
             self._answer_zero(stamp_ns, f'control law failed: {type(exc).__name__}: {exc}')
             return

@@ -159,6 +159,13 @@ class FixedPoint(Trajectory):
 
 class Circle(Trajectory):
     kind = 'circle'
+    radius: float       # the parameters, set from the validated values in __init__
+    omega: float
+    phase: float
+    cx: float
+    cy: float
+    ramp_duration: float
+    t0: float
 
     def __init__(self, radius: float = 0.06, omega: float = 6.0, phase: float = 0.0,
                  cx: float = 0.0, cy: float = 0.0, ramp_duration: float = 0.0, t0: float = 0.0,
@@ -183,6 +190,13 @@ class Circle(Trajectory):
 
 class FigureEight(Trajectory):
     kind = 'figure8'
+    ax: float           # the parameters, set from the validated values in __init__
+    ay: float
+    omega: float
+    cx: float
+    cy: float
+    ramp_duration: float
+    t0: float
 
     def __init__(self, ax: float | None = None, ay: float | None = None, omega: float = 1.0, cx: float = 0.0,
                  cy: float = 0.0, ramp_duration: float = 0.0, t0: float = 0.0,
@@ -214,6 +228,11 @@ class FigureEight(Trajectory):
 
 class SmoothSquare(Trajectory):
     kind = 'square'
+    side: float         # the parameters, set from the validated values in __init__
+    period: float
+    cx: float
+    cy: float
+    t0: float
 
     def __init__(self, side: float = 0.1, period: float = 8.0, cx: float = 0.0, cy: float = 0.0,
                  t0: float = 0.0, half_width: float = PLATE_HALF_WIDTH) -> None:
