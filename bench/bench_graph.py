@@ -47,6 +47,8 @@ def main(argv=None) -> int:
             log = run(['--scenario', opts.scenario, '--controller', 'aflnn', '--duration', str(opts.duration)],
                       {'BALLPLATE_EXECUTOR': executor}, Path(tmp) / f'lockstep_{executor}')
             match = FINISHED.search(log)
+            if match is None:
+                raise RuntimeError(f'no summary line in the simulator log of the {executor} run:\n{log[-2000:]}')
             factor, p50, p99 = (float(v) for v in match.groups())
             results[f'lockstep_{executor}'] = {'real_time_factor': factor, 'answer_p50_ms': p50, 'answer_p99_ms': p99}
             print(f'lockstep, {executor:6s} executor: {factor:.1f}x real time; sample -> both commands '

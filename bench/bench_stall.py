@@ -77,17 +77,18 @@ def stall(pid: int, kind: str, seconds: float, hogs: int) -> None:
             loop.kill()
         for loop in loops:
             loop.wait()
-        subprocess.run(['taskset', '-a', '-p', f'{(1 << os.cpu_count()) - 1:#x}', str(pid)], capture_output=True)
+        subprocess.run(['taskset', '-a', '-p', f'{(1 << (os.cpu_count() or 1)) - 1:#x}', str(pid)], capture_output=True)
 
 
 def ball_and_reference(bag: Path):
     from ballplate_record.bag import load_run
     run = load_run(bag)
     ball = run.get('ground_truth/ball/state') or run.get('ball/state')
+    refs = [r for r in (run.get(f'reference/{a}') for a in ('x', 'y')) if r is not None]
+    if ball is None or len(refs) != 2:
+        raise RuntimeError(f'{bag}: no ball state or reference recorded')
     t = ball.t + run.origin_ns * 1e-9                    # wall seconds (real-time stamps)
-    ref = np.column_stack([np.interp(ball.t, run.get(f'reference/{a}').t,
-                                     run.get(f'reference/{a}')['derivatives'][:, 0])
-                           for a in ('x', 'y')])
+    ref = np.column_stack([np.interp(ball.t, r.t, r['derivatives'][:, 0]) for r in refs])
     return t, ball['p'], ref
 
 

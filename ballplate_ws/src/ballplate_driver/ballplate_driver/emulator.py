@@ -182,7 +182,7 @@ class EmulatedMotor:
                 return p2.ERR_ACCESS
             touched = [reg for reg in ct.REGISTERS.values()
                        if reg.address < end and reg.address + reg.size > address]
-            covered = set()
+            covered: set[int] = set()
             for reg in touched:
                 covered.update(range(reg.address, reg.address + reg.size))
             if any(a not in covered for a in range(address, end)):

@@ -128,7 +128,7 @@ class PacketParser:
 
     def feed(self, data: bytes) -> list[Packet]:
         self._buffer.extend(data)
-        packets = []
+        packets: list[Packet] = []
         while True:
             packet = self._take()
             if packet is None:
