@@ -93,7 +93,7 @@ class EmulatedMotor:
         self.velocity = 0.0
         self.external_torque = 0.0      #: N m on the shaft from outside (e.g. plate load)
         self.coupled = False            #: True: dynamics driven from outside via set_state
-        self.temperature = 35           #: degC
+        self.temperature: float = 35    #: degC
         self.voltage = 120              #: 0.1 V units
         self.hardware_error = 0
         self.persistent_error = 0       #: bits that survive a reboot (a fault still present)
@@ -538,30 +538,30 @@ class EmulatedBus:
         elif inst == p2.INST_SYNC_READ and broadcast and len(params) >= 5:
             address, length = _u16(params, 0), _u16(params, 2)
             for dxl_id in params[4:]:
-                motor = self._online(dxl_id)
-                if motor is not None:
-                    error, data = motor.read(address, length)
-                    self._reply(motor, error, data)
+                online = self._online(dxl_id)
+                if online is not None:
+                    error, data = online.read(address, length)
+                    self._reply(online, error, data)
         elif inst == p2.INST_SYNC_WRITE and broadcast and len(params) >= 5:
             address, length = _u16(params, 0), _u16(params, 2)
             body = params[4:]
             for start in range(0, len(body) - length, length + 1):
-                motor = self._online(body[start])
-                if motor is not None:
-                    motor.write(address, body[start + 1:start + 1 + length])
+                online = self._online(body[start])
+                if online is not None:
+                    online.write(address, body[start + 1:start + 1 + length])
         elif inst == p2.INST_BULK_READ and broadcast:
             for start in range(0, len(params) - 4, 5):
-                motor = self._online(params[start])
-                if motor is not None:
-                    error, data = motor.read(_u16(params, start + 1), _u16(params, start + 3))
-                    self._reply(motor, error, data)
+                online = self._online(params[start])
+                if online is not None:
+                    error, data = online.read(_u16(params, start + 1), _u16(params, start + 3))
+                    self._reply(online, error, data)
         elif inst == p2.INST_BULK_WRITE and broadcast:
             i = 0
             while i + 5 <= len(params):
                 dxl_id, address, length = params[i], _u16(params, i + 1), _u16(params, i + 3)
-                motor = self._online(dxl_id)
-                if motor is not None:
-                    motor.write(address, params[i + 5:i + 5 + length])
+                online = self._online(dxl_id)
+                if online is not None:
+                    online.write(address, params[i + 5:i + 5 + length])
                 i += 5 + length
         elif not broadcast:
             for motor in targets:

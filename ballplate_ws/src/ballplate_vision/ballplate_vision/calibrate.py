@@ -169,9 +169,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                distortion=tuple(float(v) for v in res.D))
             note = f'intrinsics from {res.used}/{len(images)} images, RMS reprojection {res.rms_px:.3f} px'
         else:
-            res = calibrate_pose(_read_image(args.image), base, board, args.square, args.origin, args.yaw)
-            out = base.replace(rvec=tuple(float(v) for v in res.rvec), tvec=tuple(float(v) for v in res.tvec))
-            note = f'pose from {args.image}, RMS reprojection {res.reprojection_rms_px:.3f} px'
+            pose = calibrate_pose(_read_image(args.image), base, board, args.square, args.origin, args.yaw)
+            out = base.replace(rvec=tuple(float(v) for v in pose.rvec), tvec=tuple(float(v) for v in pose.tvec))
+            note = f'pose from {args.image}, RMS reprojection {pose.reprojection_rms_px:.3f} px'
         out.to_yaml(args.output, comment=f'written by ballplate_vision calibrate: {note}')
     except (ValueError, OSError) as err:
         print(f'calibrate: error: {err}', file=sys.stderr)
