@@ -157,7 +157,10 @@ def main() -> None:
     cam_run = load_run(base / f'lockstep_camera{last}' / 'run.mcap')
     _, err = vision_error(cam_run, settle_s=0.2)
     age = estimate_age_lockstep(cam_run)
-    fmt = lambda v: ', '.join(f'{x:.2f}' for x in v)                                  # noqa: E731
+
+    def fmt(v):
+        return ', '.join(f'{x:.2f}' for x in v)
+
     print(f'lockstep, {args.duration:g} s AFLNN circle, seed {args.seed}, {len(rounds)} round(s) ({base})')
     print(f'  real-time factor: ground truth {fmt(rtf["truth"])}x; rendering only {fmt(rtf["render"])}x; '
           f'camera in the loop {fmt(rtf["camera"])}x')

@@ -139,7 +139,10 @@ def ping(count: int, pongs: int, period: float, image: tuple[int, int] | None) -
         if state.get('waiting'):
             raise SystemExit(f'no answer to ping {state["seq"]} within 5 s')
     rtts = sorted(rtts[warmup:])
-    pick = lambda q: rtts[min(len(rtts) - 1, int(q * len(rtts)))] * 1e3     # noqa: E731
+
+    def pick(q):
+        return rtts[min(len(rtts) - 1, int(q * len(rtts)))] * 1e3
+
     return {'samples': len(rtts), 'p50_ms': pick(0.5), 'p90_ms': pick(0.9), 'p99_ms': pick(0.99),
             'max_ms': rtts[-1] * 1e3}
 

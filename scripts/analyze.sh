@@ -42,7 +42,7 @@ if [ -n "${BALLPLATE_USE_VENV:-}" ] || ! command -v ros2 >/dev/null 2>&1 \
    || [ ! -f "$repo/ballplate_ws/install/setup.bash" ]; then
   "$repo/scripts/setup.sh"
 fi
-# shellcheck disable=SC1091
+# shellcheck disable=SC1091  # the path is computed at run time: shellcheck cannot follow it
 source "$repo/scripts/env.sh"
 
 exec "$BALLPLATE_PYTHON" -m ballplate_record.report "${bags[@]}" --out "$out" "${args[@]}"

@@ -38,13 +38,13 @@ fi
 # Each run holds a domain of its own (a lock per domain id, scripts/lib/domain.sh) so parallel
 # runs and tests never hear each other; a ROS_DOMAIN_ID set by hand that another run holds is an
 # error (status 2).
-# shellcheck disable=SC1091
+# shellcheck disable=SC1091  # the path is computed at run time: shellcheck cannot follow it
 source "$_bp_repo/scripts/lib/domain.sh"
 bp_claim_domain "$(basename "$0")" || return 2 2>/dev/null || exit 2
 
 if [ -z "${BALLPLATE_USE_VENV:-}" ] && command -v ros2 >/dev/null 2>&1 && [ -f "$BALLPLATE_WS/install/setup.bash" ]; then
   BALLPLATE_ROS=system
-  # shellcheck disable=SC1091
+  # shellcheck disable=SC1091  # colcon writes it at build time
   source "$BALLPLATE_WS/install/setup.bash"
   BALLPLATE_PYTHON="$(command -v python3)"
 else

@@ -4,7 +4,7 @@
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$repo/scripts/setup.sh"
-# shellcheck disable=SC1091
+# shellcheck disable=SC1091  # the path is computed at run time: shellcheck cannot follow it
 source "$repo/scripts/env.sh"
 cd "$repo"
 exec "$BALLPLATE_PYTHON" -m pytest "$@"
