@@ -26,17 +26,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import random
 import re
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from ballplate_common.testing import loopback_env
+from ballplate_common.testing import graph_env
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
@@ -59,7 +56,7 @@ recorder:
 
 def run_graph(out: Path, *options: str, timeout: float = 600.0, allow_failure: bool = False) -> dict:
     """One scripts/sim.sh run on a DDS domain of its own; its metrics and real-time factor."""
-    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(10, 99)))
+    env = graph_env()     # a claimed domain (sim.sh refuses a random one another run holds)
     proc = subprocess.run([str(SIM_SH), *options, '--out', str(out)], env=env, capture_output=True, text=True,
                           timeout=timeout)
     if proc.returncode != 0 and not (allow_failure and (out / 'metrics.json').exists()):
@@ -114,9 +111,9 @@ def realtime_latencies(run) -> dict[str, np.ndarray]:
     command = run.get('plate/effort_command:plate_y')
     order = np.argsort(est['log_t'])
     est_log, est_stamp = est['log_t'][order], est.t[order]
-    cmd_by_stamp = dict(zip(np.round(command.t * 1e9).astype(np.int64), command['log_t']))
+    cmd_by_stamp = dict(zip(np.round(command.t * 1e9).astype(np.int64), command['log_t'], strict=True))
     camera_to_command, sample_to_command = [], []
-    for stamp, received in zip(joints.t, joints['log_t']):
+    for stamp, received in zip(joints.t, joints['log_t'], strict=True):
         answer = cmd_by_stamp.get(int(round(stamp * 1e9)))
         used = np.searchsorted(est_log, received, side='right') - 1     # newest estimate already in
         if answer is None or used < 0:
@@ -160,7 +157,10 @@ def main() -> None:
     cam_run = load_run(base / f'lockstep_camera{last}' / 'run.mcap')
     _, err = vision_error(cam_run, settle_s=0.2)
     age = estimate_age_lockstep(cam_run)
-    fmt = lambda v: ', '.join(f'{x:.2f}' for x in v)                                  # noqa: E731
+
+    def fmt(v):
+        return ', '.join(f'{x:.2f}' for x in v)
+
     print(f'lockstep, {args.duration:g} s AFLNN circle, seed {args.seed}, {len(rounds)} round(s) ({base})')
     print(f'  real-time factor: ground truth {fmt(rtf["truth"])}x; rendering only {fmt(rtf["render"])}x; '
           f'camera in the loop {fmt(rtf["camera"])}x')
@@ -197,4 +197,4 @@ def main() -> None:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    main()

@@ -36,7 +36,8 @@ def run(args, env_extra=None, out=None):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--duration', type=float, default=20.0, help='lockstep simulated seconds')
-    ap.add_argument('--realtime-duration', type=float, default=30.0, help='real-time run seconds (>= 25 for 5000 commands)')
+    ap.add_argument('--realtime-duration', type=float, default=30.0,
+                    help='real-time run seconds (>= 25 for 5000 commands)')
     ap.add_argument('--executors', default='single,events')
     ap.add_argument('--scenario', default='circle')
     opts = ap.parse_args(argv)
@@ -46,6 +47,8 @@ def main(argv=None) -> int:
             log = run(['--scenario', opts.scenario, '--controller', 'aflnn', '--duration', str(opts.duration)],
                       {'BALLPLATE_EXECUTOR': executor}, Path(tmp) / f'lockstep_{executor}')
             match = FINISHED.search(log)
+            if match is None:
+                raise RuntimeError(f'no summary line in the simulator log of the {executor} run:\n{log[-2000:]}')
             factor, p50, p99 = (float(v) for v in match.groups())
             results[f'lockstep_{executor}'] = {'real_time_factor': factor, 'answer_p50_ms': p50, 'answer_p99_ms': p99}
             print(f'lockstep, {executor:6s} executor: {factor:.1f}x real time; sample -> both commands '

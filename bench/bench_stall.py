@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ballplate_common.testing import loopback_env, node_process
+from ballplate_common.testing import graph_env, node_process
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
@@ -77,16 +77,18 @@ def stall(pid: int, kind: str, seconds: float, hogs: int) -> None:
             loop.kill()
         for loop in loops:
             loop.wait()
-        subprocess.run(['taskset', '-a', '-p', f'{(1 << os.cpu_count()) - 1:#x}', str(pid)], capture_output=True)
+        subprocess.run(['taskset', '-a', '-p', f'{(1 << (os.cpu_count() or 1)) - 1:#x}', str(pid)], capture_output=True)
 
 
 def ball_and_reference(bag: Path):
     from ballplate_record.bag import load_run
     run = load_run(bag)
     ball = run.get('ground_truth/ball/state') or run.get('ball/state')
+    refs = [r for r in (run.get(f'reference/{a}') for a in ('x', 'y')) if r is not None]
+    if ball is None or len(refs) != 2:
+        raise RuntimeError(f'{bag}: no ball state or reference recorded')
     t = ball.t + run.origin_ns * 1e-9                    # wall seconds (real-time stamps)
-    ref = np.column_stack([np.interp(ball.t, run.get(f'reference/{a}').t, run.get(f'reference/{a}')['derivatives'][:, 0])
-                           for a in ('x', 'y')])
+    ref = np.column_stack([np.interp(ball.t, r.t, r['derivatives'][:, 0]) for r in refs])
     return t, ball['p'], ref
 
 
@@ -109,7 +111,7 @@ def run_cell(scenario: str, spec: str, seconds: float, args, work: Path) -> dict
         ready = (out / 'logs' / 'sim.log', 'graph ready: starting in real time')
     if args.nice:
         cmd = ['nice', '-n', '-10'] + cmd
-    env = loopback_env(ROS_DOMAIN_ID=str(10 + (os.getpid() + int(time.time())) % 90))
+    env = graph_env()      # a claimed domain, held for the run (sim.sh refuses one another run holds)
     with open(out / 'sim_sh.log', 'w') as log:
         proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
         try:
@@ -117,7 +119,7 @@ def run_cell(scenario: str, spec: str, seconds: float, args, work: Path) -> dict
             time.sleep(args.stall_at)
             start = time.time()
             if seconds > 0:
-                stall(node_process(proc.pid), args.kind, seconds, args.hogs)
+                stall(node_process(proc.pid, 'controller_x'), args.kind, seconds, args.hogs)
             proc.wait(timeout=duration + 120)
         finally:
             if proc.poll() is None:
@@ -135,7 +137,8 @@ def run_cell(scenario: str, spec: str, seconds: float, args, work: Path) -> dict
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--scenarios', nargs='+', default=['stabilize', 'circle'])
-    ap.add_argument('--policies', nargs='+', default=['zero:0.1', 'zero:0.5', 'level:0.1:0', 'level:0.1:1', 'level:0.3:1'])
+    ap.add_argument('--policies', nargs='+',
+                    default=['zero:0.1', 'zero:0.5', 'level:0.1:0', 'level:0.1:1', 'level:0.3:1'])
     ap.add_argument('--stalls', nargs='+', type=float, default=[0.0, 0.2, 0.35, 0.5, 1.0, 2.0])
     ap.add_argument('--kind', choices=('stop', 'hog'), default='stop')
     ap.add_argument('--hogs', type=int, default=8, help='busy loops on the stalled CPU (--kind hog)')

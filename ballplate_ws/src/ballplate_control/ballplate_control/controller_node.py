@@ -23,9 +23,9 @@ from sensor_msgs.msg import JointState
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import declare, declare_plant_params, run_node, steady_clock, stream_qos
+from ballplate_common.scenarios import axis_seed
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.inputs import STALE, WAIT, InputBuffer
-from ballplate_common.scenarios import axis_seed
 
 COMMAND_QOS = stream_qos()
 REFERENCE_QOS = stream_qos(transient=True)   # transient-local: a late controller still gets the t = 0 reference
@@ -46,7 +46,8 @@ def ros_value(value):
     """A declarable parameter default (ROS has no tuples or None)."""
     if isinstance(value, tuple):
         value = list(value)
-    if isinstance(value, list) and value and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+    if isinstance(value, list) and value and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
         return [float(v) for v in value]
     return value
 
@@ -99,8 +100,9 @@ class ControllerNode(Node):
         self.create_timer(0.005, self._retry_pending, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
 
-        self.pending = None               # (stamp_ns, angle, rate, first wall time) awaiting inputs
-        self.last_answer = None           # (stamp_ns, tau)
+        #: (stamp_ns, angle, rate, first wall time) awaiting inputs
+        self.pending: tuple[int, float, float, float] | None = None
+        self.last_answer: tuple[int, float] | None = None     # (stamp_ns, tau)
         self.status = (DiagnosticStatus.OK, 'waiting for samples')
         self.counts = {'samples': 0, 'zero_torque': 0, 'rejected_inputs': 0, 'repeats': 0,
                        'waited_ball': 0, 'waited_reference': 0}
@@ -167,6 +169,8 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------ the law
     def _try_answer(self) -> None:
+        if self.pending is None:
+            return
         stamp_ns, angle, rate, since = self.pending
         selection = self.inputs.select(stamp_ns)
         if selection.status == WAIT:
@@ -181,7 +185,8 @@ class ControllerNode(Node):
         if selection.status == STALE:
             self._answer_zero(stamp_ns, selection.reason)
             return
-        ball = selection.ball
+        ball, reference = selection.ball, selection.reference
+        assert ball is not None and reference is not None      # a READY selection carries both
         problem = None
         if not (math.isfinite(angle) and math.isfinite(rate)):
             problem = f'joint {self.joint} not finite: angle={angle}, rate={rate}'
@@ -193,7 +198,7 @@ class ControllerNode(Node):
             self._answer_zero(stamp_ns, problem)
             return
         try:
-            out = self.law.update(stamp_ns * 1e-9, ball.position, ball.velocity, angle, rate, selection.reference)
+            out = self.law.update(stamp_ns * 1e-9, ball.position, ball.velocity, angle, rate, reference)
         except Exception as exc:  # noqa: BLE001 - any failure of the law is a zero-torque sample
             self._answer_zero(stamp_ns, f'control law failed: {type(exc).__name__}: {exc}')
             return
