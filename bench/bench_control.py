@@ -14,6 +14,7 @@ instead runs the x-axis controller on the simplified model of eq. 17 (written ou
 NN did: signs produced by eq. 44, final gains, steady-state error. The figures in
 docs/controller.md come from it.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -45,8 +46,21 @@ def inputs(steps: int) -> list:
         t = n * DT
         ref = traj.sample(t)
         err = 0.002 * math.sin(0.7 * t)
-        rows.append((t, ref[0, 0] + err, ref[0, 1], 0.3 * math.sin(6 * t), 1.8 * math.cos(6 * t), ref[0],
-                     ref[1, 0] - err, ref[1, 1], -0.3 * math.cos(6 * t), 1.8 * math.sin(6 * t), ref[1]))
+        rows.append(
+            (
+                t,
+                ref[0, 0] + err,
+                ref[0, 1],
+                0.3 * math.sin(6 * t),
+                1.8 * math.cos(6 * t),
+                ref[0],
+                ref[1, 0] - err,
+                ref[1, 1],
+                -0.3 * math.cos(6 * t),
+                1.8 * math.sin(6 * t),
+                ref[1],
+            )
+        )
     return rows
 
 
@@ -67,8 +81,7 @@ def bench_pair(rows: list, mode: str) -> list:
 
 
 def bench_single(rows: list, mode: str) -> list:
-    ctrl = AxisController('x', mode, AxisConfig.from_mapping({'nn.activation_delay': 0.0}),
-                          PlantParams.paper(), seed=0)
+    ctrl = AxisController('x', mode, AxisConfig.from_mapping({'nn.activation_delay': 0.0}), PlantParams.paper(), seed=0)
     clock = time.perf_counter_ns
     out = []
     for t, x, xd, ty, tyd, rx, *_ in rows:
@@ -127,14 +140,16 @@ def bench_nn_numpy(rows: list) -> list:
 def simplified_x_plant(design: PlantParams, disturbance: float):
     """Eq. 17 (x axis) with an extra constant torque on the plate (a stand-in for model error)."""
     m, r, Ib, Ip, g = design.m_b, design.r, design.I_b, design.I_py, design.g
-    A = 1.0 / (m + Ib / r ** 2)
+    A = 1.0 / (m + Ib / r**2)
 
     def rhs(s, tau):
         x, xd, th, thd = s
-        xdd = A * (m * x * thd ** 2 + m * g * math.sin(th))
-        thdd = (tau + disturbance - 2 * m * x * xd * thd + m * g * x * math.cos(th)
-                + m * g * r * math.sin(th)) / (m * x * x + Ib + Ip)
+        xdd = A * (m * x * thd**2 + m * g * math.sin(th))
+        thdd = (tau + disturbance - 2 * m * x * xd * thd + m * g * x * math.cos(th) + m * g * r * math.sin(th)) / (
+            m * x * x + Ib + Ip
+        )
         return np.array([xd, xdd, thd, thdd])
+
     return rhs
 
 
@@ -156,20 +171,35 @@ def study_run(cfg: AxisConfig, mode: str, traj, seconds: float, disturbance: flo
             k4 = rhs(s + h * k3, out.tau)
             s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         errors.append(traj.sample(t + DT)[0, 0] - s[0])
-    tail = np.asarray(errors[-int(3.0 / DT):])
+    tail = np.asarray(errors[-int(3.0 / DT) :])
     counts = ctrl.jacobian_counts
-    return {'rms_last_3s_mm': 1e3 * float(np.sqrt(np.mean(tail ** 2))), 'final_mm': 1e3 * errors[-1],
-            'gains': (outs[-1].kp, outs[-1].ki, outs[-1].kd), 'plus': counts[1.0], 'minus': counts[-1.0],
-            'zero': counts[0.0], 'message': outs[-1].message}
+    return {
+        'rms_last_3s_mm': 1e3 * float(np.sqrt(np.mean(tail**2))),
+        'final_mm': 1e3 * errors[-1],
+        'gains': (outs[-1].kp, outs[-1].ki, outs[-1].kd),
+        'plus': counts[1.0],
+        'minus': counts[-1.0],
+        'zero': counts[0.0],
+        'message': outs[-1].message,
+    }
 
 
 def study() -> None:
-    cases = [('stabilise (0.1 m step), 0.02 N m disturbance, 20 s',
-              make_trajectory('fixed', x=0.1, y=-0.1), 20.0, 0.02),
-             ('circle R 0.06 m, 6 rad/s, no disturbance, 10 s',
-              make_trajectory('circle', radius=0.06, omega=6.0), 10.0, 0.0),
-             ('circle R 0.06 m, 6 rad/s, 0.02 N m disturbance, 10 s',
-              make_trajectory('circle', radius=0.06, omega=6.0), 10.0, 0.02)]
+    cases = [
+        ('stabilise (0.1 m step), 0.02 N m disturbance, 20 s', make_trajectory('fixed', x=0.1, y=-0.1), 20.0, 0.02),
+        (
+            'circle R 0.06 m, 6 rad/s, no disturbance, 10 s',
+            make_trajectory('circle', radius=0.06, omega=6.0),
+            10.0,
+            0.0,
+        ),
+        (
+            'circle R 0.06 m, 6 rad/s, 0.02 N m disturbance, 10 s',
+            make_trajectory('circle', radius=0.06, omega=6.0),
+            10.0,
+            0.02,
+        ),
+    ]
     for title, traj, seconds, dist in cases:
         print(title)
         base = study_run(AxisConfig(), 'afl', traj, seconds, dist)
@@ -179,9 +209,11 @@ def study() -> None:
                 cfg = AxisConfig.from_mapping({'nn.momentum_rule': rule, 'jacobian.mode': jac})
                 r = study_run(cfg, 'aflnn', traj, seconds, dist)
                 kp, ki, kd = r['gains']
-                print(f'  aflnn {rule:8s} {jac:9s}     rms(last 3 s) {r["rms_last_3s_mm"]:8.3f} mm  '
-                      f'final {r["final_mm"]:8.3f} mm  Kp {kp:7.3f} Ki {ki:7.3f} Kd {kd:6.3f}  '
-                      f'eq.44 signs +{r["plus"]} -{r["minus"]} 0:{r["zero"]}  {r["message"]}')
+                print(
+                    f'  aflnn {rule:8s} {jac:9s}     rms(last 3 s) {r["rms_last_3s_mm"]:8.3f} mm  '
+                    f'final {r["final_mm"]:8.3f} mm  Kp {kp:7.3f} Ki {ki:7.3f} Kd {kd:6.3f}  '
+                    f'eq.44 signs +{r["plus"]} -{r["minus"]} 0:{r["zero"]}  {r["message"]}'
+                )
 
 
 def main() -> None:
@@ -195,7 +227,7 @@ def main() -> None:
     if args.steps < 10000:
         parser.error('use at least 10000 steps for a p99')
     rows = inputs(args.steps + 500)
-    gc.disable()      # a control loop would not want collector pauses either; report both
+    gc.disable()  # a control loop would not want collector pauses either; report both
     try:
         results = [
             ('both axes, aflnn  (target p99 <= 100 us)', bench_pair(rows, 'aflnn')),

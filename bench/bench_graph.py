@@ -9,6 +9,7 @@ Each figure comes from a real scripts/sim.sh run (five processes, DDS on loopbac
 * real time: the latency from a sample's stamp to the simulator receiving its command, p50/p99
   over every command of the run (2 per sample at 100 Hz).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,33 +37,55 @@ def run(args, env_extra=None, out=None):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--duration', type=float, default=20.0, help='lockstep simulated seconds')
-    ap.add_argument('--realtime-duration', type=float, default=30.0,
-                    help='real-time run seconds (>= 25 for 5000 commands)')
+    ap.add_argument(
+        '--realtime-duration', type=float, default=30.0, help='real-time run seconds (>= 25 for 5000 commands)'
+    )
     ap.add_argument('--executors', default='single,events')
     ap.add_argument('--scenario', default='circle')
     opts = ap.parse_args(argv)
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for executor in opts.executors.split(','):
-            log = run(['--scenario', opts.scenario, '--controller', 'aflnn', '--duration', str(opts.duration)],
-                      {'BALLPLATE_EXECUTOR': executor}, Path(tmp) / f'lockstep_{executor}')
+            log = run(
+                ['--scenario', opts.scenario, '--controller', 'aflnn', '--duration', str(opts.duration)],
+                {'BALLPLATE_EXECUTOR': executor},
+                Path(tmp) / f'lockstep_{executor}',
+            )
             match = FINISHED.search(log)
             if match is None:
                 raise RuntimeError(f'no summary line in the simulator log of the {executor} run:\n{log[-2000:]}')
             factor, p50, p99 = (float(v) for v in match.groups())
             results[f'lockstep_{executor}'] = {'real_time_factor': factor, 'answer_p50_ms': p50, 'answer_p99_ms': p99}
-            print(f'lockstep, {executor:6s} executor: {factor:.1f}x real time; sample -> both commands '
-                  f'p50 {p50:.2f} ms, p99 {p99:.2f} ms', flush=True)
+            print(
+                f'lockstep, {executor:6s} executor: {factor:.1f}x real time; sample -> both commands '
+                f'p50 {p50:.2f} ms, p99 {p99:.2f} ms',
+                flush=True,
+            )
         report = Path(tmp) / 'latency.json'
         params = Path(tmp) / 'latency.yaml'
         params.write_text(f'sim:\n  ros__parameters:\n    latency_report: {report}\n')
-        run(['--scenario', opts.scenario, '--controller', 'aflnn', '--realtime', '--duration',
-             str(opts.realtime_duration), '--params', str(params)], None, Path(tmp) / 'realtime')
+        run(
+            [
+                '--scenario',
+                opts.scenario,
+                '--controller',
+                'aflnn',
+                '--realtime',
+                '--duration',
+                str(opts.realtime_duration),
+                '--params',
+                str(params),
+            ],
+            None,
+            Path(tmp) / 'realtime',
+        )
         latency = json.loads(report.read_text())
         results['realtime'] = latency
-        print(f"real time, {os.environ.get('BALLPLATE_EXECUTOR', 'events')} executor: stamp -> command at the "
-              f"simulator over {latency['samples']} commands: p50 {latency['p50_ms']:.2f} ms, "
-              f"p90 {latency['p90_ms']:.2f} ms, p99 {latency['p99_ms']:.2f} ms, max {latency['max_ms']:.2f} ms")
+        print(
+            f'real time, {os.environ.get("BALLPLATE_EXECUTOR", "events")} executor: stamp -> command at the '
+            f'simulator over {latency["samples"]} commands: p50 {latency["p50_ms"]:.2f} ms, '
+            f'p90 {latency["p90_ms"]:.2f} ms, p99 {latency["p99_ms"]:.2f} ms, max {latency["max_ms"]:.2f} ms'
+        )
     print(json.dumps(results))
     return 0
 

@@ -18,6 +18,7 @@ pong reports the page faults it takes per message (this bare pong takes 137 per 
 glibc maps and unmaps its three frame-sized buffers each time; the vision node in the graph,
 whose heap is busier, does not: docs/graph.md, "Performance").
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,8 +35,10 @@ from ballplate_common.testing import loopback_env
 def executor():
     if os.environ.get('BALLPLATE_EXECUTOR', 'events') == 'single':
         from rclpy.executors import SingleThreadedExecutor
+
         return SingleThreadedExecutor()
     from rclpy.experimental import EventsExecutor
+
     return EventsExecutor()
 
 
@@ -47,6 +50,7 @@ def pong(index: int, image: bool) -> None:
     from sensor_msgs.msg import Image, JointState
 
     from ballplate_common import cdr
+
     rclpy.init()
     node = rclpy.create_node(f'pong{index}')
     pub = node.create_publisher(JointState, 'pong', 100)
@@ -59,13 +63,15 @@ def pong(index: int, image: bool) -> None:
         out.effort = [0.0]
         pub.publish(out)
         faults['count'] += 1
-        if faults['count'] == 100:                # after the warm-up
+        if faults['count'] == 100:  # after the warm-up
             faults['first'] = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
     if image:
+
         def on_image(data):
             stamp_ns = cdr.decode_image(data).stamp_ns
             answer_stamp(Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000))
+
         node.create_subscription(Image, 'ping', on_image, 100, raw=True)
     else:
         node.create_subscription(JointState, 'ping', lambda msg: answer_stamp(msg.header.stamp), 100)
@@ -74,7 +80,7 @@ def pong(index: int, image: bool) -> None:
     try:
         while rclpy.ok():
             ex.spin_once(timeout_sec=0.1)
-    except BaseException:   # noqa: BLE001 - the parent ends it with SIGTERM/SIGINT
+    except BaseException:  # noqa: BLE001 - the parent ends it with SIGTERM/SIGINT
         pass
     if faults['count'] > 100:
         per = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults['first']) / (faults['count'] - 100)
@@ -87,6 +93,7 @@ def ping(count: int, pongs: int, period: float, image: tuple[int, int] | None) -
     from sensor_msgs.msg import Image, JointState
 
     from ballplate_common import cdr
+
     rclpy.init()
     node = rclpy.create_node('ping')
     pub = node.create_publisher(Image if image else JointState, 'ping', 100)
@@ -107,10 +114,11 @@ def ping(count: int, pongs: int, period: float, image: tuple[int, int] | None) -
     ex = executor()
     ex.add_node(node)
     deadline = time.monotonic() + 60
-    while (pub.get_subscription_count() < pongs or node.count_publishers('pong') < pongs) \
-            and time.monotonic() < deadline:
+    while (
+        pub.get_subscription_count() < pongs or node.count_publishers('pong') < pongs
+    ) and time.monotonic() < deadline:
         ex.spin_once(timeout_sec=0.05)
-    t_end = time.monotonic() + 0.5                 # let every endpoint match both ways
+    t_end = time.monotonic() + 0.5  # let every endpoint match both ways
     while time.monotonic() < t_end:
         ex.spin_once(timeout_sec=0.05)
     msg = JointState()
@@ -125,10 +133,11 @@ def ping(count: int, pongs: int, period: float, image: tuple[int, int] | None) -
             ex.spin_once(timeout_sec=next_send - now)
             continue
         msg.header.stamp = Time(sec=state['seq'])
-        if image:                     # serialised like the simulator's frames (ballplate_common.cdr)
+        if image:  # serialised like the simulator's frames (ballplate_common.cdr)
             w, h = image
-            data = cdr.encode_image(state['seq'] * 1_000_000_000, 'camera', h, w, 'bgr8', 3 * w,
-                                    memoryview(pixels)[:3 * w * h])
+            data = cdr.encode_image(
+                state['seq'] * 1_000_000_000, 'camera', h, w, 'bgr8', 3 * w, memoryview(pixels)[: 3 * w * h]
+            )
         state['waiting'] = True
         state['sent'] = time.perf_counter()
         pub.publish(data if image else msg)
@@ -143,8 +152,13 @@ def ping(count: int, pongs: int, period: float, image: tuple[int, int] | None) -
     def pick(q):
         return rtts[min(len(rtts) - 1, int(q * len(rtts)))] * 1e3
 
-    return {'samples': len(rtts), 'p50_ms': pick(0.5), 'p90_ms': pick(0.9), 'p99_ms': pick(0.99),
-            'max_ms': rtts[-1] * 1e3}
+    return {
+        'samples': len(rtts),
+        'p50_ms': pick(0.5),
+        'p90_ms': pick(0.9),
+        'p99_ms': pick(0.99),
+        'max_ms': rtts[-1] * 1e3,
+    }
 
 
 def main(argv=None) -> int:
@@ -168,12 +182,35 @@ def main(argv=None) -> int:
     for pongs in opts.pongs:
         for period in opts.periods:
             env = loopback_env(ROS_DOMAIN_ID=str(random.randint(100, 200)))
-            children = [subprocess.Popen([sys.executable, __file__, '--role', 'pong', '--index', str(i), *shape],
-                                         env=env, stdout=subprocess.PIPE, text=True) for i in range(pongs)]
+            children = [
+                subprocess.Popen(
+                    [sys.executable, __file__, '--role', 'pong', '--index', str(i), *shape],
+                    env=env,
+                    stdout=subprocess.PIPE,
+                    text=True,
+                )
+                for i in range(pongs)
+            ]
             try:
-                out = subprocess.run([sys.executable, __file__, '--role', 'ping', '--count', str(opts.count),
-                                      '--pongs', str(pongs), '--periods', str(period), *shape],
-                                     env=env, capture_output=True, text=True, timeout=600)
+                out = subprocess.run(
+                    [
+                        sys.executable,
+                        __file__,
+                        '--role',
+                        'ping',
+                        '--count',
+                        str(opts.count),
+                        '--pongs',
+                        str(pongs),
+                        '--periods',
+                        str(period),
+                        *shape,
+                    ],
+                    env=env,
+                    capture_output=True,
+                    text=True,
+                    timeout=600,
+                )
             finally:
                 for child in children:
                     child.terminate()
@@ -181,18 +218,21 @@ def main(argv=None) -> int:
             if out.returncode != 0:
                 raise SystemExit(f'ping failed: {out.stderr[-2000:]}')
             r = json.loads(out.stdout.strip().splitlines()[-1])
-            faults = [json.loads(text.strip().splitlines()[-1])['faults_per_message']
-                      for text in reports if text.strip()]
+            faults = [
+                json.loads(text.strip().splitlines()[-1])['faults_per_message'] for text in reports if text.strip()
+            ]
             if faults:
                 r['pong_faults_per_message'] = max(faults)
             key = f'{pongs}_pongs_period_{period}' + (f'_image_{opts.image}' if image else '')
             results[key] = r
             what = 'back to back' if period == 0 else f'every {period * 1e3:.0f} ms'
             sent = f'{opts.image} image, ' if image else ''
-            print(f'{sent}{pongs} pong(s), {what:13s}: round trip p50 {r["p50_ms"]:.2f} ms, '
-                  f'p90 {r["p90_ms"]:.2f} ms, p99 {r["p99_ms"]:.2f} ms, max {r["max_ms"]:.2f} ms over '
-                  f'{r["samples"]}' + (f'; page faults per message in the pong {max(faults):.1f}' if faults else ''),
-                  flush=True)
+            print(
+                f'{sent}{pongs} pong(s), {what:13s}: round trip p50 {r["p50_ms"]:.2f} ms, '
+                f'p90 {r["p90_ms"]:.2f} ms, p99 {r["p99_ms"]:.2f} ms, max {r["max_ms"]:.2f} ms over '
+                f'{r["samples"]}' + (f'; page faults per message in the pong {max(faults):.1f}' if faults else ''),
+                flush=True,
+            )
     print(json.dumps(results))
     return 0
 

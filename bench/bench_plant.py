@@ -3,6 +3,7 @@
 
     python bench/bench_plant.py
 """
+
 from __future__ import annotations
 
 import json
@@ -14,7 +15,7 @@ import time
 
 import numpy as np
 
-STARTUP = r'''
+STARTUP = r"""
 import json, time
 t0 = time.perf_counter()
 from ballplate_sim import plant
@@ -27,7 +28,7 @@ t0 = time.perf_counter()
 PlantSim(plant.PlantParams.paper()).run([0.0, 0.0], 1)
 t_run = time.perf_counter() - t0
 print(json.dumps([plant.NUMBA_ENABLED, t_import, t_accel, t_run]))
-'''
+"""
 
 
 def percentiles(samples_s):
@@ -56,13 +57,18 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as cache_dir:
         cold = startup(cache_dir)
         warm = startup(cache_dir)
-    for what, (_, imported, first_accel, first_run) in (('compile (fresh NUMBA_CACHE_DIR),', cold),
-                                                        ('cached start,', warm)):
-        print(f'numba {what:32s} s: import {imported:.2f}, first accelerations {first_accel:.2f}, '
-              f'first PlantSim.run {first_run:.2f}')
+    for what, (_, imported, first_accel, first_run) in (
+        ('compile (fresh NUMBA_CACHE_DIR),', cold),
+        ('cached start,', warm),
+    ):
+        print(
+            f'numba {what:32s} s: import {imported:.2f}, first accelerations {first_accel:.2f}, '
+            f'first PlantSim.run {first_run:.2f}'
+        )
 
     from ballplate_sim import plant
     from ballplate_sim.integrator import PlantSim
+
     params = plant.PlantParams.paper()
     P = plant.param_vector(params)
     rng = np.random.default_rng(1)
@@ -72,13 +78,21 @@ def main() -> None:
     plant.accelerations(q, qd, tau, params)
 
     print(f'\nnumba enabled: {plant.NUMBA_ENABLED}')
-    print('accelerations() public call, numba      :', percentiles(time_calls(
-        lambda: plant.accelerations(q, qd, tau, params), 20000)))
+    print(
+        'accelerations() public call, numba      :',
+        percentiles(time_calls(lambda: plant.accelerations(q, qd, tau, params), 20000)),
+    )
     kernel = plant.accel_kernel
-    print('accel_kernel called from Python, numba  :', percentiles(time_calls(
-        lambda: kernel(q[0], q[1], q[2], q[3], qd[0], qd[1], qd[2], qd[3], tau[0], tau[1], P), 20000)))
-    print('numpy path (python scalars + linalg)    :', percentiles(time_calls(
-        lambda: plant.accelerations_numpy(q, qd, tau, P), 5000)))
+    print(
+        'accel_kernel called from Python, numba  :',
+        percentiles(
+            time_calls(lambda: kernel(q[0], q[1], q[2], q[3], qd[0], qd[1], qd[2], qd[3], tau[0], tau[1], P), 20000)
+        ),
+    )
+    print(
+        'numpy path (python scalars + linalg)    :',
+        percentiles(time_calls(lambda: plant.accelerations_numpy(q, qd, tau, P), 5000)),
+    )
 
     for name in ('paper', 'hardware'):
         p = plant.PlantParams.named(name)
@@ -86,21 +100,28 @@ def main() -> None:
         sim.run([0.0, 0.0], 1)
         sim.reset(q0=[0.01, -0.01, 0.0, 0.0])
         t0 = time.perf_counter()
-        sim.run([0.001, -0.001], 10000)          # 10 s simulated, one run
+        sim.run([0.001, -0.001], 10000)  # 10 s simulated, one run
         wall = time.perf_counter() - t0
         path = 'python loop + Actuation per step' if p.motor_chain else 'njit loop'
-        print(f'PlantSim.run 10 s at 1 kHz RK4, {name:8s} ({path}): wall {wall * 1e3:7.1f} ms, '
-              f'real-time factor {10.0 / wall:7.0f}x, {wall / 40000 * 1e6:.2f} us per accel evaluation')
+        print(
+            f'PlantSim.run 10 s at 1 kHz RK4, {name:8s} ({path}): wall {wall * 1e3:7.1f} ms, '
+            f'real-time factor {10.0 / wall:7.0f}x, {wall / 40000 * 1e6:.2f} us per accel evaluation'
+        )
 
     with tempfile.TemporaryDirectory() as cache_dir:
-        code = ('import time; from ballplate_sim import plant; from ballplate_sim.integrator import PlantSim; '
-                'sim = PlantSim(plant.PlantParams.paper(), q0=[0.01, -0.01, 0, 0]); t0 = time.perf_counter(); '
-                'sim.run([0.001, -0.001], 1000); print(time.perf_counter() - t0)')
+        code = (
+            'import time; from ballplate_sim import plant; from ballplate_sim.integrator import PlantSim; '
+            'sim = PlantSim(plant.PlantParams.paper(), q0=[0.01, -0.01, 0, 0]); t0 = time.perf_counter(); '
+            'sim.run([0.001, -0.001], 1000); print(time.perf_counter() - t0)'
+        )
         env = dict(os.environ, BALLPLATE_NO_NUMBA='1', NUMBA_CACHE_DIR=cache_dir)
-        wall = float(subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
-                                    check=True).stdout)
-    print(f'PlantSim.run 1 s at 1 kHz RK4, BALLPLATE_NO_NUMBA=1 (pure Python): wall {wall * 1e3:.0f} ms, '
-          f'real-time factor {1.0 / wall:.1f}x')
+        wall = float(
+            subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True, check=True).stdout
+        )
+    print(
+        f'PlantSim.run 1 s at 1 kHz RK4, BALLPLATE_NO_NUMBA=1 (pure Python): wall {wall * 1e3:.0f} ms, '
+        f'real-time factor {1.0 / wall:.1f}x'
+    )
 
 
 if __name__ == '__main__':

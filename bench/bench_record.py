@@ -22,6 +22,7 @@ level and chunk size: the size ratio and the CPU per frame of the compressor alo
     python bench/bench_record.py --images 60 [--open-loop] --compressions none lz4 zstd:1 zstd:3
     python bench/bench_record.py --recompress out/.../run.mcap
 """
+
 import argparse
 import json
 import os
@@ -42,27 +43,45 @@ from ballplate_record.bag import read_records
 
 def cpu_seconds(pid: int) -> float:
     fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')   # utime + stime
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')  # utime + stime
 
 
 def run_once(rate: float, duration: float, workdir: Path, executor: str) -> dict:
-    env = loopback_env(BALLPLATE_EXECUTOR=executor,
-                       ROS_DOMAIN_ID=str(random.randint(100, 200)), PYTHONUNBUFFERED='1')
+    env = loopback_env(BALLPLATE_EXECUTOR=executor, ROS_DOMAIN_ID=str(random.randint(100, 200)), PYTHONUNBUFFERED='1')
     bag = workdir / f'bench_{int(rate)}_{executor}.mcap'
     log = workdir / f'recorder_{int(rate)}_{executor}.log'
-    rec = subprocess.Popen([sys.executable, '-m', 'ballplate_record.recorder_node', '--ros-args',
-                            '-p', f'output:={bag}'], env=env,
-                           stdout=subprocess.DEVNULL, stderr=open(log, 'w'))
+    rec = subprocess.Popen(
+        [sys.executable, '-m', 'ballplate_record.recorder_node', '--ros-args', '-p', f'output:={bag}'],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=open(log, 'w'),
+    )
     try:
         deadline = time.monotonic() + 60
-        while 'recording to' not in log.read_text():            # imports and set-up done
+        while 'recording to' not in log.read_text():  # imports and set-up done
             if time.monotonic() > deadline or rec.poll() is not None:
                 raise SystemExit(f'recorder did not start: {log.read_text()}')
             time.sleep(0.05)
         cpu_start = cpu_seconds(rec.pid)
-        pub = subprocess.run([sys.executable, '-m', 'ballplate_record.synthetic', '--mode', 'count',
-                              '--rate', str(rate), '--duration', str(duration), '--linger', '1'],
-                             env=env, capture_output=True, text=True, timeout=120)
+        pub = subprocess.run(
+            [
+                sys.executable,
+                '-m',
+                'ballplate_record.synthetic',
+                '--mode',
+                'count',
+                '--rate',
+                str(rate),
+                '--duration',
+                str(duration),
+                '--linger',
+                '1',
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         lines = [json.loads(x) for x in pub.stdout.splitlines() if x.startswith('{')]
         published = lines[-1]
         started_ns = lines[0]['started_ns']
@@ -79,31 +98,55 @@ def run_once(rate: float, duration: float, workdir: Path, executor: str) -> dict
         last = m.publish_time if last is None else max(last, m.publish_time)
     d = np.asarray(delays)
     span = (last - started_ns) * 1e-9 if last else float('nan')
-    return {'rate_per_topic': rate, 'published': sum(published.values()), 'recorded': recorded,
-            'achieved_msgs_per_s': sum(published.values()) / span,
-            'delay_ms_p50': float(np.percentile(d, 50)), 'delay_ms_p99': float(np.percentile(d, 99)),
-            'delay_ms_max': float(d.max()), 'bytes': bag.stat().st_size,
-            'cpu_us_per_msg': cpu / max(recorded, 1) * 1e6, 'executor': executor}
+    return {
+        'rate_per_topic': rate,
+        'published': sum(published.values()),
+        'recorded': recorded,
+        'achieved_msgs_per_s': sum(published.values()) / span,
+        'delay_ms_p50': float(np.percentile(d, 50)),
+        'delay_ms_p99': float(np.percentile(d, 99)),
+        'delay_ms_max': float(d.max()),
+        'bytes': bag.stat().st_size,
+        'cpu_us_per_msg': cpu / max(recorded, 1) * 1e6,
+        'executor': executor,
+    }
 
 
 REPO = Path(__file__).resolve().parents[1]
 IMAGE_TOPIC = '/camera/image_raw'
 
 
-def image_run(seconds: float, compression: str, workdir: Path, open_loop: bool = False,
-              scenario: str = 'circle') -> dict:
+def image_run(
+    seconds: float, compression: str, workdir: Path, open_loop: bool = False, scenario: str = 'circle'
+) -> dict:
     """One sim.sh --camera --realtime --record-images run with the recorder's compression set."""
     codec, _, level = compression.partition(':')
     out = workdir / compression.replace(':', '_')
     params = workdir / f'{out.name}.yaml'
-    params.write_text('recorder:\n  ros__parameters:\n'
-                      f'    compression: {codec}\n    compression_level: {int(level or 0)}\n')
+    params.write_text(
+        f'recorder:\n  ros__parameters:\n    compression: {codec}\n    compression_level: {int(level or 0)}\n'
+    )
     env = loopback_env(ROS_DOMAIN_ID=str(random.randint(100, 200)))
-    proc = subprocess.run([str(REPO / 'scripts' / 'sim.sh'), '--scenario', scenario, '--duration',
-                           str(seconds), '--camera-open-loop' if open_loop else '--camera',
-                           '--realtime', '--record-images', '--params',
-                           str(params), '--out', str(out)], env=env, capture_output=True, text=True,
-                          timeout=seconds * 10 + 300)
+    proc = subprocess.run(
+        [
+            str(REPO / 'scripts' / 'sim.sh'),
+            '--scenario',
+            scenario,
+            '--duration',
+            str(seconds),
+            '--camera-open-loop' if open_loop else '--camera',
+            '--realtime',
+            '--record-images',
+            '--params',
+            str(params),
+            '--out',
+            str(out),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=seconds * 10 + 300,
+    )
     sim_log = (out / 'logs' / 'sim.log').read_text()
     rec_log = (out / 'logs' / 'recorder.log').read_text()
     published = re.search(r"'frames': (\d+)", sim_log)
@@ -112,27 +155,35 @@ def image_run(seconds: float, compression: str, workdir: Path, open_loop: bool =
     recorded = sum(1 for ch, _ in messages if ch.topic == IMAGE_TOPIC)
     summary = raw.metadata.get('ballplate_record', {})
     frames = max(recorded, 1)
-    return {'compression': compression, 'exit': proc.returncode,
-            'published': int(published.group(1)) if published else -1, 'recorded': recorded,
-            'dds_lost': json.loads(summary.get('lost', '{}')).get(IMAGE_TOPIC, 0),
-            'mb_per_s': (out / 'run.mcap').stat().st_size / 1e6 / seconds,
-            'cpu_ms_per_frame': float(cpu.group(1)) / frames * 1e3 if cpu else float('nan'),
-            'compress_ms_per_frame': float(cpu.group(2)) / frames * 1e3 if cpu else float('nan')}
+    return {
+        'compression': compression,
+        'exit': proc.returncode,
+        'published': int(published.group(1)) if published else -1,
+        'recorded': recorded,
+        'dds_lost': json.loads(summary.get('lost', '{}')).get(IMAGE_TOPIC, 0),
+        'mb_per_s': (out / 'run.mcap').stat().st_size / 1e6 / seconds,
+        'cpu_ms_per_frame': float(cpu.group(1)) / frames * 1e3 if cpu else float('nan'),
+        'compress_ms_per_frame': float(cpu.group(2)) / frames * 1e3 if cpu else float('nan'),
+    }
 
 
 def recompress(bag: Path) -> None:
     import lz4.frame
     import zstandard
+
     raw, messages = read_records(bag)
     frames = [bytes(m.data) for ch, m in messages if ch.topic == IMAGE_TOPIC]
     if not frames:
         raise SystemExit(f'{bag}: no {IMAGE_TOPIC} (record with --record-images)')
     total = sum(len(f) for f in frames)
     print(f'{len(frames)} frames of {len(frames[0])} bytes; 120 Hz = {len(frames[0]) * 120 / 1e6:.1f} MB/s raw')
-    codecs = [('lz4', lz4.frame.compress), ('zstd:-3', zstandard.ZstdCompressor(level=-3).compress),
-              ('zstd:1', zstandard.ZstdCompressor(level=1).compress),
-              ('zstd:3', zstandard.ZstdCompressor(level=3).compress),
-              ('zstd:6', zstandard.ZstdCompressor(level=6).compress)]
+    codecs = [
+        ('lz4', lz4.frame.compress),
+        ('zstd:-3', zstandard.ZstdCompressor(level=-3).compress),
+        ('zstd:1', zstandard.ZstdCompressor(level=1).compress),
+        ('zstd:3', zstandard.ZstdCompressor(level=3).compress),
+        ('zstd:6', zstandard.ZstdCompressor(level=6).compress),
+    ]
     print(f'{"chunk":>7} {"codec":>8} {"ratio":>6} {"MB/s at 120 Hz":>15} {"CPU ms/frame":>13}')
     for size in (1 << 20, 4 << 20):
         chunks, current, n = [], [], 0
@@ -148,8 +199,11 @@ def recompress(bag: Path) -> None:
             t0 = time.process_time()
             out = sum(len(fn(c)) for c in chunks)
             cpu = time.process_time() - t0
-            print(f'{size >> 20:>5}Mi {name:>8} {total / out:>6.2f} {out / len(frames) * 120 / 1e6:>15.2f} '
-                  f'{cpu / len(frames) * 1e3:>13.3f}', flush=True)
+            print(
+                f'{size >> 20:>5}Mi {name:>8} {total / out:>6.2f} {out / len(frames) * 120 / 1e6:>15.2f} '
+                f'{cpu / len(frames) * 1e3:>13.3f}',
+                flush=True,
+            )
 
 
 def main() -> int:
@@ -159,8 +213,12 @@ def main() -> int:
     ap.add_argument('--executors', default='events,single')
     ap.add_argument('--images', type=float, metavar='S', help='image mode: S s real-time camera runs')
     ap.add_argument('--compressions', nargs='+', default=['none', 'lz4', 'zstd:1', 'zstd:3'])
-    ap.add_argument('--open-loop', action='store_true', help='image mode: --camera-open-loop (the '
-                    'same frames; a real-time run on a loaded machine that loses the ball ends early)')
+    ap.add_argument(
+        '--open-loop',
+        action='store_true',
+        help='image mode: --camera-open-loop (the '
+        'same frames; a real-time run on a loaded machine that loses the ball ends early)',
+    )
     ap.add_argument('--scenario', default='circle', help='image mode: sim.sh --scenario')
     ap.add_argument('--recompress', type=Path, metavar='BAG')
     opts = ap.parse_args()
@@ -168,26 +226,36 @@ def main() -> int:
         recompress(opts.recompress)
         return 0
     if opts.images:
-        print(f'{"compression":>11} {"published":>9} {"recorded":>8} {"lost":>5} {"MB/s":>6} '
-              f'{"CPU ms/frame":>12} {"compress":>8}  (sim.sh --camera{"-open-loop" if opts.open_loop else ""} '
-              f'--realtime --record-images --duration {opts.images:g} --scenario {opts.scenario})')
+        print(
+            f'{"compression":>11} {"published":>9} {"recorded":>8} {"lost":>5} {"MB/s":>6} '
+            f'{"CPU ms/frame":>12} {"compress":>8}  (sim.sh --camera{"-open-loop" if opts.open_loop else ""} '
+            f'--realtime --record-images --duration {opts.images:g} --scenario {opts.scenario})'
+        )
         with tempfile.TemporaryDirectory() as tmp:
             for compression in opts.compressions:
                 r = image_run(opts.images, compression, Path(tmp), opts.open_loop, opts.scenario)
-                print(f'{r["compression"]:>11} {r["published"]:>9d} {r["recorded"]:>8d} {r["dds_lost"]:>5d} '
-                      f'{r["mb_per_s"]:>6.2f} {r["cpu_ms_per_frame"]:>12.3f} {r["compress_ms_per_frame"]:>8.3f}'
-                      + ('' if r['exit'] == 0 else f'  (sim.sh exit {r["exit"]})'), flush=True)
+                print(
+                    f'{r["compression"]:>11} {r["published"]:>9d} {r["recorded"]:>8d} {r["dds_lost"]:>5d} '
+                    f'{r["mb_per_s"]:>6.2f} {r["cpu_ms_per_frame"]:>12.3f} {r["compress_ms_per_frame"]:>8.3f}'
+                    + ('' if r['exit'] == 0 else f'  (sim.sh exit {r["exit"]})'),
+                    flush=True,
+                )
         return 0
-    print(f'{"executor":>8} {"rate/topic":>10} {"published":>9} {"recorded":>8} {"lost":>5} {"msg/s":>7} '
-          f'{"p50 ms":>7} {"p99 ms":>7} {"max ms":>7} {"CPU us/msg":>10}')
+    print(
+        f'{"executor":>8} {"rate/topic":>10} {"published":>9} {"recorded":>8} {"lost":>5} {"msg/s":>7} '
+        f'{"p50 ms":>7} {"p99 ms":>7} {"max ms":>7} {"CPU us/msg":>10}'
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for executor in opts.executors.split(','):
             for rate in opts.rates:
                 r = run_once(rate, opts.duration, Path(tmp), executor)
-                print(f'{executor:>8} {r["rate_per_topic"]:>10.0f} {r["published"]:>9d} {r["recorded"]:>8d} '
-                      f'{r["published"] - r["recorded"]:>5d} {r["achieved_msgs_per_s"]:>7.0f} '
-                      f'{r["delay_ms_p50"]:>7.2f} {r["delay_ms_p99"]:>7.2f} {r["delay_ms_max"]:>7.2f} '
-                      f'{r["cpu_us_per_msg"]:>10.1f}', flush=True)
+                print(
+                    f'{executor:>8} {r["rate_per_topic"]:>10.0f} {r["published"]:>9d} {r["recorded"]:>8d} '
+                    f'{r["published"] - r["recorded"]:>5d} {r["achieved_msgs_per_s"]:>7.0f} '
+                    f'{r["delay_ms_p50"]:>7.2f} {r["delay_ms_p99"]:>7.2f} {r["delay_ms_max"]:>7.2f} '
+                    f'{r["cpu_us_per_msg"]:>10.1f}',
+                    flush=True,
+                )
     return 0
 
 

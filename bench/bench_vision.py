@@ -8,6 +8,7 @@ Frames go back to back; --pace 0.008 sleeps that long before each tracked frame,
 waits for the next 120 Hz frame does (on this VM a core left idle that long comes back with cold
 caches and every stage runs ~3x slower: bench_vision_node.py measures the node itself).
 """
+
 import argparse
 import math
 import time
@@ -24,8 +25,7 @@ def circle_state(t: float) -> tuple[np.ndarray, np.ndarray]:
     """q = [x, y, theta_x, theta_y] and qd of the benchmark circle at time t."""
     w, R, A = CIRCLE_RATE, CIRCLE_RADIUS, CIRCLE_TILT
     c, s = math.cos(w * t), math.sin(w * t)
-    return (np.array([R * c, R * s, -A * s, A * c]),
-            np.array([-R * w * s, R * w * c, -A * w * c, -A * w * s]))
+    return (np.array([R * c, R * s, -A * s, A * c]), np.array([-R * w * s, R * w * c, -A * w * c, -A * w * s]))
 
 
 def main() -> None:
@@ -37,7 +37,7 @@ def main() -> None:
     cam = VirtualCamera()
     tracker = BallTracker(cam.camera)
     rng = np.random.default_rng(0)
-    cam.render([0, 0, 0, 0])                 # JIT warm-up
+    cam.render([0, 0, 0, 0])  # JIT warm-up
     render_ms, track_ms, render_static_ms, pos_err, vel_err, times = [], [], [], [], [], []
     for k in range(args.frames):
         t = k / 120.0
@@ -72,8 +72,10 @@ def main() -> None:
     print(f'frames: {args.frames} (320x240, circle 6 rad/s R=0.06 m, plate +-4 deg)')
     print(f'render, moving plate    p50/p99 ms: {pct(render_ms)}  (background redraws: {cam.background_renders})')
     print(f'render, plate at rest   p50/p99 ms: {pct(render_static_ms)}')
-    print(f'detect+estimate         p50/p99 ms: {pct(track_ms)}'
-          f'{f"  (core idle {args.pace * 1e3:g} ms before each frame)" if args.pace else ""}')
+    print(
+        f'detect+estimate         p50/p99 ms: {pct(track_ms)}'
+        f'{f"  (core idle {args.pace * 1e3:g} ms before each frame)" if args.pace else ""}'
+    )
     print(f'position RMS error mm: {1e3 * rms(pos_err):.3f}   velocity RMS error mm/s: {1e3 * rms(vel_err):.1f}')
     if args.figures:
         write_figures(args.figures, frame, np.array(times), np.array(pos_err), np.array(vel_err))
@@ -83,8 +85,10 @@ def write_figures(directory, frame, times, pos_err, vel_err):
     import os
 
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+
     os.makedirs(directory, exist_ok=True)
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
     ax.imshow(frame[:, :, ::-1], interpolation='nearest')

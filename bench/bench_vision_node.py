@@ -16,6 +16,7 @@ processes and its wall time includes the time it waits for a core; this bench me
 node costs where it has one. --busy N adds N processes spinning a CPU-bound loop, to see the
 difference contention makes.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,6 +39,7 @@ BUSY_LOOP = 'while True:\n    pass\n'
 def circle_frames(count: int, rate: float):
     """(q, qd) of the benchmark circle at each frame, and the frames the virtual camera renders."""
     from ballplate_sim.camera import VirtualCamera
+
     cam = VirtualCamera()
     rng = np.random.default_rng(0)
     states = [circle_state(k / rate) for k in range(count)]
@@ -61,37 +63,54 @@ def main() -> None:
 
     count = int(args.seconds * args.rate)
     states, images, camera = circle_frames(count, args.rate)
-    env = loopback_env(ROS_DOMAIN_ID=os.environ.get('ROS_DOMAIN_ID', str(random.randint(100, 200))),
-                       PYTHONUNBUFFERED='1')
-    os.environ.update(env)                     # this process's participant too
-    node_proc = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node'], env=env,
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    env = loopback_env(
+        ROS_DOMAIN_ID=os.environ.get('ROS_DOMAIN_ID', str(random.randint(100, 200))), PYTHONUNBUFFERED='1'
+    )
+    os.environ.update(env)  # this process's participant too
+    node_proc = subprocess.Popen(
+        [sys.executable, '-m', 'ballplate_vision.vision_node'],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     busy = [subprocess.Popen([sys.executable, '-c', BUSY_LOOP]) for _ in range(args.busy)]
     rclpy.init()
     feeder = rclpy.create_node('vision_feeder')
     try:
         pub_image = feeder.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
-        pub_joints = feeder.create_publisher(JointState, 'plate/joint_states', 10)   # reliable, as the driver's
-        received: dict[int, int] = {}            # frame stamp ns -> receive time ns
+        pub_joints = feeder.create_publisher(JointState, 'plate/joint_states', 10)  # reliable, as the driver's
+        received: dict[int, int] = {}  # frame stamp ns -> receive time ns
         feeder.create_subscription(
-            Odometry, 'ball/state', lambda data: received.setdefault(cdr.decode_odometry(data).stamp_ns,
-                                                                     time.time_ns()), 10, raw=True)
+            Odometry,
+            'ball/state',
+            lambda data: received.setdefault(cdr.decode_odometry(data).stamp_ns, time.time_ns()),
+            10,
+            raw=True,
+        )
         deadline = time.monotonic() + 30.0
-        while (pub_image.get_subscription_count() == 0 or pub_joints.get_subscription_count() == 0
-               or feeder.count_publishers('ball/state') == 0):
+        while (
+            pub_image.get_subscription_count() == 0
+            or pub_joints.get_subscription_count() == 0
+            or feeder.count_publishers('ball/state') == 0
+        ):
             if time.monotonic() > deadline or node_proc.poll() is not None:
                 raise RuntimeError('the vision node did not come up')
             rclpy.spin_once(feeder, timeout_sec=0.05)
-        time.sleep(0.5)                          # let the reverse direction match too
+        time.sleep(0.5)  # let the reverse direction match too
         stamps = []
         period_ns = int(1e9 / args.rate)
         next_ns = time.monotonic_ns()
         for (q, qd), pixels in zip(states, images, strict=True):
             stamp_ns = time.time_ns()
-            pub_joints.publish(cdr.encode_joint_state(stamp_ns, 'plate', ['plate_x', 'plate_y'],
-                                                      (q[2], q[3]), (qd[2], qd[3])))
-            pub_image.publish(cdr.encode_image(stamp_ns, camera.frame_id, camera.height, camera.width, 'bgr8',
-                                               camera.width * 3, pixels))
+            pub_joints.publish(
+                cdr.encode_joint_state(stamp_ns, 'plate', ['plate_x', 'plate_y'], (q[2], q[3]), (qd[2], qd[3]))
+            )
+            pub_image.publish(
+                cdr.encode_image(
+                    stamp_ns, camera.frame_id, camera.height, camera.width, 'bgr8', camera.width * 3, pixels
+                )
+            )
             stamps.append(stamp_ns)
             next_ns += period_ns
             while True:
@@ -114,10 +133,14 @@ def main() -> None:
         raise RuntimeError(f'the vision node did not report its cost:\n{log}')
     wall50, wall99, cpu50, cpu99 = (float(v) for v in cost.groups())
     latency = np.array([received[s] - s for s in stamps if s in received]) * 1e-6
-    print(f'{count} frames 320x240 at {args.rate:g} Hz fed to the vision node'
-          f'{f" beside {args.busy} busy process(es)" if args.busy else ""}; {latency.size} answered')
-    print(f'  detection+estimation per frame in the node: wall p50 {wall50:.3f} ms, p99 {wall99:.3f} ms; '
-          f'CPU p50 {cpu50:.3f} ms, p99 {cpu99:.3f} ms (target p99 <= 1 ms)')
+    print(
+        f'{count} frames 320x240 at {args.rate:g} Hz fed to the vision node'
+        f'{f" beside {args.busy} busy process(es)" if args.busy else ""}; {latency.size} answered'
+    )
+    print(
+        f'  detection+estimation per frame in the node: wall p50 {wall50:.3f} ms, p99 {wall99:.3f} ms; '
+        f'CPU p50 {cpu50:.3f} ms, p99 {cpu99:.3f} ms (target p99 <= 1 ms)'
+    )
     if latency.size:
         p50, p99 = np.percentile(latency, [50, 99])
         print(f'  frame stamp -> estimate received: p50 {p50:.2f} ms, p99 {p99:.2f} ms')

@@ -13,6 +13,7 @@ numbers to 1e-9 m.
 
 Prints markdown tables (the doc pastes them). All runs are deterministic for a seed.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,8 +48,17 @@ def best_overrides() -> dict:
 
 
 # ----------------------------------------------------------------------------- one run
-def one(scenario='circle', controller='aflnn', profile='ideal', seed=0, period=0.01, plant=None,
-        overrides=None, config=None, **scenario_overrides):
+def one(
+    scenario='circle',
+    controller='aflnn',
+    profile='ideal',
+    seed=0,
+    period=0.01,
+    plant=None,
+    overrides=None,
+    config=None,
+    **scenario_overrides,
+):
     """Metrics of one headless run (dict), plus the mean gains of the last second."""
     sc = get_scenario(scenario)
     if scenario_overrides:
@@ -58,7 +68,7 @@ def one(scenario='circle', controller='aflnn', profile='ideal', seed=0, period=0
         cfg = cfg.replace(**overrides)
     try:
         res = run(sc, controller, profile, seed, period, plant=plant, config=cfg)
-    except ValueError as exc:    # runner: metrics of a run that left the plate before the window
+    except ValueError as exc:  # runner: metrics of a run that left the plate before the window
         return {'diverged': True, 'error': str(exc)}
     m = dict(res.metrics)
     last = res.series['t'] >= res.series['t'][-1] - 1.0
@@ -93,13 +103,26 @@ def table(header, rows):
 
 def circle_row(label, m, afl):
     g = m.get('gains') or [float('nan')] * 3
-    return [label, mm(m.get('rms_radial_m')), ratio(afl['rms_radial_m'], m.get('rms_radial_m')),
-            mm(m.get('rms_tracking_m')), ratio(afl['rms_tracking_m'], m.get('rms_tracking_m')),
-            '(' + ', '.join(f'{v:.3g}' for v in g) + ')', status(m)]
+    return [
+        label,
+        mm(m.get('rms_radial_m')),
+        ratio(afl['rms_radial_m'], m.get('rms_radial_m')),
+        mm(m.get('rms_tracking_m')),
+        ratio(afl['rms_tracking_m'], m.get('rms_tracking_m')),
+        '(' + ', '.join(f'{v:.3g}' for v in g) + ')',
+        status(m),
+    ]
 
 
-CIRCLE_HEADER = ['variant', 'RMS radial mm', 'AFL/this', 'RMS tracking mm', 'AFL/this',
-                 'mean (Kp, Ki, Kd) last s', 'note']
+CIRCLE_HEADER = [
+    'variant',
+    'RMS radial mm',
+    'AFL/this',
+    'RMS tracking mm',
+    'AFL/this',
+    'mean (Kp, Ki, Kd) last s',
+    'note',
+]
 
 
 # ----------------------------------------------------------------------------- sections
@@ -107,33 +130,62 @@ def section_paper(quick):
     print('## Paper vs this project (seed 0)\n')
     best = best_config()
     rows = []
-    for ctrl, cfg, name in (('afl', None, 'AFL'), ('aflnn', None, 'AFLNN (defaults)'),
-                            ('aflnn', best, 'AFLNN (controller_best.yaml)')):
+    for ctrl, cfg, name in (
+        ('afl', None, 'AFL'),
+        ('aflnn', None, 'AFLNN (defaults)'),
+        ('aflnn', best, 'AFLNN (controller_best.yaml)'),
+    ):
         s = one('stabilize', ctrl, config=cfg)
         c = one('circle', ctrl, config=cfg)
-        rows.append([name, mm(s['steady_state_error_m']), mm(s['overshoot_m']), mm(c['rms_radial_m']),
-                     mm(c['rms_tracking_m'])])
-    print('Ideal profile (full model eq. 16, corrected Table 2). Paper: stabilise 1 mm (both); '
-          'circle 8.4 mm (AFL) -> 0.6 mm (AFLNN).\n')
-    table(['controller', 'stabilise error mm', 'overshoot mm', 'circle RMS radial mm',
-           'circle RMS tracking mm'], rows)
+        rows.append(
+            [name, mm(s['steady_state_error_m']), mm(s['overshoot_m']), mm(c['rms_radial_m']), mm(c['rms_tracking_m'])]
+        )
+    print(
+        'Ideal profile (full model eq. 16, corrected Table 2). Paper: stabilise 1 mm (both); '
+        'circle 8.4 mm (AFL) -> 0.6 mm (AFLNN).\n'
+    )
+    table(['controller', 'stabilise error mm', 'overshoot mm', 'circle RMS radial mm', 'circle RMS tracking mm'], rows)
     rows = []
-    for ctrl, cfg, name in (('afl', None, 'AFL'), ('aflnn', None, 'AFLNN (defaults)'),
-                            ('aflnn', best, 'AFLNN (controller_best.yaml)')):
+    for ctrl, cfg, name in (
+        ('afl', None, 'AFL'),
+        ('aflnn', None, 'AFLNN (defaults)'),
+        ('aflnn', best, 'AFLNN (controller_best.yaml)'),
+    ):
         s = one('stabilize', ctrl, 'hardware', config=cfg)
         c = one('circle-slow', ctrl, 'hardware', config=cfg)
         fp = s['final_position_m']
-        rows.append([name, f'({fp[0]:.4f}, {fp[1]:.4f})', mm(s['steady_state_error_m']),
-                     mm(c['rms_radial_m']), mm(c['mean_radial_error_m']), mm(c['rms_tracking_m'])])
-    print('Hardware profile. Paper: AFL settles at (0.073, -0.076), AFLNN at (0.093, -0.093); '
-          'circle R = 0.08, omega = 2: radius error 11.5 mm -> 7.7 mm.\n')
-    table(['controller', 'final position m (last 1 s)', 'offset mm', 'circle-slow RMS radial mm',
-           'mean radial mm', 'RMS tracking mm'], rows)
+        rows.append(
+            [
+                name,
+                f'({fp[0]:.4f}, {fp[1]:.4f})',
+                mm(s['steady_state_error_m']),
+                mm(c['rms_radial_m']),
+                mm(c['mean_radial_error_m']),
+                mm(c['rms_tracking_m']),
+            ]
+        )
+    print(
+        'Hardware profile. Paper: AFL settles at (0.073, -0.076), AFLNN at (0.093, -0.093); '
+        'circle R = 0.08, omega = 2: radius error 11.5 mm -> 7.7 mm.\n'
+    )
+    table(
+        [
+            'controller',
+            'final position m (last 1 s)',
+            'offset mm',
+            'circle-slow RMS radial mm',
+            'mean radial mm',
+            'RMS tracking mm',
+        ],
+        rows,
+    )
 
 
 def section_sensitivity(quick):
-    print('## Sensitivity, circle R = 0.06 m, omega = 6 rad/s, ideal profile, seed 0, AFLNN '
-          '(one parameter changed from the defaults per row)\n')
+    print(
+        '## Sensitivity, circle R = 0.06 m, omega = 6 rad/s, ideal profile, seed 0, AFLNN '
+        '(one parameter changed from the defaults per row)\n'
+    )
     afl = one('circle', 'afl')
     rows = [circle_row('AFL alone', afl, afl), circle_row('AFLNN defaults', one(), afl)]
     variants = []
@@ -144,13 +196,17 @@ def section_sensitivity(quick):
         for rule in ('paper', 'classic'):
             for e in (0.3, 3.0):
                 variants.append((f'momentum_rule = {rule}, eta = {e}', {'nn.momentum_rule': rule, 'nn.eta': e}))
-        variants += [('pretrain off', {'pretrain.enabled': False}),
-                     ('pretrain off, eta = 3', {'pretrain.enabled': False, 'nn.eta': 3.0})]
-        variants += [('jacobian eq44 (default)', {}),
-                     ('jacobian eq44, tau_lag = 1', {'jacobian.tau_lag': 1}),
-                     ('jacobian eq44, zero_dtau = zero', {'jacobian.zero_dtau': 'zero'}),
-                     ('jacobian constant +1', {'jacobian.mode': 'constant'}),
-                     ('jacobian constant +1, eta = 3', {'jacobian.mode': 'constant', 'nn.eta': 3.0})]
+        variants += [
+            ('pretrain off', {'pretrain.enabled': False}),
+            ('pretrain off, eta = 3', {'pretrain.enabled': False, 'nn.eta': 3.0}),
+        ]
+        variants += [
+            ('jacobian eq44 (default)', {}),
+            ('jacobian eq44, tau_lag = 1', {'jacobian.tau_lag': 1}),
+            ('jacobian eq44, zero_dtau = zero', {'jacobian.zero_dtau': 'zero'}),
+            ('jacobian constant +1', {'jacobian.mode': 'constant'}),
+            ('jacobian constant +1, eta = 3', {'jacobian.mode': 'constant', 'nn.eta': 3.0}),
+        ]
         for sc in ([0.01, 0.01, 0.1], [0.001, 0.001, 0.01]):
             for e in (0.3, 3.0):
                 variants.append((f'input_scale = {sc}, eta = {e}', {'nn.input_scale': sc, 'nn.eta': e}))
@@ -167,11 +223,29 @@ def section_period(quick):
         afl = one('circle', 'afl', period=T)
         d = one('circle', 'aflnn', period=T)
         b = one('circle', 'aflnn', period=T, config=best_config())
-        rows.append([f'{1e3 * T:g} ms', mm(afl['rms_radial_m']), mm(afl['rms_tracking_m']),
-                     mm(d['rms_radial_m']), mm(d['rms_tracking_m']), mm(b['rms_radial_m']),
-                     mm(b['rms_tracking_m']) + (' (' + status(b) + ')' if status(b) else '')])
-    table(['period', 'AFL radial', 'AFL tracking', 'AFLNN default radial', 'AFLNN default tracking',
-           'AFLNN best radial', 'AFLNN best tracking'], rows)
+        rows.append(
+            [
+                f'{1e3 * T:g} ms',
+                mm(afl['rms_radial_m']),
+                mm(afl['rms_tracking_m']),
+                mm(d['rms_radial_m']),
+                mm(d['rms_tracking_m']),
+                mm(b['rms_radial_m']),
+                mm(b['rms_tracking_m']) + (' (' + status(b) + ')' if status(b) else ''),
+            ]
+        )
+    table(
+        [
+            'period',
+            'AFL radial',
+            'AFL tracking',
+            'AFLNN default radial',
+            'AFLNN default tracking',
+            'AFLNN best radial',
+            'AFLNN best tracking',
+        ],
+        rows,
+    )
 
 
 def spread(values):
@@ -184,24 +258,31 @@ def spread(values):
 def section_seeds(quick):
     seeds = range(3) if quick else range(10)
     n = len(seeds)
-    print(f'## Seed spread ({n} seeds: NN initial weights per axis, and on the hardware profile the '
-          f'sensor noise) -- mean, std, min, max, mm\n')
+    print(
+        f'## Seed spread ({n} seeds: NN initial weights per axis, and on the hardware profile the '
+        f'sensor noise) -- mean, std, min, max, mm\n'
+    )
     rows = []
-    cases = [('circle', 'ideal', 'aflnn', None, 'AFLNN defaults'),
-             ('circle', 'ideal', 'aflnn', best_config(), 'AFLNN best')]
+    cases = [
+        ('circle', 'ideal', 'aflnn', None, 'AFLNN defaults'),
+        ('circle', 'ideal', 'aflnn', best_config(), 'AFLNN best'),
+    ]
     if not quick:
-        cases += [('circle-slow', 'hardware', 'afl', None, 'AFL'),
-                  ('circle-slow', 'hardware', 'aflnn', None, 'AFLNN defaults'),
-                  ('circle-slow', 'hardware', 'aflnn', best_config(), 'AFLNN best'),
-                  ('stabilize', 'hardware', 'afl', None, 'AFL'),
-                  ('stabilize', 'hardware', 'aflnn', None, 'AFLNN defaults'),
-                  ('stabilize', 'hardware', 'aflnn', best_config(), 'AFLNN best')]
+        cases += [
+            ('circle-slow', 'hardware', 'afl', None, 'AFL'),
+            ('circle-slow', 'hardware', 'aflnn', None, 'AFLNN defaults'),
+            ('circle-slow', 'hardware', 'aflnn', best_config(), 'AFLNN best'),
+            ('stabilize', 'hardware', 'afl', None, 'AFL'),
+            ('stabilize', 'hardware', 'aflnn', None, 'AFLNN defaults'),
+            ('stabilize', 'hardware', 'aflnn', best_config(), 'AFLNN best'),
+        ]
     for scn, prof, ctrl, cfg, name in cases:
         ms = [one(scn, ctrl, prof, seed=s, config=cfg) for s in seeds]
         div = sum(bool(m.get('diverged')) for m in ms)
         if scn == 'stabilize':
-            rows.append([scn, prof, name, 'offset |mean p - p_d|']
-                        + spread([m.get('steady_state_error_m') for m in ms]) + [div])
+            rows.append(
+                [scn, prof, name, 'offset |mean p - p_d|'] + spread([m.get('steady_state_error_m') for m in ms]) + [div]
+            )
         else:
             rows.append([scn, prof, name, 'RMS radial'] + spread([m.get('rms_radial_m') for m in ms]) + [div])
             rows.append([scn, prof, name, 'RMS tracking'] + spread([m.get('rms_tracking_m') for m in ms]) + [div])
@@ -227,8 +308,10 @@ def _model_accel(model, P, m_b, r):
         ex = mab(x, 0.0, 0.0, ty, dx, 0.0, 0.0, dty, *P[:7])
         ey = mab(0.0, y, tx, 0.0, 0.0, dy, dtx, 0.0, *P[:7])
         out = []
-        for (mqq, mqt, mtt, hq, ht, tau) in ((ex[0], ex[3], ex[9], ex[10], ex[13], tau_y),
-                                              (ey[4], ey[5], ey[7], ey[11], ey[12], tau_x)):
+        for mqq, mqt, mtt, hq, ht, tau in (
+            (ex[0], ex[3], ex[9], ex[10], ex[13], tau_y),
+            (ey[4], ey[5], ey[7], ey[11], ey[12], tau_x),
+        ):
             if no_coupling:
                 mqt = 0.0
             if no_r2:
@@ -250,8 +333,10 @@ def run_model(model, scenario, controller, config=None, period=0.01, dt=1e-3, se
     sc = get_scenario(scenario)
     traj = sc.make_trajectory()
     cfg = config or AxisConfig()
-    laws = {a: AxisController(axis=a, mode=controller, config=cfg, design=PlantParams.paper(),
-                              seed=axis_seed(seed, a)) for a in ('x', 'y')}
+    laws = {
+        a: AxisController(axis=a, mode=controller, config=cfg, design=PlantParams.paper(), seed=axis_seed(seed, a))
+        for a in ('x', 'y')
+    }
     n_sub = int(round(period / dt))
     n = int(round(sc.duration_s / period)) + 1
     s = np.zeros(8)
@@ -265,7 +350,7 @@ def run_model(model, scenario, controller, config=None, period=0.01, dt=1e-3, se
         ref = traj.sample(t)
         t_s[k], pos[k], ref_s[k] = t, s[:2], ref[:, 0]
         if not np.all(np.isfinite(s)) or np.any(np.abs(s[:2]) > 1.0):
-            t_s, pos, ref_s = t_s[:k + 1], pos[:k + 1], ref_s[:k + 1]
+            t_s, pos, ref_s = t_s[: k + 1], pos[: k + 1], ref_s[: k + 1]
             break
         ox = laws['x'].update(t, s[0], s[4], s[3], s[7], ref[0])
         oy = laws['y'].update(t, s[1], s[5], s[2], s[6], ref[1])
@@ -278,8 +363,9 @@ def run_model(model, scenario, controller, config=None, period=0.01, dt=1e-3, se
             k3 = f(s + 0.5 * dt * k2, tx_, ty_)
             k4 = f(s + dt * k3, tx_, ty_)
             s = s + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return compute_metrics(t_s, pos, ref_s, sc.metric_kind, sc.steady_state_from_s,
-                           radius_m=sc.trajectory_params.get('radius'))
+    return compute_metrics(
+        t_s, pos, ref_s, sc.metric_kind, sc.steady_state_from_s, radius_m=sc.trajectory_params.get('radius')
+    )
 
 
 def _check_models():
@@ -298,21 +384,27 @@ def _check_models():
     ref = one('circle', 'afl')
     mine = run_model('full', 'circle', 'afl')
     diff = abs(mine['rms_tracking_m'] - ref['rms_tracking_m'])
-    print(f'Checks: eq17 variant vs ballplate_sim.simplified, max rel. diff over 50 random states = '
-          f'{worst:.1e}; this loop on the full model vs the runner, |delta RMS tracking| = {diff:.1e} m.\n')
+    print(
+        f'Checks: eq17 variant vs ballplate_sim.simplified, max rel. diff over 50 random states = '
+        f'{worst:.1e}; this loop on the full model vs the runner, |delta RMS tracking| = {diff:.1e} m.\n'
+    )
     if worst > 1e-9 or diff > 1e-9:
         raise SystemExit('model ablation self-check failed')
 
 
 def section_ablation(quick):
-    print('## Why AFL alone errs on the fast circle: plants with terms of eq. 16 removed '
-          '(design model = eqs. 17/18 throughout; ideal sensing; seed 0)\n')
+    print(
+        '## Why AFL alone errs on the fast circle: plants with terms of eq. 16 removed '
+        '(design model = eqs. 17/18 throughout; ideal sensing; seed 0)\n'
+    )
     _check_models()
-    models = [('full', 'full model eq. 16 (the simulator)'),
-              ('decoupled', 'per-axis, no cross-axis terms (keeps I_b/r + m_b r and m_b r^2)'),
-              ('decoupled-no-r2', 'per-axis, without m_b r^2 (keeps the coupling)'),
-              ('decoupled-no-coupling', 'per-axis, without the coupling I_b/r + m_b r (keeps m_b r^2)'),
-              ('eq17', 'per-axis, without both = eqs. 17/18 = the design model')]
+    models = [
+        ('full', 'full model eq. 16 (the simulator)'),
+        ('decoupled', 'per-axis, no cross-axis terms (keeps I_b/r + m_b r and m_b r^2)'),
+        ('decoupled-no-r2', 'per-axis, without m_b r^2 (keeps the coupling)'),
+        ('decoupled-no-coupling', 'per-axis, without the coupling I_b/r + m_b r (keeps m_b r^2)'),
+        ('eq17', 'per-axis, without both = eqs. 17/18 = the design model'),
+    ]
     rows = []
     best = best_config()
     for key, label in models:
@@ -325,8 +417,18 @@ def section_ablation(quick):
         rows.append(row)
     if not quick:
         a = run_model('eq17', 'circle', 'afl', period=0.001)
-        rows.append(['eqs. 17/18, control period 1 ms', mm(a['rms_radial_m']), mm(a['mean_radial_error_m']),
-                     mm(a['rms_tracking_m']), '', '', '', ''])
+        rows.append(
+            [
+                'eqs. 17/18, control period 1 ms',
+                mm(a['rms_radial_m']),
+                mm(a['mean_radial_error_m']),
+                mm(a['rms_tracking_m']),
+                '',
+                '',
+                '',
+                '',
+            ]
+        )
     head = ['plant', 'AFL radial', 'AFL mean radial', 'AFL tracking']
     if not quick:
         head += ['AFLNN radial', 'AFLNN tracking', 'best radial', 'best tracking']
@@ -335,16 +437,22 @@ def section_ablation(quick):
 
 # ----------------------------------------------------------------------------- best-variant search
 def section_search(quick):
-    print('## Search for the best AFLNN variant (circle, ideal, seed 0); top 12 by RMS radial, '
-          'then top 6 by RMS tracking\n')
+    print(
+        '## Search for the best AFLNN variant (circle, ideal, seed 0); top 12 by RMS radial, '
+        'then top 6 by RMS tracking\n'
+    )
     afl = one('circle', 'afl')
     kds = (0.3, 0.5) if quick else (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.2)
     kps = (0.0, 1.0)
     learn = [('eta 0 (fixed PID)', {'nn.eta': 0.0}), ('eta 0.3', {'nn.eta': 0.3})]
     if not quick:
-        learn += [('eta 1, input_scale [0.01, 0.01, 0.1]', {'nn.eta': 1.0, 'nn.input_scale': [0.01, 0.01, 0.1]}),
-                  ('eta 1, input_scale, jacobian constant', {'nn.eta': 1.0, 'nn.input_scale': [0.01, 0.01, 0.1],
-                                                              'jacobian.mode': 'constant'})]
+        learn += [
+            ('eta 1, input_scale [0.01, 0.01, 0.1]', {'nn.eta': 1.0, 'nn.input_scale': [0.01, 0.01, 0.1]}),
+            (
+                'eta 1, input_scale, jacobian constant',
+                {'nn.eta': 1.0, 'nn.input_scale': [0.01, 0.01, 0.1], 'jacobian.mode': 'constant'},
+            ),
+        ]
     rows = []
     for kp in kps:
         for kd in kds:
@@ -355,8 +463,9 @@ def section_search(quick):
                 if m.get('diverged') or status(m):
                     rows.append((math.inf, math.inf, f'(Kp, Ki, Kd)0 = ({kp}, 1, {kd}), {lname}', m))
                 else:
-                    rows.append((m['rms_radial_m'], m['rms_tracking_m'],
-                                 f'(Kp, Ki, Kd)0 = ({kp}, 1, {kd}), {lname}', m))
+                    rows.append(
+                        (m['rms_radial_m'], m['rms_tracking_m'], f'(Kp, Ki, Kd)0 = ({kp}, 1, {kd}), {lname}', m)
+                    )
     ok = [r for r in rows if math.isfinite(r[0])]
     print(f'{len(rows)} variants, {len(rows) - len(ok)} left the plate or shut the NN off.\n')
     table(CIRCLE_HEADER, [circle_row(r[2], r[3], afl) for r in sorted(ok, key=lambda r: r[0])[:12]])
@@ -387,25 +496,54 @@ def section_hardware(quick):
         ca = one('circle-slow', 'afl', 'hardware', plant=p)
         cn = one('circle-slow', 'aflnn', 'hardware', plant=p)
         fa, fn = sa['final_position_m'], sn['final_position_m']
-        rows.append([label, f'({fa[0]:.4f}, {fa[1]:.4f})', f'({fn[0]:.4f}, {fn[1]:.4f})',
-                     mm(ca['rms_radial_m']), mm(cn['rms_radial_m']),
-                     mm(ca['rms_tracking_m']), mm(cn['rms_tracking_m'])])
-    table(['hardware plant', 'AFL final (x, y) m', 'AFLNN final (x, y) m', 'circle-slow AFL radial mm',
-           'AFLNN radial mm', 'AFL tracking mm', 'AFLNN tracking mm'], rows)
+        rows.append(
+            [
+                label,
+                f'({fa[0]:.4f}, {fa[1]:.4f})',
+                f'({fn[0]:.4f}, {fn[1]:.4f})',
+                mm(ca['rms_radial_m']),
+                mm(cn['rms_radial_m']),
+                mm(ca['rms_tracking_m']),
+                mm(cn['rms_tracking_m']),
+            ]
+        )
+    table(
+        [
+            'hardware plant',
+            'AFL final (x, y) m',
+            'AFLNN final (x, y) m',
+            'circle-slow AFL radial mm',
+            'AFLNN radial mm',
+            'AFL tracking mm',
+            'AFLNN tracking mm',
+        ],
+        rows,
+    )
     if not quick:
         print('Stabilise, final position vs run length (seed 0, all effects):\n')
         rows = []
         for dur in (10.0, 20.0, 40.0):
             sa = one('stabilize', 'afl', 'hardware', duration_s=dur)
             sn = one('stabilize', 'aflnn', 'hardware', duration_s=dur)
-            rows.append([f'{dur:g} s', str(np.round(sa['final_position_m'], 4).tolist()),
-                         str(np.round(sn['final_position_m'], 4).tolist())])
+            rows.append(
+                [
+                    f'{dur:g} s',
+                    str(np.round(sa['final_position_m'], 4).tolist()),
+                    str(np.round(sn['final_position_m'], 4).tolist()),
+                ]
+            )
         table(['duration', 'AFL final', 'AFLNN final'], rows)
 
 
-SECTIONS = {'paper': section_paper, 'sensitivity': section_sensitivity, 'period': section_period,
-            'seeds': section_seeds, 'ablation': section_ablation, 'search': section_search,
-            'hardware': section_hardware}
+SECTIONS = {
+    'paper': section_paper,
+    'sensitivity': section_sensitivity,
+    'period': section_period,
+    'seeds': section_seeds,
+    'ablation': section_ablation,
+    'search': section_search,
+    'hardware': section_hardware,
+}
 
 
 def main(argv=None) -> int:
@@ -414,8 +552,11 @@ def main(argv=None) -> int:
     ap.add_argument('--section', nargs='+', choices=sorted(SECTIONS), help='run only these sections')
     args = ap.parse_args(argv)
     started = time.monotonic()
-    print('Best variant (controller_best.yaml) as runner options: ' +
-          ' '.join(f'--set {k}={v!r}'.replace("'", '') for k, v in best_overrides().items()) + '\n')
+    print(
+        'Best variant (controller_best.yaml) as runner options: '
+        + ' '.join(f'--set {k}={v!r}'.replace("'", '') for k, v in best_overrides().items())
+        + '\n'
+    )
     for name in args.section or list(SECTIONS):
         t0 = time.monotonic()
         SECTIONS[name](args.quick)

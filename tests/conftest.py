@@ -1,6 +1,7 @@
 """Integration tests start real process trees (scripts/sim.sh, scripts/hw.sh). A test that fails
 or times out must not leave them running: orphans load the 2 cores and, on a colliding
 ROS_DOMAIN_ID, talk to the next test's graph."""
+
 import pytest
 
 from ballplate_common.testing import kill_leftovers

@@ -4,6 +4,7 @@ The virtual camera renders every 120 Hz frame, the vision node's estimate is the
 ball/state, the simulator's truth is only recorded. Compared with the same scenario and seed run
 on the truth itself.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -24,11 +25,16 @@ def _load(name, path):
 
 # the graph tests' helpers (scripts/sim.sh, a DDS domain per run, bag readers)
 _graph = _load('_test_graph_helpers', __file__.rsplit('/', 1)[0] + '/test_graph.py')
-REPO, SIM_SH, graph_env, read_bag, topic_counts = (_graph.REPO, _graph.SIM_SH, _graph.graph_env, _graph.read_bag,
-                                                   _graph.topic_counts)
+REPO, SIM_SH, graph_env, read_bag, topic_counts = (
+    _graph.REPO,
+    _graph.SIM_SH,
+    _graph.graph_env,
+    _graph.read_bag,
+    _graph.topic_counts,
+)
 DURATION = 8.0
 SEED = 1
-FRAMES = int(DURATION * 120) + 1            # frames at j / 120 s, j = 0..960, the last at t = 8 s
+FRAMES = int(DURATION * 120) + 1  # frames at j / 120 s, j = 0..960, the last at t = 8 s
 SAMPLES = int(round(DURATION / 0.01)) + 1
 
 
@@ -37,9 +43,26 @@ def _bench():
 
 
 def _run(out, *options, timeout=240):
-    return subprocess.run([str(SIM_SH), '--scenario', 'circle', '--controller', 'aflnn', '--duration',
-                           str(DURATION), '--seed', str(SEED), '--out', str(out), *options],
-                          env=graph_env(), capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [
+            str(SIM_SH),
+            '--scenario',
+            'circle',
+            '--controller',
+            'aflnn',
+            '--duration',
+            str(DURATION),
+            '--seed',
+            str(SEED),
+            '--out',
+            str(out),
+            *options,
+        ],
+        env=graph_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 @pytest.fixture(scope='module')
@@ -56,9 +79,11 @@ def truth_run(tmp_path_factory):
 
 def test_frame_schedule_rounds_to_the_plant_step_grid():
     from ballplate_sim.sim_node import frame_steps
+
     # hand computation: j / 120 s on the 1 ms grid -> 0, 8, 17, 25, 33, 42, 50, 58 ms
-    frames = frame_steps(120.0, 1e-3, -1, 0) + [f for k in range(6) for f in frame_steps(120.0, 1e-3, 10 * k,
-                                                                                           10 * k + 10)]
+    frames = frame_steps(120.0, 1e-3, -1, 0) + [
+        f for k in range(6) for f in frame_steps(120.0, 1e-3, 10 * k, 10 * k + 10)
+    ]
     assert [step for _, step in frames] == [0, 8, 17, 25, 33, 42, 50, 58]
     assert [j for j, _ in frames] == list(range(8))
     # every 10 ms control period holds at least one frame
@@ -120,13 +145,33 @@ def test_tracking_error_stays_within_twice_the_ground_truth_run(camera_run, trut
 @pytest.mark.integration
 def test_ball_hidden_from_the_camera_is_lost_and_reacquired(tmp_path):
     params = tmp_path / 'hide.yaml'
-    params.write_text('sim:\n  ros__parameters:\n    camera.hide_ball: "2.0:2.12"\n'
-                      '    camera.estimate_timeout: 0.05\n'
-                      + ''.join(f'{n}:\n  ros__parameters:\n    sync_timeout: 0.05\n'
-                                for n in ('controller_x', 'controller_y')))
-    proc = subprocess.run([str(SIM_SH), '--scenario', 'circle', '--controller', 'aflnn', '--duration', '4',
-                           '--seed', str(SEED), '--camera', '--params', str(params), '--out', str(tmp_path)],
-                          env=graph_env(), capture_output=True, text=True, timeout=240)
+    params.write_text(
+        'sim:\n  ros__parameters:\n    camera.hide_ball: "2.0:2.12"\n'
+        '    camera.estimate_timeout: 0.05\n'
+        + ''.join(f'{n}:\n  ros__parameters:\n    sync_timeout: 0.05\n' for n in ('controller_x', 'controller_y'))
+    )
+    proc = subprocess.run(
+        [
+            str(SIM_SH),
+            '--scenario',
+            'circle',
+            '--controller',
+            'aflnn',
+            '--duration',
+            '4',
+            '--seed',
+            str(SEED),
+            '--camera',
+            '--params',
+            str(params),
+            '--out',
+            str(tmp_path),
+        ],
+        env=graph_env(),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     vision_log = (tmp_path / 'logs' / 'vision.log').read_text()
     assert 'ball lost' in vision_log and 'ball acquired' in vision_log, vision_log
@@ -154,7 +199,7 @@ def test_open_loop_camera_tracks_without_steering(tmp_path, truth_run):
     counts = topic_counts(out / 'run.mcap')
     assert '/ground_truth/ball/state' not in counts
     run = read_bag(out / 'run.mcap')
-    assert np.unique(run.get('ball/state').t).size == SAMPLES      # (a re-sent sample repeats its stamp)
+    assert np.unique(run.get('ball/state').t).size == SAMPLES  # (a re-sent sample repeats its stamp)
     # the simulator waits for each period's estimate (camera.pace_with_vision), steering nothing:
     # one estimate per frame. (Left to lag, the node fell 0.5 s behind the frames and took the
     # joint states of up to 418 frames in 961 late: errors up to 8 mm.)
@@ -164,11 +209,15 @@ def test_open_loop_camera_tracks_without_steering(tmp_path, truth_run):
     proc_t, out_t = truth_run
     assert proc_t.returncode == 0, proc_t.stderr
     metrics = json.loads((out / 'metrics.json').read_text())
-    summaries = [line for run_out in (out, out_t) for name in ('controller_x', 'controller_y')
-                 for line in (run_out / 'logs' / f'{name}.log').read_text().splitlines() if 'zero torque' in line
-                 or line.startswith(f'{name}: ')]
+    summaries = [
+        line
+        for run_out in (out, out_t)
+        for name in ('controller_x', 'controller_y')
+        for line in (run_out / 'logs' / f'{name}.log').read_text().splitlines()
+        if 'zero torque' in line or line.startswith(f'{name}: ')
+    ]
     assert metrics['rms_tracking_m'] == json.loads((out_t / 'metrics.json').read_text())['rms_tracking_m'], summaries
     _, err = _bench().vision_error(run, 0.2, 'vision/ball/state', 'ball/state')
     # the tracker's accuracy, as in the loop (docs/vision.md: 0.14 mm RMS, max 0.33 mm)
-    assert np.sqrt(np.mean(err ** 2)) < 0.5e-3 and err.max() < 1.5e-3
+    assert np.sqrt(np.mean(err**2)) < 0.5e-3 and err.max() < 1.5e-3
     assert ' 0 without a current joint state' in (out / 'logs' / 'vision.log').read_text()

@@ -3,6 +3,7 @@
 Real process, real DDS on loopback: this test plays the simulator (joint samples), the vision
 node (ball states, some NaN) and the reference node, and listens to the controller's commands.
 """
+
 from __future__ import annotations
 
 import math
@@ -20,10 +21,11 @@ pytestmark = pytest.mark.integration
 
 @pytest.fixture
 def ros_env():
-    claim = claim_domain('test_controller_node')   # not a random one a running graph may hold
+    claim = claim_domain('test_controller_node')  # not a random one a running graph may hold
     os.environ.update(loopback_dds_vars())
     os.environ['ROS_DOMAIN_ID'] = str(claim.domain)
     import rclpy
+
     context = rclpy.Context()
     rclpy.init(context=context)
     yield dict(os.environ), context
@@ -43,17 +45,32 @@ def test_controller_fed_nan_keeps_running_and_publishes_zero_torque(ros_env):
     from ballplate_common.interfaces import REFERENCE_NAMES
     from ballplate_common.rosutil import ns_to_stamp
 
-    proc = subprocess.Popen([sys.executable, '-m', 'ballplate_control.controller_node', '--ros-args',
-                             '-r', '__node:=controller_x', '-p', "axis:='x'", '-p', 'mode:=aflnn',
-                             '-p', 'sync_inputs:=latest'], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            '-m',
+            'ballplate_control.controller_node',
+            '--ros-args',
+            '-r',
+            '__node:=controller_x',
+            '-p',
+            "axis:='x'",
+            '-p',
+            'mode:=aflnn',
+            '-p',
+            'sync_inputs:=latest',
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     node = Node('fake_graph', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     commands, diagnostics = [], []
     reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-    ref_qos = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    ref_qos = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     node.create_subscription(JointState, 'plate/effort_command', commands.append, reliable)
     node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
     pub_joints = node.create_publisher(JointState, 'plate/joint_states', reliable)
@@ -88,14 +105,14 @@ def test_controller_fed_nan_keeps_running_and_publishes_zero_torque(ros_env):
             assert proc.poll() is None, proc.stdout.read()
             spin_for(0.1)
         spin_for(0.5)
-        for k in range(20):                      # healthy: ball 5 cm short of a 5 cm target
+        for k in range(20):  # healthy: ball 5 cm short of a 5 cm target
             publish_sample(k, 0.0)
         healthy = [c for c in commands if c.name == ['plate_y']]
         assert healthy and any(abs(c.effort[0]) > 1e-4 for c in healthy), 'no non-zero command while healthy'
         n_before = len(commands)
-        for k in range(20):                      # the ball state goes NaN
+        for k in range(20):  # the ball state goes NaN
             publish_sample(k, math.nan)
-        spin_for(1.5)                            # a diagnostics period
+        spin_for(1.5)  # a diagnostics period
         nan_answers = commands[n_before:]
         assert len(nan_answers) >= 15
         # the NaN ball state is rejected, the last good one ages past ball_timeout: zero torque
@@ -103,7 +120,7 @@ def test_controller_fed_nan_keeps_running_and_publishes_zero_torque(ros_env):
         assert proc.poll() is None, 'the controller died on NaN input'
         levels = [s.level for d in diagnostics for s in d.status if s.name == 'ballplate/controller_x']
         assert DiagnosticStatus.ERROR in levels, levels
-        for k in range(10):                      # and it recovers when the input is good again
+        for k in range(10):  # and it recovers when the input is good again
             publish_sample(k, 0.0)
         assert any(abs(c.effort[0]) > 1e-4 for c in commands[-5:])
     finally:

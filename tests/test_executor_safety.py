@@ -8,6 +8,7 @@ process exits with code 1. A SIGINT/SIGTERM handler that raised KeyboardInterrup
 recorder spinning at 100 % CPU (the exception landed inside the EventsExecutor's C++ loop); the
 handler now only asks the spin loop to stop, so the callback running at the signal finishes.
 """
+
 import signal
 import subprocess
 import sys
@@ -20,7 +21,7 @@ from ballplate_common.testing import graph_env
 
 pytestmark = pytest.mark.integration
 
-NODE = textwrap.dedent('''
+NODE = textwrap.dedent("""
     import sys
     from rclpy.node import Node
     from ballplate_common.rosutil import run_node
@@ -34,7 +35,7 @@ NODE = textwrap.dedent('''
             raise RuntimeError('boom in a callback')
 
     sys.exit(run_node(Faulty, on_exit=lambda node: print('on_exit ran: motors zeroed', flush=True)))
-''')
+""")
 
 
 @pytest.mark.parametrize('executor', ['single', 'events'])
@@ -48,7 +49,7 @@ def test_callback_exception_exits_visibly_and_runs_on_exit(executor):
     assert 'on_exit ran: motors zeroed' in proc.stdout
 
 
-SLOW = textwrap.dedent('''
+SLOW = textwrap.dedent("""
     import sys, time
     from rclpy.node import Node
     from ballplate_common.rosutil import run_node
@@ -68,14 +69,15 @@ SLOW = textwrap.dedent('''
 
     forever = sys.argv[1] == 'forever'
     sys.exit(run_node(lambda: Slow(forever), on_exit=lambda node: print('on_exit ran', flush=True)))
-''')
+""")
 
 
 def _start_slow(executor, mode):
     env = graph_env(BALLPLATE_EXECUTOR=executor, PYTHONUNBUFFERED='1')
-    proc = subprocess.Popen([sys.executable, '-c', SLOW, mode], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    proc.domain_claim = env.claim      # held while the node runs (the lock is not inherited)
+    proc = subprocess.Popen(
+        [sys.executable, '-c', SLOW, mode], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    proc.domain_claim = env.claim  # held while the node runs (the lock is not inherited)
     assert proc.stdout.readline().strip() == 'callback started', proc.stderr.read() if proc.poll() is not None else ''
     return proc
 

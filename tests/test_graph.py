@@ -1,4 +1,5 @@
 """The node graph as a user runs it: scripts/sim.sh, real processes, real DDS on loopback."""
+
 from __future__ import annotations
 
 import json
@@ -20,11 +21,13 @@ pytestmark = pytest.mark.integration
 
 def read_bag(path: Path):
     from ballplate_record.bag import load_run
+
     return load_run(path)
 
 
 def topic_counts(path: Path) -> dict:
     from mcap.reader import make_reader
+
     with open(path, 'rb') as stream:
         summary = make_reader(stream).get_summary()
     return {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
@@ -33,9 +36,25 @@ def topic_counts(path: Path) -> dict:
 @pytest.fixture(scope='module')
 def lockstep_run(tmp_path_factory):
     out = tmp_path_factory.mktemp('stabilize_afl')
-    proc = subprocess.run([str(SIM_SH), '--scenario', 'stabilize', '--controller', 'aflnn', '--duration', '3',
-                           '--seed', '3', '--out', str(out)], env=graph_env(), capture_output=True, text=True,
-                          timeout=180)
+    proc = subprocess.run(
+        [
+            str(SIM_SH),
+            '--scenario',
+            'stabilize',
+            '--controller',
+            'aflnn',
+            '--duration',
+            '3',
+            '--seed',
+            '3',
+            '--out',
+            str(out),
+        ],
+        env=graph_env(),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     return proc, out
 
 
@@ -43,7 +62,7 @@ def test_lockstep_run_records_every_topic(lockstep_run):
     proc, out = lockstep_run
     assert proc.returncode == 0, proc.stdout + proc.stderr
     counts = topic_counts(out / 'run.mcap')
-    steps = 300                                          # 3 s at the 10 ms control period
+    steps = 300  # 3 s at the 10 ms control period
     # every sample k = 0..300 (more if one was re-sent while the machine was busy: the
     # simulator repeats an unanswered sample after resend_period) and its answers
     assert counts['/plate/joint_states'] >= steps + 1
@@ -63,23 +82,55 @@ def test_lockstep_metrics_equal_the_headless_runner(lockstep_run):
     proc, out = lockstep_run
     assert proc.returncode == 0, proc.stderr
     graph = json.loads((out / 'metrics.json').read_text())
-    headless = subprocess.run([sys.executable, '-m', 'ballplate_bringup.experiment', 'stabilize', '--controller',
-                               'aflnn', '--duration', '3', '--seed', '3', '--json', '--quiet'],
-                              capture_output=True, text=True, timeout=120)
+    headless = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'ballplate_bringup.experiment',
+            'stabilize',
+            '--controller',
+            'aflnn',
+            '--duration',
+            '3',
+            '--seed',
+            '3',
+            '--json',
+            '--quiet',
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert headless.returncode == 0, headless.stderr
     ref = json.loads(headless.stdout.strip().splitlines()[-1])
     for key in ('steady_state_error_m', 'rms_tracking_m'):
         assert graph[key] == pytest.approx(ref[key], rel=0.01), key
-    for a, b in zip(graph['final_position_m'], ref['final_position_m']):
+    for a, b in zip(graph['final_position_m'], ref['final_position_m'], strict=True):
         assert a == pytest.approx(b, rel=0.01, abs=1e-5)
 
 
 def test_killed_controller_is_reported_and_the_script_cleans_up(tmp_path):
     params = tmp_path / 'fast_timeout.yaml'
     params.write_text('sim:\n  ros__parameters:\n    command_timeout: 1.0\n')
-    proc = subprocess.Popen([str(SIM_SH), '--scenario', 'circle', '--controller', 'afl', '--duration', '60',
-                             '--params', str(params), '--out', str(tmp_path)], env=graph_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            str(SIM_SH),
+            '--scenario',
+            'circle',
+            '--controller',
+            'afl',
+            '--duration',
+            '60',
+            '--params',
+            str(params),
+            '--out',
+            str(tmp_path),
+        ],
+        env=graph_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 60
         victim = []
@@ -87,8 +138,11 @@ def test_killed_controller_is_reported_and_the_script_cleans_up(tmp_path):
             time.sleep(0.5)
             log = tmp_path / 'logs' / 'sim.log'
             if log.exists() and 'starting lockstep' in log.read_text():
-                victim = [p for p in processes_mentioning('__node:=controller_y')
-                          if str(params) in Path(f'/proc/{p}/cmdline').read_bytes().decode(errors='replace')]
+                victim = [
+                    p
+                    for p in processes_mentioning('__node:=controller_y')
+                    if str(params) in Path(f'/proc/{p}/cmdline').read_bytes().decode(errors='replace')
+                ]
         assert victim, 'the run did not start'
         time.sleep(1.0)
         for pid in victim:
@@ -110,9 +164,26 @@ def test_realtime_run_holds_the_ball_and_reports_latency(tmp_path):
     report = tmp_path / 'latency.json'
     params = tmp_path / 'latency.yaml'
     params.write_text(f'sim:\n  ros__parameters:\n    latency_report: {report}\n')
-    proc = subprocess.run([str(SIM_SH), '--scenario', 'stabilize', '--controller', 'aflnn', '--realtime',
-                           '--duration', '4', '--params', str(params), '--out', str(tmp_path / 'run')],
-                          env=graph_env(), capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            str(SIM_SH),
+            '--scenario',
+            'stabilize',
+            '--controller',
+            'aflnn',
+            '--realtime',
+            '--duration',
+            '4',
+            '--params',
+            str(params),
+            '--out',
+            str(tmp_path / 'run'),
+        ],
+        env=graph_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     metrics = json.loads((tmp_path / 'run' / 'metrics.json').read_text())
     assert metrics['diverged'] is False
@@ -123,14 +194,19 @@ def test_realtime_run_holds_the_ball_and_reports_latency(tmp_path):
     recorder_log = (tmp_path / 'run' / 'logs' / 'recorder.log').read_text()
     assert 'start gate open after' in recorder_log and ' s without: ' not in recorder_log, recorder_log
     latency = json.loads(report.read_text())
-    assert latency['samples'] >= 2 * 300                     # both joints, ~100 Hz for ~4 s
+    assert latency['samples'] >= 2 * 300  # both joints, ~100 Hz for ~4 s
     assert 0.0 < latency['p50_ms'] < latency['max_ms']
 
 
 # ----------------------------------------------------------------------------- --dry-run
 def dry_run(script: Path, *args, out: Path) -> list:
-    proc = subprocess.run([str(script), *args, '--out', str(out), '--dry-run'], env=graph_env(), capture_output=True,
-                          text=True, timeout=120)
+    proc = subprocess.run(
+        [str(script), *args, '--out', str(out), '--dry-run'],
+        env=graph_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return proc.stdout.splitlines()
 
@@ -145,21 +221,31 @@ def launcher(line: str, pkg: str, exe: str) -> str:
 
 def assert_dry_run_is_the_table(lines: list, graph):
     assert len(lines) == len(graph.nodes), lines
-    for line, node in zip(lines, graph.nodes):
+    for line, node in zip(lines, graph.nodes, strict=True):
         head = launcher(line, node.package, node.executable)
         assert line == ' '.join([head] + graph.argv(node)), node.name
 
 
-@pytest.mark.parametrize('args, kw', [
-    (['--scenario', 'stabilize', '--duration', '3', '--seed', '3'], dict(scenario='stabilize', duration='3', seed=3)),
-    (['--realtime', '--controller', 'afl', '--profile', 'hardware'], dict(realtime=True, controller='afl', profile='hardware')),
-    (['--camera'], dict(camera='loop')),
-    (['--camera-open-loop', '--realtime'], dict(camera='open-loop', realtime=True)),
-    (['--camera-open-loop', '--record-images'], dict(camera='open-loop', record_images=True)),
-])
+@pytest.mark.parametrize(
+    'args, kw',
+    [
+        (
+            ['--scenario', 'stabilize', '--duration', '3', '--seed', '3'],
+            dict(scenario='stabilize', duration='3', seed=3),
+        ),
+        (
+            ['--realtime', '--controller', 'afl', '--profile', 'hardware'],
+            dict(realtime=True, controller='afl', profile='hardware'),
+        ),
+        (['--camera'], dict(camera='loop')),
+        (['--camera-open-loop', '--realtime'], dict(camera='open-loop', realtime=True)),
+        (['--camera-open-loop', '--record-images'], dict(camera='open-loop', record_images=True)),
+    ],
+)
 def test_dry_run_prints_the_graph_description(tmp_path, args, kw):
     from ballplate_bringup.graphs import sim_graph
-    out = tmp_path / 'a run'                     # a space: the words must survive as they are
+
+    out = tmp_path / 'a run'  # a space: the words must survive as they are
     assert_dry_run_is_the_table(dry_run(SIM_SH, *args, out=out), sim_graph(str(out), **kw))
     assert (out / 'logs').is_dir() and not (out / 'run.mcap').exists()
 
@@ -168,34 +254,51 @@ def test_dry_run_of_the_lockstep_graph_is_what_sim_sh_always_started(tmp_path):
     """The command lines sim.sh typed before the graph descriptions (a7c0d4e), the recorder's gate
     now derived: the same topics and the simulator's truth."""
     from ballplate_bringup.graphs import SIM_WAIT_LISTS
+
     lines = dry_run(SIM_SH, '--scenario', 'stabilize', '--duration', '3', out=tmp_path)
     tails = [line.split(' --ros-args ', 1)[1] for line in lines]
     # the simulator's start condition: sim.sh's readers=3, or the same graph as lists (the readers
     # of /clock: reference, controllers, recorder)
-    wait = ('-p wait_for.readers:=["/clock:4","plate/joint_states:3","ball/state:3","ground_truth/ball/state:1"] '
-            '-p wait_for.writers:=["plate/effort_command:2"]') if SIM_WAIT_LISTS else '-p wait_for_subscribers:=3'
+    wait = (
+        (
+            '-p wait_for.readers:=["/clock:4","plate/joint_states:3","ball/state:3","ground_truth/ball/state:1"] '
+            '-p wait_for.writers:=["plate/effort_command:2"]'
+        )
+        if SIM_WAIT_LISTS
+        else '-p wait_for_subscribers:=3'
+    )
     assert tails[1:] == [
         '-p use_sim_time:=true -p scenario:=stabilize',
         "-p use_sim_time:=true -r __node:=controller_x -p axis:='x' -p mode:=aflnn -p seed:=0",
         "-p use_sim_time:=true -r __node:=controller_y -p axis:='y' -p mode:=aflnn -p seed:=0",
         '-p use_sim_time:=true -p use_sim_time:=false -p profile:=paper -p duration:=3.0 -p seed:=0 '
-        f'{wait} -p time_mode:=lockstep']
+        f'{wait} -p time_mode:=lockstep',
+    ]
     assert tails[0] == (
         f'-p use_sim_time:=true -p output:={tmp_path}/run.mcap '
         '-p run_metadata:=[scenario=stabilize,controller=aflnn,profile=ideal,seed=0] '
         '-p start_gate.topic:=/plate/joint_states -p start_gate.after:=[/clock,/plate/effort_command,/ball/state,'
         '/ground_truth/ball/state,/reference/x,/reference/y,/controller/x/internals,/controller/y/internals] '
-        '-p graph.expected_nodes:=[recorder,reference,controller_x,controller_y,sim]')
+        '-p graph.expected_nodes:=[recorder,reference,controller_x,controller_y,sim]'
+    )
 
 
-@pytest.mark.parametrize('args, message', [
-    (['--scenario', 'square'], "sim.sh: error: unknown scenario 'square' (stabilize, circle, circle-slow)"),
-    (['--controller', 'pid'], "sim.sh: error: unknown controller 'pid' (afl, aflnn)"),
-    (['--profile', 'real'], "sim.sh: error: unknown profile 'real' (ideal, hardware)"),
-    (['--record-images'], 'sim.sh: error: --record-images needs --camera'),
-])
+@pytest.mark.parametrize(
+    'args, message',
+    [
+        (['--scenario', 'square'], "sim.sh: error: unknown scenario 'square' (stabilize, circle, circle-slow)"),
+        (['--controller', 'pid'], "sim.sh: error: unknown controller 'pid' (afl, aflnn)"),
+        (['--profile', 'real'], "sim.sh: error: unknown profile 'real' (ideal, hardware)"),
+        (['--record-images'], 'sim.sh: error: --record-images needs --camera'),
+    ],
+)
 def test_bad_choices_are_refused_before_anything(tmp_path, args, message):
-    proc = subprocess.run([str(SIM_SH), *args, '--out', str(tmp_path / 'run')], env=graph_env(), capture_output=True,
-                          text=True, timeout=60)
+    proc = subprocess.run(
+        [str(SIM_SH), *args, '--out', str(tmp_path / 'run')],
+        env=graph_env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert (proc.returncode, proc.stderr.strip()) == (2, message)
     assert not (tmp_path / 'run').exists()

@@ -7,6 +7,7 @@ included), mapped to the rosdep key a package.xml names, and compared with the d
 ``depend``/``exec_depend``/``test_depend`` entries: an import not declared, a declaration nothing
 imports, or an import of a package at the same or a higher layer fails, naming the file and line.
 """
+
 from __future__ import annotations
 
 import ast
@@ -24,18 +25,31 @@ PACKAGES = sorted(p.name for p in SRC.iterdir() if (p / 'package.xml').exists())
 #: The layer of each package: a package may import only packages of a lower layer.
 LAYERS = {
     'ballplate_common': 0,
-    'ballplate_sim': 1, 'ballplate_control': 1, 'ballplate_vision': 1, 'ballplate_driver': 1,
+    'ballplate_sim': 1,
+    'ballplate_control': 1,
+    'ballplate_vision': 1,
+    'ballplate_driver': 1,
     'ballplate_record': 1,
     'ballplate_bringup': 2,
 }
 
 #: Third-party modules and the rosdep key that provides them.
 THIRD_PARTY = {
-    'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'cv2': 'python3-opencv',
-    'matplotlib': 'python3-matplotlib', 'sympy': 'python3-sympy', 'scipy': 'python3-scipy',
-    'serial': 'python3-serial', 'pytest': 'python3-pytest', 'mcap': 'python3-mcap-ros2-support-pip',
-    'mcap_ros2': 'python3-mcap-ros2-support-pip', 'zstandard': 'python3-zstandard', 'lz4': 'python3-lz4',
-    'dynamixel_sdk': 'dynamixel_sdk', 'numba': 'python3-numba-pip', 'rosbags': 'python3-rosbags-pip',
+    'numpy': 'python3-numpy',
+    'yaml': 'python3-yaml',
+    'cv2': 'python3-opencv',
+    'matplotlib': 'python3-matplotlib',
+    'sympy': 'python3-sympy',
+    'scipy': 'python3-scipy',
+    'serial': 'python3-serial',
+    'pytest': 'python3-pytest',
+    'mcap': 'python3-mcap-ros2-support-pip',
+    'mcap_ros2': 'python3-mcap-ros2-support-pip',
+    'zstandard': 'python3-zstandard',
+    'lz4': 'python3-lz4',
+    'dynamixel_sdk': 'dynamixel_sdk',
+    'numba': 'python3-numba-pip',
+    'rosbags': 'python3-rosbags-pip',
 }
 #: ROS packages are their own keys (rclpy, rcl_interfaces, std_srvs, *_msgs).
 ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'std_srvs', 'builtin_interfaces', 'rosidl_runtime_py'}
@@ -68,8 +82,11 @@ def imports_of(path: Path) -> list[tuple[str, int]]:
 
 def declared(name: str) -> dict[str, set[str]]:
     root = ET.parse(SRC / name / 'package.xml').getroot()
-    tags = {'run': ('depend', 'exec_depend'), 'test': ('depend', 'exec_depend', 'test_depend'),
-            'all': ('depend', 'exec_depend', 'test_depend', 'build_depend')}
+    tags = {
+        'run': ('depend', 'exec_depend'),
+        'test': ('depend', 'exec_depend', 'test_depend'),
+        'all': ('depend', 'exec_depend', 'test_depend', 'build_depend'),
+    }
     return {kind: {e.text.strip() for tag in want for e in root.findall(tag)} for kind, want in tags.items()}
 
 
@@ -101,19 +118,29 @@ def test_every_package_has_a_layer():
 
 @pytest.mark.parametrize('name', PACKAGES)
 def test_imports_only_downwards(name):
-    uphill = [f'{where} imports {key} (layer {LAYERS[key]}, not below {name}\'s {LAYERS[name]})'
-              for kind in ('run', 'test') for key, places in used(name)[kind].items()
-              if key in LAYERS and LAYERS[key] >= LAYERS[name] for where in places]
+    uphill = [
+        f"{where} imports {key} (layer {LAYERS[key]}, not below {name}'s {LAYERS[name]})"
+        for kind in ('run', 'test')
+        for key, places in used(name)[kind].items()
+        if key in LAYERS and LAYERS[key] >= LAYERS[name]
+        for where in places
+    ]
     assert not uphill, '\n'.join(uphill)
 
 
 @pytest.mark.parametrize('name', PACKAGES)
 def test_package_xml_declares_exactly_what_is_imported(name):
     have, uses = declared(name), used(name)
-    missing = [f'{places[0]} imports {key}, not an exec_depend/depend of {name}/package.xml'
-               for key, places in uses['run'].items() if key not in have['run']]
-    missing += [f'{places[0]} imports {key}, not a test_depend (or exec_depend) of {name}/package.xml'
-                for key, places in uses['test'].items() if key not in have['test']]
+    missing = [
+        f'{places[0]} imports {key}, not an exec_depend/depend of {name}/package.xml'
+        for key, places in uses['run'].items()
+        if key not in have['run']
+    ]
+    missing += [
+        f'{places[0]} imports {key}, not a test_depend (or exec_depend) of {name}/package.xml'
+        for key, places in uses['test'].items()
+        if key not in have['test']
+    ]
     imported = set(uses['run']) | set(uses['test'])
     # what the code needs without importing it: the ROS client's message packages are imported,
     # ament_python's build tooling is not
@@ -125,7 +152,15 @@ def test_package_xml_declares_exactly_what_is_imported(name):
 def test_the_checker_sees_an_uphill_import(tmp_path, monkeypatch):
     """The walk finds imports inside functions (where the old uphill imports hid)."""
     f = tmp_path / 'm.py'
-    f.write_text('import os\n\ndef g():\n    from ballplate_sim.camera import render\n    import cv2.aruco\n'
-                 'CHILD = \'\'\'\nimport json, rclpy\nfrom ballplate_vision.tracker import BallTracker\n\'\'\'\n')
-    assert imports_of(f) == [('os', 1), ('ballplate_sim', 4), ('cv2', 5), ('json', 7), ('rclpy', 7),
-                             ('ballplate_vision', 8)]
+    f.write_text(
+        'import os\n\ndef g():\n    from ballplate_sim.camera import render\n    import cv2.aruco\n'
+        "CHILD = '''\nimport json, rclpy\nfrom ballplate_vision.tracker import BallTracker\n'''\n"
+    )
+    assert imports_of(f) == [
+        ('os', 1),
+        ('ballplate_sim', 4),
+        ('cv2', 5),
+        ('json', 7),
+        ('rclpy', 7),
+        ('ballplate_vision', 8),
+    ]

@@ -1,4 +1,5 @@
 """docs/parameters.md is what the nodes declare (tools/gen_param_docs.py), so it cannot drift."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -27,9 +28,8 @@ def load_generator():
 @pytest.fixture(scope='module')
 def declared() -> dict:
     """Every node's parameters, collected by instantiating the nodes in a child process."""
-    env = graph_env()     # a claimed domain, not a random one a running graph may hold
-    proc = subprocess.run([sys.executable, str(GEN), '--json'], env=env, capture_output=True,
-                          text=True, timeout=180)
+    env = graph_env()  # a claimed domain, not a random one a running graph may hold
+    proc = subprocess.run([sys.executable, str(GEN), '--json'], env=env, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -62,8 +62,9 @@ def test_every_declared_parameter_is_documented_under_its_node(declared):
 
 
 def test_the_document_is_exactly_what_the_generator_writes(declared):
-    assert DOC.read_text() == load_generator().render(declared), \
+    assert DOC.read_text() == load_generator().render(declared), (
         'docs/parameters.md is stale: run python tools/gen_param_docs.py'
+    )
 
 
 def test_every_console_script_is_a_documented_node_or_a_known_tool():
@@ -79,5 +80,6 @@ def test_the_parameter_registry_is_exactly_what_the_generator_writes(declared):
     # rosutil.run_node and ballplate_common.param_check take a name missing here for a misspelling
     gen = load_generator()
     assert set(declared) == set(gen.NODES) | set(gen.REGISTRY_ONLY)
-    assert gen.REGISTRY.read_text() == gen.render_registry(declared), \
+    assert gen.REGISTRY.read_text() == gen.render_registry(declared), (
         f'{gen.REGISTRY.name} is stale: run python tools/gen_param_docs.py'
+    )

@@ -6,6 +6,7 @@ commands; each command is checked by the first rule that matches its program. A 
 knows fails the test: a new kind of command needs a rule here, so the README cannot promise a
 command nobody ran.
 """
+
 from __future__ import annotations
 
 import os
@@ -27,9 +28,15 @@ DOCUMENTS = [REPO / 'README.md', REPO / 'docker' / 'README.md', REPO / 'docs' / 
 #: scripts with a --dry-run that prints instead of running
 DRY_RUN_SCRIPTS = {'scripts/sim.sh', 'scripts/hw.sh', 'scripts/analyze.sh', 'docker/run.sh'}
 #: command-line tools (argparse) among the console scripts and modules: --help is safe to run
-CLI_MODULES = {'ballplate_bringup.experiment', 'ballplate_record.analyze', 'ballplate_record.report',
-               'ballplate_record.replay', 'ballplate_vision.calibrate', 'ballplate_driver.emulator',
-               'ballplate_record.synthetic'}
+CLI_MODULES = {
+    'ballplate_bringup.experiment',
+    'ballplate_record.analyze',
+    'ballplate_record.report',
+    'ballplate_record.replay',
+    'ballplate_vision.calibrate',
+    'ballplate_driver.emulator',
+    'ballplate_record.synthetic',
+}
 CLI_EXECUTABLES = {'experiment', 'analyze', 'report', 'replay', 'calibrate', 'xm430_emulator'}
 
 
@@ -66,8 +73,9 @@ def env() -> dict:
 
 
 def run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(argv, cwd=cwd, env=env(), capture_output=True, text=True, timeout=120,
-                          stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        argv, cwd=cwd, env=env(), capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL
+    )
 
 
 def requirement_names() -> set[str]:
@@ -95,8 +103,11 @@ def check(cmd: list[str], cwd: Path) -> tuple[str, Path]:
     prog, args = cmd[0], cmd[1:]
     if prog in ('apt', 'apt-get'):
         assert args[:1] == ['install'], f'{prog} {args}: only {prog} install is documented'
-        bad = [a for a in args[1:] if not a.startswith('-')
-               and not re.fullmatch(r'(python3-[a-z0-9.-]+|ros-jazzy-[a-z0-9-]+)', a)]
+        bad = [
+            a
+            for a in args[1:]
+            if not a.startswith('-') and not re.fullmatch(r'(python3-[a-z0-9.-]+|ros-jazzy-[a-z0-9-]+)', a)
+        ]
         assert not bad, f'{prog} install {bad}: not Debian python3-*/ros-jazzy-* package names'
         return 'package names (apt is not run here)', cwd
     if prog == 'cd':
@@ -129,8 +140,9 @@ def check(cmd: list[str], cwd: Path) -> tuple[str, Path]:
             if not rest[i].startswith('-'):
                 name, _, version = rest[i].partition('==')
                 assert name.lower() in names, f'pip install {rest[i]}: not in requirements.txt'
-                assert not version or pins.get(name.lower()) == version, \
+                assert not version or pins.get(name.lower()) == version, (
                     f'pip install {rest[i]}: requirements.txt pins {pins.get(name.lower())}'
+                )
             i += 1
         return 'requirements named exist (pip is not run here)', cwd
     if Path(prog).name.startswith('python'):
@@ -148,7 +160,7 @@ def check(cmd: list[str], cwd: Path) -> tuple[str, Path]:
         pkg, exe = args[1], args[2]
         if shutil.which('ros2'):
             target = ['ros2', 'run', pkg, exe]
-        else:                                       # what ros2 run resolves
+        else:  # what ros2 run resolves
             path = WS / 'install' / pkg / 'lib' / pkg / exe
             assert path.is_file(), f'ros2 run {pkg} {exe}: no {path}'
             target = [str(path)]
@@ -170,11 +182,11 @@ def check(cmd: list[str], cwd: Path) -> tuple[str, Path]:
         if rel in ('scripts/sim.sh', 'scripts/hw.sh') and '--out' not in args:
             # their --dry-run still creates the default out/<run>/logs: keep it out of the repo
             extra = ['--out', tempfile.mkdtemp(prefix='readme_dry_run_')]
-        proc = run([str(REPO / rel), '--dry-run', *extra, *args], cwd)   # before a '--' COMMAND
+        proc = run([str(REPO / rel), '--dry-run', *extra, *args], cwd)  # before a '--' COMMAND
         assert proc.returncode == 0, f'{rel} {" ".join(args)} --dry-run: {proc.stderr[-2000:]}'
         return '--dry-run', cwd
     if rel == 'scripts/test.sh':
-        proc = run([str(REPO / rel), '--help'], cwd)      # pytest's help: set-up and runner work
+        proc = run([str(REPO / rel), '--help'], cwd)  # pytest's help: set-up and runner work
         assert proc.returncode == 0 and 'pytest' in proc.stdout, proc.stderr[-2000:]
         return '--help', cwd
     if rel == 'scripts/lint.sh':
@@ -210,7 +222,11 @@ def test_every_documented_command_runs(document):
 
 def test_the_parser_and_an_unknown_command(tmp_path):
     assert commands_of('cd ws && colcon build \\\n  --symlink-install  # builds\nfoo x; bar\n') == [
-        ['cd', 'ws'], ['colcon', 'build', '--symlink-install'], ['foo', 'x'], ['bar']]
+        ['cd', 'ws'],
+        ['colcon', 'build', '--symlink-install'],
+        ['foo', 'x'],
+        ['bar'],
+    ]
     doc = tmp_path / 'x.md'
     doc.write_text('```bash\nfrobnicate --all\n```\n')
     with pytest.raises(AssertionError, match='no rule checks'):
@@ -234,7 +250,7 @@ def test_image_is_ros_jazzy_with_the_ci_requirements_and_build():
     assert froms == ['ros:jazzy']
     # the pip-only pins come from requirements.txt itself, and every one of them exists there
     pip_line = next(line for line in text.splitlines() if 'requirements.txt' in line and 'grep' in line)
-    pinned = re.search(r"\^\((.*?)\)==", pip_line).group(1).split('|')
+    pinned = re.search(r'\^\((.*?)\)==', pip_line).group(1).split('|')
     names = requirement_names()
     assert set(pinned) <= names and 'numba' in pinned and 'mcap-ros2-support' in pinned
     assert 'pip install -r /tmp/pip-only.txt' in text
@@ -244,7 +260,8 @@ def test_image_is_ros_jazzy_with_the_ci_requirements_and_build():
     # the same colcon invocation as scripts/setup.sh
     setup = (REPO / 'scripts' / 'setup.sh').read_text()
     build = re.search(
-        r'colcon"? (--log-base log build --symlink-install\s+(?:\\\n\s*)?--event-handlers console_direct-)', setup)
+        r'colcon"? (--log-base log build --symlink-install\s+(?:\\\n\s*)?--event-handlers console_direct-)', setup
+    )
     assert build, 'scripts/setup.sh changed its colcon build: update docker/Dockerfile too'
     assert 'colcon ' + re.sub(r'\\\n\s*', '', build.group(1)) in text
     assert re.search(r'^WORKDIR /ballplate/ballplate_ws', text, flags=re.M)
@@ -255,8 +272,13 @@ def test_run_script_dry_run_passes_devices_and_keeps_dds_local():
     assert proc.returncode == 0, proc.stderr
     build, runline = proc.stdout.strip().splitlines()
     assert 'docker/Dockerfile' in build and build.rstrip().endswith(str(REPO))
-    for part in ('--device /dev/video0:/dev/video0', '--device /dev/ttyUSB0:/dev/ttyUSB0',
-                 '--group-add dialout', 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST', 'scripts/sim.sh'):
+    for part in (
+        '--device /dev/video0:/dev/video0',
+        '--device /dev/ttyUSB0:/dev/ttyUSB0',
+        '--group-add dialout',
+        'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST',
+        'scripts/sim.sh',
+    ):
         assert part in runline, part
     assert '--network' not in runline
 

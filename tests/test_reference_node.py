@@ -4,6 +4,7 @@ the controllers' 2 s sync timeout, and they answered that sample with zero torqu
 
 Real process, DDS on loopback: the test plays the simulator's /clock and listens on reference/x.
 """
+
 from __future__ import annotations
 
 import os
@@ -33,18 +34,33 @@ def test_a_clock_message_alone_releases_the_reference_one_period_ahead():
     rclpy.init(context=context)
     # rate 1 Hz: grid stamps 0, 1, 2 s; lookahead 0.01 s. A timer on the node's (sim) clock would
     # next fire at t = 1 s, so at t = 0.995 s only /clock itself can release the stamp 1.0 s.
-    proc = subprocess.Popen([sys.executable, '-m', 'ballplate_control.reference_node', '--ros-args',
-                             '-p', 'use_sim_time:=true', '-p', 'scenario:=circle', '-p', 'rate:=1.0'],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            '-m',
+            'ballplate_control.reference_node',
+            '--ros-args',
+            '-p',
+            'use_sim_time:=true',
+            '-p',
+            'scenario:=circle',
+            '-p',
+            'rate:=1.0',
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         node = Node('fake_sim', context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         stamps: list[float] = []
-        qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        node.create_subscription(JointState, 'reference/x', lambda m: stamps.append(
-            m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), qos)
+        qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        node.create_subscription(
+            JointState, 'reference/x', lambda m: stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), qos
+        )
         clock = node.create_publisher(Clock, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
 
         def spin_until(predicate, timeout):

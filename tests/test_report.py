@@ -4,6 +4,7 @@ The bags are written with the recorder's own writer from real serialised message
 on a circle of radius R + delta while the reference is the circle of radius R, so every run's
 RMS radial error is delta exactly (|p| - R = delta at every sample), whatever else the bag lacks.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -24,13 +25,19 @@ from ballplate_record.report import build_report
 from ballplate_record.report import main as report_main
 
 REPO = Path(__file__).resolve().parents[1]
-R, OMEGA, RATE = 0.06, math.pi, 100          # 2 s period, 100 Hz
+R, OMEGA, RATE = 0.06, math.pi, 100  # 2 s period, 100 Hz
 ALL = ('ball', 'joints', 'internals')
 
 
-def write_run(path: Path, delta: float, controller: str, duration: float = 4.0,
-              topics=ALL, ball_type: str = 'nav_msgs/msg/Odometry') -> Path:
-    bag = BagWriter(path, chunk_size=16 * 1024)       # many chunks: a cut keeps the ones before it
+def write_run(
+    path: Path,
+    delta: float,
+    controller: str,
+    duration: float = 4.0,
+    topics=ALL,
+    ball_type: str = 'nav_msgs/msg/Odometry',
+) -> Path:
+    bag = BagWriter(path, chunk_size=16 * 1024)  # many chunks: a cut keeps the ones before it
     bag.add_metadata('ballplate', {'scenario': 'circle', 'controller': controller, 'profile': 'paper'})
     channels = {}
 
@@ -43,36 +50,39 @@ def write_run(path: Path, delta: float, controller: str, duration: float = 4.0,
         t_ns = k * 10_000_000
         t = t_ns * 1e-9
         c, s = math.cos(OMEGA * t), math.sin(OMEGA * t)
-        for axis, values in (('x', [R * OMEGA ** n * v for n, v in enumerate([c, -s, -c, s, c])]),
-                             ('y', [R * OMEGA ** n * v for n, v in enumerate([s, c, -s, -c, s])])):
+        for axis, values in (
+            ('x', [R * OMEGA**n * v for n, v in enumerate([c, -s, -c, s, c])]),
+            ('y', [R * OMEGA**n * v for n, v in enumerate([s, c, -s, -c, s])]),
+        ):
             ref = JointState(name=list(REFERENCE_NAMES), position=values)
             ref.header.stamp = ns_to_stamp(t_ns)
-            bag.write(channel(f'/reference/{axis}', 'sensor_msgs/msg/JointState'),
-                      serialize_message(ref), t_ns)
+            bag.write(channel(f'/reference/{axis}', 'sensor_msgs/msg/JointState'), serialize_message(ref), t_ns)
         if 'ball' in topics:
             if ball_type == 'nav_msgs/msg/Odometry':
                 odo = Odometry()
                 odo.header.stamp = ns_to_stamp(t_ns)
                 odo.pose.pose.position.x, odo.pose.pose.position.y = (R + delta) * c, (R + delta) * s
                 data = serialize_message(odo)
-            else:                                  # a foreign type on the contract topic
+            else:  # a foreign type on the contract topic
                 from geometry_msgs.msg import PointStamped
+
                 data = serialize_message(PointStamped())
             bag.write(channel('/ball/state', ball_type), data, t_ns)
         if 'joints' in topics:
-            js = JointState(name=['plate_x', 'plate_y'], position=[0.01 * s, -0.01 * c],
-                            velocity=[0.0, 0.0], effort=[0.0, 0.0])
+            js = JointState(
+                name=['plate_x', 'plate_y'], position=[0.01 * s, -0.01 * c], velocity=[0.0, 0.0], effort=[0.0, 0.0]
+            )
             js.header.stamp = ns_to_stamp(t_ns)
-            bag.write(channel('/plate/joint_states', 'sensor_msgs/msg/JointState'),
-                      serialize_message(js), t_ns)
+            bag.write(channel('/plate/joint_states', 'sensor_msgs/msg/JointState'), serialize_message(js), t_ns)
         if 'internals' in topics:
             nn = 0.0 if controller == 'afl' else 0.01 * s
             for axis in 'xy':
                 values = [0.05 + nn, 0.05, nn, 1.0 + t / 10, 1.0, 0.1, float(controller != 'afl')]
                 msg = JointState(name=list(INTERNALS_NAMES), position=values)
                 msg.header.stamp = ns_to_stamp(t_ns)
-                bag.write(channel(f'/controller/{axis}/internals', 'sensor_msgs/msg/JointState'),
-                          serialize_message(msg), t_ns)
+                bag.write(
+                    channel(f'/controller/{axis}/internals', 'sensor_msgs/msg/JointState'), serialize_message(msg), t_ns
+                )
     bag.finish()
     return path
 
@@ -102,8 +112,8 @@ def test_two_runs_side_by_side(two_runs, tmp_path):
     for name in ('path', 'xy_time', 'error', 'plate_angles', 'torques', 'gains'):
         assert (tmp_path / f'{name}.png').stat().st_size > 1000, name
         assert f'({name}.png)' in md
-    assert '(NN inactive)' not in md                     # a title in the figure, not the table
-    assert [digest(b) for b in two_runs] == before        # analysis never modifies a bag
+    assert '(NN inactive)' not in md  # a title in the figure, not the table
+    assert [digest(b) for b in two_runs] == before  # analysis never modifies a bag
 
 
 def test_hardware_like_bag_without_internals_skips_those_figures(tmp_path):
@@ -115,7 +125,7 @@ def test_hardware_like_bag_without_internals_skips_those_figures(tmp_path):
     assert not (tmp_path / 'out' / 'torques.png').exists()
     assert (tmp_path / 'out' / 'plate_angles.png').exists()
     assert 'no messages on plate/joint_states' not in md
-    assert 'controller/x/internals' in md                # named among the missing topics
+    assert 'controller/x/internals' in md  # named among the missing topics
 
 
 def test_camera_only_bag_skips_plate_angles(tmp_path):
@@ -130,7 +140,7 @@ def test_truncated_bag_is_analysed_as_far_as_it_goes(tmp_path):
     full = write_run(tmp_path / 'full.mcap', 0.002, 'afl', duration=6.0)
     cut = tmp_path / 'cut.mcap'
     data = full.read_bytes()
-    cut.write_bytes(data[:int(len(data) * 0.4)])
+    cut.write_bytes(data[: int(len(data) * 0.4)])
     runs = build_report([cut], tmp_path / 'out')
     assert runs[0].error is None
     assert runs[0].metrics['truncated'] is True
@@ -140,8 +150,7 @@ def test_truncated_bag_is_analysed_as_far_as_it_goes(tmp_path):
 
 
 def test_bad_bags_are_named_and_the_good_ones_still_reported(two_runs, tmp_path, capsys):
-    foreign = write_run(tmp_path / 'foreign.mcap', 0.002, 'afl',
-                        ball_type='geometry_msgs/msg/PointStamped')
+    foreign = write_run(tmp_path / 'foreign.mcap', 0.002, 'afl', ball_type='geometry_msgs/msg/PointStamped')
     not_mcap = tmp_path / 'notes.mcap'
     not_mcap.write_text('not a bag')
     empty = tmp_path / 'empty.mcap'
@@ -163,12 +172,17 @@ def test_bad_bags_are_named_and_the_good_ones_still_reported(two_runs, tmp_path,
 
 def test_analyze_sh_runs_the_report(two_runs, tmp_path):
     sh = REPO / 'scripts' / 'analyze.sh'
-    dry = subprocess.run([str(sh), *map(str, two_runs), '--out', str(tmp_path), '--dry-run'],
-                         capture_output=True, text=True, timeout=30)
+    dry = subprocess.run(
+        [str(sh), *map(str, two_runs), '--out', str(tmp_path), '--dry-run'], capture_output=True, text=True, timeout=30
+    )
     assert dry.returncode == 0 and 'ballplate_record.report' in dry.stdout
     assert not (tmp_path / 'report.md').exists()
-    proc = subprocess.run([str(sh), *map(str, two_runs), '--out', str(tmp_path), '--labels', 'A', 'B',
-                           '--no-run-figures'], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [str(sh), *map(str, two_runs), '--out', str(tmp_path), '--labels', 'A', 'B', '--no-run-figures'],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / 'A' / 'metrics.json').is_file() and (tmp_path / 'B' / 'metrics.json').is_file()
     assert '| | A | B |' in (tmp_path / 'report.md').read_text()

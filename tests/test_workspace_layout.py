@@ -1,4 +1,5 @@
 """The workspace is what colcon and ``ros2 run`` expect of ament_python packages."""
+
 import configparser
 import xml.etree.ElementTree as ET
 from pathlib import Path

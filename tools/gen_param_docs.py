@@ -16,6 +16,7 @@ is captured at declaration, so an override does not show as the default. Name, t
 range, read-only and the description come from the node's ParameterDescriptors. DDS stays on
 loopback in a domain of its own (ROS_AUTOMATIC_DISCOVERY_RANGE, ROS_DOMAIN_ID).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,25 +39,35 @@ NODES = {
     'sim': ('ballplate_sim', 'ballplate_sim.sim_node', 'SimNode', {}),
     'reference': ('ballplate_control', 'ballplate_control.reference_node', 'ReferenceNode', {}),
     'controller': ('ballplate_control', 'ballplate_control.controller_node', 'ControllerNode', {}),
-    'recorder': ('ballplate_record', 'ballplate_record.recorder_node', 'Recorder',
-                 {'output': '{tmp}/params.mcap'}),
+    'recorder': ('ballplate_record', 'ballplate_record.recorder_node', 'Recorder', {'output': '{tmp}/params.mcap'}),
     'driver': ('ballplate_driver', 'ballplate_driver.driver_node', 'DriverNode', {'port': '{port}'}),
     'vision': ('ballplate_vision', 'ballplate_vision.vision_node', 'VisionNode', {}),
-    'emulated_plant': ('ballplate_bringup', 'ballplate_bringup.emulated_plant', 'EmulatedPlantNode',
-                       {'port_link': '{tmp}/ttyXM430'}),     # the test rig of scripts/hw.sh --emulated
+    'emulated_plant': (
+        'ballplate_bringup',
+        'ballplate_bringup.emulated_plant',
+        'EmulatedPlantNode',
+        {'port_link': '{tmp}/ttyXM430'},
+    ),  # the test rig of scripts/hw.sh --emulated
 }
 #: nodes in the registry but not in docs/parameters.md (same layout as NODES; none at present)
 REGISTRY_ONLY: dict = {}
 #: declared by rclpy on every node; documented once
 COMMON = ('use_sim_time',)
 #: console scripts that are tools, not nodes (no parameters of their own)
-NOT_NODES = {'experiment', 'analyze', 'calibrate', 'xm430_emulator', 'report',
-             'replay'}           # a node, but configured by its command line (no ROS parameters)
-NOT_NODES |= {'torque_off'}   # ballplate_driver's one-shot torque-off tool, no ROS (docs/hardware.md)
+NOT_NODES = {
+    'experiment',
+    'analyze',
+    'calibrate',
+    'xm430_emulator',
+    'report',
+    'replay',
+}  # a node, but configured by its command line (no ROS parameters)
+NOT_NODES |= {'torque_off'}  # ballplate_driver's one-shot torque-off tool, no ROS (docs/hardware.md)
 
 
 def _type_name(value) -> str:
     from rclpy.parameter import Parameter
+
     return Parameter.Type.from_parameter_value(value).name.lower()
 
 
@@ -111,8 +122,12 @@ def collect_node(executable: str, tmp: str, port: str) -> dict:
                 descriptor = node.describe_parameter(name)
                 value = defaults.get(name, node.get_parameter(name).value)
                 from rclpy.parameter import Parameter
-                param_type = Parameter.Type.from_parameter_value(value).name.lower() \
-                    if not isinstance(value, Parameter.Type) else value.name.lower()
+
+                param_type = (
+                    Parameter.Type.from_parameter_value(value).name.lower()
+                    if not isinstance(value, Parameter.Type)
+                    else value.name.lower()
+                )
                 out[name] = {
                     'type': param_type,
                     'default': value if not isinstance(value, Parameter.Type) else None,
@@ -124,7 +139,7 @@ def collect_node(executable: str, tmp: str, port: str) -> dict:
             return {'package': package, 'module': module, 'class': cls_name, 'parameters': out}
         finally:
             if hasattr(node, 'finish'):
-                node.finish()               # the emulated plant's bus thread
+                node.finish()  # the emulated plant's bus thread
             node.destroy_node()
     finally:
         Node.declare_parameters = original
@@ -133,6 +148,7 @@ def collect_node(executable: str, tmp: str, port: str) -> dict:
 
 def collect() -> dict:
     from ballplate_common.testing import loopback_dds_vars
+
     for name, value in loopback_dds_vars().items():
         os.environ.setdefault(name, value)
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(10, 99)))
@@ -149,8 +165,10 @@ def collect() -> dict:
 
 def render_registry(nodes: dict) -> str:
     """The registry: {nodes: {executable: [parameter names]}} (rclpy's use_sim_time left out)."""
-    data = {'generated_by': 'tools/gen_param_docs.py; do not edit',
-            'nodes': {name: sorted(info['parameters']) for name, info in sorted(nodes.items())}}
+    data = {
+        'generated_by': 'tools/gen_param_docs.py; do not edit',
+        'nodes': {name: sorted(info['parameters']) for name, info in sorted(nodes.items())},
+    }
     return json.dumps(data, indent=1) + '\n'
 
 
@@ -174,17 +192,23 @@ def render(nodes: dict) -> str:
     for executable, info in nodes.items():
         if executable in REGISTRY_ONLY:
             continue
-        lines += [f'## `{executable}`', '',
-                  f'`ros2 run {info["package"]} {executable}` — `{info["module"]}.{info["class"]}`, '
-                  f'{len(info["parameters"])} parameters.', '',
-                  '| parameter | type | default | range | read-only | description |',
-                  '|---|---|---|---|---|---|']
+        lines += [
+            f'## `{executable}`',
+            '',
+            f'`ros2 run {info["package"]} {executable}` — `{info["module"]}.{info["class"]}`, '
+            f'{len(info["parameters"])} parameters.',
+            '',
+            '| parameter | type | default | range | read-only | description |',
+            '|---|---|---|---|---|---|',
+        ]
         for name, p in info['parameters'].items():
             default = _fmt(p['default']) if p['default'] is not None else '(none)'
             if p['required']:
                 default += ' (required)'
-            lines.append(f'| `{name}` | {p["type"]} | {_cell(default)} | {p["range"]} | '
-                         f'{"yes" if p["read_only"] else ""} | {_cell(p["description"])} |')
+            lines.append(
+                f'| `{name}` | {p["type"]} | {_cell(default)} | {p["range"]} | '
+                f'{"yes" if p["read_only"] else ""} | {_cell(p["description"])} |'
+            )
         lines.append('')
     return '\n'.join(lines)
 
@@ -207,8 +231,9 @@ def main(argv=None) -> int:
         for path, text in outputs.items():
             current = path.read_text() if path.exists() else ''
             if current != text:
-                diff = difflib.unified_diff(current.splitlines(), text.splitlines(), str(path),
-                                            'generated', lineterm='', n=0)
+                diff = difflib.unified_diff(
+                    current.splitlines(), text.splitlines(), str(path), 'generated', lineterm='', n=0
+                )
                 print('\n'.join(list(diff)[:40]), file=sys.stderr)
                 print(f'error: {path} is out of date: run python tools/gen_param_docs.py', file=sys.stderr)
                 stale += 1

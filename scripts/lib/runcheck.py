@@ -9,6 +9,7 @@
 
 Python 3.11 stdlib (+ mcap for driver-diag, in the workspace).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -16,9 +17,7 @@ import json
 import math
 import os
 import sys
-import time
 from pathlib import Path
-
 
 # RTPS well-known ports (Fast DDS defaults, the RTPS spec's PB, DG): every participant of domain d
 # binds its UDP ports within [PB + DG d, PB + DG (d + 1)) (with the loopback profile too)
@@ -42,7 +41,7 @@ def domain_ports_in_use(domain: int) -> dict[int, str]:
                 inodes[fields[9]] = port
     # (not the shared-memory port files in /dev/shm: a participant that exited leaves them behind)
     found = {port: 'a process of another user' for port in inodes.values()}
-    for proc in Path('/proc').iterdir():          # name the owners where we may read them
+    for proc in Path('/proc').iterdir():  # name the owners where we may read them
         if not proc.name.isdigit() or not inodes:
             continue
         try:
@@ -75,8 +74,12 @@ def sig3(x: float) -> str:
 
 
 #: (key, label) of the headline, named as in the report's table (ballplate_record.report)
-HEADLINE = (('rms_tracking_m', 'RMS tracking error'), ('rms_radial_m', 'RMS radial error'),
-            ('steady_state_error_m', 'steady-state error'), ('max_error_m', 'max error'))
+HEADLINE = (
+    ('rms_tracking_m', 'RMS tracking error'),
+    ('rms_radial_m', 'RMS radial error'),
+    ('steady_state_error_m', 'steady-state error'),
+    ('max_error_m', 'max error'),
+)
 
 
 def headline(m: dict) -> str:
@@ -96,7 +99,9 @@ def bag_causes(m: dict) -> list[str]:
     this run's alone."""
     causes = []
     if m.get('truncated'):
-        causes.append(f'the bag is truncated (the recorder did not finish it; {sig3(m.get("duration_s", 0))} s analysed)')
+        causes.append(
+            f'the bag is truncated (the recorder did not finish it; {sig3(m.get("duration_s", 0))} s analysed)'
+        )
     if m.get('foreign_nodes'):
         causes.append(f'the graph held nodes not of this run: {", ".join(map(str, m["foreign_nodes"]))}')
     if m.get('diverged'):
@@ -104,7 +109,7 @@ def bag_causes(m: dict) -> list[str]:
     return causes
 
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'     # a finished MCAP file begins and ends with it
+MCAP_MAGIC = b'\x89MCAP0\r\n'  # a finished MCAP file begins and ends with it
 
 
 def unfinished(bag: Path) -> bool:
@@ -132,7 +137,7 @@ def conclude(script: str, metrics_path: Path, interrupted: str, causes: list[str
     code = 130 if interrupted else (1 if causes else 0)
     if interrupted:
         causes.insert(0, f'interrupted (SIG{interrupted})')
-    if m is not None:     # the outcome goes with the metrics: a reader of metrics.json sees it too
+    if m is not None:  # the outcome goes with the metrics: a reader of metrics.json sees it too
         m.update(run_exit_code=code, interrupted=bool(interrupted), run_failures=causes)
         metrics_path.write_text(json.dumps(m, indent=2, allow_nan=False) + '\n')
     if code:
@@ -144,11 +149,14 @@ def conclude(script: str, metrics_path: Path, interrupted: str, causes: list[str
 
 def registers(path: Path) -> int:
     r = json.loads(path.read_text())
-    motors = ', '.join(f'ID {i} torque_enable={m["torque_enable"]} goal_current={m["goal_current"]}'
-                       for i, m in r['motors'].items())
+    motors = ', '.join(
+        f'ID {i} torque_enable={m["torque_enable"]} goal_current={m["goal_current"]}' for i, m in r['motors'].items()
+    )
     print(f'emulated motors at exit: {motors}' + ('' if r['torque_off'] else '  <-- NOT torque-off'))
-    print(f'emulation: {r["stalls_over_20ms"]} stalls > 20 ms (plant time dropped {r["dropped_s"]:.3f} s), '
-          f'longest gap {r["max_gap_ms"]:.1f} ms, {r["bus_packets_in"]} packets, {r["bus_crc_errors_in"]} CRC errors')
+    print(
+        f'emulation: {r["stalls_over_20ms"]} stalls > 20 ms (plant time dropped {r["dropped_s"]:.3f} s), '
+        f'longest gap {r["max_gap_ms"]:.1f} ms, {r["bus_packets_in"]} packets, {r["bus_crc_errors_in"]} CRC errors'
+    )
     failures = []
     if r['error']:
         failures.append(f'the plant emulation failed: {r["error"]}')
@@ -162,9 +170,10 @@ def registers(path: Path) -> int:
 
 
 def driver_diag(bag: Path) -> int:
-    try:   # a summary line is not worth failing the run for
+    try:  # a summary line is not worth failing the run for
         from mcap.reader import make_reader
         from mcap_ros2.decoder import DecoderFactory
+
         last = None
         with open(bag, 'rb') as stream:
             reader = make_reader(stream, decoder_factories=[DecoderFactory()])
@@ -173,8 +182,15 @@ def driver_diag(bag: Path) -> int:
                     if s.name == 'ballplate_driver: bus':
                         last = {kv.key: kv.value for kv in s.values}
         if last:
-            keys = ('cycles', 'round_trip_p50_ms', 'round_trip_p99_ms', 'cycle_cost_p99_ms', 'bus_errors',
-                    'stale_cycles', 'watchdog_trips')
+            keys = (
+                'cycles',
+                'round_trip_p50_ms',
+                'round_trip_p99_ms',
+                'cycle_cost_p99_ms',
+                'bus_errors',
+                'stale_cycles',
+                'watchdog_trips',
+            )
             print('driver:  ' + ', '.join(f'{k} = {last[k]}' for k in keys if k in last))
     except Exception as exc:  # noqa: BLE001 - any reader failure only loses this line
         print(f'driver:  (diagnostics not read: {exc})')

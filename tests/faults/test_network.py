@@ -9,6 +9,7 @@ sockets are read from /proc (ballplate_common.netguard), not from what DDS says 
   * scripts/env.sh's pair (the profile + SYSTEM_DEFAULT) -> every socket on 127.0.0.1, and the two
     processes still discover each other and exchange messages (the graph works).
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -25,7 +26,7 @@ from ballplate_common.testing import graph_env
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
 
-PEER = textwrap.dedent('''
+PEER = textwrap.dedent("""
     import sys, time, rclpy
     from std_msgs.msg import String
     rclpy.init()
@@ -41,13 +42,21 @@ PEER = textwrap.dedent('''
     while time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)
     print(f'received {len(got)}', flush=True)
-''')
+""")
 
 
 def run_pair(env: dict, seconds: float = 4.0):
     """Start talker and listener; after 2 s read both processes' sockets; return them and the count received."""
-    procs = [subprocess.Popen([sys.executable, '-c', PEER, role, str(seconds)], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for role in ('talker', 'listener')]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, '-c', PEER, role, str(seconds)],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for role in ('talker', 'listener')
+    ]
     try:
         for proc in procs:
             assert proc.stdout.readline().strip() == 'up', proc.stderr.read()
@@ -90,8 +99,9 @@ def env_of_the_scripts() -> dict:
     base = graph_env()
     for name in (netguard.PROFILE_ENV, netguard.OPEN_ENV, 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
         base.pop(name, None)
-    out = subprocess.run(['bash', '-c', f'source {REPO}/scripts/env.sh && env -0'], env=base,
-                         capture_output=True, check=True).stdout
+    out = subprocess.run(
+        ['bash', '-c', f'source {REPO}/scripts/env.sh && env -0'], env=base, capture_output=True, check=True
+    ).stdout
     return dict(item.split('=', 1) for item in out.decode().split('\0') if '=' in item)
 
 
@@ -99,7 +109,7 @@ def test_the_scripts_profile_keeps_every_socket_on_loopback_and_the_graph_talks(
     env = env_of_the_scripts()
     assert env.get(netguard.PROFILE_ENV) == str(netguard.PROFILE_PATH)
     sockets, received = run_pair(env)
-    assert received >= 10                      # 20 Hz for ~2 s after discovery
+    assert received >= 10  # 20 Hz for ~2 s after discovery
     for held in sockets:
         assert held, 'no sockets seen: /proc not readable?'
         assert [s for s in held if not s.loopback] == []
@@ -113,8 +123,9 @@ def test_a_node_whose_profile_did_not_hold_refuses_to_start():
     proc = subprocess.run([str(exe)], env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert 'sockets beyond loopback' in proc.stderr and '0.0.0.0' in proc.stderr, proc.stderr
-    started = subprocess.Popen([str(exe)], env=env_of_the_scripts(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               text=True)
+    started = subprocess.Popen(
+        [str(exe)], env=env_of_the_scripts(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     try:
         time.sleep(3.0)
         assert started.poll() is None, started.communicate()[0]
@@ -124,7 +135,7 @@ def test_a_node_whose_profile_did_not_hold_refuses_to_start():
     assert 'sockets beyond loopback' not in out, out
 
 
-FRAMES = textwrap.dedent('''
+FRAMES = textwrap.dedent("""
     import sys, time, rclpy
     from sensor_msgs.msg import Image
     rclpy.init()
@@ -146,7 +157,7 @@ FRAMES = textwrap.dedent('''
         while time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.01)
         print(f'received {len(got)}', flush=True)
-''')
+""")
 
 
 def udp_out_datagrams() -> int:

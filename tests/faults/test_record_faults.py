@@ -5,6 +5,7 @@
 - a foreign node in the recorded graph: the bag and its analysis name it;
 - the recorder held (SIGSTOP) mid-run: no sample and no camera frame is lost.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,22 +34,26 @@ from ballplate_record.synthetic import circle_derivatives, reference_msg
 
 REPO = Path(__file__).resolve().parents[2]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
-T0_NS = 1_700_000_000 * 10 ** 9
+T0_NS = 1_700_000_000 * 10**9
 RATE = 100.0
 
 
 def _stamped(msg, ns):
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 10 ** 9)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 10**9)
     return msg
 
 
-def _write_circle_bag(path: Path, steps: int, chunk_size: int = 16 * 1024,
-                      ball_type: str = 'nav_msgs/msg/Odometry') -> None:
+def _write_circle_bag(
+    path: Path, steps: int, chunk_size: int = 16 * 1024, ball_type: str = 'nav_msgs/msg/Odometry'
+) -> None:
     """A closed-loop run's contract topics at 100 Hz; the ball 2.5 mm outside a 60 mm circle.
     Sequence = the message's place in the file, so the lost ones can be named."""
     bag = BagWriter(path, chunk_size=chunk_size, chunk_interval_s=10.0)
-    types = {'/ball/state': ball_type, '/reference/x': 'sensor_msgs/msg/JointState',
-             '/reference/y': 'sensor_msgs/msg/JointState'}
+    types = {
+        '/ball/state': ball_type,
+        '/reference/x': 'sensor_msgs/msg/JointState',
+        '/reference/y': 'sensor_msgs/msg/JointState',
+    }
     ch = {t: bag.add_topic(t, ty, full_message_definition(ty)) for t, ty in types.items()}
     seq = 0
     for k in range(steps):
@@ -60,8 +65,11 @@ def _write_circle_bag(path: Path, steps: int, chunk_size: int = 16 * 1024,
         else:
             ball = _stamped(JointState(), ns)
         xs, ys = circle_derivatives(0.06, 6.0, t)
-        for topic, msg in (('/ball/state', ball), ('/reference/x', _stamped(reference_msg(xs), ns)),
-                           ('/reference/y', _stamped(reference_msg(ys), ns))):
+        for topic, msg in (
+            ('/ball/state', ball),
+            ('/reference/x', _stamped(reference_msg(xs), ns)),
+            ('/reference/y', _stamped(reference_msg(ys), ns)),
+        ):
             bag.write(ch[topic], serialize_message(msg), ns, ns, seq)
             seq += 1
     bag.finish()
@@ -71,11 +79,12 @@ def _write_circle_bag(path: Path, steps: int, chunk_size: int = 16 * 1024,
 def test_corrupted_chunk_loses_only_its_own_time_range(tmp_path, capsys):
     pristine, bad = tmp_path / 'pristine.mcap', tmp_path / 'bad.mcap'
     _write_circle_bag(pristine, 600)
-    with open(pristine, 'rb') as f:                 # the independent reader: mcap's own
+    with open(pristine, 'rb') as f:  # the independent reader: mcap's own
         reader = make_reader(f)
         chunks = sorted(reader.get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
-        every = [(ch.topic, m.sequence, m.log_time, bytes(m.data))
-                 for _, ch, m in reader.iter_messages(log_time_order=False)]
+        every = [
+            (ch.topic, m.sequence, m.log_time, bytes(m.data)) for _, ch, m in reader.iter_messages(log_time_order=False)
+        ]
     assert len(chunks) >= 5 and len(every) == 1800
     victim = chunks[len(chunks) // 2]
     data = bytearray(pristine.read_bytes())
@@ -131,7 +140,7 @@ def test_replay_list_rejects_contract_topic_of_the_wrong_type(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- item 4c
-INTRUDER = '''
+INTRUDER = """
 import sys, time, rclpy
 from sensor_msgs.msg import JointState
 rclpy.init()
@@ -141,7 +150,7 @@ end = time.monotonic() + float(sys.argv[2])
 while time.monotonic() < end:
     pub.publish(JointState(name=['d0', 'd1', 'd2', 'd3', 'd4'], position=[9.0] * 5))
     rclpy.spin_once(node, timeout_sec=0.05)
-'''
+"""
 
 
 @pytest.mark.integration
@@ -151,19 +160,45 @@ def test_foreign_nodes_in_the_recorded_graph_are_named(tmp_path):
     # test did not put there (the domain collision this census exists for: it saw a second
     # /recorder once)
     env = graph_env(PYTHONUNBUFFERED='1', ROS_DOMAIN_ID=str(random.randint(201, 232)))
-    rec = subprocess.Popen([sys.executable, '-m', 'ballplate_record.recorder_node', '--ros-args',
-                            '-p', f'output:={bag}', '-p', 'graph.expected_nodes:=[synthetic_publisher]'],
-                           env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rec = subprocess.Popen(
+        [
+            sys.executable,
+            '-m',
+            'ballplate_record.recorder_node',
+            '--ros-args',
+            '-p',
+            f'output:={bag}',
+            '-p',
+            'graph.expected_nodes:=[synthetic_publisher]',
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     others = []
     try:
         # this run's publisher, a node of another run on the same domain, and a second node
         # with this run's publisher's name
-        others.append(subprocess.Popen([sys.executable, '-m', 'ballplate_record.synthetic',
-                                        '--duration', '2', '--linger', '1.0'], env=env,
-                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        others.append(
+            subprocess.Popen(
+                [sys.executable, '-m', 'ballplate_record.synthetic', '--duration', '2', '--linger', '1.0'],
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+        )
         for name in ('other_run_reference', 'synthetic_publisher'):
-            others.append(subprocess.Popen([sys.executable, '-c', INTRUDER, name, '4'], env=env,
-                                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+            others.append(
+                subprocess.Popen(
+                    [sys.executable, '-c', INTRUDER, name, '4'],
+                    env=env,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                )
+            )
         for proc in others:
             proc.communicate(timeout=60)
         rec.send_signal(signal.SIGINT)
@@ -173,11 +208,15 @@ def test_foreign_nodes_in_the_recorded_graph_are_named(tmp_path):
             if proc.poll() is None:
                 proc.kill()
                 proc.communicate()
-    assert rec.returncode == 0, log                     # the scripts decide from the metrics
+    assert rec.returncode == 0, log  # the scripts decide from the metrics
     assert log.count('foreign node in the recorded graph: /other_run_reference') == 1, log
     assert log.count('foreign node in the recorded graph: /synthetic_publisher (2 nodes') == 1, log
-    out = subprocess.run([sys.executable, '-m', 'ballplate_record.analyze', str(bag), '--json',
-                          '--no-figures'], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, '-m', 'ballplate_record.analyze', str(bag), '--json', '--no-figures'],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result['foreign_nodes'] == ['/other_run_reference', '/synthetic_publisher']
@@ -199,15 +238,19 @@ def _hold_recorder(out: Path, after_s: float, hold_s: float, errors: list) -> No
         os.kill(pid, signal.SIGSTOP)
         time.sleep(hold_s)
         os.kill(pid, signal.SIGCONT)
-    except Exception as exc:       # noqa: BLE001 - reported by the test
+    except Exception as exc:  # noqa: BLE001 - reported by the test
         errors.append(exc)
 
 
 def _errors(out: Path) -> str:
     """The recorder's and the simulator's errors, for a failure message."""
-    return '\n'.join(line for name in ('recorder', 'sim') if (out / 'logs' / f'{name}.log').is_file()
-                     for line in (out / 'logs' / f'{name}.log').read_text().splitlines()
-                     if 'ERROR' in line or 'WARN' in line or 'finished' in line)
+    return '\n'.join(
+        line
+        for name in ('recorder', 'sim')
+        if (out / 'logs' / f'{name}.log').is_file()
+        for line in (out / 'logs' / f'{name}.log').read_text().splitlines()
+        if 'ERROR' in line or 'WARN' in line or 'finished' in line
+    )
 
 
 def _held_run(out: Path, hold_after_s: float, hold_s: float, *options) -> subprocess.CompletedProcess:
@@ -218,9 +261,13 @@ def _held_run(out: Path, hold_after_s: float, hold_s: float, *options) -> subpro
     if hold_s > 0:
         holder.start()
     try:
-        proc = subprocess.run([str(SIM_SH), '--scenario', 'circle', '--controller', 'aflnn', '--seed', '1',
-                               '--out', str(out), *options], env=graph_env(), capture_output=True,
-                              text=True, timeout=240)
+        proc = subprocess.run(
+            [str(SIM_SH), '--scenario', 'circle', '--controller', 'aflnn', '--seed', '1', '--out', str(out), *options],
+            env=graph_env(),
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
     finally:
         if hold_s > 0:
             holder.join(timeout=130)
@@ -260,7 +307,7 @@ def test_image_run_records_every_frame(tmp_path):
     # the recorder takes the frames at 2-3x their real-time rate: on a loaded machine a real-time
     # run can lose the ball (the simulator then stops the run), which is not what is tested here;
     # the 60 s real-time run is bench/bench_record.py --images (docs/recording.md, "Images")
-    frames_expected = 481                                   # j / 120 s, j = 0..480
+    frames_expected = 481  # j / 120 s, j = 0..480
     proc = _held_run(tmp_path, 0.0, 0.0, '--duration', '4', '--camera', '--record-images')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     sim_log = (tmp_path / 'logs' / 'sim.log').read_text()

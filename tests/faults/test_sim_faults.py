@@ -13,6 +13,7 @@
 Bounds: a clean real-time stabilise run settles within 0.4 mm of (0.1, -0.1) m
 (bench/bench_stall.py, stall 0); the plate's half side is 0.15 m.
 """
+
 from __future__ import annotations
 
 import os
@@ -32,9 +33,9 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
 TARGET = np.array([0.1, -0.1])
 PLATE_HALF = 0.15
-SETTLED_MM = 2.0             # 5x a clean run's error, for the noise of a loaded machine
+SETTLED_MM = 2.0  # 5x a clean run's error, for the noise of a loaded machine
 
-ROGUE = r'''
+ROGUE = r"""
 import math, time
 import rclpy
 from sensor_msgs.msg import JointState
@@ -51,12 +52,15 @@ while rclpy.ok():                                               # each at 200 Hz
     pub.publish(nan)
     pub.publish(old)
     time.sleep(0.005)
-'''
+"""
 #: The graph runs at a raised priority where allowed (as hw.sh runs the loop): these tests are
 #: about what the simulator accepts, and the machine they run on may be loaded (load average 10+
 #: on 2 cores starved the simulator for 1.35 s once, at normal priority, voiding the test).
-NICE = ['nice', '-n', '-10'] if subprocess.run(['nice', '-n', '-10', 'true'], capture_output=True).returncode == 0 \
-    and os.geteuid() == 0 else []
+NICE = (
+    ['nice', '-n', '-10']
+    if subprocess.run(['nice', '-n', '-10', 'true'], capture_output=True).returncode == 0 and os.geteuid() == 0
+    else []
+)
 
 
 class RealtimeRun:
@@ -65,9 +69,23 @@ class RealtimeRun:
     def __init__(self, out: Path, duration: float, env: dict) -> None:
         self.out, self.env = out, env
         self.log = open(out.parent / f'{out.name}-sim_sh.log', 'w')
-        self.proc = subprocess.Popen(NICE + [str(REPO / 'scripts' / 'sim.sh'), '--realtime', '--scenario', 'stabilize',
-                                      '--duration', f'{duration:.1f}', '--out', str(out)],
-                                     env=env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.proc = subprocess.Popen(
+            NICE
+            + [
+                str(REPO / 'scripts' / 'sim.sh'),
+                '--realtime',
+                '--scenario',
+                'stabilize',
+                '--duration',
+                f'{duration:.1f}',
+                '--out',
+                str(out),
+            ],
+            env=env,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
     def wait_started(self, timeout: float = 120.0) -> None:
         log = self.out / 'logs' / 'sim.log'
@@ -105,6 +123,7 @@ class RealtimeRun:
 
 def ball(out: Path):
     from ballplate_record.bag import load_run
+
     run = load_run(out / 'run.mcap')
     series = run.get('ball/state')
     return series.t + run.origin_ns * 1e-9, series['p']
@@ -115,6 +134,7 @@ def last_sim_diagnostics(out: Path) -> dict:
     from mcap_ros2.decoder import DecoderFactory
 
     from ballplate_record.bag import read_records
+
     raw, messages = read_records(out / 'run.mcap', topics=['/diagnostics'])
     decode, values = DecoderFactory(), {}
     for channel, message in messages:
@@ -138,8 +158,11 @@ def test_rogue_nan_and_1970_publishers_are_rejected_and_the_ball_stays(tmp_path)
     env = graph_env()
     # the rogues publish before the graph starts (one started after the loop took seconds to be
     # matched on a loaded machine: none of its messages reached main's simulator in a 5 s run)
-    rogues = [subprocess.Popen([sys.executable, '-c', ROGUE], env=env, stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True)]
+    rogues = [
+        subprocess.Popen(
+            [sys.executable, '-c', ROGUE], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+    ]
     run = None
     try:
         for rogue in rogues:
@@ -171,7 +194,7 @@ def test_a_stopped_controller_is_ridden_out_by_the_levelling_policy(tmp_path):
     run = RealtimeRun(tmp_path / 'stall', 6.5, graph_env())
     try:
         run.wait_started()
-        time.sleep(3.0)                       # the ball has settled at the target
+        time.sleep(3.0)  # the ball has settled at the target
         pid = node_process(run.proc.pid, 'controller_x')
         start = time.time()
         os.kill(pid, signal.SIGSTOP)

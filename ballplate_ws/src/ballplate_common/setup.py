@@ -11,8 +11,12 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob(package_name + '/config/*.yaml')
-         + glob(package_name + '/config/*.json') + glob(package_name + '/config/*.xml')),
+        (
+            'share/' + package_name + '/config',
+            glob(package_name + '/config/*.yaml')
+            + glob(package_name + '/config/*.json')
+            + glob(package_name + '/config/*.xml'),
+        ),
     ],
     install_requires=['setuptools'],
     package_data={package_name: ['config/*.yaml', 'config/*.json', 'config/*.xml']},
@@ -22,7 +26,6 @@ setup(
     description=open('package.xml').read().split('<description>')[1].split('</description>')[0],
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [
-        ],
+        'console_scripts': [],
     },
 )

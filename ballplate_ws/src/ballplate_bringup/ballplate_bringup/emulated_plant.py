@@ -21,6 +21,7 @@ which is how scripts/hw.sh checks that the driver left the motors torque-off.
     python -m ballplate_bringup.emulated_plant --ros-args -p port_link:=/tmp/ttyXM430 \\
         -p register_report:=/tmp/registers.json [-p profile:=hardware]
 """
+
 from __future__ import annotations
 
 import json
@@ -34,7 +35,6 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, steady_clock
-
 from ballplate_driver import control_table as ct
 from ballplate_driver.emulator import EmulatedBus
 from ballplate_sim.sensors import BallSensor
@@ -50,41 +50,90 @@ class EmulatedPlantNode(Node):
     def __init__(self) -> None:
         super().__init__('emulated_plant')
         params = declare_plant_params(self)
-        link = declare(self, 'port_link', '', 'Path of the symlink to the pty the driver opens (its port).',
-                       read_only=True)
+        link = declare(
+            self, 'port_link', '', 'Path of the symlink to the pty the driver opens (its port).', read_only=True
+        )
         if not link:
             raise ValueError('parameter port_link is required (e.g. -p port_link:=/tmp/ttyXM430)')
-        self.report_path = declare(self, 'register_report', '', 'Write the final control-table values here '
-                                   '(JSON) on exit; empty: log only.', read_only=True)
-        ids = [int(i) for i in declare(self, 'motor_ids', [1, 2], '[motor turning plate_x, motor turning '
-                                       'plate_y].', read_only=True)]
-        signs = [int(s) for s in declare(self, 'mounting_signs', [1, 1], 'How the motors are mounted (+1/-1): '
-                                         'the driver\'s mounting_signs must match.', read_only=True)]
-        zeros = [int(z) for z in declare(self, 'zero_offsets', [ct.CENTRE_TICKS, ct.CENTRE_TICKS], 'Shaft '
-                                         'ticks with the plate level: the driver\'s zero_offsets must match.',
-                                         read_only=True)]
-        rate = declare(self, 'rate', 100.0, 'ball/state rate, Hz (a camera; the paper\'s runs at 120).',
-                       (1.0, 1000.0), read_only=True)
-        half = declare(self, 'plate_half_size', 0.15, 'Half the plate side, m: beyond it the ball is off.',
-                       (0.01, 1.0), read_only=True)
-        init = [declare(self, f'initial.{n}', 0.0, f'Initial {n} (m, rad).', (-0.5, 0.5), read_only=True)
-                for n in ('x', 'y', 'theta_x', 'theta_y')]
+        self.report_path = declare(
+            self,
+            'register_report',
+            '',
+            'Write the final control-table values here (JSON) on exit; empty: log only.',
+            read_only=True,
+        )
+        ids = [
+            int(i)
+            for i in declare(
+                self, 'motor_ids', [1, 2], '[motor turning plate_x, motor turning plate_y].', read_only=True
+            )
+        ]
+        signs = [
+            int(s)
+            for s in declare(
+                self,
+                'mounting_signs',
+                [1, 1],
+                "How the motors are mounted (+1/-1): the driver's mounting_signs must match.",
+                read_only=True,
+            )
+        ]
+        zeros = [
+            int(z)
+            for z in declare(
+                self,
+                'zero_offsets',
+                [ct.CENTRE_TICKS, ct.CENTRE_TICKS],
+                "Shaft ticks with the plate level: the driver's zero_offsets must match.",
+                read_only=True,
+            )
+        ]
+        rate = declare(
+            self,
+            'rate',
+            100.0,
+            "ball/state rate, Hz (a camera; the paper's runs at 120).",
+            (1.0, 1000.0),
+            read_only=True,
+        )
+        half = declare(
+            self,
+            'plate_half_size',
+            0.15,
+            'Half the plate side, m: beyond it the ball is off.',
+            (0.01, 1.0),
+            read_only=True,
+        )
+        init = [
+            declare(self, f'initial.{n}', 0.0, f'Initial {n} (m, rad).', (-0.5, 0.5), read_only=True)
+            for n in ('x', 'y', 'theta_x', 'theta_y')
+        ]
         seed = declare(self, 'seed', 0, 'Seed of the camera noise.', (0, 2**31 - 1), read_only=True)
-        release = declare(self, 'release_delay', 3.0, 'Ball and plate are held still (no ball/state) until '
-                          'both motors have had torque on this long, s: the hand that lets go of the ball '
-                          'once the loop is up. 0: free from the start.', (0.0, 600.0), read_only=True)
+        release = declare(
+            self,
+            'release_delay',
+            3.0,
+            'Ball and plate are held still (no ball/state) until '
+            'both motors have had torque on this long, s: the hand that lets go of the ball '
+            'once the loop is up. 0: free from the start.',
+            (0.0, 600.0),
+            read_only=True,
+        )
 
         self.bus = EmulatedBus(ids, link_path=link)
-        self.coupling = PlateCoupling(self.bus, params, ids, signs, zeros, q0=np.array(init),
-                                      plate_half_size=half, release_delay=release)
+        self.coupling = PlateCoupling(
+            self.bus, params, ids, signs, zeros, q0=np.array(init), plate_half_size=half, release_delay=release
+        )
         self.coupling.attach()
         self.bus.start()
         self.sensor = BallSensor.from_params(params, 1.0 / rate, np.random.default_rng(seed))
         self.truth_differs = self.sensor.delay_samples > 0 or bool(
-            self.sensor.position_noise_std or self.sensor.velocity_noise_std)
+            self.sensor.position_noise_std or self.sensor.velocity_noise_std
+        )
         self.pub_ball = self.create_publisher(Odometry, itf.TOPIC_BALL_STATE, SAMPLE_QOS)
-        self.pub_truth = (self.create_publisher(Odometry, itf.TOPIC_GROUND_TRUTH, SAMPLE_QOS)
-                          if self.truth_differs else None)
+        self.pub_truth = (
+            self.create_publisher(Odometry, itf.TOPIC_GROUND_TRUTH, SAMPLE_QOS) if self.truth_differs else None
+        )
         self.reported_off = False
         self.reported_error = False
         self.reported_release = False
@@ -92,7 +141,8 @@ class EmulatedPlantNode(Node):
         self.get_logger().info(
             f'emulated XM430 IDs {ids} on {self.bus.port} -> {self.bus._slave_name}, signs {signs}, '
             f'zero offsets {zeros}; plant profile {self.get_parameter("profile").value}, ball/state at '
-            f'{rate:g} Hz{" with camera noise/delay" if self.truth_differs else " (truth)"}')
+            f'{rate:g} Hz{" with camera noise/delay" if self.truth_differs else " (truth)"}'
+        )
 
     @staticmethod
     def _odometry(stamp_ns: int, pos, vel) -> Odometry:
@@ -112,7 +162,7 @@ class EmulatedPlantNode(Node):
             self.reported_error = True
             self.get_logger().error(f'plant emulation stopped: {c.error}')
         if c.held:
-            return                  # the ball is in the hand: nothing for the camera yet
+            return  # the ball is in the hand: nothing for the camera yet
         if not self.reported_release:
             self.reported_release = True
             self.get_logger().info(f'ball released ({c.release_delay:g} s after torque on)')
@@ -122,8 +172,10 @@ class EmulatedPlantNode(Node):
                 return
             # one last sample, off the plate, so that the bag (and its analysis) show where it went
             self.reported_off = True
-            self.get_logger().error(f'the ball left the plate at plant t={c.fell_off_at:.3f} s, '
-                                    f'q={snap.q.tolist()}; plant frozen, ball/state stops')
+            self.get_logger().error(
+                f'the ball left the plate at plant t={c.fell_off_at:.3f} s, '
+                f'q={snap.q.tolist()}; plant frozen, ball/state stops'
+            )
         # stamp: the ROS time of the snapshot's instant (it lags the present by < 2 ms)
         stamp_ns = self.get_clock().now().nanoseconds - int(round((time.monotonic() - snap.t) * 1e9))
         t_meas, pos, vel = self.sensor.measure(stamp_ns * 1e-9, snap.q[:2], snap.qd[:2])
@@ -141,11 +193,15 @@ class EmulatedPlantNode(Node):
         if self.report_path:
             with open(self.report_path, 'w', encoding='utf-8') as stream:
                 stream.write(text + '\n')
-        state = ', '.join(f'ID {i}: torque_enable={m["torque_enable"]} goal_current={m["goal_current"]}'
-                          for i, m in report['motors'].items())
-        print(f'[emulated_plant] final registers: {state}; ball on plate: {report["ball_on_plate"]}; '
-              f'stalls > 20 ms: {report["stalls_over_20ms"]}, max gap {report["max_gap_ms"]:.1f} ms',
-              flush=True)
+        state = ', '.join(
+            f'ID {i}: torque_enable={m["torque_enable"]} goal_current={m["goal_current"]}'
+            for i, m in report['motors'].items()
+        )
+        print(
+            f'[emulated_plant] final registers: {state}; ball on plate: {report["ball_on_plate"]}; '
+            f'stalls > 20 ms: {report["stalls_over_20ms"]}, max gap {report["max_gap_ms"]:.1f} ms',
+            flush=True,
+        )
 
 
 def main(args=None) -> int:

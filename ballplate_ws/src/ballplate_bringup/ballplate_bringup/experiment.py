@@ -9,6 +9,7 @@ The loop is the one the lockstep node graph runs: at t_k = k T the ball is measu
 plant integrates T under the held torques (zero-order hold over the plant's 1 ms steps). With
 ``--json`` the last line on stdout is the metrics object (ballplate_common.metrics).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -18,7 +19,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Optional
+from typing import Any
 
 import numpy as np
 
@@ -36,8 +37,9 @@ from ballplate_sim.sensors import BallSensor
 class RunResult:
     """Time series of one run, one row per control sample. Per-axis arrays are indexed by ball
     axis (x, y); ``plate_angle`` and ``tau`` by joint (theta_x, theta_y)."""
-    series: Dict[str, np.ndarray]
-    metrics: Dict[str, Any]
+
+    series: dict[str, np.ndarray]
+    metrics: dict[str, Any]
 
 
 #: Where each plate joint's angle is in the plant state q = (x, y, theta_x, theta_y).
@@ -51,10 +53,18 @@ def plant_for_profile(profile: str) -> PlantParams:
         raise ValueError(f'unknown profile {profile!r}; known: {", ".join(PROFILES)}') from None
 
 
-def run(scenario: Scenario, controller: str = 'aflnn', profile: str = 'ideal', seed: int = 0,
-        control_period: float = 0.01, dt: float = 1e-3, plant: Optional[PlantParams] = None,
-        design: Optional[PlantParams] = None, config: Optional[AxisConfig] = None,
-        progress: bool = False) -> RunResult:
+def run(
+    scenario: Scenario,
+    controller: str = 'aflnn',
+    profile: str = 'ideal',
+    seed: int = 0,
+    control_period: float = 0.01,
+    dt: float = 1e-3,
+    plant: PlantParams | None = None,
+    design: PlantParams | None = None,
+    config: AxisConfig | None = None,
+    progress: bool = False,
+) -> RunResult:
     plant = plant if plant is not None else plant_for_profile(profile)
     design = design if design is not None else PlantParams.paper()
     config = config if config is not None else AxisConfig()
@@ -64,13 +74,23 @@ def run(scenario: Scenario, controller: str = 'aflnn', profile: str = 'ideal', s
     trajectory = scenario_trajectory(scenario)
     sim = PlantSim(plant, dt=dt)
     sensor = BallSensor.from_params(plant, control_period, np.random.default_rng(seed))
-    laws = {axis: AxisController(axis=axis, mode=controller, config=config, design=design,
-                                 seed=axis_seed(seed, axis)) for axis in itf.AXES}
+    laws = {
+        axis: AxisController(axis=axis, mode=controller, config=config, design=design, seed=axis_seed(seed, axis))
+        for axis in itf.AXES
+    }
     n = int(round(scenario.duration_s / control_period)) + 1
-    s = {'t': np.zeros(n), 'position': np.full((n, 2), np.nan), 'velocity': np.full((n, 2), np.nan),
-         'reference': np.zeros((n, 2)), 'plate_angle': np.zeros((n, 2)), 'tau': np.zeros((n, 2)),
-         'tau_afl': np.zeros((n, 2)), 'tau_nn': np.zeros((n, 2)), 'gains': np.zeros((n, 2, 3)),
-         'nn_active': np.zeros((n, 2), bool)}
+    s = {
+        't': np.zeros(n),
+        'position': np.full((n, 2), np.nan),
+        'velocity': np.full((n, 2), np.nan),
+        'reference': np.zeros((n, 2)),
+        'plate_angle': np.zeros((n, 2)),
+        'tau': np.zeros((n, 2)),
+        'tau_afl': np.zeros((n, 2)),
+        'tau_nn': np.zeros((n, 2)),
+        'gains': np.zeros((n, 2, 3)),
+        'nn_active': np.zeros((n, 2), bool),
+    }
     diverged_at = None
     last_report = time.monotonic()
     for k in range(n):
@@ -98,29 +118,47 @@ def run(scenario: Scenario, controller: str = 'aflnn', profile: str = 'ideal', s
             sim.run((tau[0], tau[1]), n_sub)
         if progress and time.monotonic() - last_report > 2.0:
             last_report = time.monotonic()
-            print(f'  {scenario.name}/{controller}: t = {t:.1f} / {scenario.duration_s:.1f} s',
-                  file=sys.stderr, flush=True)
+            print(
+                f'  {scenario.name}/{controller}: t = {t:.1f} / {scenario.duration_s:.1f} s',
+                file=sys.stderr,
+                flush=True,
+            )
     if diverged_at is not None:
-        s = {key: value[:diverged_at + 1] for key, value in s.items()}
+        s = {key: value[: diverged_at + 1] for key, value in s.items()}
     try:
-        metrics = compute_metrics(s['t'], s['position'], s['reference'], scenario.metric_kind,
-                                  scenario.steady_state_from_s,
-                                  radius_m=scenario.trajectory_params.get('radius'))
+        metrics = compute_metrics(
+            s['t'],
+            s['position'],
+            s['reference'],
+            scenario.metric_kind,
+            scenario.steady_state_from_s,
+            radius_m=scenario.trajectory_params.get('radius'),
+        )
     except ValueError:
         if diverged_at is None:
             raise
         # the ball left the plate before the steady-state window began: nothing to measure
         metrics = {key: None for key in METRIC_KEYS}
-        metrics.update(kind=scenario.metric_kind, n_samples=int(s['t'].size),
-                       duration_s=float(s['t'][-1]), steady_state_from_s=scenario.steady_state_from_s)
-    metrics.update(scenario=scenario.name, controller=controller, profile=profile, seed=seed,
-                   control_period_s=control_period, duration_s=scenario.duration_s)
+        metrics.update(
+            kind=scenario.metric_kind,
+            n_samples=int(s['t'].size),
+            duration_s=float(s['t'][-1]),
+            steady_state_from_s=scenario.steady_state_from_s,
+        )
+    metrics.update(
+        scenario=scenario.name,
+        controller=controller,
+        profile=profile,
+        seed=seed,
+        control_period_s=control_period,
+        duration_s=scenario.duration_s,
+    )
     if diverged_at is not None:
         metrics['diverged'] = True
     return RunResult(s, metrics)
 
 
-def parse_set(items) -> Dict[str, Any]:
+def parse_set(items) -> dict[str, Any]:
     out = {}
     for item in items or ():
         if '=' not in item:
@@ -203,13 +241,19 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.duration is not None and args.duration < 2 * args.control_period:
         # the metrics need two samples at least
-        parser.error(f'argument --duration: {args.duration:g}: must be at least two control periods '
-                     f'({2 * args.control_period:g} s)')
+        parser.error(
+            f'argument --duration: {args.duration:g}: must be at least two control periods '
+            f'({2 * args.control_period:g} s)'
+        )
     try:
         scenario = get_scenario(args.scenario).with_overrides(
-            duration_s=args.duration, steady_state_from_s=args.steady_state_from,
-            target=tuple(args.target) if args.target else None, radius=args.radius, omega=args.omega)
-        scenario_trajectory(scenario)       # validate trajectory parameters before running
+            duration_s=args.duration,
+            steady_state_from_s=args.steady_state_from,
+            target=tuple(args.target) if args.target else None,
+            radius=args.radius,
+            omega=args.omega,
+        )
+        scenario_trajectory(scenario)  # validate trajectory parameters before running
         plant = PlantParams.from_yaml(args.plant_params) if args.plant_params else None
         design = PlantParams.from_yaml(args.design_params) if args.design_params else None
         config = AxisConfig.from_mapping(parse_set(args.set)) if args.set else None
@@ -217,12 +261,22 @@ def main(argv=None) -> int:
         print(f'error: {exc}', file=sys.stderr)
         return 2
     started = time.monotonic()
-    result = run(scenario, args.controller, args.profile, args.seed, args.control_period,
-                 plant=plant, design=design, config=config, progress=not args.quiet)
+    result = run(
+        scenario,
+        args.controller,
+        args.profile,
+        args.seed,
+        args.control_period,
+        plant=plant,
+        design=design,
+        config=config,
+        progress=not args.quiet,
+    )
     result.metrics['wall_time_s'] = round(time.monotonic() - started, 3)
     m = result.metrics
     if not args.json:
-        from ballplate_record.summary import headline   # for a person: mm, 3 digits, the report's names
+        from ballplate_record.summary import headline  # for a person: mm, 3 digits, the report's names
+
         print(f'{scenario.name} / {args.controller} / {args.profile}: {headline(m)}')
     if args.out:
         out = Path(args.out)
@@ -230,6 +284,7 @@ def main(argv=None) -> int:
         (out / 'metrics.json').write_text(json.dumps(m, indent=2) + '\n')
         np.savez_compressed(out / 'series.npz', **result.series)
         from ballplate_record.figures import plot_run
+
         for path in plot_run(result.series, m, out):
             print(f'wrote {path}', file=sys.stderr)
     if args.json:

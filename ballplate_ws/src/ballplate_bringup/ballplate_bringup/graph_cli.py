@@ -20,6 +20,7 @@ WORDS and ARGS are shell words quoted by shlex.quote: bash rebuilds exactly thes
 ``eval "array=($ARGS)"`` (quoting leaves nothing to expand), so paths with spaces and values
 such as ``axis:='x'`` or ``topics:=[...]`` arrive as typed (scripts/lib/supervise.sh, bp_graph).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,8 +30,8 @@ import shlex
 import stat
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
 
 from ballplate_bringup import graphs
 
@@ -42,7 +43,7 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):            # one line, as the scripts always wrote them
+    def error(self, message):  # one line, as the scripts always wrote them
         raise UsageError(message)
 
 
@@ -78,23 +79,28 @@ def _file(path: str, what: str) -> str:
     return str(Path(path).absolute())
 
 
-def check_params_file(path: str) -> List[str]:
+def check_params_file(path: str) -> list[str]:
     """Unknown keys in a --params file, as param_check prints them (nothing has started yet)."""
     from ballplate_common.param_check import check_file, load_registry
+
     return [f'param_check: error: {problem}' for problem in check_file(Path(path), load_registry())]
 
 
-def check_devices(port: str, camera_device: str) -> List[str]:
+def check_devices(port: str, camera_device: str) -> list[str]:
     """The hardware: a missing or unreadable U2D2 or camera is an error before anything starts;
     returns the warnings."""
     if not os.path.exists(port):
-        raise UsageError(f"serial port '{port}' not found: is the U2D2 plugged in and powered? (ls -l "
-                         '/dev/ttyUSB* /dev/serial/by-id/); choose it with --port, or use --emulated')
+        raise UsageError(
+            f"serial port '{port}' not found: is the U2D2 plugged in and powered? (ls -l "
+            '/dev/ttyUSB* /dev/serial/by-id/); choose it with --port, or use --emulated'
+        )
     if not stat.S_ISCHR(os.stat(port).st_mode):
         raise UsageError(f"'{port}' is not a character device (a serial port)")
     if not os.access(port, os.R_OK | os.W_OK):
-        raise UsageError(f"no read/write permission on '{port}': add yourself to group dialout "
-                         '(sudo usermod -aG dialout $USER, log in again)')
+        raise UsageError(
+            f"no read/write permission on '{port}': add yourself to group dialout "
+            '(sudo usermod -aG dialout $USER, log in again)'
+        )
     warnings = []
     timer = Path('/sys/bus/usb-serial/devices') / os.path.basename(os.path.realpath(port)) / 'latency_timer'
     try:
@@ -102,12 +108,16 @@ def check_devices(port: str, camera_device: str) -> List[str]:
     except (OSError, ValueError):
         ms = 0
     if ms > 1:
-        warnings.append(f'warning: the FTDI latency_timer of {port} is {ms} ms (it delays every reply); '
-                        f'set it to 1: echo 1 | sudo tee {timer}')
+        warnings.append(
+            f'warning: the FTDI latency_timer of {port} is {ms} ms (it delays every reply); '
+            f'set it to 1: echo 1 | sudo tee {timer}'
+        )
     camera = f'/dev/video{camera_device}' if re.fullmatch(r'[0-9]+', camera_device) else camera_device
     if not os.path.exists(camera):
-        raise UsageError(f"camera device '{camera}' not found: is the USB camera plugged in? (ls -l "
-                         '/dev/video*; v4l2-ctl --list-devices); choose it with --camera-device')
+        raise UsageError(
+            f"camera device '{camera}' not found: is the USB camera plugged in? (ls -l "
+            '/dev/video*; v4l2-ctl --list-devices); choose it with --camera-device'
+        )
     if not os.access(camera, os.R_OK | os.W_OK):
         raise UsageError(f"no read/write permission on '{camera}': add yourself to group video")
     return warnings
@@ -120,11 +130,13 @@ def _default_out(name: str) -> str:
 
 def _driver_config() -> str:
     """The installed driver.yaml (scripts/env.sh exports BALLPLATE_WS), '' where there is none."""
-    path = Path(os.environ.get('BALLPLATE_WS', '')) / 'install/ballplate_driver/share/ballplate_driver/config/driver.yaml'
+    path = (
+        Path(os.environ.get('BALLPLATE_WS', '')) / 'install/ballplate_driver/share/ballplate_driver/config/driver.yaml'
+    )
     return str(path) if os.environ.get('BALLPLATE_WS') and path.is_file() else ''
 
 
-def build(family: str, argv: Sequence[str], env: Optional[Dict[str, str]] = None):
+def build(family: str, argv: Sequence[str], env: dict[str, str] | None = None):
     """(graph, facts, notes) of a script's options; UsageError/GraphError for bad ones."""
     env = os.environ if env is None else env
     opts, unknown = _parser(family).parse_known_args(argv)
@@ -134,49 +146,85 @@ def build(family: str, argv: Sequence[str], env: Optional[Dict[str, str]] = None
         raise UsageError('--seed must be a non-negative integer')
     census = env.get('BALLPLATE_EXPECTED_NODES', '1') == '1'
     params = _file(opts.params, 'parameter file')
-    notes: List[str] = []
-    common = dict(scenario=opts.scenario, controller=opts.controller, seed=int(opts.seed),
-                  duration=opts.duration, params=params, census=census)
+    notes: list[str] = []
+    common = dict(
+        scenario=opts.scenario,
+        controller=opts.controller,
+        seed=int(opts.seed),
+        duration=opts.duration,
+        params=params,
+        census=census,
+    )
     if family == 'sim':
         camera_config = _file(opts.camera_config, 'camera config') if opts.camera else opts.camera_config
         profile = opts.profile or 'ideal'
         out = str(Path(opts.out or _default_out(f'{opts.scenario}-{opts.controller}-{profile}')).absolute())
-        graph = graphs.sim_graph(out, profile=profile, realtime=opts.realtime, camera=opts.camera,
-                                 camera_config=camera_config, record_images=opts.record_images, **common)
-        title = (f'{opts.scenario} / {opts.controller} / {profile}, {graph.duration} s '
-                 + ('real-time' if opts.realtime else 'lockstep')
-                 + {'': '', 'loop': ', camera in the loop', 'open-loop': ', camera open loop'}[opts.camera])
+        graph = graphs.sim_graph(
+            out,
+            profile=profile,
+            realtime=opts.realtime,
+            camera=opts.camera,
+            camera_config=camera_config,
+            record_images=opts.record_images,
+            **common,
+        )
+        title = (
+            f'{opts.scenario} / {opts.controller} / {profile}, {graph.duration} s '
+            + ('real-time' if opts.realtime else 'lockstep')
+            + {'': '', 'loop': ', camera in the loop', 'open-loop': ', camera open loop'}[opts.camera]
+        )
         facts = {}
     else:
         port = opts.port or '/dev/ttyUSB0'
         camera_device = opts.camera_device or '/dev/video0'
         run_profile = f'emulated-{opts.profile or "ideal"}' if opts.emulated else 'hardware'
         out = str(Path(opts.out or _default_out(f'hw-{opts.scenario}-{opts.controller}-{run_profile}')).absolute())
-        graph = graphs.hw_graph(out, emulated=opts.emulated, profile=opts.profile, port=port,
-                                camera_device=camera_device, driver_config=_driver_config(), **common)
+        graph = graphs.hw_graph(
+            out,
+            emulated=opts.emulated,
+            profile=opts.profile,
+            port=port,
+            camera_device=camera_device,
+            driver_config=_driver_config(),
+            **common,
+        )
         if opts.emulated and (opts.port or opts.camera_device):
             notes.append("note: --emulated uses the emulator's pty and no camera; --port/--camera-device are ignored")
         if not opts.emulated and not opts.dry_run:
             notes += check_devices(port, camera_device)
-        emulated = (' (emulated: XM430 emulator on a pty + simulated plate, profile '
-                    f'{opts.profile or "ideal"})') if opts.emulated else ''
+        emulated = (
+            (f' (emulated: XM430 emulator on a pty + simulated plate, profile {opts.profile or "ideal"})')
+            if opts.emulated
+            else ''
+        )
         title = f'hardware run{emulated}, {opts.scenario} / {opts.controller}, {graph.duration} s real-time'
         driver = graph.node('driver')
-        facts = {'emulated': ['1' if opts.emulated else '0'],
-                 'port': [f'{out}/{graphs.EMULATOR_PTY}' if opts.emulated else port],
-                 'registers': [f'{out}/{graphs.EMULATOR_REGISTERS}'],
-                 'driver_files': [w for f in driver.params_files for w in ('--params-file', f)]}
+        facts = {
+            'emulated': ['1' if opts.emulated else '0'],
+            'port': [f'{out}/{graphs.EMULATOR_PTY}' if opts.emulated else port],
+            'registers': [f'{out}/{graphs.EMULATOR_REGISTERS}'],
+            'driver_files': [w for f in driver.params_files for w in ('--params-file', f)],
+        }
     if params:
         problems = check_params_file(params)
         if problems:
-            raise UsageError('\n'.join(problems) + f"\n{PROGS[family]}: error: '{params}' was not accepted "
-                             '(above); nothing was started')
-    facts = {'out': [out], 'scenario': [opts.scenario], 'duration': [graph.duration],
-             'dry_run': ['1' if opts.dry_run else '0'], 'title': [title], 'lead': [graph.lead], **facts}
+            raise UsageError(
+                '\n'.join(problems) + f"\n{PROGS[family]}: error: '{params}' was not accepted "
+                '(above); nothing was started'
+            )
+    facts = {
+        'out': [out],
+        'scenario': [opts.scenario],
+        'duration': [graph.duration],
+        'dry_run': ['1' if opts.dry_run else '0'],
+        'title': [title],
+        'lead': [graph.lead],
+        **facts,
+    }
     return graph, facts, notes
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in PROGS:
         print(f'usage: python -m ballplate_bringup.graph_cli {{{",".join(PROGS)}}} OPTION...', file=sys.stderr)

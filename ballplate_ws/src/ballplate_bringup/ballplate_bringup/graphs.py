@@ -34,12 +34,13 @@ remappings applied here). From it are derived, never typed:
 Pure: no rclpy; the parameter values are written as on a command line (``axis:='x'``: ROS parses
 values as YAML, where a bare ``y`` is the boolean true).
 """
+
 from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 from ballplate_common import interfaces as itf
 from ballplate_common.params import PlantParams
@@ -59,18 +60,38 @@ INTERNALS = tuple(itf.TOPIC_INTERNALS.format(axis=a) for a in itf.AXES)
 #: The per-sample streams a run is judged by: no reader may miss their first samples, so the
 #: simulator waits for their readers and the recorder's gate for their writers. Not streams:
 #: /diagnostics (1 Hz status), camera_info (constant), reference/goal (a user's retarget).
-STREAMS = (CLOCK, itf.TOPIC_JOINT_STATES, itf.TOPIC_EFFORT_COMMAND, itf.TOPIC_BALL_STATE,
-           itf.TOPIC_GROUND_TRUTH, itf.TOPIC_VISION_ESTIMATE, *REFERENCES, *INTERNALS, itf.TOPIC_IMAGE)
+STREAMS = (
+    CLOCK,
+    itf.TOPIC_JOINT_STATES,
+    itf.TOPIC_EFFORT_COMMAND,
+    itf.TOPIC_BALL_STATE,
+    itf.TOPIC_GROUND_TRUTH,
+    itf.TOPIC_VISION_ESTIMATE,
+    *REFERENCES,
+    *INTERNALS,
+    itf.TOPIC_IMAGE,
+)
 #: The order of the recorder's topic lists (the order the scripts typed them in); others follow, sorted.
-TOPIC_ORDER = (CLOCK, itf.TOPIC_JOINT_STATES, itf.TOPIC_EFFORT_COMMAND, itf.TOPIC_BALL_STATE,
-               itf.TOPIC_GROUND_TRUTH, itf.TOPIC_VISION_ESTIMATE, *REFERENCES, itf.TOPIC_REFERENCE_GOAL,
-               *INTERNALS, itf.TOPIC_IMAGE, itf.TOPIC_CAMERA_INFO, DIAGNOSTICS)
+TOPIC_ORDER = (
+    CLOCK,
+    itf.TOPIC_JOINT_STATES,
+    itf.TOPIC_EFFORT_COMMAND,
+    itf.TOPIC_BALL_STATE,
+    itf.TOPIC_GROUND_TRUTH,
+    itf.TOPIC_VISION_ESTIMATE,
+    *REFERENCES,
+    itf.TOPIC_REFERENCE_GOAL,
+    *INTERNALS,
+    itf.TOPIC_IMAGE,
+    itf.TOPIC_CAMERA_INFO,
+    DIAGNOSTICS,
+)
 #: The recorder subscribes to it last (its start gate); the simulator counts it among the
 #: readers of plate/joint_states, so a lockstep run starts only once the recorder hears the graph.
 GATE_TOPIC = itf.TOPIC_JOINT_STATES
 
 GRAPHS = ('sim', 'sim-camera', 'camera-open-loop', 'emulated', 'hardware')
-CAMERA_MODES = ('', 'loop', 'open-loop')            #: sim_graph(camera=...): none, --camera, --camera-open-loop
+CAMERA_MODES = ('', 'loop', 'open-loop')  #: sim_graph(camera=...): none, --camera, --camera-open-loop
 CONTROLLERS = tuple(MODES)
 #: files an emulated run writes in its directory
 EMULATOR_PTY = 'ttyXM430'
@@ -79,7 +100,7 @@ DRIVER_PORT_FILE = 'driver_port.yaml'
 DRIVER_NODE_NAME = 'ballplate_driver'
 
 #: one command-line argument pair: ('-p', 'name:=value'), ('-r', 'from:=to') or ('--params-file', path)
-Arg = Tuple[str, str]
+Arg = tuple[str, str]
 
 
 class GraphError(ValueError):
@@ -99,22 +120,23 @@ def p(name: str, value) -> Arg:
 class Node:
     """One process of a graph. ``reads``/``writes`` name the topics as the node's code does; the
     graph applies the node's remappings and its ``use_sim_time`` (a /clock reader)."""
-    name: str                          #: the run's name for it: DIR/logs/NAME.log, bp_start's NAME
+
+    name: str  #: the run's name for it: DIR/logs/NAME.log, bp_start's NAME
     package: str
     executable: str
-    args: Tuple[Arg, ...] = ()         #: its own arguments, in command-line order (after the graph's common ones)
-    reads: Tuple[str, ...] = ()
-    writes: Tuple[str, ...] = ()
-    ros_name: str = ''                 #: the ROS node name when it is neither a __node remap nor `name`
-    common: bool = True                #: takes the graph's common arguments (use_sim_time, the user's --params)
+    args: tuple[Arg, ...] = ()  #: its own arguments, in command-line order (after the graph's common ones)
+    reads: tuple[str, ...] = ()
+    writes: tuple[str, ...] = ()
+    ros_name: str = ''  #: the ROS node name when it is neither a __node remap nor `name`
+    common: bool = True  #: takes the graph's common arguments (use_sim_time, the user's --params)
 
     @property
-    def params(self) -> Dict[str, str]:
+    def params(self) -> dict[str, str]:
         """{name: value as on the command line}, the last one of a name winning (as in ROS)."""
         return dict(value.split(':=', 1) for flag, value in self.args if flag == '-p')
 
     @property
-    def remaps(self) -> Dict[str, str]:
+    def remaps(self) -> dict[str, str]:
         """Topic remappings {from: to} (not the node-name remap __node)."""
         pairs = (value.split(':=', 1) for flag, value in self.args if flag == '-r')
         return {a: b for a, b in pairs if not a.startswith('__')}
@@ -127,22 +149,22 @@ class Node:
         return self.ros_name or self.name
 
     @property
-    def params_files(self) -> Tuple[str, ...]:
+    def params_files(self) -> tuple[str, ...]:
         return tuple(value for flag, value in self.args if flag == '--params-file')
 
-    def with_args(self, *args: Arg, at: Optional[int] = None) -> 'Node':
+    def with_args(self, *args: Arg, at: int | None = None) -> Node:
         at = len(self.args) if at is None else at
         return replace(self, args=self.args[:at] + tuple(args) + self.args[at:])
 
 
 @dataclass(frozen=True)
 class Graph:
-    name: str                          #: one of GRAPHS
-    nodes: Tuple[Node, ...]            #: in start order
-    common: Tuple[Arg, ...] = ()       #: the arguments every node with `common` takes first
-    lead: str = ''                     #: the node whose end is the run's end ('': the run's duration)
-    duration: str = ''                 #: the run's length, s (a ROS float: with a decimal point)
-    files: Tuple[Tuple[str, str], ...] = ()   #: (path, text): written before any node starts
+    name: str  #: one of GRAPHS
+    nodes: tuple[Node, ...]  #: in start order
+    common: tuple[Arg, ...] = ()  #: the arguments every node with `common` takes first
+    lead: str = ''  #: the node whose end is the run's end ('': the run's duration)
+    duration: str = ''  #: the run's length, s (a ROS float: with a decimal point)
+    files: tuple[tuple[str, str], ...] = ()  #: (path, text): written before any node starts
 
     def node(self, name: str) -> Node:
         for node in self.nodes:
@@ -151,13 +173,13 @@ class Graph:
         raise KeyError(name)
 
     @property
-    def names(self) -> Tuple[str, ...]:
+    def names(self) -> tuple[str, ...]:
         return tuple(node.name for node in self.nodes)
 
-    def arguments(self, node: Node) -> Tuple[Arg, ...]:
+    def arguments(self, node: Node) -> tuple[Arg, ...]:
         return (self.common if node.common else ()) + node.args
 
-    def argv(self, node: Node) -> List[str]:
+    def argv(self, node: Node) -> list[str]:
         """The node's ROS arguments: ``--ros-args`` and the pairs, flattened."""
         return ['--ros-args'] + [word for pair in self.arguments(node) for word in pair]
 
@@ -165,11 +187,11 @@ class Graph:
         values = [v.split(':=', 1)[1] for f, v in self.arguments(node) if f == '-p' and v.startswith('use_sim_time:=')]
         return bool(values) and values[-1] == 'true'
 
-    def _resolve(self, node: Node, topics: Iterable[str]) -> List[str]:
+    def _resolve(self, node: Node, topics: Iterable[str]) -> list[str]:
         remaps = {absolute(a): b for a, b in node.remaps.items()}
         return [remaps.get(absolute(t), t) for t in topics]
 
-    def reads(self, node: Node) -> List[str]:
+    def reads(self, node: Node) -> list[str]:
         """What the node subscribes to, remapped; a use_sim_time node reads /clock (rclpy's
         time source subscribes to it)."""
         out = self._resolve(node, node.reads)
@@ -177,16 +199,16 @@ class Graph:
             out.append(CLOCK)
         return out
 
-    def writes(self, node: Node) -> List[str]:
+    def writes(self, node: Node) -> list[str]:
         return self._resolve(node, node.writes)
 
-    def readers(self, topic: str) -> List[str]:
+    def readers(self, topic: str) -> list[str]:
         return [n.name for n in self.nodes if absolute(topic) in map(absolute, self.reads(n))]
 
-    def writers(self, topic: str) -> List[str]:
+    def writers(self, topic: str) -> list[str]:
         return [n.name for n in self.nodes if absolute(topic) in map(absolute, self.writes(n))]
 
-    def topics(self, exclude: Sequence[str] = ()) -> List[str]:
+    def topics(self, exclude: Sequence[str] = ()) -> list[str]:
         """Every topic a node reads or writes (absolute, in TOPIC_ORDER), but `exclude`."""
         found = {absolute(t) for n in self.nodes for t in self.reads(n) + self.writes(n)} - set(map(absolute, exclude))
         order = [absolute(t) for t in TOPIC_ORDER]
@@ -194,7 +216,7 @@ class Graph:
 
 
 # ----------------------------------------------------------------------------- derived facts
-def sim_wait_lists(graph: Graph, sim: str = 'sim') -> Tuple[List[str], List[str]]:
+def sim_wait_lists(graph: Graph, sim: str = 'sim') -> tuple[list[str], list[str]]:
     """The simulator's start condition: (readers, writers), entries ``"TOPIC:COUNT"`` with the
     topic as the simulator names it: each stream it writes with the number of nodes reading
     it, each topic it reads with the number writing it (topics nobody else has are left out)."""
@@ -208,7 +230,7 @@ def sim_wait_lists(graph: Graph, sim: str = 'sim') -> Tuple[List[str], List[str]
     return readers, writers
 
 
-def gate_topics(graph: Graph, recorded: Sequence[str]) -> List[str]:
+def gate_topics(graph: Graph, recorded: Sequence[str]) -> list[str]:
     """The recorder's start_gate.after: every recorded stream with a writer, but the gate's own."""
     streams = set(map(absolute, STREAMS)) - {absolute(GATE_TOPIC)}
     return [t for t in recorded if t in streams and graph.writers(t)]
@@ -253,41 +275,73 @@ def _truth_differs(profile_set: str) -> bool:
 
 # ----------------------------------------------------------------------------- the nodes
 def reference_node(scenario: str) -> Node:
-    return Node('reference', 'ballplate_control', 'reference', (p('scenario', scenario),),
-                reads=(itf.TOPIC_REFERENCE_GOAL,), writes=REFERENCES)
+    return Node(
+        'reference',
+        'ballplate_control',
+        'reference',
+        (p('scenario', scenario),),
+        reads=(itf.TOPIC_REFERENCE_GOAL,),
+        writes=REFERENCES,
+    )
 
 
 def controller_node(axis: str, mode: str, seed: int) -> Node:
     # the axis quoted: a bare y is YAML's true
-    return Node(f'controller_{axis}', 'ballplate_control', 'controller',
-                (('-r', f'__node:=controller_{axis}'), p('axis', f"'{axis}'"), p('mode', mode), p('seed', seed)),
-                reads=(itf.TOPIC_BALL_STATE, itf.TOPIC_REFERENCE.format(axis=axis), itf.TOPIC_JOINT_STATES),
-                writes=(itf.TOPIC_EFFORT_COMMAND, itf.TOPIC_INTERNALS.format(axis=axis), DIAGNOSTICS))
+    return Node(
+        f'controller_{axis}',
+        'ballplate_control',
+        'controller',
+        (('-r', f'__node:=controller_{axis}'), p('axis', f"'{axis}'"), p('mode', mode), p('seed', seed)),
+        reads=(itf.TOPIC_BALL_STATE, itf.TOPIC_REFERENCE.format(axis=axis), itf.TOPIC_JOINT_STATES),
+        writes=(itf.TOPIC_EFFORT_COMMAND, itf.TOPIC_INTERNALS.format(axis=axis), DIAGNOSTICS),
+    )
 
 
 def vision_node(args: Sequence[Arg], frames: bool) -> Node:
     """The tracker; `frames`: it reads camera/image_raw (input topic), else a V4L2 device."""
-    return Node('vision', 'ballplate_vision', 'vision', tuple(args),
-                reads=(itf.TOPIC_JOINT_STATES,) + ((itf.TOPIC_IMAGE,) if frames else ()),
-                writes=(itf.TOPIC_BALL_STATE, DIAGNOSTICS))
+    return Node(
+        'vision',
+        'ballplate_vision',
+        'vision',
+        tuple(args),
+        reads=(itf.TOPIC_JOINT_STATES,) + ((itf.TOPIC_IMAGE,) if frames else ()),
+        writes=(itf.TOPIC_BALL_STATE, DIAGNOSTICS),
+    )
 
 
 def _metadata(scenario: str, controller: str, profile: str, seed: int, extra: str = '') -> Arg:
-    return p('run_metadata', ros_list([f'scenario={scenario}', f'controller={controller}', f'profile={profile}',
-                                       f'seed={seed}'] + ([extra] if extra else [])))
+    return p(
+        'run_metadata',
+        ros_list(
+            [f'scenario={scenario}', f'controller={controller}', f'profile={profile}', f'seed={seed}']
+            + ([extra] if extra else [])
+        ),
+    )
 
 
-def _with_recorder(name: str, nodes: Sequence[Node], common: Tuple[Arg, ...], out: str, metadata: Arg,
-                   record_images: bool, gate: bool, census: bool, **graph) -> Graph:
+def _with_recorder(
+    name: str,
+    nodes: Sequence[Node],
+    common: tuple[Arg, ...],
+    out: str,
+    metadata: Arg,
+    record_images: bool,
+    gate: bool,
+    census: bool,
+    **graph,
+) -> Graph:
     """The graph of `nodes` with the recorder first: its topics, start gate and census derived."""
     others = Graph(name, tuple(nodes), common, **graph)
     excluded = [] if record_images else [itf.TOPIC_IMAGE]
     recorded = others.topics(exclude=excluded)
     args = [p('output', f'{out}/run.mcap'), metadata]
     if len(recorded) < len(others.topics()):
-        args.append(p('topics', ros_list(recorded)))        # else it records what it discovers
+        args.append(p('topics', ros_list(recorded)))  # else it records what it discovers
     if gate:
-        args += [p('start_gate.topic', absolute(GATE_TOPIC)), p('start_gate.after', ros_list(gate_topics(others, recorded)))]
+        args += [
+            p('start_gate.topic', absolute(GATE_TOPIC)),
+            p('start_gate.after', ros_list(gate_topics(others, recorded))),
+        ]
     if census:
         args.append(p('graph.expected_nodes', ros_list(['recorder'] + [n.node_name for n in nodes])))
     recorder = Node('recorder', 'ballplate_record', 'recorder', tuple(args), reads=tuple(recorded))
@@ -295,10 +349,21 @@ def _with_recorder(name: str, nodes: Sequence[Node], common: Tuple[Arg, ...], ou
 
 
 # ----------------------------------------------------------------------------- the graphs
-def sim_graph(out: str, scenario: str = 'circle', controller: str = 'aflnn', profile: str = 'ideal',
-              seed: int = 0, duration=None, realtime: bool = False, camera: str = '', camera_config: str = '',
-              record_images: bool = False, params: str = '', census: bool = True,
-              wait_lists: Optional[bool] = None) -> Graph:
+def sim_graph(
+    out: str,
+    scenario: str = 'circle',
+    controller: str = 'aflnn',
+    profile: str = 'ideal',
+    seed: int = 0,
+    duration=None,
+    realtime: bool = False,
+    camera: str = '',
+    camera_config: str = '',
+    record_images: bool = False,
+    params: str = '',
+    census: bool = True,
+    wait_lists: bool | None = None,
+) -> Graph:
     """The simulated graph of sim.sh: `camera` '' (sim), 'loop' (sim-camera) or 'open-loop'."""
     choose('scenario', scenario, tuple(SCENARIOS))
     choose('controller', controller, CONTROLLERS)
@@ -317,7 +382,7 @@ def sim_graph(out: str, scenario: str = 'circle', controller: str = 'aflnn', pro
     # the simulator: its own wall clock; the truth on ground_truth/ball/state (published only where
     # ball/state is not the truth, but its writer is always there)
     head = (p('use_sim_time', 'false'), p('profile', plant), p('duration', duration), p('seed', seed))
-    tail: Tuple[Arg, ...] = ()
+    tail: tuple[Arg, ...] = ()
     writes = [itf.TOPIC_JOINT_STATES, itf.TOPIC_BALL_STATE, itf.TOPIC_GROUND_TRUTH, DIAGNOSTICS]
     reads = [itf.TOPIC_EFFORT_COMMAND]
     if lockstep:
@@ -341,7 +406,7 @@ def sim_graph(out: str, scenario: str = 'circle', controller: str = 'aflnn', pro
             estimates = itf.TOPIC_VISION_ESTIMATE
             metadata_extra = 'camera=virtual-open-loop'
         if lockstep:
-            reads.append(estimates)           # each period's estimate releases the next sample
+            reads.append(estimates)  # each period's estimate releases the next sample
         if camera_config:
             tail += (p('camera.config', camera_config),)
             vision_args.append(p('camera_config', camera_config))
@@ -351,21 +416,41 @@ def sim_graph(out: str, scenario: str = 'circle', controller: str = 'aflnn', pro
     sim = Node('sim', 'ballplate_sim', 'sim', head + tail, reads=tuple(reads), writes=tuple(writes))
     nodes.append(sim)
     name = {'': 'sim', 'loop': 'sim-camera', 'open-loop': 'camera-open-loop'}[camera]
-    graph = _with_recorder(name, nodes, common, out, _metadata(scenario, controller, profile, seed, metadata_extra),
-                           record_images, gate=True, census=census, lead='sim', duration=duration)
+    graph = _with_recorder(
+        name,
+        nodes,
+        common,
+        out,
+        _metadata(scenario, controller, profile, seed, metadata_extra),
+        record_images,
+        gate=True,
+        census=census,
+        lead='sim',
+        duration=duration,
+    )
     readers, writers = sim_wait_lists(graph)
     if wait_lists:
         wait = (p('wait_for.readers', ros_list(readers, True)), p('wait_for.writers', ros_list(writers, True)))
-    else:                                  # the older rule: the number of joint_states readers
+    else:  # the older rule: the number of joint_states readers
         wait = (p('wait_for_subscribers', len(graph.readers(itf.TOPIC_JOINT_STATES))),)
     sim = sim.with_args(*wait, at=len(head))
     return replace(graph, nodes=tuple(sim if n.name == 'sim' else n for n in graph.nodes))
 
 
-def hw_graph(out: str, scenario: str = 'circle', controller: str = 'aflnn', seed: int = 0, duration=None,
-             emulated: bool = False, profile: Optional[str] = None, port: str = '/dev/ttyUSB0',
-             camera_device: str = '/dev/video0', params: str = '', driver_config: str = '',
-             census: bool = True) -> Graph:
+def hw_graph(
+    out: str,
+    scenario: str = 'circle',
+    controller: str = 'aflnn',
+    seed: int = 0,
+    duration=None,
+    emulated: bool = False,
+    profile: str | None = None,
+    port: str = '/dev/ttyUSB0',
+    camera_device: str = '/dev/video0',
+    params: str = '',
+    driver_config: str = '',
+    census: bool = True,
+) -> Graph:
     """The hardware graph of hw.sh (`emulated`: the XM430 emulator and a simulated plate on a pty
     instead of the motors and the camera). The driver starts last and stops first."""
     choose('scenario', scenario, tuple(SCENARIOS))
@@ -378,10 +463,20 @@ def hw_graph(out: str, scenario: str = 'circle', controller: str = 'aflnn', seed
         run_profile = f'emulated-{profile or "ideal"}'
         port = f'{out}/{EMULATOR_PTY}'
         # the plate and its motors (and the camera: ball/state) instead of the hardware
-        nodes.append(Node('emulated_plant', 'ballplate_bringup', 'emulated_plant',
-                          (p('port_link', port), p('register_report', f'{out}/{EMULATOR_REGISTERS}'),
-                           p('profile', plant), p('seed', seed)),
-                          writes=(itf.TOPIC_BALL_STATE,) + ((itf.TOPIC_GROUND_TRUTH,) if _truth_differs(plant) else ())))
+        nodes.append(
+            Node(
+                'emulated_plant',
+                'ballplate_bringup',
+                'emulated_plant',
+                (
+                    p('port_link', port),
+                    p('register_report', f'{out}/{EMULATOR_REGISTERS}'),
+                    p('profile', plant),
+                    p('seed', seed),
+                ),
+                writes=(itf.TOPIC_BALL_STATE,) + ((itf.TOPIC_GROUND_TRUTH,) if _truth_differs(plant) else ()),
+            )
+        )
     else:
         if profile:
             raise GraphError('--profile chooses the simulated plate of --emulated; a hardware run has the real one')
@@ -397,22 +492,40 @@ def hw_graph(out: str, scenario: str = 'circle', controller: str = 'aflnn', seed
         # machine: a U2D2's 4 ms reply allowance and 3 errors would end the run in standby (torque off).
         text += '    usb_latency_ms: 16.0\n    max_consecutive_errors: 10\n'
     files = tuple(('--params-file', f) for f in (driver_config, params, port_file) if f)
-    nodes.append(Node('driver', 'ballplate_driver', 'driver', (p('use_sim_time', 'false'),) + files,
-                      reads=(itf.TOPIC_EFFORT_COMMAND,), writes=(itf.TOPIC_JOINT_STATES, DIAGNOSTICS),
-                      ros_name=DRIVER_NODE_NAME, common=False))
-    return _with_recorder('emulated' if emulated else 'hardware', nodes, common, out,
-                          _metadata(scenario, controller, run_profile, seed), record_images=True, gate=False,
-                          census=census, duration=duration, files=((port_file, text),))
+    nodes.append(
+        Node(
+            'driver',
+            'ballplate_driver',
+            'driver',
+            (p('use_sim_time', 'false'),) + files,
+            reads=(itf.TOPIC_EFFORT_COMMAND,),
+            writes=(itf.TOPIC_JOINT_STATES, DIAGNOSTICS),
+            ros_name=DRIVER_NODE_NAME,
+            common=False,
+        )
+    )
+    return _with_recorder(
+        'emulated' if emulated else 'hardware',
+        nodes,
+        common,
+        out,
+        _metadata(scenario, controller, run_profile, seed),
+        record_images=True,
+        gate=False,
+        census=census,
+        duration=duration,
+        files=((port_file, text),),
+    )
 
 
 # ----------------------------------------------------------------------------- for bash
-def table(graph: Graph, quote) -> List[str]:
+def table(graph: Graph, quote) -> list[str]:
     """One line per node, ``name|package|executable|args``, args quoted by `quote` (shlex.quote)
     so that bash rebuilds the very words: ``eval "argv=($args)"``."""
-    return [f'{n.name}|{n.package}|{n.executable}|' + ' '.join(quote(w) for w in graph.argv(n))
-            for n in graph.nodes]
+    return [f'{n.name}|{n.package}|{n.executable}|' + ' '.join(quote(w) for w in graph.argv(n)) for n in graph.nodes]
 
 
-if __name__ == '__main__':         # python -m ballplate_bringup.graphs sim|hw OPTION...: the CLI
+if __name__ == '__main__':  # python -m ballplate_bringup.graphs sim|hw OPTION...: the CLI
     from ballplate_bringup.graph_cli import main
+
     raise SystemExit(main())

@@ -21,19 +21,19 @@ the hand that places the ball and lets go once the loop is up. A ball leaving th
 (``plate_half_size``) ends the emulation of the plant: the state freezes. The node that runs it
 and publishes the ball is ``ballplate_bringup.emulated_plant``.
 """
+
 from __future__ import annotations
 
 import math
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 
 from ballplate_common.actuation import Actuation
 from ballplate_common.params import PlantParams
-
 from ballplate_driver import control_table as ct
 from ballplate_driver.emulator import REPORTED_REGISTERS, EmulatedBus
 
@@ -47,22 +47,32 @@ STALL_S = 0.02
 @dataclass(frozen=True)
 class PlantSnapshot:
     """The plant at one instant of the emulator's clock."""
-    t: float                    #: emulator clock (monotonic), s
-    q: np.ndarray               #: x, y (m), theta_x, theta_y (rad)
-    qd: np.ndarray              #: their rates
+
+    t: float  #: emulator clock (monotonic), s
+    q: np.ndarray  #: x, y (m), theta_x, theta_y (rad)
+    qd: np.ndarray  #: their rates
     on_plate: bool
 
 
 class PlateCoupling:
     """Couples an ``EmulatedBus`` of two motors (plate_x, plate_y) to a ``PlantSim``."""
 
-    def __init__(self, bus: EmulatedBus, params: PlantParams, motor_ids: Sequence[int] = (1, 2),
-                 mounting_signs: Sequence[int] = (1, 1),
-                 zero_offsets: Sequence[int] = (ct.CENTRE_TICKS, ct.CENTRE_TICKS),
-                 actuation: Actuation | None = None, dt: float = 1e-3, q0=None, qd0=None,
-                 plate_half_size: float = 0.15, release_delay: float = 0.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        from ballplate_sim.integrator import PlantSim   # the plant lives in ballplate_sim
+    def __init__(
+        self,
+        bus: EmulatedBus,
+        params: PlantParams,
+        motor_ids: Sequence[int] = (1, 2),
+        mounting_signs: Sequence[int] = (1, 1),
+        zero_offsets: Sequence[int] = (ct.CENTRE_TICKS, ct.CENTRE_TICKS),
+        actuation: Actuation | None = None,
+        dt: float = 1e-3,
+        q0=None,
+        qd0=None,
+        plate_half_size: float = 0.15,
+        release_delay: float = 0.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        from ballplate_sim.integrator import PlantSim  # the plant lives in ballplate_sim
 
         if len(motor_ids) != 2 or any(i not in bus.motors for i in motor_ids):
             raise ValueError(f'motor_ids {list(motor_ids)} must be two IDs of the bus {sorted(bus.motors)}')
@@ -83,7 +93,7 @@ class PlateCoupling:
         self.release_delay = float(release_delay)
         self.released_at: float | None = None if release_delay > 0 else clock()
         self._torque_on_since: float | None = None
-        self.torque_off_at: float | None = None   #: plant time the motors went torque-off after release
+        self.torque_off_at: float | None = None  #: plant time the motors went torque-off after release
         self._driven = False
         self._clock = clock
         # the emulated motors are the motor chain: the plant gets their torques as they are
@@ -168,7 +178,7 @@ class PlateCoupling:
                 self.torque_off_at = self.sim.t
                 return
             gap = now - self._t
-            n = int(gap / self.sim.dt + 1e-6)    # whole steps; the rest carries over
+            n = int(gap / self.sim.dt + 1e-6)  # whole steps; the rest carries over
             if n <= 0:
                 return
             self.hooks += 1
@@ -193,8 +203,9 @@ class PlateCoupling:
 
     def snapshot(self) -> PlantSnapshot:
         with self._lock:
-            return PlantSnapshot(self._t if self._t is not None else self._clock(), self.sim.q, self.sim.qd,
-                                 self.on_plate)
+            return PlantSnapshot(
+                self._t if self._t is not None else self._clock(), self.sim.q, self.sim.qd, self.on_plate
+            )
 
     # ------------------------------------------------------------------ report
     def register_report(self) -> dict:

@@ -1,20 +1,22 @@
 """Calibration CLI on checkerboards the virtual camera renders from a known (perturbed) camera."""
+
 import math
 
 import cv2
 import numpy as np
 import pytest
 
+from ballplate_common.camera_geometry import ball_centre_world, plate_rotation
+from ballplate_common.camera_model import CameraConfig, CameraModel
 from ballplate_sim.camera import RenderConfig, VirtualCamera
 from ballplate_vision.calibrate import board_points, main, parse_board
-from ballplate_common.camera_model import CameraConfig, CameraModel
-from ballplate_common.camera_geometry import ball_centre_world, plate_rotation
 from ballplate_vision.tracker import BallTracker
 
 BOARD, SQUARE = (9, 6), 0.025
-ORIGIN = (-0.1, -0.0625)          # first inner corner on the plate: the board centred on it
-TRUTH = CameraConfig.looking_down(distortion=(-0.18, 0.06, 0.0008, -0.0005, 0.0),
-                                  rvec=(math.pi + 0.02, -0.015, 0.01), tvec=(0.004, -0.003, 0.476))
+ORIGIN = (-0.1, -0.0625)  # first inner corner on the plate: the board centred on it
+TRUTH = CameraConfig.looking_down(
+    distortion=(-0.18, 0.06, 0.0008, -0.0005, 0.0), rvec=(math.pi + 0.02, -0.015, 0.01), tvec=(0.004, -0.003, 0.476)
+)
 
 
 @pytest.fixture(scope='module')
@@ -22,7 +24,7 @@ def calibrated(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('calib')
     cam = VirtualCamera(TRUTH, RenderConfig(noise_sigma=1.5))
     rng = np.random.default_rng(1)
-    for k in range(12):                            # boards held at random poses above the plate
+    for k in range(12):  # boards held at random poses above the plate
         a, b = rng.uniform(-0.5, 0.5, 2)
         yaw = rng.uniform(-0.3, 0.3)
         c, s = math.cos(yaw), math.sin(yaw)
@@ -34,8 +36,23 @@ def calibrated(tmp_path_factory):
     cv2.imwrite(str(tmp / 'level.png'), level)
     common = ['--board', '9x6', '--square', str(SQUARE)]
     assert main(['intrinsics', '--images', str(tmp / 'board_*.png'), '--output', str(tmp / 'k.yaml')] + common) == 0
-    assert main(['pose', '--image', str(tmp / 'level.png'), '--origin', *map(str, ORIGIN),
-                 '--base', str(tmp / 'k.yaml'), '--output', str(tmp / 'camera.yaml')] + common) == 0
+    assert (
+        main(
+            [
+                'pose',
+                '--image',
+                str(tmp / 'level.png'),
+                '--origin',
+                *map(str, ORIGIN),
+                '--base',
+                str(tmp / 'k.yaml'),
+                '--output',
+                str(tmp / 'camera.yaml'),
+            ]
+            + common
+        )
+        == 0
+    )
     return CameraConfig.from_yaml(tmp / 'camera.yaml')
 
 
@@ -50,8 +67,8 @@ def test_intrinsics_recovered(calibrated):
 def test_pose_recovered(calibrated):
     R_est, R_true = calibrated.R_cw, TRUTH.R_cw
     angle = math.degrees(math.acos(min(1.0, (np.trace(R_est @ R_true.T) - 1) / 2)))
-    assert angle < 0.4                                                   # measured 0.21 deg
-    assert np.linalg.norm(calibrated.centre_world - TRUTH.centre_world) < 3e-3   # measured 1.3 mm
+    assert angle < 0.4  # measured 0.21 deg
+    assert np.linalg.norm(calibrated.centre_world - TRUTH.centre_world) < 3e-3  # measured 1.3 mm
 
 
 def test_calibrated_model_locates_the_ball_to_a_fraction_of_a_millimetre(calibrated):
@@ -61,7 +78,7 @@ def test_calibrated_model_locates_the_ball_to_a_fraction_of_a_millimetre(calibra
         for y in np.linspace(-0.13, 0.13, 5):
             u, v = truth.project(ball_centre_world(x, y, 0, 0, 0.013))[0]
             errs.append(np.linalg.norm(tracker.pixel_to_plate(u, v, 0, 0) - [x, y]))
-    assert max(errs) < 0.5e-3                                            # measured 0.21 mm
+    assert max(errs) < 0.5e-3  # measured 0.21 mm
 
 
 def test_yaml_round_trip(tmp_path):

@@ -1,12 +1,13 @@
 """The coupling of the emulated motors to the simulated plate (no pty, no ROS: a manual clock)."""
+
 import math
 
 import numpy as np
 import pytest
 
+from ballplate_bringup.plate_coupling import PlateCoupling
 from ballplate_common.params import PlantParams
 from ballplate_driver import control_table as ct
-from ballplate_bringup.plate_coupling import PlateCoupling
 from ballplate_driver.emulator import EmulatedBus
 
 TICK = 2 * math.pi / 4096
@@ -22,8 +23,11 @@ class Clock:
 
 def drive(motor, units):
     """What the driver's start-up does, straight into the table: current mode, goal, torque on."""
-    w = lambda name, value: motor.write(ct.REGISTERS[name].address, ct.to_unsigned(value, ct.REGISTERS[name].size)
-                                        .to_bytes(ct.REGISTERS[name].size, 'little'))
+
+    def w(name, value):
+        reg = ct.REGISTERS[name]
+        return motor.write(reg.address, ct.to_unsigned(value, reg.size).to_bytes(reg.size, 'little'))
+
     if motor.get('torque_enable'):
         assert w('torque_enable', 0) == 0
     assert w('operating_mode', ct.OPERATING_MODE_CURRENT) == 0
@@ -41,14 +45,14 @@ def make(signs=(1, 1), zeros=(2048, 2048), **kwargs):
 
 def test_goal_current_gives_the_plate_torque_of_eq53_through_the_linkage():
     clock, bus, c = make(signs=(1, -1))
-    drive(bus.motor(1), 186)            # 186 x 2.69 mA = 0.50034 A
+    drive(bus.motor(1), 186)  # 186 x 2.69 mA = 0.50034 A
     drive(bus.motor(2), 186)
     # eq. 53: 1.3 x 0.50034 - 0.32 = 0.33044 N m at the shaft; level plate: x l/d = 2.5
     expected = (1.3 * 186 * 2.69e-3 - 0.32) * 0.140 / 0.056
     assert expected == pytest.approx(0.8261, abs=1e-4)
     tau_x, tau_y = c.plate_torques(np.zeros(4))
     assert tau_x == pytest.approx(expected, rel=1e-12)
-    assert tau_y == pytest.approx(-expected, rel=1e-12)   # a motor mounted the other way round
+    assert tau_y == pytest.approx(-expected, rel=1e-12)  # a motor mounted the other way round
     # tilted: cos(theta_m) cos(theta_cross) with theta_m = theta / 0.4
     tau_x, _ = c.plate_torques(np.array([0, 0, 0.04, 0.08]))
     assert tau_x == pytest.approx(expected * math.cos(0.1) * math.cos(0.08), rel=1e-12)
@@ -56,7 +60,7 @@ def test_goal_current_gives_the_plate_torque_of_eq53_through_the_linkage():
 
 def test_dead_band_and_torque_off_deliver_nothing():
     clock, bus, c = make()
-    drive(bus.motor(1), 80)             # 0.215 A < 0.32/1.3 = 0.246 A: inside eq. 53's dead band
+    drive(bus.motor(1), 80)  # 0.215 A < 0.32/1.3 = 0.246 A: inside eq. 53's dead band
     assert c.plate_torques(np.zeros(4)) == (0.0, 0.0)
     drive(bus.motor(1), 300)
     assert c.plate_torques(np.zeros(4))[0] > 0
@@ -68,14 +72,14 @@ def test_dead_band_and_torque_off_deliver_nothing():
 def test_the_plate_turns_and_the_shafts_report_it_through_the_linkage():
     clock, bus, c = make(signs=(-1, 1), zeros=(1000, 3000))
     drive(bus.motor(1), 186)
-    tau = (1.3 * 186 * 2.69e-3 - 0.32) * 2.5          # on plate_x, level plate (see above)
-    for _ in range(20):                                # 20 ms in 1 ms hooks
+    tau = (1.3 * 186 * 2.69e-3 - 0.32) * 2.5  # on plate_x, level plate (see above)
+    for _ in range(20):  # 20 ms in 1 ms hooks
         clock.t += 1e-3
         c.step_to(clock.t)
     theta_x = c.sim.q[2]
     # rigid plate from rest under a constant torque: theta = tau t^2 / (2 I_px), I_px = 4.315e-3
     # (the ball at the centre adds m_b r^2 ~ 0.3 %, cos(theta_m) stays above 0.995)
-    assert theta_x == pytest.approx(-tau * 0.02 ** 2 / (2 * 4.315e-3), rel=0.01)
+    assert theta_x == pytest.approx(-tau * 0.02**2 / (2 * 4.315e-3), rel=0.01)
     assert c.sim.q[3] == 0.0
     # what the driver reads back: Present Position through its own conversion recovers theta
     ticks = bus.motor(1).get('present_position')
@@ -91,7 +95,7 @@ def test_elapsed_time_is_integrated_in_whole_steps_and_stalls_are_counted():
     clock, bus, c = make()
     clock.t += 0.0035
     c.step_to(clock.t)
-    assert c.steps == 3                 # the 0.5 ms rest carries over
+    assert c.steps == 3  # the 0.5 ms rest carries over
     clock.t += 0.0105
     c.step_to(clock.t)
     assert c.steps == 14 and c.stalls == 0
@@ -131,17 +135,17 @@ def test_bad_configuration_is_refused():
 
 
 def test_the_ball_is_held_until_the_motors_have_had_torque_on_for_the_release_delay():
-    clock, bus, c = make(q0=[0.05, 0, 0, 0.02], release_delay=1.0)   # tilted: it would roll at once
+    clock, bus, c = make(q0=[0.05, 0, 0, 0.02], release_delay=1.0)  # tilted: it would roll at once
     for _ in range(50):
         clock.t += 0.01
         c.step_to(clock.t)
     assert c.held and c.sim.t == 0.0
     drive(bus.motor(1), 0)
     drive(bus.motor(2), 0)
-    c.step_to(clock.t)                   # the hook sees torque on from here
+    c.step_to(clock.t)  # the hook sees torque on from here
     clock.t += 0.5
     c.step_to(clock.t)
-    assert c.held                        # torque on for 0.5 s of the 1 s
+    assert c.held  # torque on for 0.5 s of the 1 s
     clock.t += 0.5
     c.step_to(clock.t)
     assert not c.held and c.sim.t == 0.0  # released now: the plant starts from here, not from the start

@@ -1,4 +1,5 @@
 """The headless runner: the paper's stabilisation figure, determinism, JSON contract, errors."""
+
 import json
 import subprocess
 import sys
@@ -6,11 +7,20 @@ import sys
 import numpy as np
 import pytest
 
-from ballplate_common.scenarios import get_scenario
 from ballplate_bringup.experiment import main, run
+from ballplate_common.scenarios import get_scenario
 
-REQUIRED_KEYS = {'scenario', 'controller', 'profile', 'rms_radial_m', 'rms_tracking_m', 'steady_state_error_m',
-                 'final_position_m', 'steady_state_from_s', 'diverged'}
+REQUIRED_KEYS = {
+    'scenario',
+    'controller',
+    'profile',
+    'rms_radial_m',
+    'rms_tracking_m',
+    'steady_state_error_m',
+    'final_position_m',
+    'steady_state_from_s',
+    'diverged',
+}
 
 
 def test_stabilize_reaches_the_papers_accuracy():
@@ -45,25 +55,49 @@ def test_a_ball_leaving_the_plate_is_reported_as_diverged(capsys):
     assert code == 1 and metrics['diverged'] is True
 
 
-@pytest.mark.parametrize('args, text', [(['--radius', '0.3'], 'beyond the plate'), (['--omega', '-1'], 'omega'),
-                                        (['--set', 'nn.no_such_key=1'], 'unknown controller parameter')])
+@pytest.mark.parametrize(
+    'args, text',
+    [
+        (['--radius', '0.3'], 'beyond the plate'),
+        (['--omega', '-1'], 'omega'),
+        (['--set', 'nn.no_such_key=1'], 'unknown controller parameter'),
+    ],
+)
 def test_bad_arguments_get_a_clear_error(args, text):
-    proc = subprocess.run([sys.executable, '-m', 'ballplate_bringup.experiment', 'circle', *args, '--quiet'],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, '-m', 'ballplate_bringup.experiment', 'circle', *args, '--quiet'],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2
     assert text in proc.stderr
 
 
-@pytest.mark.parametrize('args, option', [
-    (['--duration', '-1'], '--duration'), (['--duration', 'nan'], '--duration'), (['--duration', '0'], '--duration'),
-    (['--duration', 'inf'], '--duration'), (['--duration', '0.01'], '--duration'),
-    (['--control-period', '0'], '--control-period'), (['--control-period', '-0.01'], '--control-period'),
-    (['--control-period', 'nan'], '--control-period'), (['--control-period', '0.0015'], '--control-period'),
-    (['--seed', '-1'], '--seed'), (['--steady-state-from', 'nan'], '--steady-state-from')])
+@pytest.mark.parametrize(
+    'args, option',
+    [
+        (['--duration', '-1'], '--duration'),
+        (['--duration', 'nan'], '--duration'),
+        (['--duration', '0'], '--duration'),
+        (['--duration', 'inf'], '--duration'),
+        (['--duration', '0.01'], '--duration'),
+        (['--control-period', '0'], '--control-period'),
+        (['--control-period', '-0.01'], '--control-period'),
+        (['--control-period', 'nan'], '--control-period'),
+        (['--control-period', '0.0015'], '--control-period'),
+        (['--seed', '-1'], '--seed'),
+        (['--steady-state-from', 'nan'], '--steady-state-from'),
+    ],
+)
 def test_bad_numbers_are_argparse_errors_naming_the_option(args, option):
     # issue 11 item 6: each of these printed a traceback (ValueError/OverflowError from the run)
-    proc = subprocess.run([sys.executable, '-m', 'ballplate_bringup.experiment', 'stabilize', *args, '--quiet'],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, '-m', 'ballplate_bringup.experiment', 'stabilize', *args, '--quiet'],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2, proc.stderr
     assert 'Traceback' not in proc.stderr
     lines = proc.stderr.strip().splitlines()

@@ -1,6 +1,7 @@
 """The graph descriptions (ballplate_bringup.graphs) against what each graph is, worked out by hand
 from the nodes' code (who subscribes and publishes what) and from the rules the scripts typed
 before the descriptions existed (scripts/sim.sh at a7c0d4e: readers=3/4, the gate's list)."""
+
 from __future__ import annotations
 
 import shlex
@@ -14,8 +15,14 @@ from ballplate_common.param_check import load_registry
 OUT = '/runs/one'
 
 #: the recorder's start gate as sim.sh typed it (lockstep adds /clock, the open loop the estimates)
-GATE_BEFORE = ['/plate/effort_command', '/controller/x/internals', '/controller/y/internals', '/reference/x',
-               '/reference/y', '/ball/state']
+GATE_BEFORE = [
+    '/plate/effort_command',
+    '/controller/x/internals',
+    '/controller/y/internals',
+    '/reference/x',
+    '/reference/y',
+    '/ball/state',
+]
 
 
 def waits(graph):
@@ -47,7 +54,7 @@ def test_the_lockstep_sim_graph():
     rec = g.node('recorder').params
     assert rec['run_metadata'] == '[scenario=stabilize,controller=afl,profile=ideal,seed=3]'
     assert rec['graph.expected_nodes'] == '[recorder,reference,controller_x,controller_y,sim]'
-    assert 'topics' not in rec                       # nothing left out: it records what it discovers
+    assert 'topics' not in rec  # nothing left out: it records what it discovers
     gate = rec['start_gate.after'].strip('[]').split(',')
     # the gate sim.sh typed, and the simulator's truth (its writer is always there)
     assert sorted(gate) == sorted(GATE_BEFORE + ['/clock', '/ground_truth/ball/state'])
@@ -71,33 +78,51 @@ def legacy_needs(kw):
     camera, lockstep = kw.get('camera', ''), not kw.get('realtime', False)
     r = 4 if camera else 3
     needs = {('r', 'plate/joint_states'): r, ('w', 'plate/effort_command'): 2}
-    if camera != 'loop':                       # it publishes ball/state; the open-loop vision node is no reader
+    if camera != 'loop':  # it publishes ball/state; the open-loop vision node is no reader
         needs[('r', 'ball/state')] = r - (1 if camera else 0)
     if lockstep:
         needs[('r', '/clock')] = r
-    if camera or kw.get('profile') == 'hardware':   # ball/state is not the truth (R > 2: a recorder)
+    if camera or kw.get('profile') == 'hardware':  # ball/state is not the truth (R > 2: a recorder)
         needs[('r', 'ground_truth/ball/state')] = 1
-    if camera and lockstep:                    # the estimates release the samples
+    if camera and lockstep:  # the estimates release the samples
         needs[('r', 'camera/image_raw')] = 1
         needs[('w', 'ball/state' if camera == 'loop' else 'vision/ball/state')] = 1
     return needs
 
 
-@pytest.mark.parametrize('kw', [dict(), dict(realtime=True), dict(profile='hardware'), dict(camera='loop'),
-                                dict(camera='loop', realtime=True), dict(camera='open-loop'),
-                                dict(camera='open-loop', realtime=True)])
+@pytest.mark.parametrize(
+    'kw',
+    [
+        dict(),
+        dict(realtime=True),
+        dict(profile='hardware'),
+        dict(camera='loop'),
+        dict(camera='loop', realtime=True),
+        dict(camera='open-loop'),
+        dict(camera='open-loop', realtime=True),
+    ],
+)
 def test_the_lists_hold_at_least_what_the_simulator_waited_for(kw):
     readers, writers = waits(lists(**kw))
-    derived = {(kind, e.rsplit(':', 1)[0]): int(e.rsplit(':', 1)[1])
-               for kind, value in (('r', readers), ('w', writers)) for e in value.strip('[]').split(',') if e}
+    derived = {
+        (kind, e.rsplit(':', 1)[0]): int(e.rsplit(':', 1)[1])
+        for kind, value in (('r', readers), ('w', writers))
+        for e in value.strip('[]').split(',')
+        if e
+    }
     for need, count in legacy_needs(kw).items():
         assert derived.get(need, 0) >= count, (need, derived)
     # stricter only where the graph has more: the reference's /clock, the recorder's truth
     stricter = {need: n for need, n in derived.items() if n > legacy_needs(kw).get(need, 0)}
-    assert stricter == {k: v for k, v in {('r', '/clock'): 5 if kw.get('camera') else 4,
-                                          ('r', 'ground_truth/ball/state'): 1,
-                                          ('r', 'camera/image_raw'): 1}.items()
-                        if k in stricter}, stricter
+    assert stricter == {
+        k: v
+        for k, v in {
+            ('r', '/clock'): 5 if kw.get('camera') else 4,
+            ('r', 'ground_truth/ball/state'): 1,
+            ('r', 'camera/image_raw'): 1,
+        }.items()
+        if k in stricter
+    }, stricter
 
 
 def test_real_time_has_no_clock_anywhere():
@@ -105,7 +130,7 @@ def test_real_time_has_no_clock_anywhere():
     assert g.readers('/clock') == [] and g.writers('/clock') == []
     assert waits(g) == ('[plate/joint_states:3,ball/state:3,ground_truth/ball/state:1]', '[plate/effort_command:2]')
     gate = g.node('recorder').params['start_gate.after'].strip('[]').split(',')
-    assert sorted(gate) == sorted(GATE_BEFORE + ['/ground_truth/ball/state'])      # no /clock: no writer
+    assert sorted(gate) == sorted(GATE_BEFORE + ['/ground_truth/ball/state'])  # no /clock: no writer
     assert g.node('sim').params['time_mode'] == 'realtime'
     assert not any(g.sim_time(n) for n in g.nodes)
 
@@ -128,9 +153,11 @@ def test_the_camera_in_the_loop():
     rec = g.node('recorder').params
     assert rec['run_metadata'].endswith(',camera=virtual]')
     # every topic but the frames (27.7 MB/s)
-    assert rec['topics'] == ('[/clock,/plate/joint_states,/plate/effort_command,/ball/state,/ground_truth/ball/state,'
-                             '/reference/x,/reference/y,/reference/goal,/controller/x/internals,'
-                             '/controller/y/internals,/camera/camera_info,/diagnostics]')
+    assert rec['topics'] == (
+        '[/clock,/plate/joint_states,/plate/effort_command,/ball/state,/ground_truth/ball/state,'
+        '/reference/x,/reference/y,/reference/goal,/controller/x/internals,'
+        '/controller/y/internals,/camera/camera_info,/diagnostics]'
+    )
 
 
 def test_recorded_frames_have_a_second_reader():
@@ -163,33 +190,67 @@ def test_the_camera_open_loop_in_real_time_waits_for_no_estimate():
     g = lists(camera='open-loop', realtime=True)
     assert 'camera.pace_with_vision' not in g.node('sim').params
     assert g.node('vision').params['image_qos'] == 'sensor_data'
-    assert waits(g) == ('[plate/joint_states:4,ball/state:3,ground_truth/ball/state:1,camera/image_raw:1]',
-                        '[plate/effort_command:2]')
+    assert waits(g) == (
+        '[plate/joint_states:4,ball/state:3,ground_truth/ball/state:1,camera/image_raw:1]',
+        '[plate/effort_command:2]',
+    )
 
 
 def test_the_emulated_hardware_graph():
-    g = graphs.hw_graph(OUT, scenario='circle-slow', seed=1, emulated=True, profile='hardware',
-                        params='/rig.yaml', driver_config='/inst/driver.yaml')
+    g = graphs.hw_graph(
+        OUT,
+        scenario='circle-slow',
+        seed=1,
+        emulated=True,
+        profile='hardware',
+        params='/rig.yaml',
+        driver_config='/inst/driver.yaml',
+    )
     assert g.names == ('recorder', 'reference', 'controller_x', 'controller_y', 'emulated_plant', 'driver')
     assert g.lead == '' and g.duration == '30.0'
     plant = g.node('emulated_plant').params
-    assert plant == {'port_link': f'{OUT}/ttyXM430', 'register_report': f'{OUT}/emulator_registers.json',
-                     'profile': 'hardware', 'seed': '1'}
+    assert plant == {
+        'port_link': f'{OUT}/ttyXM430',
+        'register_report': f'{OUT}/emulator_registers.json',
+        'profile': 'hardware',
+        'seed': '1',
+    }
     # the hardware profile's camera has noise and 15 ms of delay: the plant publishes the truth too
     assert g.writers('ground_truth/ball/state') == ['emulated_plant']
     driver = g.node('driver')
     # no common arguments: the user's file must come after driver.yaml and before the port
-    assert g.argv(driver) == ['--ros-args', '-p', 'use_sim_time:=false', '--params-file', '/inst/driver.yaml',
-                              '--params-file', '/rig.yaml', '--params-file', f'{OUT}/driver_port.yaml']
-    assert g.argv(g.node('reference')) == ['--ros-args', '-p', 'use_sim_time:=false', '--params-file', '/rig.yaml',
-                                           '-p', 'scenario:=circle-slow']
-    assert dict(g.files) == {f'{OUT}/driver_port.yaml': (
-        f'ballplate_driver:\n  ros__parameters:\n    port: "{OUT}/ttyXM430"\n'
-        '    usb_latency_ms: 16.0\n    max_consecutive_errors: 10\n')}
+    assert g.argv(driver) == [
+        '--ros-args',
+        '-p',
+        'use_sim_time:=false',
+        '--params-file',
+        '/inst/driver.yaml',
+        '--params-file',
+        '/rig.yaml',
+        '--params-file',
+        f'{OUT}/driver_port.yaml',
+    ]
+    assert g.argv(g.node('reference')) == [
+        '--ros-args',
+        '-p',
+        'use_sim_time:=false',
+        '--params-file',
+        '/rig.yaml',
+        '-p',
+        'scenario:=circle-slow',
+    ]
+    assert dict(g.files) == {
+        f'{OUT}/driver_port.yaml': (
+            f'ballplate_driver:\n  ros__parameters:\n    port: "{OUT}/ttyXM430"\n'
+            '    usb_latency_ms: 16.0\n    max_consecutive_errors: 10\n'
+        )
+    }
     rec = g.node('recorder').params
     assert rec['run_metadata'] == '[scenario=circle-slow,controller=aflnn,profile=emulated-hardware,seed=1]'
-    assert rec['graph.expected_nodes'] == '[recorder,reference,controller_x,controller_y,emulated_plant,ballplate_driver]'
-    assert 'start_gate.after' not in rec and 'topics' not in rec      # no gate, everything recorded
+    assert (
+        rec['graph.expected_nodes'] == '[recorder,reference,controller_x,controller_y,emulated_plant,ballplate_driver]'
+    )
+    assert 'start_gate.after' not in rec and 'topics' not in rec  # no gate, everything recorded
     assert not any(g.sim_time(n) for n in g.nodes)
     ideal = graphs.hw_graph(OUT, emulated=True)
     assert ideal.node('emulated_plant').params['profile'] == 'paper' and ideal.writers('ground_truth/ball/state') == []
@@ -199,9 +260,11 @@ def test_the_hardware_graph():
     g = graphs.hw_graph(OUT, port='/dev/ttyUSB3', camera_device='2')
     assert g.names == ('recorder', 'reference', 'controller_x', 'controller_y', 'vision', 'driver')
     assert g.node('vision').params == {'input': 'v4l2', 'device': '2'}
-    assert g.readers('camera/image_raw') == []            # V4L2: no frames topic
+    assert g.readers('camera/image_raw') == []  # V4L2: no frames topic
     assert g.node('driver').params_files == (f'{OUT}/driver_port.yaml',)
-    assert dict(g.files)[f'{OUT}/driver_port.yaml'] == 'ballplate_driver:\n  ros__parameters:\n    port: "/dev/ttyUSB3"\n'
+    assert (
+        dict(g.files)[f'{OUT}/driver_port.yaml'] == 'ballplate_driver:\n  ros__parameters:\n    port: "/dev/ttyUSB3"\n'
+    )
     assert g.writers('plate/joint_states') == ['driver'] and g.readers('plate/effort_command') == ['recorder', 'driver']
     with pytest.raises(graphs.GraphError, match='--profile chooses the simulated plate of --emulated'):
         graphs.hw_graph(OUT, profile='hardware')
@@ -211,14 +274,17 @@ def test_no_census_on_request():
     assert 'graph.expected_nodes' not in graphs.sim_graph(OUT, census=False).node('recorder').params
 
 
-@pytest.mark.parametrize('kw, message', [
-    (dict(scenario='square'), "unknown scenario 'square' (stabilize, circle, circle-slow)"),
-    (dict(controller='pid'), "unknown controller 'pid' (afl, aflnn)"),
-    (dict(profile='real'), "unknown profile 'real' (ideal, hardware)"),
-    (dict(camera_config='/c.yaml'), '--camera-config needs --camera'),
-    (dict(record_images=True), '--record-images needs --camera'),
-    (dict(duration='3s'), '--duration must be a number of seconds'),
-])
+@pytest.mark.parametrize(
+    'kw, message',
+    [
+        (dict(scenario='square'), "unknown scenario 'square' (stabilize, circle, circle-slow)"),
+        (dict(controller='pid'), "unknown controller 'pid' (afl, aflnn)"),
+        (dict(profile='real'), "unknown profile 'real' (ideal, hardware)"),
+        (dict(camera_config='/c.yaml'), '--camera-config needs --camera'),
+        (dict(record_images=True), '--record-images needs --camera'),
+        (dict(duration='3s'), '--duration must be a number of seconds'),
+    ],
+)
 def test_bad_choices_name_the_choices(kw, message):
     with pytest.raises(graphs.GraphError) as err:
         graphs.sim_graph(OUT, **kw)
@@ -232,18 +298,27 @@ def test_durations_are_ros_doubles():
     assert graphs.sim_graph(OUT, duration='2.50').duration == '2.50'
 
 
-SHAPES = [dict(), dict(realtime=True), dict(profile='hardware'), dict(camera='loop'),
-          dict(camera='open-loop', realtime=True), dict(camera='open-loop', record_images=True, camera_config='/c.yaml')]
+SHAPES = [
+    dict(),
+    dict(realtime=True),
+    dict(profile='hardware'),
+    dict(camera='loop'),
+    dict(camera='open-loop', realtime=True),
+    dict(camera='open-loop', record_images=True, camera_config='/c.yaml'),
+]
 
 
 @pytest.mark.parametrize('wait_lists', [False, True])
 def test_every_parameter_a_graph_sets_is_declared_by_its_node(wait_lists):
     registry = load_registry()
     if wait_lists and 'wait_for.readers' not in registry['sim']:
-        pytest.skip("the simulator does not declare wait_for.readers/writers yet (SIM_WAIT_LISTS stays False)")
+        pytest.skip('the simulator does not declare wait_for.readers/writers yet (SIM_WAIT_LISTS stays False)')
     built = [graphs.sim_graph(OUT, params='/p.yaml', wait_lists=wait_lists, **kw) for kw in SHAPES]
-    built += [graphs.hw_graph(OUT, emulated=True), graphs.hw_graph(OUT, emulated=True, profile='hardware'),
-              graphs.hw_graph(OUT)]
+    built += [
+        graphs.hw_graph(OUT, emulated=True),
+        graphs.hw_graph(OUT, emulated=True, profile='hardware'),
+        graphs.hw_graph(OUT),
+    ]
     for g in built:
         for node in g.nodes:
             names = {value.split(':=')[0] for flag, value in g.arguments(node) if flag == '-p'}
@@ -263,10 +338,13 @@ def test_the_table_survives_bash():
     g = graphs.sim_graph(out, camera='loop', params=f'{out}/p.yaml')
     lines = graphs.table(g, shlex.quote)
     assert [line.split('|', 3)[:3] for line in lines] == [[n.name, n.package, n.executable] for n in g.nodes]
-    script = ('while IFS="|" read -r name pkg exe args; do eval "argv=($args)"; printf "%s\\0" "$name" "${argv[@]}"; '
-              'printf "\\n\\0"; done')
-    done = subprocess.run(['bash', '-c', script], input='\n'.join(lines) + '\n', capture_output=True, text=True,
-                          cwd='/', check=True)
+    script = (
+        'while IFS="|" read -r name pkg exe args; do eval "argv=($args)"; printf "%s\\0" "$name" "${argv[@]}"; '
+        'printf "\\n\\0"; done'
+    )
+    done = subprocess.run(
+        ['bash', '-c', script], input='\n'.join(lines) + '\n', capture_output=True, text=True, cwd='/', check=True
+    )
     rebuilt = [chunk.strip('\0').split('\0') for chunk in done.stdout.split('\n\0') if chunk.strip('\0')]
     assert rebuilt == [[n.name] + g.argv(n) for n in g.nodes]
     assert f'output:={out}/run.mcap' in rebuilt[0] and "axis:='x'" in rebuilt[2]
@@ -285,15 +363,21 @@ def test_cli_errors_are_one_line_and_exit_2(capsys, tmp_path):
         (['hw', '--emulated', '--controller', 'pid'], "hw.sh: error: unknown controller 'pid' (afl, aflnn)"),
         (['sim', '--seed', '-1'], 'sim.sh: error: --seed must be a non-negative integer'),
         (['sim', '--frobnicate'], "sim.sh: error: unknown option '--frobnicate' (sim.sh --help lists them)"),
-        (['sim', '--params', str(tmp_path / 'none.yaml')], f"sim.sh: error: parameter file '{tmp_path}/none.yaml' not found"),
-        (['sim', '--camera', '--camera-config', 'nowhere.yaml'], "sim.sh: error: camera config 'nowhere.yaml' not found"),
+        (
+            ['sim', '--params', str(tmp_path / 'none.yaml')],
+            f"sim.sh: error: parameter file '{tmp_path}/none.yaml' not found",
+        ),
+        (
+            ['sim', '--camera', '--camera-config', 'nowhere.yaml'],
+            "sim.sh: error: camera config 'nowhere.yaml' not found",
+        ),
         (['hw', '--port', '/nonexistent/ttyUSB9'], "hw.sh: error: serial port '/nonexistent/ttyUSB9' not found"),
         (['hw', '--port', '/dev/null', '--camera-device', '7'], "hw.sh: error: camera device '/dev/video7' not found"),
     ]:
         code, out, err = cli(capsys, *argv, '--out', str(tmp_path / 'run'))
         assert (code, out) == (2, ''), argv
         assert err.startswith(message) and err.count('\n') == 1, (argv, err)
-    assert not (tmp_path / 'run').exists()                 # nothing created before the options are good
+    assert not (tmp_path / 'run').exists()  # nothing created before the options are good
 
 
 def test_cli_refuses_a_misspelt_params_key(capsys, tmp_path):
@@ -303,23 +387,43 @@ def test_cli_refuses_a_misspelt_params_key(capsys, tmp_path):
     assert code == 2 and out == ''
     assert err.splitlines() == [
         f"param_check: error: {params}: unknown parameter 'duraton' for node sim (did you mean 'duration'?)",
-        f"sim.sh: error: '{params}' was not accepted (above); nothing was started"]
+        f"sim.sh: error: '{params}' was not accepted (above); nothing was started",
+    ]
     assert not (tmp_path / 'run').exists()
 
 
 def test_cli_prints_the_facts_and_the_table(capsys, tmp_path):
     out = tmp_path / 'run'
-    code, text, err = cli(capsys, 'hw', '--emulated', '--scenario', 'stabilize', '--duration', '5', '--out', str(out),
-                          '--port', '/dev/ttyUSB1')
+    code, text, err = cli(
+        capsys,
+        'hw',
+        '--emulated',
+        '--scenario',
+        'stabilize',
+        '--duration',
+        '5',
+        '--out',
+        str(out),
+        '--port',
+        '/dev/ttyUSB1',
+    )
     assert code == 0
     assert err == "hw.sh: note: --emulated uses the emulator's pty and no camera; --port/--camera-device are ignored\n"
     lines = text.splitlines()
     facts = {line[1:].split('|', 1)[0]: shlex.split(line.split('|', 1)[1]) for line in lines if line.startswith('@')}
     assert facts['out'] == [str(out)] and facts['duration'] == ['5.0'] and facts['scenario'] == ['stabilize']
     assert facts['port'] == [f'{out}/ttyXM430'] and facts['emulated'] == ['1'] and facts['dry_run'] == ['0']
-    assert facts['title'] == ['hardware run (emulated: XM430 emulator on a pty + simulated plate, profile ideal), '
-                              'stabilize / aflnn, 5.0 s real-time']
+    assert facts['title'] == [
+        'hardware run (emulated: XM430 emulator on a pty + simulated plate, profile ideal), '
+        'stabilize / aflnn, 5.0 s real-time'
+    ]
     assert facts['driver_files'][-2:] == ['--params-file', f'{out}/driver_port.yaml']
     assert [line.split('|')[0] for line in lines if not line.startswith('@')] == [
-        'recorder', 'reference', 'controller_x', 'controller_y', 'emulated_plant', 'driver']
+        'recorder',
+        'reference',
+        'controller_x',
+        'controller_y',
+        'emulated_plant',
+        'driver',
+    ]
     assert (out / 'logs').is_dir() and 'ttyXM430' in (out / 'driver_port.yaml').read_text()

@@ -1,12 +1,13 @@
 """The camera path end to end on frames from the virtual camera, against the rendered ground truth."""
+
 import math
 
 import cv2
 import numpy as np
 import pytest
 
-from ballplate_sim.camera import Distractor, RenderConfig, VirtualCamera
 from ballplate_common.camera_model import CameraConfig
+from ballplate_sim.camera import Distractor, RenderConfig, VirtualCamera
 from ballplate_vision.detection import BallDetector, ImageFormatError, decode_image
 from ballplate_vision.tracker import BallTracker, TrackerConfig, TrackStatus
 
@@ -40,7 +41,10 @@ def run(cam, motion, frames, tracker=None, seed=5, per_frame=None):
 def errors(out, settle=24):
     pos = np.array([r.position - q[:2] for k, q, qd, r in out if k >= settle and r.position is not None])
     vel = np.array([r.velocity - qd[:2] for k, q, qd, r in out if k >= settle and r.position is not None])
-    rms = lambda e: float(np.sqrt((e ** 2).sum(axis=1).mean()))
+
+    def rms(e):
+        return float(np.sqrt((e**2).sum(axis=1).mean()))
+
     return rms(pos), rms(vel), len(pos)
 
 
@@ -55,7 +59,7 @@ def test_ball_at_rest_tilted_plate(cam):
     pos_rms, vel_rms, n = errors(out)
     assert n == 96 and all(r.status is TrackStatus.TRACKING for *_, r in out)
     assert pos_rms <= 0.5e-3
-    assert vel_rms <= 0.015                       # m/s, the filter noise at rest (measured ~5 mm/s)
+    assert vel_rms <= 0.015  # m/s, the filter noise at rest (measured ~5 mm/s)
     cov = out[-1][3].position_covariance
     assert 0 < cov[0, 0] < (0.5e-3) ** 2 and np.allclose(cov, cov.T)
 
@@ -64,8 +68,8 @@ def test_circle_6_rad_s(cam):
     _, out = run(cam, circle, 240)
     pos_rms, vel_rms, n = errors(out)
     assert n == 216
-    assert pos_rms <= 1.5e-3                      # measured 0.15 mm
-    assert vel_rms <= 0.025                       # m/s, of 0.36 m/s (measured 10 mm/s)
+    assert pos_rms <= 1.5e-3  # measured 0.15 mm
+    assert vel_rms <= 0.025  # m/s, of 0.36 m/s (measured 10 mm/s)
 
 
 def test_tracker_searches_a_roi_while_tracking_and_full_frame_when_lost(cam):
@@ -76,15 +80,18 @@ def test_tracker_searches_a_roi_while_tracking_and_full_frame_when_lost(cam):
 
 
 def test_occlusion_coasts_then_loses_then_reacquires(cam):
-    hidden = range(60, 90)                        # 30 frames = 0.25 s > lost_timeout (0.1 s)
-    per_frame = lambda k: {'ball_visible': k not in hidden}
+    hidden = range(60, 90)  # 30 frames = 0.25 s > lost_timeout (0.1 s)
+
+    def per_frame(k):
+        return {'ball_visible': k not in hidden}
+
     _, out = run(cam, circle, 150, per_frame=per_frame)
     status = [r.status for *_, r in out]
     assert status[60] is TrackStatus.COASTING and status[61] is TrackStatus.COASTING
     timeout_frames = int(TrackerConfig().lost_timeout * RATE)
-    assert all(s is TrackStatus.LOST for s in status[60 + timeout_frames + 1:90])
-    assert all(r.position is None for *_, r in out[60 + timeout_frames + 1:90])
-    assert status[90] is TrackStatus.TRACKING and out[90][3].roi is None      # full-frame search
+    assert all(s is TrackStatus.LOST for s in status[60 + timeout_frames + 1 : 90])
+    assert all(r.position is None for *_, r in out[60 + timeout_frames + 1 : 90])
+    assert status[90] is TrackStatus.TRACKING and out[90][3].roi is None  # full-frame search
     pos_rms, _, _ = errors([o for o in out if o[0] >= 110])
     assert pos_rms <= 1.5e-3
 
@@ -94,13 +101,14 @@ def test_coasting_prediction_stays_close_for_a_few_frames(cam):
     _, out = run(cam, circle, 64, per_frame=lambda k: {'ball_visible': k not in hidden})
     k, q, qd, r = out[63]
     assert r.status is TrackStatus.COASTING
-    assert np.linalg.norm(r.position - q[:2]) < 3e-3     # 4 frames of CA prediction on the circle
+    assert np.linalg.norm(r.position - q[:2]) < 3e-3  # 4 frames of CA prediction on the circle
 
 
 def test_ball_leaving_the_view_is_lost_and_found_again(cam):
     def motion(t):
-        x = 0.05 if t < 0.3 or t >= 0.6 else 0.45            # 0.45 m: outside the image
+        x = 0.05 if t < 0.3 or t >= 0.6 else 0.45  # 0.45 m: outside the image
         return np.array([x, 0.02, 0.0, 0.0]), np.zeros(4)
+
     _, out = run(cam, motion, 100)
     status = [r.status for *_, r in out]
     assert status[40] is TrackStatus.COASTING and status[60] is TrackStatus.LOST
@@ -109,13 +117,19 @@ def test_ball_leaving_the_view_is_lost_and_found_again(cam):
 
 
 def test_ball_coloured_distractor_off_the_plate_is_ignored():
-    cam = VirtualCamera(render=RenderConfig(distractors=(Distractor(centre_px=(25.0, 30.0), radius_px=9.0),
-                                                         Distractor(centre_px=(295.0, 200.0), radius_px=9.0))))
+    cam = VirtualCamera(
+        render=RenderConfig(
+            distractors=(
+                Distractor(centre_px=(25.0, 30.0), radius_px=9.0),
+                Distractor(centre_px=(295.0, 200.0), radius_px=9.0),
+            )
+        )
+    )
     q = np.array([-0.05, 0.04, 0.0, 0.02])
     tracker = BallTracker(cam.camera)
     res = tracker.process(cam.render(q, rng=1), 0.0, q[2], q[3])
-    assert res.candidates >= 3                         # the look-alikes were seen as blobs ...
-    assert np.linalg.norm(res.position - q[:2]) < 0.5e-3   # ... and rejected: off the plate
+    assert res.candidates >= 3  # the look-alikes were seen as blobs ...
+    assert np.linalg.norm(res.position - q[:2]) < 0.5e-3  # ... and rejected: off the plate
     # with the ball hidden the tracker does not lock onto them
     tracker.reset()
     assert tracker.process(cam.render(q, rng=1, ball_visible=False), 0.1, 0, 0).status is TrackStatus.LOST
@@ -124,10 +138,10 @@ def test_ball_coloured_distractor_off_the_plate_is_ignored():
 def test_detector_rejects_wrong_size_and_shape():
     img = np.full((240, 320, 3), 60, np.uint8)
     orange = (30, 110, 235)
-    cv2.circle(img, (50, 50), 25, orange, -1)             # too big (r = 25 px, ball ~9 px)
-    cv2.circle(img, (250, 60), 3, orange, -1)             # too small
+    cv2.circle(img, (50, 50), 25, orange, -1)  # too big (r = 25 px, ball ~9 px)
+    cv2.circle(img, (250, 60), 3, orange, -1)  # too small
     cv2.rectangle(img, (100, 180), (150, 186), orange, -1)  # a bar: wrong shape
-    cv2.circle(img, (200, 150), 9, orange, -1)            # the ball
+    cv2.circle(img, (200, 150), 9, orange, -1)  # the ball
     blobs = BallDetector().detect(img, 9.0)
     assert len(blobs) == 1 and (blobs[0].u, blobs[0].v) == pytest.approx((200, 150), abs=0.05)
 
@@ -159,12 +173,15 @@ def test_distorted_camera(cam):
     assert pos_rms <= 1.5e-3
 
 
-@pytest.mark.parametrize('image,match', [
-    (np.zeros((480, 640, 3), np.uint8), '640x480'),
-    (np.zeros((240, 320), np.uint8), '3-channel'),
-    (np.zeros((240, 320, 3), np.float32), 'uint8'),
-    ([[0]], 'numpy array'),
-])
+@pytest.mark.parametrize(
+    'image,match',
+    [
+        (np.zeros((480, 640, 3), np.uint8), '640x480'),
+        (np.zeros((240, 320), np.uint8), '3-channel'),
+        (np.zeros((240, 320, 3), np.float32), 'uint8'),
+        ([[0]], 'numpy array'),
+    ],
+)
 def test_bad_images_are_a_clear_error(image, match):
     with pytest.raises(ImageFormatError, match=match):
         BallTracker().process(image, 0.0, 0.0, 0.0)
@@ -203,7 +220,8 @@ def test_sudden_acceleration_is_followed_not_gated_out(cam):
     def motion(t):
         tau = max(0.0, t - t0)
         theta = math.radians(12) if t >= t0 else 0.0
-        return np.array([-0.05 + 0.5 * a * tau ** 2, 0.0, 0.0, theta]), np.array([a * tau, 0.0, 0.0, 0.0])
+        return np.array([-0.05 + 0.5 * a * tau**2, 0.0, 0.0, theta]), np.array([a * tau, 0.0, 0.0, 0.0])
+
     _, out = run(cam, motion, 60)
     assert not any(r.rejected for *_, r in out)
     assert all(r.status is TrackStatus.TRACKING for *_, r in out)
@@ -214,6 +232,7 @@ def test_sudden_acceleration_is_followed_not_gated_out(cam):
 @pytest.mark.parametrize('tx,ty', [(0.0, 0.0), (0.06, -0.04)])
 def test_plate_plane_and_measurement_covariance_against_independent_computations(tx, ty):
     from ballplate_common.camera_geometry import intersect_ball_plane
+
     cfg = CameraConfig.looking_down(distortion=(-0.1, 0.02, 0.0005, -0.001, 0.0), plate_surface_offset=0.01)
     tracker = BallTracker(cfg, TrackerConfig(sphere_correction=False, pixel_sigma=0.2))
     plane = tracker.plane(tx, ty)
@@ -234,4 +253,4 @@ def test_plate_plane_and_measurement_covariance_against_independent_computations
             lo = tracker._normalized_to_plate(plane, *(np.array([xn, yn]) - step))
             J[:, k] = (np.array(hi) - np.array(lo)) / (2 * eps * focal)
         cov = tracker._measurement_covariance(plane, xn, yn)
-        assert cov == pytest.approx(0.2 ** 2 * J @ J.T, rel=1e-6, abs=1e-18)
+        assert cov == pytest.approx(0.2**2 * J @ J.T, rel=1e-6, abs=1e-18)

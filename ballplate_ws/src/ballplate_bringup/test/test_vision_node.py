@@ -1,6 +1,6 @@
 """The vision node as a real process on loopback DDS, fed rendered frames by a second process."""
+
 import json
-import os
 import random
 import signal
 import subprocess
@@ -13,7 +13,7 @@ from ballplate_common.testing import loopback_env
 
 pytestmark = pytest.mark.integration
 
-FEEDER = textwrap.dedent('''
+FEEDER = textwrap.dedent("""
     import json, time, numpy as np, rclpy
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image, JointState
@@ -52,18 +52,23 @@ FEEDER = textwrap.dedent('''
         rclpy.spin_once(n, timeout_sec=0.02)
     print(json.dumps({'odom': odom, 'diags': diags}))
     n.destroy_node(); rclpy.try_shutdown()
-''')
+""")
 
 
 def _node_fed_by(feeder_script: str, *node_args: str) -> tuple[dict, str]:
     """Start the vision node, run a feeder process against it; (the feeder's JSON, the node's log)."""
-    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(150, 230)),
-                       PYTHONUNBUFFERED='1')
-    node = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node', '--ros-args', *node_args],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(150, 230)), PYTHONUNBUFFERED='1')
+    node = subprocess.Popen(
+        [sys.executable, '-m', 'ballplate_vision.vision_node', '--ros-args', *node_args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
-        feeder = subprocess.run([sys.executable, '-c', feeder_script], env=env, capture_output=True, text=True,
-                                timeout=60)
+        feeder = subprocess.run(
+            [sys.executable, '-c', feeder_script], env=env, capture_output=True, text=True, timeout=60
+        )
         assert feeder.returncode == 0, feeder.stderr
         result = json.loads(feeder.stdout.strip().splitlines()[-1])
     finally:
@@ -77,7 +82,7 @@ def test_node_publishes_stops_when_lost_and_reports_bad_encoding_once():
     result, log = _node_fed_by(FEEDER, '-p', 'diagnostics_period:=0.25')
     odom = result['odom']
     assert len(odom) > 30, log
-    t, x, y, frame, child, cov_p, cov_v = [o for o in odom if o[0] < 1.5][-1]   # last frame with the ball
+    t, x, y, frame, child, cov_p, cov_v = [o for o in odom if o[0] < 1.5][-1]  # last frame with the ball
     assert (frame, child) == ('plate', 'ball')
     assert abs(x - 0.05) < 1e-3 and abs(y + 0.04) < 1e-3
     assert 0 < cov_p < 1e-6 and cov_v > 0
@@ -91,7 +96,7 @@ def test_node_publishes_stops_when_lost_and_reports_bad_encoding_once():
     assert ' 0 without a current joint state' in log, log
 
 
-LISTENER = textwrap.dedent('''
+LISTENER = textwrap.dedent("""
     import json, sys, time, rclpy
     from nav_msgs.msg import Odometry
     from diagnostic_msgs.msg import DiagnosticArray
@@ -107,7 +112,7 @@ LISTENER = textwrap.dedent('''
         rclpy.spin_once(n, timeout_sec=0.05)
     print(json.dumps({'odom': odom, 'diags': diags}))
     n.destroy_node(); rclpy.try_shutdown()
-''')
+""")
 
 
 def test_capture_input_reads_a_video_file_at_the_requested_rate(tmp_path):
@@ -117,20 +122,39 @@ def test_capture_input_reads_a_video_file_at_the_requested_rate(tmp_path):
     import numpy as np
 
     from ballplate_sim.camera import VirtualCamera
+
     video = tmp_path / 'ball.avi'
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*'FFV1'), 60.0, (320, 240))
     cam = VirtualCamera()
-    for k in range(300):                               # 5 s: discovery takes the first second or two
+    for k in range(300):  # 5 s: discovery takes the first second or two
         writer.write(cam.render([0.05, -0.04, 0.0, 0.0], None, k))
     writer.release()
-    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(150, 230)),
-                       PYTHONUNBUFFERED='1')
-    listener = subprocess.Popen([sys.executable, '-c', LISTENER, '9'], env=env, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
-    node = subprocess.Popen([sys.executable, '-m', 'ballplate_vision.vision_node', '--ros-args',
-                             '-p', 'input:=v4l2', '-p', f'device:={video}', '-p', 'capture_api:=any',
-                             '-p', 'requested_fps:=60.0', '-p', 'diagnostics_period:=0.25'],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    env = loopback_env(ROS_DOMAIN_ID=str(random.randint(150, 230)), PYTHONUNBUFFERED='1')
+    listener = subprocess.Popen(
+        [sys.executable, '-c', LISTENER, '9'], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    node = subprocess.Popen(
+        [
+            sys.executable,
+            '-m',
+            'ballplate_vision.vision_node',
+            '--ros-args',
+            '-p',
+            'input:=v4l2',
+            '-p',
+            f'device:={video}',
+            '-p',
+            'capture_api:=any',
+            '-p',
+            'requested_fps:=60.0',
+            '-p',
+            'diagnostics_period:=0.25',
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         out, err = listener.communicate(timeout=60)
         assert listener.returncode == 0, err
@@ -141,7 +165,7 @@ def test_capture_input_reads_a_video_file_at_the_requested_rate(tmp_path):
     assert node.returncode == 0, log
     assert 'driver says 320x240@60' in log, log
     odom = np.array(result['odom'])
-    assert 120 <= len(odom) <= 300, len(odom)          # the listener misses the frames before it matched
+    assert 120 <= len(odom) <= 300, len(odom)  # the listener misses the frames before it matched
     assert np.abs(odom[10:, 1] - 0.05).max() < 0.5e-3 and np.abs(odom[10:, 2] + 0.04).max() < 0.5e-3
     gaps = np.diff(odom[:, 0])
     assert np.median(gaps) == pytest.approx(1 / 60, rel=0.2), 'frames paced at requested_fps, stamped on arrival'
@@ -152,7 +176,7 @@ def test_capture_input_reads_a_video_file_at_the_requested_rate(tmp_path):
     assert log.count('read failed') == 1, log
 
 
-AHEAD = textwrap.dedent('''
+AHEAD = textwrap.dedent("""
     import json, time, numpy as np, rclpy
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image, JointState
@@ -200,7 +224,7 @@ AHEAD = textwrap.dedent('''
     spin(1.0)
     print(json.dumps({'odom': odom, 'joint_state_sent': sent}))
     n.destroy_node(); rclpy.try_shutdown()
-''')
+""")
 
 
 def test_a_frame_ahead_of_its_joint_state_waits_for_it():

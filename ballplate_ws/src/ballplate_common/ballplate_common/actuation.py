@@ -11,6 +11,7 @@ Torque-current fit of the XM430-W210-T in current mode (eq. 53): tau_m = 1.3 i -
 Inverting it per sign makes zero torque ask for zero current and a torque of either sign ask for
 |i| = (|tau_m| + 0.32)/1.3 with that sign, so forward(inverse(tau_m)) == tau_m.
 """
+
 from __future__ import annotations
 
 import math
@@ -24,10 +25,10 @@ CURRENT_UNIT_A = 2.69e-3
 class Actuation:
     """Linkage lengths, eq. 53 coefficients and the current limit of one motor channel."""
 
-    link_d: float = 0.056          #: lower link on the motor shaft, m (Table 2)
-    link_l: float = 0.140          #: plate centre to the upper link's joint, m (Table 2)
-    torque_per_amp: float = 1.3    #: eq. 53 slope, N m / A
-    torque_offset: float = 0.32    #: eq. 53 offset, N m (a dead band)
+    link_d: float = 0.056  #: lower link on the motor shaft, m (Table 2)
+    link_l: float = 0.140  #: plate centre to the upper link's joint, m (Table 2)
+    torque_per_amp: float = 1.3  #: eq. 53 slope, N m / A
+    torque_offset: float = 0.32  #: eq. 53 offset, N m (a dead band)
     current_limit: float = 1193 * CURRENT_UNIT_A  #: A; XM430-W210 default Current Limit (1193)
 
     def __post_init__(self) -> None:
@@ -83,8 +84,8 @@ class Actuation:
     # ---- the whole chain, plate torque -> register units -> delivered plate torque
     def units_for_plate_torque(self, plate_torque: float, motor_angle: float, cross_plate_angle: float) -> int:
         return self.current_to_units(
-            self.current_for_torque(self.motor_torque(plate_torque, motor_angle, cross_plate_angle)))
+            self.current_for_torque(self.motor_torque(plate_torque, motor_angle, cross_plate_angle))
+        )
 
     def delivered_plate_torque(self, units: int, motor_angle: float, cross_plate_angle: float) -> float:
-        return self.plate_torque(self.torque_for_current(self.units_to_current(units)),
-                                 motor_angle, cross_plate_angle)
+        return self.plate_torque(self.torque_for_current(self.units_to_current(units)), motor_angle, cross_plate_angle)

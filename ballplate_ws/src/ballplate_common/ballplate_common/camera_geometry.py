@@ -4,6 +4,7 @@ The plate frame is the world frame rotated by R_1^0 = Rx(theta_x) Ry(theta_y) (e
 with its origin at the pivot. The plate surface lies at z_p = h (``surface_offset``, default 0) and
 the ball centre at p_b^1 = [x, y, h + r] (eq. 6 with h = 0); in the world p_b^0 = R_1^0 p_b^1.
 """
+
 from __future__ import annotations
 
 import math
@@ -20,26 +21,21 @@ def plate_rotation_rows(theta_x: float, theta_y: float) -> tuple[tuple[float, fl
     """``plate_rotation`` as rows of floats (for per-point arithmetic without numpy's call cost)."""
     sx, cx = math.sin(theta_x), math.cos(theta_x)
     sy, cy = math.sin(theta_y), math.cos(theta_y)
-    return ((cy, 0.0, sy),
-            (sx * sy, cx, -sx * cy),
-            (-cx * sy, sx, cx * cy))
+    return ((cy, 0.0, sy), (sx * sy, cx, -sx * cy), (-cx * sy, sx, cx * cy))
 
 
 def plate_rotation_rate(theta_x: float, theta_y: float, rate_x: float, rate_y: float) -> np.ndarray:
     """d/dt R_1^0 for plate rates (rate_x, rate_y) (analytic derivative of eq. 2)."""
     sx, cx = math.sin(theta_x), math.cos(theta_x)
     sy, cy = math.sin(theta_y), math.cos(theta_y)
-    dRx = np.array([[0.0, 0.0, 0.0],
-                    [cx * sy, -sx, -cx * cy],
-                    [sx * sy, cx, -sx * cy]])
-    dRy = np.array([[-sy, 0.0, cy],
-                    [sx * cy, 0.0, sx * sy],
-                    [-cx * cy, 0.0, -cx * sy]])
+    dRx = np.array([[0.0, 0.0, 0.0], [cx * sy, -sx, -cx * cy], [sx * sy, cx, -sx * cy]])
+    dRy = np.array([[-sy, 0.0, cy], [sx * cy, 0.0, sx * sy], [-cx * cy, 0.0, -cx * sy]])
     return rate_x * dRx + rate_y * dRy
 
 
-def ball_centre_world(x: float, y: float, theta_x: float, theta_y: float, radius: float,
-                      surface_offset: float = 0.0) -> np.ndarray:
+def ball_centre_world(
+    x: float, y: float, theta_x: float, theta_y: float, radius: float, surface_offset: float = 0.0
+) -> np.ndarray:
     """p_b^0 = R_1^0 [x, y, h + r] (eqs. 2, 6)."""
     return plate_rotation(theta_x, theta_y) @ np.array([x, y, surface_offset + radius])
 
@@ -52,20 +48,30 @@ class PlatePlane:
 
     __slots__ = ('R', 'normal', 'origin', 'height', 'ball_height', '_rays')
 
-    def __init__(self, camera_centre: tuple[float, float, float], R_cw_rows: tuple, theta_x: float,
-                 theta_y: float, surface_offset: float, radius: float) -> None:
+    def __init__(
+        self,
+        camera_centre: tuple[float, float, float],
+        R_cw_rows: tuple,
+        theta_x: float,
+        theta_y: float,
+        surface_offset: float,
+        radius: float,
+    ) -> None:
         self.R = R = plate_rotation_rows(theta_x, theta_y)
         self.normal = n = (R[0][2], R[1][2], R[2][2])
         self.origin = o = camera_centre
         self.ball_height = surface_offset + radius
         self.height = self.ball_height - (n[0] * o[0] + n[1] * o[1] + n[2] * o[2])
-        self._rays = R_cw_rows                   # world ray = R_cw' [xn, yn, 1]
+        self._rays = R_cw_rows  # world ray = R_cw' [xn, yn, 1]
 
     def centre_world(self, x: float, y: float) -> tuple[float, float, float]:
         """p_b^0 = R_1^0 [x, y, h + r] (eqs. 2, 6)."""
         R, z = self.R, self.ball_height
-        return (R[0][0] * x + R[0][1] * y + R[0][2] * z, R[1][0] * x + R[1][1] * y + R[1][2] * z,
-                R[2][0] * x + R[2][1] * y + R[2][2] * z)
+        return (
+            R[0][0] * x + R[0][1] * y + R[0][2] * z,
+            R[1][0] * x + R[1][1] * y + R[1][2] * z,
+            R[2][0] * x + R[2][1] * y + R[2][2] * z,
+        )
 
     def intersect(self, xn: float, yn: float) -> tuple[tuple[float, float, float], float, tuple]:
         """(world point, ray parameter s, ray d) where the ray through normalized (xn, yn) meets
@@ -85,8 +91,14 @@ class PlatePlane:
         return (R[0][0] * p[0] + R[1][0] * p[1] + R[2][0] * p[2], R[0][1] * p[0] + R[1][1] * p[1] + R[2][1] * p[2])
 
 
-def intersect_ball_plane(origin: np.ndarray, direction: np.ndarray, theta_x: float, theta_y: float,
-                         radius: float, surface_offset: float = 0.0) -> np.ndarray:
+def intersect_ball_plane(
+    origin: np.ndarray,
+    direction: np.ndarray,
+    theta_x: float,
+    theta_y: float,
+    radius: float,
+    surface_offset: float = 0.0,
+) -> np.ndarray:
     """Ball centre in the plate frame from a ray through it (world frame).
 
     The ball centre lies on the plane z_p = h + r of the tilted plate, i.e. n . p = h + r with

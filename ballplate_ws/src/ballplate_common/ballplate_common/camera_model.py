@@ -25,13 +25,15 @@ World frame: origin at the plate pivot, z up; with the plate level the plate fra
 it. Default pose: 0.48 m above the plate centre looking straight down (Sect. 4.2), image right =
 world +x, image up = world +y (camera x = +x, camera y = -y, optical axis = -z).
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import cv2
 import numpy as np
@@ -93,8 +95,9 @@ class CameraConfig:
             object.__setattr__(self, name, _finite(name, getattr(self, name)))
         dist = tuple(_finite('distortion', v) for v in self.distortion)
         if len(dist) not in (4, 5):
-            raise ValueError(f'camera distortion must be [k1, k2, p1, p2] or [k1, k2, p1, p2, k3], '
-                             f'got {len(dist)} values')
+            raise ValueError(
+                f'camera distortion must be [k1, k2, p1, p2] or [k1, k2, p1, p2, k3], got {len(dist)} values'
+            )
         object.__setattr__(self, 'distortion', dist + (0.0,) * (5 - len(dist)))
         for name in ('rvec', 'tvec'):
             vec = tuple(_finite(name, v) for v in getattr(self, name))
@@ -106,25 +109,38 @@ class CameraConfig:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def looking_down(cls, height_above_plate: float = DEFAULT_CAMERA_HEIGHT,
-                     plate_size: float = DEFAULT_PLATE_SIZE, width: int = DEFAULT_WIDTH,
-                     image_height: int = DEFAULT_HEIGHT, fov_margin: float = DEFAULT_FOV_MARGIN,
-                     plate_surface_offset: float = 0.0, **overrides: Any) -> 'CameraConfig':
+    def looking_down(
+        cls,
+        height_above_plate: float = DEFAULT_CAMERA_HEIGHT,
+        plate_size: float = DEFAULT_PLATE_SIZE,
+        width: int = DEFAULT_WIDTH,
+        image_height: int = DEFAULT_HEIGHT,
+        fov_margin: float = DEFAULT_FOV_MARGIN,
+        plate_surface_offset: float = 0.0,
+        **overrides: Any,
+    ) -> CameraConfig:
         """Camera above the plate centre, optical axis straight down, the short image side seeing
         ``fov_margin`` x the plate side (the default gives f = 320 px for 0.30 m at 0.48 m)."""
         if height_above_plate <= 0 or fov_margin <= 0:
             raise ValueError('height_above_plate and fov_margin must be > 0')
         focal = (min(width, image_height) / 2.0) * height_above_plate / (plate_size * fov_margin / 2.0)
-        values = dict(width=width, height=image_height, fx=focal, fy=focal,
-                      cx=(width - 1) / 2.0, cy=(image_height - 1) / 2.0,
-                      rvec=(math.pi, 0.0, 0.0),
-                      tvec=(0.0, 0.0, height_above_plate + plate_surface_offset),
-                      plate_size=plate_size, plate_surface_offset=plate_surface_offset)
+        values = dict(
+            width=width,
+            height=image_height,
+            fx=focal,
+            fy=focal,
+            cx=(width - 1) / 2.0,
+            cy=(image_height - 1) / 2.0,
+            rvec=(math.pi, 0.0, 0.0),
+            tvec=(0.0, 0.0, height_above_plate + plate_surface_offset),
+            plate_size=plate_size,
+            plate_surface_offset=plate_surface_offset,
+        )
         values.update(overrides)
         return cls(**values)
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> 'CameraConfig':
+    def from_mapping(cls, values: Mapping[str, Any]) -> CameraConfig:
         check_fields(cls, values, 'camera')
         clean = {}
         for key, value in values.items():
@@ -132,7 +148,7 @@ class CameraConfig:
         return cls(**clean)
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> 'CameraConfig':
+    def from_yaml(cls, path: str | Path) -> CameraConfig:
         return cls.from_mapping(read_section(path, 'camera'))
 
     def to_mapping(self) -> dict[str, Any]:
@@ -149,7 +165,7 @@ class CameraConfig:
                 stream.write(''.join(f'# {line}\n' for line in comment.splitlines()))
             stream.write(text)
 
-    def replace(self, **changes: Any) -> 'CameraConfig':
+    def replace(self, **changes: Any) -> CameraConfig:
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ matrices
@@ -183,9 +199,16 @@ class CameraConfig:
         """What a sensor_msgs/CameraInfo carries (row-major lists; plumb_bob)."""
         K = self.K
         P = np.hstack([K, np.zeros((3, 1))])
-        return {'width': self.width, 'height': self.height, 'frame_id': self.frame_id,
-                'distortion_model': 'plumb_bob', 'D': [float(v) for v in self.distortion],
-                'K': K.ravel().tolist(), 'R': np.eye(3).ravel().tolist(), 'P': P.ravel().tolist()}
+        return {
+            'width': self.width,
+            'height': self.height,
+            'frame_id': self.frame_id,
+            'distortion_model': 'plumb_bob',
+            'D': [float(v) for v in self.distortion],
+            'K': K.ravel().tolist(),
+            'R': np.eye(3).ravel().tolist(),
+            'P': P.ravel().tolist(),
+        }
 
 
 class CameraModel:
@@ -224,8 +247,7 @@ class CameraModel:
         """One world point in the camera frame (floats)."""
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.R_cw_rows
         tx, ty, tz = self.t_cw_floats
-        return (r00 * x + r01 * y + r02 * z + tx, r10 * x + r11 * y + r12 * z + ty,
-                r20 * x + r21 * y + r22 * z + tz)
+        return (r00 * x + r01 * y + r02 * z + tx, r10 * x + r11 * y + r12 * z + ty, r20 * x + r21 * y + r22 * z + tz)
 
     def project_point(self, x: float, y: float, z: float) -> tuple[float, float]:
         """Distorted pixel (u, v) of one world point: ``project`` for a single point, in floats
@@ -241,8 +263,10 @@ class CameraModel:
             k1, k2, p1, p2, k3 = self._distortion
             r2 = xn * xn + yn * yn
             radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xn, yn = (xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn),
-                      yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn)
+            xn, yn = (
+                xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn),
+                yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn,
+            )
         return fx * xn + cx, fy * yn + cy
 
     def undistort_point(self, u: float, v: float) -> tuple[float, float]:
@@ -285,6 +309,5 @@ class CameraModel:
         if self.config.has_distortion:
             xn = self.undistort_normalized(px)
         else:
-            xn = np.stack([(px[:, 0] - self.K[0, 2]) / self.K[0, 0],
-                           (px[:, 1] - self.K[1, 2]) / self.K[1, 1]], axis=1)
+            xn = np.stack([(px[:, 0] - self.K[0, 2]) / self.K[0, 0], (px[:, 1] - self.K[1, 2]) / self.K[1, 1]], axis=1)
         return xn.reshape(self.height, self.width, 2).astype(np.float32)

@@ -24,17 +24,19 @@ uint32 length (with the NUL) + bytes + NUL, sequences as uint32 count + elements
 padding is zero here (rclpy leaves whatever the buffer held). The tests check every function
 against ``rclpy.serialization``, both ways. Plain Python, no rclpy.
 """
+
 from __future__ import annotations
 
 import re
 import struct
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
-ENCAPSULATION = b'\x00\x01\x00\x00'      # CDR_LE, options 0
+ENCAPSULATION = b'\x00\x01\x00\x00'  # CDR_LE, options 0
 _HEADER = 4
 _STAMP = struct.Struct('<iI')
 _U32 = struct.Struct('<I')
-_ODOM_DOUBLES = 7 + 36 + 6 + 36          # pose, pose covariance, twist, twist covariance
+_ODOM_DOUBLES = 7 + 36 + 6 + 36  # pose, pose covariance, twist, twist covariance
 _ODOM = struct.Struct(f'<{_ODOM_DOUBLES}d')
 _ZERO36 = (0.0,) * 36
 #: a constant of a .msg definition: TYPE NAME=value (not a field)
@@ -59,17 +61,17 @@ class ImageFields(NamedTuple):
     encoding: str
     is_bigendian: int
     step: int
-    data: memoryview         #: the pixel bytes, a view into the serialised message
+    data: memoryview  #: the pixel bytes, a view into the serialised message
 
 
 class OdometryFields(NamedTuple):
     stamp_ns: int
     frame_id: str
     child_frame_id: str
-    position: tuple          #: pose.pose.position (x, y, z)
-    orientation: tuple       #: pose.pose.orientation (x, y, z, w)
-    linear: tuple            #: twist.twist.linear (x, y, z)
-    angular: tuple           #: twist.twist.angular (x, y, z)
+    position: tuple  #: pose.pose.position (x, y, z)
+    orientation: tuple  #: pose.pose.orientation (x, y, z, w)
+    linear: tuple  #: twist.twist.linear (x, y, z)
+    angular: tuple  #: twist.twist.angular (x, y, z)
 
 
 # ----------------------------------------------------------------------------- writing
@@ -98,9 +100,14 @@ def _put_doubles(buf: bytearray, values: Sequence[float]) -> None:
         buf += struct.pack(f'<{len(values)}d', *values)
 
 
-def encode_joint_state(stamp_ns: int, frame_id: str, name: Sequence[str],
-                       position: Sequence[float] = (), velocity: Sequence[float] = (),
-                       effort: Sequence[float] = ()) -> bytes:
+def encode_joint_state(
+    stamp_ns: int,
+    frame_id: str,
+    name: Sequence[str],
+    position: Sequence[float] = (),
+    velocity: Sequence[float] = (),
+    effort: Sequence[float] = (),
+) -> bytes:
     buf = bytearray(ENCAPSULATION)
     _put_stamp(buf, stamp_ns)
     _put_string(buf, frame_id)
@@ -113,13 +120,17 @@ def encode_joint_state(stamp_ns: int, frame_id: str, name: Sequence[str],
     return bytes(buf)
 
 
-def encode_odometry(stamp_ns: int, frame_id: str, child_frame_id: str,
-                    position: Sequence[float] = (0.0, 0.0, 0.0),
-                    orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
-                    linear: Sequence[float] = (0.0, 0.0, 0.0),
-                    angular: Sequence[float] = (0.0, 0.0, 0.0),
-                    pose_covariance: Sequence[float] = _ZERO36,
-                    twist_covariance: Sequence[float] = _ZERO36) -> bytes:
+def encode_odometry(
+    stamp_ns: int,
+    frame_id: str,
+    child_frame_id: str,
+    position: Sequence[float] = (0.0, 0.0, 0.0),
+    orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+    linear: Sequence[float] = (0.0, 0.0, 0.0),
+    angular: Sequence[float] = (0.0, 0.0, 0.0),
+    pose_covariance: Sequence[float] = _ZERO36,
+    twist_covariance: Sequence[float] = _ZERO36,
+) -> bytes:
     if len(pose_covariance) != 36 or len(twist_covariance) != 36:
         raise ValueError('an Odometry covariance has 36 entries')
     buf = bytearray(ENCAPSULATION)
@@ -131,8 +142,9 @@ def encode_odometry(stamp_ns: int, frame_id: str, child_frame_id: str,
     return bytes(buf)
 
 
-def encode_image(stamp_ns: int, frame_id: str, height: int, width: int, encoding: str, step: int,
-                 data: bytes, is_bigendian: int = 0) -> bytes:
+def encode_image(
+    stamp_ns: int, frame_id: str, height: int, width: int, encoding: str, step: int, data: bytes, is_bigendian: int = 0
+) -> bytes:
     buf = bytearray(ENCAPSULATION)
     _put_stamp(buf, stamp_ns)
     _put_string(buf, frame_id)
@@ -150,7 +162,7 @@ def with_stamp(serialised: bytes, stamp_ns: int) -> bytes:
     if len(serialised) < _HEADER + 8 or serialised[:2] != ENCAPSULATION[:2]:
         raise ValueError('not a little-endian CDR message')
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-    return serialised[:_HEADER] + _STAMP.pack(sec, nanosec) + serialised[_HEADER + 8:]
+    return serialised[:_HEADER] + _STAMP.pack(sec, nanosec) + serialised[_HEADER + 8 :]
 
 
 def encode_clock(stamp_ns: int) -> bytes:
@@ -191,7 +203,7 @@ class _Reader:
         n = self.u32()
         if n == 0 or self.pos + n > len(self.data) or self.data[self.pos + n - 1] != 0:
             raise ValueError('malformed CDR string')
-        text = self.data[self.pos:self.pos + n - 1].decode('utf-8')
+        text = self.data[self.pos : self.pos + n - 1].decode('utf-8')
         self.pos += n
         return text
 
@@ -249,8 +261,9 @@ def decode_image(data: bytes) -> ImageFields:
         count = r.u32()
         if r.pos + count > len(data):
             raise ValueError('Image data runs past the message')
-        return ImageFields(stamp, frame, height, width, encoding, is_bigendian, step,
-                           memoryview(data)[r.pos:r.pos + count])
+        return ImageFields(
+            stamp, frame, height, width, encoding, is_bigendian, step, memoryview(data)[r.pos : r.pos + count]
+        )
     except (struct.error, UnicodeDecodeError, IndexError) as exc:
         raise ValueError(f'malformed Image: {exc}') from None
 

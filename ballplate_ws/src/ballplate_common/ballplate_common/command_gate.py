@@ -14,27 +14,28 @@ Issue 11 item 3: a rogue publisher with a 1 ns stamp and 0.5 N m diverged the pl
 NaN at 200 Hz in 0.72 s, because any stamp was accepted and NaN was stored as zero torque.
 Pure Python, no rclpy: the simulator node and its tests use it alone.
 """
+
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable, Optional
 
 #: Rejection reasons (also the suffixes of the counters ``rejected_<reason>``).
 NON_FINITE = 'non_finite'
 UNKNOWN_JOINT = 'unknown_joint'
-STALE = 'stale'            # older than the oldest sample in the window
-FUTURE = 'future'          # newer than the newest sample published
-UNMATCHED = 'unmatched'    # inside the window but no sample has that stamp
-NO_SAMPLE = 'no_sample'    # nothing published yet
+STALE = 'stale'  # older than the oldest sample in the window
+FUTURE = 'future'  # newer than the newest sample published
+UNMATCHED = 'unmatched'  # inside the window but no sample has that stamp
+NO_SAMPLE = 'no_sample'  # nothing published yet
 REASONS = (NON_FINITE, UNKNOWN_JOINT, STALE, FUTURE, UNMATCHED, NO_SAMPLE)
 
 
 @dataclass(frozen=True)
 class Verdict:
     accepted: bool
-    reason: str = ''          # one of REASONS when rejected
+    reason: str = ''  # one of REASONS when rejected
 
     def __bool__(self) -> bool:
         return self.accepted
@@ -71,7 +72,7 @@ class CommandGate:
             self._stamps.clear()
         self._stamps.append(stamp_ns)
 
-    def bounds(self) -> Optional[tuple[int, int]]:
+    def bounds(self) -> tuple[int, int] | None:
         """(oldest, newest) sample stamp a command may carry, or None before the first sample."""
         return (self._stamps[0], self._stamps[-1]) if self._stamps else None
 
@@ -107,8 +108,10 @@ class CommandGate:
         if verdict.reason == NO_SAMPLE:
             return f'rejected {what}: no sample published yet'
         lo, hi = self.bounds()
-        return (f'rejected {what}: {verdict.reason.replace("_", " ")}, not the stamp of one of the last '
-                f'{self.window} samples [{_seconds(lo)}, {_seconds(hi)}] s')
+        return (
+            f'rejected {what}: {verdict.reason.replace("_", " ")}, not the stamp of one of the last '
+            f'{self.window} samples [{_seconds(lo)}, {_seconds(hi)}] s'
+        )
 
     @property
     def rejected(self) -> int:

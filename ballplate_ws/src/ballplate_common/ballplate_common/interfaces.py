@@ -2,15 +2,16 @@
 
 Names are relative so that remapping (``--ros-args -r from:=to``) swaps hardware for simulation.
 """
-JOINT_X = 'plate_x'            #: theta_x, rotation about the plate's x axis (drives the ball's y)
-JOINT_Y = 'plate_y'            #: theta_y, rotation about the plate's y axis (drives the ball's x)
+
+JOINT_X = 'plate_x'  #: theta_x, rotation about the plate's x axis (drives the ball's y)
+JOINT_Y = 'plate_y'  #: theta_y, rotation about the plate's y axis (drives the ball's x)
 PLATE_FRAME = 'plate'
 BALL_FRAME = 'ball'
 WORLD_FRAME = 'world'
 
-TOPIC_JOINT_STATES = 'plate/joint_states'      # sensor_msgs/JointState
+TOPIC_JOINT_STATES = 'plate/joint_states'  # sensor_msgs/JointState
 TOPIC_EFFORT_COMMAND = 'plate/effort_command'  # sensor_msgs/JointState, one joint per message
-TOPIC_BALL_STATE = 'ball/state'                # nav_msgs/Odometry, frame plate, child ball
+TOPIC_BALL_STATE = 'ball/state'  # nav_msgs/Odometry, frame plate, child ball
 TOPIC_GROUND_TRUTH = 'ground_truth/ball/state'
 #: The vision node's estimates when the loop runs on the simulator's ball/state (camera open loop).
 TOPIC_VISION_ESTIMATE = 'vision/ball/state'

@@ -36,6 +36,7 @@ Default steady-state rule (:func:`default_steady_state_from_s`): circles and oth
 t0 + min(5 s, half the run); stabilize, the later of the settling instant and the run's midpoint
 (the midpoint alone if the run never settles).
 """
+
 from __future__ import annotations
 
 import math
@@ -48,17 +49,28 @@ KINDS = ('stabilize', 'circle', 'circle-slow', 'trajectory')
 
 #: Every key compute_metrics returns (values may be None where a metric does not apply).
 METRIC_KEYS = (
-    'kind', 'n_samples', 'duration_s', 'steady_state_from_s',
-    'rms_tracking_m', 'rms_radial_m', 'mean_radial_error_m', 'radius_m',
-    'steady_state_error_m', 'final_position_m', 'max_error_m',
-    'settling_time_s', 'settling_band_m', 'overshoot_m', 'diverged',
+    'kind',
+    'n_samples',
+    'duration_s',
+    'steady_state_from_s',
+    'rms_tracking_m',
+    'rms_radial_m',
+    'mean_radial_error_m',
+    'radius_m',
+    'steady_state_error_m',
+    'final_position_m',
+    'max_error_m',
+    'settling_time_s',
+    'settling_band_m',
+    'overshoot_m',
+    'diverged',
 )
 
-SETTLING_BAND_MIN_M = 0.005        #: absolute floor of the settling band
-SETTLING_BAND_FRACTION = 0.02      #: relative band, fraction of the initial error
-TRAJECTORY_STEADY_AFTER_S = 5.0    #: circles: steady state from t0 + min(this, half the run)
-FINAL_WINDOW_S = 1.0               #: final_position_m averages over the last this many seconds
-DEFAULT_PLATE_HALF_SIZE_M = 0.15   #: a 0.3 m square plate (paper Sect. 4; override per rig)
+SETTLING_BAND_MIN_M = 0.005  #: absolute floor of the settling band
+SETTLING_BAND_FRACTION = 0.02  #: relative band, fraction of the initial error
+TRAJECTORY_STEADY_AFTER_S = 5.0  #: circles: steady state from t0 + min(this, half the run)
+FINAL_WINDOW_S = 1.0  #: final_position_m averages over the last this many seconds
+DEFAULT_PLATE_HALF_SIZE_M = 0.15  #: a 0.3 m square plate (paper Sect. 4; override per rig)
 
 
 def is_circle(kind: str) -> bool:
@@ -136,12 +148,18 @@ def _f(x: Any) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def compute_metrics(t: Any, p: Any, p_d: Any, kind: str,
-                    steady_state_from_s: float | None = None, *,
-                    radius_m: float | None = None,
-                    center_m: tuple[float, float] = (0.0, 0.0),
-                    plate_half_size_m: float = DEFAULT_PLATE_HALF_SIZE_M,
-                    **context: Any) -> dict[str, Any]:
+def compute_metrics(
+    t: Any,
+    p: Any,
+    p_d: Any,
+    kind: str,
+    steady_state_from_s: float | None = None,
+    *,
+    radius_m: float | None = None,
+    center_m: tuple[float, float] = (0.0, 0.0),
+    plate_half_size_m: float = DEFAULT_PLATE_HALF_SIZE_M,
+    **context: Any,
+) -> dict[str, Any]:
     """Metrics of one run (see the module docstring for every definition).
 
     t: (N,) s, strictly increasing; p: (N, 2) ball position, m; p_d: (N, 2) reference, m (for a
@@ -178,27 +196,24 @@ def compute_metrics(t: Any, p: Any, p_d: Any, kind: str,
         raise ValueError(f'steady_state_from_s must be finite, got {steady_state_from_s!r}')
     window = t >= steady_state_from_s
     if not np.any(window):
-        raise ValueError(f'steady_state_from_s={steady_state_from_s} is after the last sample '
-                         f'(t[-1]={t[-1]})')
+        raise ValueError(f'steady_state_from_s={steady_state_from_s} is after the last sample (t[-1]={t[-1]})')
     out['steady_state_from_s'] = float(steady_state_from_s)
 
     e = p - p_d
     e_norm = np.linalg.norm(e, axis=1)
     ew = e_norm[window]
-    out['rms_tracking_m'] = _f(np.sqrt(np.mean(ew ** 2)))
+    out['rms_tracking_m'] = _f(np.sqrt(np.mean(ew**2)))
     out['max_error_m'] = _f(np.max(ew))
 
     if is_circle(kind):
-        radius = radius_m if radius_m is not None else float(
-            np.mean(np.linalg.norm(p_d[window] - center, axis=1)))
+        radius = radius_m if radius_m is not None else float(np.mean(np.linalg.norm(p_d[window] - center, axis=1)))
         radial = np.linalg.norm(p[window] - center, axis=1) - radius
         out['radius_m'] = _f(radius)
-        out['rms_radial_m'] = _f(np.sqrt(np.mean(radial ** 2)))
+        out['rms_radial_m'] = _f(np.sqrt(np.mean(radial**2)))
         out['mean_radial_error_m'] = _f(np.mean(radial))
 
     if kind == 'stabilize':
-        out['steady_state_error_m'] = _f(np.linalg.norm(np.mean(p[window], axis=0)
-                                                        - np.mean(p_d[window], axis=0)))
+        out['steady_state_error_m'] = _f(np.linalg.norm(np.mean(p[window], axis=0) - np.mean(p_d[window], axis=0)))
         approach = p_d[0] - p[0]
         dist = float(np.linalg.norm(approach))
         if dist > 0.0:

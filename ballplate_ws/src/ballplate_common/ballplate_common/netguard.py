@@ -10,6 +10,7 @@ A socket's local address comes from /proc/<pid>/net/{udp,udp6,tcp,tcp6} (every s
 network namespace, addresses as little-endian hex words), matched to the process through the
 ``socket:[inode]`` links in /proc/<pid>/fd.
 """
+
 from __future__ import annotations
 
 import ipaddress
@@ -28,10 +29,10 @@ _TCP_STATES = {'01': 'established', '0A': 'listen'}
 
 @dataclass(frozen=True)
 class Socket:
-    protocol: str        #: udp, udp6, tcp, tcp6
-    address: str         #: local address, e.g. '127.0.0.1', '0.0.0.0', '::'
+    protocol: str  #: udp, udp6, tcp, tcp6
+    address: str  #: local address, e.g. '127.0.0.1', '0.0.0.0', '::'
     port: int
-    state: str           #: 'listen', 'established', 'unconnected', ... (TCP state names; UDP 'unconnected')
+    state: str  #: 'listen', 'established', 'unconnected', ... (TCP state names; UDP 'unconnected')
     inode: int
 
     @property
@@ -53,7 +54,7 @@ def decode_address(hex_address: str) -> tuple[str, int]:
     if len(raw) == 4:
         host = str(ipaddress.IPv4Address(raw[::-1]))
     elif len(raw) == 16:
-        host = str(ipaddress.IPv6Address(b''.join(raw[i:i + 4][::-1] for i in range(0, 16, 4))))
+        host = str(ipaddress.IPv6Address(b''.join(raw[i : i + 4][::-1] for i in range(0, 16, 4))))
     else:
         raise ValueError(f'not an IPv4/IPv6 address: {hex_address!r}')
     return host, int(port_hex, 16)
@@ -96,7 +97,7 @@ def process_sockets(pid: int | str = 'self') -> list[Socket]:
         except OSError:
             continue
         if target.startswith('socket:['):
-            inode = int(target[len('socket:['):-1])
+            inode = int(target[len('socket:[') : -1])
             if inode in table:
                 found.append(table[inode])
     return sorted(found, key=lambda s: (s.protocol, s.address, s.port))
@@ -119,10 +120,16 @@ def loopback_problem(environ=None, pid: int | str = 'self') -> str | None:
     where = ', '.join(str(s) for s in exposed)
     profile = env.get(PROFILE_ENV, '')
     if not profile:
-        cause = (f'{PROFILE_ENV} is not set: start nodes from the scripts or `source scripts/env.sh` '
-                 f'(it loads {PROFILE_PATH.name})')
+        cause = (
+            f'{PROFILE_ENV} is not set: start nodes from the scripts or `source scripts/env.sh` '
+            f'(it loads {PROFILE_PATH.name})'
+        )
     else:
-        cause = (f'the Fast DDS profile {profile} did not keep them on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE='
-                 f'{env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "unset")}; the profile needs SYSTEM_DEFAULT)')
-    return (f'sockets beyond loopback: {where}; {cause}. To open the graph to other machines on purpose set '
-            f'{OPEN_ENV}=1 (docs/reliability.md, "Network")')
+        cause = (
+            f'the Fast DDS profile {profile} did not keep them on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE='
+            f'{env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "unset")}; the profile needs SYSTEM_DEFAULT)'
+        )
+    return (
+        f'sockets beyond loopback: {where}; {cause}. To open the graph to other machines on purpose set '
+        f'{OPEN_ENV}=1 (docs/reliability.md, "Network")'
+    )

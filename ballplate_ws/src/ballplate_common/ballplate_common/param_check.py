@@ -12,19 +12,26 @@ fails when it is stale):
   names, ``/**`` sections against the union; exit 2 with one line per problem, 0 and silent when
   clean. Pure: YAML and the registry, no ROS.
 """
+
 from __future__ import annotations
 
 import difflib
 import json
 import sys
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable, Optional
 
 REGISTRY_PATH = Path(__file__).resolve().parent / 'config' / 'parameter_names.json'
 #: the executable (registry key) of each node name a section can be written for
 SECTION_NODES = {
-    'sim': 'sim', 'reference': 'reference', 'controller': 'controller', 'controller_x': 'controller',
-    'controller_y': 'controller', 'recorder': 'recorder', 'vision': 'vision', 'ballplate_driver': 'driver',
+    'sim': 'sim',
+    'reference': 'reference',
+    'controller': 'controller',
+    'controller_x': 'controller',
+    'controller_y': 'controller',
+    'recorder': 'recorder',
+    'vision': 'vision',
+    'ballplate_driver': 'driver',
     'emulated_plant': 'emulated_plant',
 }
 #: declared by rclpy itself on every node
@@ -32,7 +39,7 @@ RCLPY_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 WILDCARDS = ('**', '/**')
 
 
-def load_registry(path: Optional[Path] = None) -> dict[str, frozenset]:
+def load_registry(path: Path | None = None) -> dict[str, frozenset]:
     """{executable: its declared parameter names} (rclpy's own names added to each)."""
     path = Path(path) if path else REGISTRY_PATH
     try:
@@ -49,21 +56,20 @@ def union(registry: dict[str, frozenset]) -> frozenset:
     return out
 
 
-def nearest(key: str, names: Iterable[str]) -> Optional[str]:
+def nearest(key: str, names: Iterable[str]) -> str | None:
     """The valid name closest to key (difflib), comparing key also with each name's last dotted
     components, so ``nn.etaa`` finds ``controller.nn.eta``; None when nothing is close."""
     best, best_score = None, 0.0
     depth = key.count('.') + 1
     for name in sorted(names):
         tail = '.'.join(name.split('.')[-depth:])
-        score = max(difflib.SequenceMatcher(None, key, name).ratio(),
-                    difflib.SequenceMatcher(None, key, tail).ratio())
+        score = max(difflib.SequenceMatcher(None, key, name).ratio(), difflib.SequenceMatcher(None, key, tail).ratio())
         if score > best_score:
             best, best_score = name, score
     return best if best_score >= 0.6 else None
 
 
-def unknown_message(key: str, node: Optional[str], names: Iterable[str]) -> str:
+def unknown_message(key: str, node: str | None, names: Iterable[str]) -> str:
     """node None: a /** section (no ballplate node declares the key)."""
     suggestion = nearest(key, names)
     where = f'for node {node}' if node else 'for any node (/** section)'
@@ -107,8 +113,14 @@ def check_file(path: Path, registry: dict[str, frozenset]) -> list[str]:
         node = section if section in WILDCARDS else section.rstrip('/').rsplit('/', 1)[-1]
         if node not in WILDCARDS and node not in SECTION_NODES:
             close = difflib.get_close_matches(node, list(SECTION_NODES), n=1)
-            problems.append(f"{path}: unknown node '{section}'" + (f" (did you mean '{close[0]}'?)" if close else
-                            f" (nodes: {', '.join(sorted(SECTION_NODES))}, or /**)"))
+            problems.append(
+                f"{path}: unknown node '{section}'"
+                + (
+                    f" (did you mean '{close[0]}'?)"
+                    if close
+                    else f' (nodes: {", ".join(sorted(SECTION_NODES))}, or /**)'
+                )
+            )
             continue
         if not isinstance(body, dict) or not isinstance(body.get('ros__parameters'), dict):
             problems.append(f"{path}: section '{section}' has no ros__parameters mapping")
@@ -124,8 +136,11 @@ def check_file(path: Path, registry: dict[str, frozenset]) -> list[str]:
 def main(argv=None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog='param_check', description='Check ROS parameter files against the '
-                                 'parameters the ballplate nodes declare (exit 2 naming each unknown key).')
+    ap = argparse.ArgumentParser(
+        prog='param_check',
+        description='Check ROS parameter files against the '
+        'parameters the ballplate nodes declare (exit 2 naming each unknown key).',
+    )
     ap.add_argument('files', nargs='+', type=Path)
     ap.add_argument('--registry', type=Path, help=f'default: {REGISTRY_PATH}')
     opts = ap.parse_args(argv)

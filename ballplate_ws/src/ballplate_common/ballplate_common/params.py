@@ -17,14 +17,16 @@ Why the default is not Table 2 as printed: I_b = 4.077e-3 kg m^2 for a 67 g, 13 
 0.3 m acrylic plate. The exponents are swapped (see ``docs/plant.md``); the printed values
 stay available as ``PlantParams.printed()``.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
@@ -43,37 +45,37 @@ class PlantParams:
     """
 
     # --- Table 2 (corrected reading: exponents of I_b and I_p swapped back) ---
-    m_b: float = 0.067        #: ball mass, kg
-    r: float = 0.013          #: ball radius, m
-    I_b: float = 4.077e-6     #: ball moment of inertia, kg m^2 (printed: 4.077e-3)
-    I_px: float = 4.315e-3    #: plate inertia about its x axis, kg m^2 (printed: 4.315e-6)
-    I_py: float = 4.315e-3    #: plate inertia about its y axis, kg m^2 (printed: 4.315e-6)
-    I_pz: float = 8.630e-3    #: plate inertia about its z axis, kg m^2 (printed: 8.630e-6)
-    g: float = 9.81           #: gravitational acceleration, m/s^2
+    m_b: float = 0.067  #: ball mass, kg
+    r: float = 0.013  #: ball radius, m
+    I_b: float = 4.077e-6  #: ball moment of inertia, kg m^2 (printed: 4.077e-3)
+    I_px: float = 4.315e-3  #: plate inertia about its x axis, kg m^2 (printed: 4.315e-6)
+    I_py: float = 4.315e-3  #: plate inertia about its y axis, kg m^2 (printed: 4.315e-6)
+    I_pz: float = 8.630e-3  #: plate inertia about its z axis, kg m^2 (printed: 8.630e-6)
+    g: float = 9.81  #: gravitational acceleration, m/s^2
 
     # --- non-ideal effects ("hardware" profile; all off here and in plant_paper.yaml) ---
     # Why each value in plant_hardware.yaml: docs/plant.md.
-    rolling_resistance: float = 0.0        #: ball rolling-resistance coefficient (force / normal force), -
+    rolling_resistance: float = 0.0  #: ball rolling-resistance coefficient (force / normal force), -
     rolling_resistance_speed: float = 2e-4  #: ball speed at which the smoothed Coulomb law saturates, m/s
-    joint_viscous_friction: float = 0.0    #: plate joint viscous friction, N m s/rad (both axes)
-    joint_coulomb_friction: float = 0.0    #: plate joint Coulomb friction, N m (both axes)
-    joint_friction_speed: float = 2e-3     #: plate rate at which the smoothed Coulomb law saturates, rad/s
-    level_offset_x: float = 0.0            #: true theta_x minus its reading at the level plate, rad
-    level_offset_y: float = 0.0            #: true theta_y minus its reading, rad
-    actuator_time_constant: float = 0.0    #: first-order lag of the delivered plate torque, s (0 = none)
-    torque_limit: float = math.inf         #: saturation of the commanded plate torque, N m
-    motor_chain: bool = False              #: plate torque -> linkage -> eq. 53 current (2.69 mA units, clamped) -> torque
+    joint_viscous_friction: float = 0.0  #: plate joint viscous friction, N m s/rad (both axes)
+    joint_coulomb_friction: float = 0.0  #: plate joint Coulomb friction, N m (both axes)
+    joint_friction_speed: float = 2e-3  #: plate rate at which the smoothed Coulomb law saturates, rad/s
+    level_offset_x: float = 0.0  #: true theta_x minus its reading at the level plate, rad
+    level_offset_y: float = 0.0  #: true theta_y minus its reading, rad
+    actuator_time_constant: float = 0.0  #: first-order lag of the delivered plate torque, s (0 = none)
+    torque_limit: float = math.inf  #: saturation of the commanded plate torque, N m
+    motor_chain: bool = False  #: plate torque -> linkage -> eq. 53 current (2.69 mA units, clamped) -> torque
     current_limit: float = 1193 * CURRENT_UNIT_A  #: motor current limit used by the chain, A
-    angle_limit: float = math.inf          #: hard stop of |theta_x|, |theta_y| (readings), rad
+    angle_limit: float = math.inf  #: hard stop of |theta_x|, |theta_y| (readings), rad
     # --- sensor model (stored for the simulator node; the integrator does not use them) ---
-    ball_position_noise_std: float = 0.0   #: ball position measurement noise, m (1 sigma, per axis)
-    ball_velocity_noise_std: float = 0.0   #: ball velocity measurement noise, m/s (1 sigma, per axis)
-    measurement_delay: float = 0.0         #: ball measurement latency, s
+    ball_position_noise_std: float = 0.0  #: ball position measurement noise, m (1 sigma, per axis)
+    ball_velocity_noise_std: float = 0.0  #: ball velocity measurement noise, m/s (1 sigma, per axis)
+    measurement_delay: float = 0.0  #: ball measurement latency, s
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == 'motor_chain':     # the one switch; checked below
+            if f.name == 'motor_chain':  # the one switch; checked below
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise TypeError(f'plant parameter {f.name!r} must be a number, got {value!r}')
@@ -83,9 +85,15 @@ class PlantParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'plant parameter {name!r} must be finite and > 0, got {value!r}')
-        for name in ('rolling_resistance', 'joint_viscous_friction', 'joint_coulomb_friction',
-                     'actuator_time_constant', 'ball_position_noise_std', 'ball_velocity_noise_std',
-                     'measurement_delay'):
+        for name in (
+            'rolling_resistance',
+            'joint_viscous_friction',
+            'joint_coulomb_friction',
+            'actuator_time_constant',
+            'ball_position_noise_std',
+            'ball_velocity_noise_std',
+            'measurement_delay',
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'plant parameter {name!r} must be finite and >= 0, got {value!r}')
@@ -93,29 +101,30 @@ class PlantParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'plant parameter {name!r} must be finite and > 0, got {value!r}')
-        for name in ('torque_limit', 'angle_limit'):   # inf means "no limit"
+        for name in ('torque_limit', 'angle_limit'):  # inf means "no limit"
             if not getattr(self, name) > 0.0:
                 raise ValueError(f'plant parameter {name!r} must be > 0 (inf: off), got {getattr(self, name)!r}')
         for name in ('level_offset_x', 'level_offset_y'):
             if not abs(getattr(self, name)) < 0.2:
-                raise ValueError(f'plant parameter {name!r} must be a small angle (|.| < 0.2 rad), '
-                                 f'got {getattr(self, name)!r}')
+                raise ValueError(
+                    f'plant parameter {name!r} must be a small angle (|.| < 0.2 rad), got {getattr(self, name)!r}'
+                )
         if not isinstance(self.motor_chain, bool):
             raise TypeError(f'plant parameter motor_chain must be true/false, got {self.motor_chain!r}')
 
     # ---------------------------------------------------------------- named sets
     @classmethod
-    def paper(cls) -> 'PlantParams':
+    def paper(cls) -> PlantParams:
         """The ideal rigid-body model of Sect. 2, corrected Table 2, every non-ideal effect off."""
         return cls.named('paper')
 
     @classmethod
-    def printed(cls) -> 'PlantParams':
+    def printed(cls) -> PlantParams:
         """Table 2 exactly as printed (physically implausible inertias; kept for comparison)."""
         return cls.named('printed')
 
     @classmethod
-    def named(cls, name: str) -> 'PlantParams':
+    def named(cls, name: str) -> PlantParams:
         """A parameter set shipped with the package: one of ``NAMED_SETS``."""
         if name not in NAMED_SETS:
             raise ValueError(f'unknown plant parameter set {name!r}; known: {", ".join(NAMED_SETS)}')
@@ -123,21 +132,22 @@ class PlantParams:
 
     # ---------------------------------------------------------------- YAML / dict
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> 'PlantParams':
+    def from_mapping(cls, values: Mapping[str, Any]) -> PlantParams:
         """Build from a mapping of field names; unknown names are an error, missing ones default."""
         check_fields(cls, values, 'plant')
-        return cls(**{k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
-                      for k, v in values.items()})
+        return cls(
+            **{k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v) for k, v in values.items()}
+        )
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> 'PlantParams':
+    def from_yaml(cls, path: str | Path) -> PlantParams:
         """Read a ROS 2 parameters file (``<node>: ros__parameters: plant: {...}``) or a bare mapping."""
         return cls.from_mapping(read_section(path, 'plant'))
 
     def to_mapping(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
-    def replace(self, **changes: Any) -> 'PlantParams':
+    def replace(self, **changes: Any) -> PlantParams:
         return dataclasses.replace(self, **changes)
 
     # ---------------------------------------------------------------- derived
@@ -148,16 +158,22 @@ class PlantParams:
     @property
     def ideal(self) -> bool:
         """True when every non-ideal plant effect is off (sensor fields are not plant effects)."""
-        return (self.rolling_resistance == 0.0 and self.joint_viscous_friction == 0.0
-                and self.joint_coulomb_friction == 0.0 and self.level_offset_x == 0.0
-                and self.level_offset_y == 0.0 and self.actuator_time_constant == 0.0
-                and math.isinf(self.torque_limit) and not self.motor_chain
-                and math.isinf(self.angle_limit))
+        return (
+            self.rolling_resistance == 0.0
+            and self.joint_viscous_friction == 0.0
+            and self.joint_coulomb_friction == 0.0
+            and self.level_offset_x == 0.0
+            and self.level_offset_y == 0.0
+            and self.actuator_time_constant == 0.0
+            and math.isinf(self.torque_limit)
+            and not self.motor_chain
+            and math.isinf(self.angle_limit)
+        )
 
     @property
     def A_x(self) -> float:
         """1/(m_b + I_b/r^2) of the Appendix (5/7 g is A_x m_b g for a solid sphere)."""
-        return 1.0 / (self.m_b + self.I_b / self.r ** 2)
+        return 1.0 / (self.m_b + self.I_b / self.r**2)
 
 
 def named_set_path(name: str) -> Path:

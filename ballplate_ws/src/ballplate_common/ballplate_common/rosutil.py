@@ -3,16 +3,24 @@
 This is the only ballplate_common module that imports rclpy (lazily, inside functions that need
 it), so the pure modules stay importable without ROS.
 """
+
 from __future__ import annotations
 
 import signal
 import sys
-from typing import Any, Callable, Optional, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 
-def declare(node, name: str, default: Any, description: str,
-            value_range: Optional[Sequence[float]] = None, read_only: bool = False,
-            choices: Optional[Sequence[str]] = None):
+def declare(
+    node,
+    name: str,
+    default: Any,
+    description: str,
+    value_range: Sequence[float] | None = None,
+    read_only: bool = False,
+    choices: Sequence[str] | None = None,
+):
     """Declare a parameter with a descriptor (description, range, read-only) and return its value.
 
     ``value_range`` is (lo, hi[, step]) for ints and floats (rclpy enforces it); ``choices`` is
@@ -33,7 +41,9 @@ def declare(node, name: str, default: Any, description: str,
         elif isinstance(default, int):
             descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=int(step))]
         elif isinstance(default, float):
-            descriptor.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=float(step))]
+            descriptor.floating_point_range = [
+                FloatingPointRange(from_value=float(lo), to_value=float(hi), step=float(step))
+            ]
     value = node.declare_parameter(name, default, descriptor).value
     if choices and value not in choices:
         raise ValueError(f'parameter {name!r} = {value!r}: must be one of {", ".join(choices)}')
@@ -50,16 +60,23 @@ def declare_plant_params(node, prefix: str = 'plant'):
 
     from ballplate_common.params import NAMED_SETS, PlantParams
 
-    profile = declare(node, 'profile', 'paper', 'Named plant parameter set used as the base; '
-                      f'individual {prefix}.* parameters override it.', choices=NAMED_SETS, read_only=True)
+    profile = declare(
+        node,
+        'profile',
+        'paper',
+        f'Named plant parameter set used as the base; individual {prefix}.* parameters override it.',
+        choices=NAMED_SETS,
+        read_only=True,
+    )
     base = PlantParams.named(profile)
     values = {}
     for f in fields(PlantParams):
         default = getattr(base, f.name)
         if isinstance(default, int) and not isinstance(default, bool):
             default = float(default)
-        values[f.name] = declare(node, f'{prefix}.{f.name}', default,
-                                 f'Plant parameter {f.name} (SI units; docs/plant.md).', read_only=True)
+        values[f.name] = declare(
+            node, f'{prefix}.{f.name}', default, f'Plant parameter {f.name} (SI units; docs/plant.md).', read_only=True
+        )
     return PlantParams.from_mapping(values)
 
 
@@ -75,13 +92,19 @@ def stream_qos(transient: bool = False):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from ballplate_common.interfaces import QUEUE_DEPTH
-    return QoSProfile(depth=QUEUE_DEPTH, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+
+    return QoSProfile(
+        depth=QUEUE_DEPTH,
+        history=HistoryPolicy.KEEP_LAST,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
+    )
 
 
 def steady_clock():
     """A steady clock for timers that must run while simulated time stands still (lockstep)."""
     from rclpy.clock import Clock, ClockType
+
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
@@ -91,6 +114,7 @@ def stamp_to_ns(stamp) -> int:
 
 def ns_to_stamp(ns: int):
     from builtin_interfaces.msg import Time
+
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
 
@@ -130,12 +154,18 @@ def undeclared_overrides(node) -> list[str]:
         registry = load_registry()
     except ValueError as exc:
         return [f'cannot check the parameter overrides: {exc}']
-    return [unknown_message(key, node.get_name(), declared)
-            for key in undeclared(node._parameter_overrides, declared, registry)]
+    return [
+        unknown_message(key, node.get_name(), declared)
+        for key in undeclared(node._parameter_overrides, declared, registry)
+    ]
 
 
-def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[str] = None,
-             on_exit: Optional[Callable[[Any], None]] = None) -> int:
+def run_node(
+    make_node: Callable[[], Any],
+    args=None,
+    executor_kind: str | None = None,
+    on_exit: Callable[[Any], None] | None = None,
+) -> int:
     """The Jazzy spin pattern (ros2/demos talker): init, spin in try, destroy, try_shutdown.
 
     SIGINT and SIGTERM end the spin in order: the handler only sets a flag, which the loop checks
@@ -184,6 +214,7 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
         check_network(node)
         if executor_kind == 'events':
             from rclpy.experimental import EventsExecutor
+
             executor = EventsExecutor()
         else:
             executor = SingleThreadedExecutor()
@@ -202,6 +233,7 @@ def run_node(make_node: Callable[[], Any], args=None, executor_kind: Optional[st
         code = int(getattr(node, 'exit_code', 0) or 0) if node is not None else 0
     except Exception as exc:  # noqa: BLE001 - a node must end in a safe, visible state
         import traceback
+
         traceback.print_exc()
         print(f'fatal: {type(exc).__name__}: {exc}', flush=True)
         code = 1

@@ -13,10 +13,11 @@ After that the policy applies:
 docs/graph.md, "Stalls" gives the measurements behind the default (hold 0.3 s, then level). The
 simulator uses it; a driver can use it as it is (angles and rates from its joint state).
 """
+
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 POLICIES = ('zero', 'level')
 
@@ -24,8 +25,15 @@ POLICIES = ('zero', 'level')
 class StaleCommandPolicy:
     """Per joint: the last accepted command, its receive time and the running mean of commands."""
 
-    def __init__(self, joints: Sequence[str], timeout: float, policy: str = 'level',
-                 inertias: Sequence[float] = (), bandwidth: float = 30.0, load_time_constant: float = 1.0) -> None:
+    def __init__(
+        self,
+        joints: Sequence[str],
+        timeout: float,
+        policy: str = 'level',
+        inertias: Sequence[float] = (),
+        bandwidth: float = 30.0,
+        load_time_constant: float = 1.0,
+    ) -> None:
         if policy not in POLICIES:
             raise ValueError(f'stale policy must be one of {POLICIES}, got {policy!r}')
         if policy == 'level' and len(inertias) != len(joints):
@@ -33,10 +41,10 @@ class StaleCommandPolicy:
         self.joints = tuple(joints)
         self.timeout = float(timeout)
         self.policy = policy
-        self.gains = [(inertia * bandwidth ** 2, 2.0 * inertia * bandwidth) for inertia in inertias]
+        self.gains = [(inertia * bandwidth**2, 2.0 * inertia * bandwidth) for inertia in inertias]
         self.load_time_constant = float(load_time_constant)
-        self._latest: dict[str, tuple[float, float]] = {}     # joint -> (effort, wall time)
-        self._load: dict[str, tuple[float, float]] = {}       # joint -> (running mean, wall time)
+        self._latest: dict[str, tuple[float, float]] = {}  # joint -> (effort, wall time)
+        self._load: dict[str, tuple[float, float]] = {}  # joint -> (running mean, wall time)
 
     def accepted(self, joint: str, effort: float, wall: float) -> None:
         """Record a command the plant accepted at wall time ``wall`` (s)."""

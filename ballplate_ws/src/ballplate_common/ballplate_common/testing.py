@@ -4,6 +4,7 @@ behind. Plain Python, no rclpy.
 
 Domains: claim_domain()/graph_env() take the same per-domain locks as scripts/lib/domain.sh,
 so a test's graph and every script run on the machine get domains of their own."""
+
 from __future__ import annotations
 
 import fcntl
@@ -38,7 +39,7 @@ class DomainClaim:
 
     def release(self) -> None:
         if self._fd is not None:
-            os.close(self._fd)          # closing the only descriptor drops the lock
+            os.close(self._fd)  # closing the only descriptor drops the lock
             self._fd = None
 
     @property
@@ -56,7 +57,7 @@ def try_claim(domain: int, who: str = 'test') -> DomainClaim | None:
     try:
         fd = os.open(directory / f'{domain}.lock', os.O_RDWR | os.O_CREAT, 0o644)
     except OSError:
-        return None                     # another user's file
+        return None  # another user's file
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -92,24 +93,28 @@ def claim_domain(who: str = 'test') -> DomainClaim:
             return claim
         if claim is not None:
             claim.release()
-    raise RuntimeError(f'every ROS_DOMAIN_ID in {ids.start}-{ids.stop - 1} is held by another ballplate run '
-                       f'(see {domain_lock_dir()})')
+    raise RuntimeError(
+        f'every ROS_DOMAIN_ID in {ids.start}-{ids.stop - 1} is held by another ballplate run (see {domain_lock_dir()})'
+    )
 
 
 class GraphEnv(dict):
     """An environment dict that holds its domain's claim for as long as it is referenced."""
+
     claim: DomainClaim
 
 
 def loopback_dds_vars() -> dict:
     """The DDS variables scripts/env.sh sets: the loopback Fast DDS profile, discovery from it."""
     from ballplate_common import netguard
+
     return {netguard.PROFILE_ENV: str(netguard.PROFILE_PATH), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
 
 
 def loopback_env(**extra) -> dict:
     """os.environ with DDS on loopback only (no domain claimed: the caller sets ROS_DOMAIN_ID)."""
     from ballplate_common import netguard
+
     env = {k: v for k, v in os.environ.items() if k != netguard.OPEN_ENV}
     env.update(loopback_dds_vars())
     env.update(extra)
@@ -117,12 +122,13 @@ def loopback_env(**extra) -> dict:
 
 
 def graph_env(**extra) -> GraphEnv:
-    """os.environ with DDS on loopback only (the project's Fast DDS profile) and a ROS_DOMAIN_ID claimed for this environment:
-    held (and marked BALLPLATE_DOMAIN_CLAIMED, so scripts/sim.sh and hw.sh do not claim it again)
-    until the returned dict is dropped or env.claim.release() is called."""
+    """os.environ with DDS on loopback only (the project's Fast DDS profile) and a ROS_DOMAIN_ID
+    claimed for this environment: held (and marked BALLPLATE_DOMAIN_CLAIMED, so scripts/sim.sh and
+    hw.sh do not claim it again) until the returned dict is dropped or env.claim.release() is called."""
     env = GraphEnv(os.environ)
     env.claim = claim_domain(f'graph_env in {Path(sys.argv[0]).name}')
     from ballplate_common import netguard
+
     env.pop(netguard.OPEN_ENV, None)
     env.update(loopback_dds_vars())
     env['ROS_DOMAIN_ID'] = env['BALLPLATE_DOMAIN_CLAIMED'] = str(env.claim.domain)

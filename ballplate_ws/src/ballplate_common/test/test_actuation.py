@@ -1,4 +1,5 @@
 """Actuation chain against hand computations from Sect. 4.1 and eq. 53."""
+
 import math
 
 import pytest
@@ -29,7 +30,7 @@ def test_linkage_conserves_power():
 
 def test_eq53_inverse_per_sign():
     assert ACT.current_for_torque(0.0) == 0.0
-    assert ACT.current_for_torque(0.98) == pytest.approx((0.98 + 0.32) / 1.3)   # 1.0 A
+    assert ACT.current_for_torque(0.98) == pytest.approx((0.98 + 0.32) / 1.3)  # 1.0 A
     assert ACT.current_for_torque(-0.98) == pytest.approx(-1.0)
     for tau in (-1.5, -0.01, 0.01, 2.0):
         assert ACT.torque_for_current(ACT.current_for_torque(tau)) == pytest.approx(tau)

@@ -1,12 +1,19 @@
 """Eq. 2, the ray-plane back-projection and the sphere centroid correction, checked independently."""
+
 import math
 
 import numpy as np
 import pytest
 
+from ballplate_common.camera_geometry import (
+    ball_centre_world,
+    correct_sphere_centroid,
+    intersect_ball_plane,
+    plate_rotation,
+    plate_rotation_rate,
+    sphere_silhouette_offset,
+)
 from ballplate_common.camera_model import CameraConfig, CameraModel
-from ballplate_common.camera_geometry import (ball_centre_world, correct_sphere_centroid, intersect_ball_plane,
-                                       plate_rotation, plate_rotation_rate, sphere_silhouette_offset)
 
 
 def rx(a):

@@ -1,4 +1,5 @@
 """The hand-written CDR against rclpy's own serialisation (the independent computation)."""
+
 import math
 import random
 
@@ -18,8 +19,9 @@ def same_layout(ours: bytes, theirs: bytes) -> bool:
     """Equal but where rclpy's alignment padding holds leftover memory (ours holds zeros);
     rclpy's buffer can also run up to 12 bytes past the content (its size estimate aligns
     every double sequence, empty or not, to 8), which every reader ignores."""
-    return (len(ours) <= len(theirs) <= len(ours) + 12
-            and all(a == b for a, b in zip(ours, theirs) if a != 0))
+    return len(ours) <= len(theirs) <= len(ours) + 12 and all(
+        a == b for a, b in zip(ours, theirs, strict=False) if a != 0
+    )
 
 
 def random_text(n):
@@ -28,15 +30,18 @@ def random_text(n):
 
 def joint_state_cases():
     yield 0, 'plate', ['plate_x', 'plate_y'], [0.1, -0.2], [1e-9, 3.0], [0.0, -0.0]
-    yield 10_000_000, '', [], [], [], []                                   # everything empty
+    yield 10_000_000, '', [], [], [], []  # everything empty
     yield 1_797_223_172_834_774_916, 'plate', ['plate_y'], [], [], [0.25]  # a command
-    for _ in range(50):                                                    # every alignment
+    for _ in range(50):  # every alignment
         n = rng.randint(0, 8)
-        yield (rng.randint(0, 2**40), random_text(rng.randint(0, 9)),
-               [random_text(rng.randint(0, 7)) for _ in range(n)],
-               [rng.uniform(-1e3, 1e3) for _ in range(rng.choice((0, n)))],
-               [rng.gauss(0, 1) for _ in range(rng.choice((0, n, 1)))],
-               [rng.uniform(-1, 1) for _ in range(rng.choice((0, n)))])
+        yield (
+            rng.randint(0, 2**40),
+            random_text(rng.randint(0, 9)),
+            [random_text(rng.randint(0, 7)) for _ in range(n)],
+            [rng.uniform(-1e3, 1e3) for _ in range(rng.choice((0, n)))],
+            [rng.gauss(0, 1) for _ in range(rng.choice((0, n, 1)))],
+            [rng.uniform(-1, 1) for _ in range(rng.choice((0, n)))],
+        )
 
 
 @pytest.mark.parametrize('case', list(joint_state_cases()))
@@ -105,8 +110,12 @@ def test_nan_survives_encoding():
 
 def test_image_round_trips_through_rclpy_without_copying_the_pixels():
     from sensor_msgs.msg import Image
-    for frame, encoding, (h, w, c) in (('camera', 'bgr8', (240, 320, 3)), ('', 'mono8', (3, 5, 1)),
-                                       ('cam_optical', 'rgba8', (2, 3, 4))):
+
+    for frame, encoding, (h, w, c) in (
+        ('camera', 'bgr8', (240, 320, 3)),
+        ('', 'mono8', (3, 5, 1)),
+        ('cam_optical', 'rgba8', (2, 3, 4)),
+    ):
         pixels = bytes(rng.randrange(256) for _ in range(h * w * c))
         data = cdr.encode_image(123_456_789_012, frame, h, w, encoding, w * c, pixels)
         msg = Image(height=h, width=w, encoding=encoding, step=w * c, data=pixels)
@@ -122,6 +131,7 @@ def test_image_round_trips_through_rclpy_without_copying_the_pixels():
 
 def test_covariances_and_restamping():
     from sensor_msgs.msg import CameraInfo
+
     cov = [float(i) for i in range(36)]
     data = cdr.encode_odometry(5, 'plate', 'ball', pose_covariance=cov, twist_covariance=cov[::-1])
     back = deserialize_message(data, Odometry)
@@ -136,8 +146,15 @@ def test_covariances_and_restamping():
 
 
 def test_leading_time_is_the_stamp_rclpy_serialised():
-    for stamp in (0, 1, 999_999_999, 1_000_000_000, 3_010_000_000, 1_797_223_172_834_774_916,
-                  -1_500_000_000):       # Time(sec=-2, nanosec=5e8): sec is signed
+    for stamp in (
+        0,
+        1,
+        999_999_999,
+        1_000_000_000,
+        3_010_000_000,
+        1_797_223_172_834_774_916,
+        -1_500_000_000,
+    ):  # Time(sec=-2, nanosec=5e8): sec is signed
         msg = JointState(name=['plate_x'], effort=[0.5])
         msg.header.stamp = ns_to_stamp(stamp)
         assert cdr.leading_time_ns(serialize_message(msg)) == stamp
@@ -165,15 +182,14 @@ def test_a_clock_encodes_as_rclpy_serialises_it():
 def test_which_definitions_start_with_a_header():
     header = 'std_msgs/Header header\n'
     assert cdr.definition_starts_with_header('sensor_msgs/msg/JointState', header + 'string[] name\n')
-    assert cdr.definition_starts_with_header('pkg/msg/T', '# a comment\n\nuint8 A=1\nint32 B = 2\n'
-                                             'std_msgs/msg/Header h  # first field\nfloat64 x\n')
-    assert not cdr.definition_starts_with_header('rosgraph_msgs/msg/Clock',
-                                                 'builtin_interfaces/Time clock\n')
+    assert cdr.definition_starts_with_header(
+        'pkg/msg/T', '# a comment\n\nuint8 A=1\nint32 B = 2\nstd_msgs/msg/Header h  # first field\nfloat64 x\n'
+    )
+    assert not cdr.definition_starts_with_header('rosgraph_msgs/msg/Clock', 'builtin_interfaces/Time clock\n')
     assert not cdr.definition_starts_with_header('pkg/msg/T', 'float64 x\n' + header)
     # a bare Header is std_msgs' own only inside std_msgs
     assert cdr.definition_starts_with_header('std_msgs/msg/Stamped', 'Header header\n')
     assert not cdr.definition_starts_with_header('pkg/msg/T', 'Header header\n')
     # no field of its own before rosbag2's delimiter (an empty message), or none at all
-    assert not cdr.definition_starts_with_header('pkg/msg/Empty', '=' * 80 + '\nMSG: std_msgs/Header\n'
-                                                 + header)
+    assert not cdr.definition_starts_with_header('pkg/msg/Empty', '=' * 80 + '\nMSG: std_msgs/Header\n' + header)
     assert not cdr.definition_starts_with_header('pkg/msg/Empty', '# nothing\n')

@@ -1,10 +1,10 @@
 """The command acceptance rule (ballplate_common.command_gate), against stamps worked by hand."""
+
 import math
 
 import pytest
 
-from ballplate_common.command_gate import (FUTURE, NO_SAMPLE, NON_FINITE, STALE, UNKNOWN_JOINT, UNMATCHED,
-                                           CommandGate)
+from ballplate_common.command_gate import FUTURE, NO_SAMPLE, NON_FINITE, STALE, UNKNOWN_JOINT, UNMATCHED, CommandGate
 
 MS = 1_000_000
 # 100 Hz samples in real time, stamped on the wall clock of 2026 (1.8e18 ns)
@@ -19,7 +19,7 @@ def realtime_gate(samples=3) -> CommandGate:
 
 
 def test_an_answer_to_the_current_or_the_previous_sample_is_accepted():
-    gate = realtime_gate()            # samples at T0, T0+10 ms, T0+20 ms: window {T0+10, T0+20}
+    gate = realtime_gate()  # samples at T0, T0+10 ms, T0+20 ms: window {T0+10, T0+20}
     assert gate.judge('plate_x', 0.1, T0 + 20 * MS)
     assert gate.judge('plate_y', -0.1, T0 + 10 * MS)
     assert gate.rejected == 0
@@ -35,7 +35,7 @@ def test_an_answer_two_periods_old_is_stale():
 
 def test_the_1970_stamp_of_the_issue_is_rejected_as_stale():
     gate = realtime_gate()
-    verdict = gate.judge('plate_x', 0.5, 1)            # 1 ns after the epoch, 0.5 N m
+    verdict = gate.judge('plate_x', 0.5, 1)  # 1 ns after the epoch, 0.5 N m
     assert verdict.reason == STALE
     assert '[1800000000.010000000, 1800000000.020000000]' in gate.describe('plate_x', 0.5, 1, verdict)
 
@@ -69,13 +69,13 @@ def test_lockstep_window_one_is_the_exact_stamp_rule():
     gate.sample_published(10 * MS)
     assert gate.judge('plate_x', 0.0, 10 * MS)
     assert gate.judge('plate_x', 0.0, 0).reason == STALE
-    gate.sample_published(10 * MS)    # a re-send of the same sample keeps the window
+    gate.sample_published(10 * MS)  # a re-send of the same sample keeps the window
     assert gate.bounds() == (10 * MS, 10 * MS)
 
 
 def test_a_clock_step_back_restarts_the_window():
     gate = realtime_gate()
-    gate.sample_published(T0 - 1000 * MS)          # the system clock stepped back 1 s
+    gate.sample_published(T0 - 1000 * MS)  # the system clock stepped back 1 s
     assert gate.bounds() == (T0 - 1000 * MS, T0 - 1000 * MS)
     assert gate.judge('plate_x', 0.1, T0 + 20 * MS).reason == FUTURE
     assert gate.judge('plate_x', 0.1, T0 - 1000 * MS)

@@ -1,12 +1,12 @@
 """compute_metrics against hand-computed series."""
+
 import json
 import math
 
 import numpy as np
 import pytest
 
-from ballplate_common.metrics import (METRIC_KEYS, compute_metrics, default_steady_state_from_s,
-                                      settling_time_s)
+from ballplate_common.metrics import METRIC_KEYS, compute_metrics, default_steady_state_from_s, settling_time_s
 
 R = 0.06
 OMEGA = 6.0
@@ -58,7 +58,7 @@ def exponential_approach(t, target, tau, p0=(0.0, 0.0)):
 def test_stabilize_first_order_settling_and_offset():
     t = np.linspace(0.0, 10.0, 10001)
     target = np.array([0.1, -0.1])
-    offset = np.array([-0.0006, 0.0008])           # |offset| = 1 mm
+    offset = np.array([-0.0006, 0.0008])  # |offset| = 1 mm
     tau = 0.5
     p = exponential_approach(t, target + offset, tau)
     p_d = np.tile(target, (t.size, 1))
@@ -66,8 +66,7 @@ def test_stabilize_first_order_settling_and_offset():
     # mean over t >= 5 s of p - target = offset - (target + offset) * mean(exp(-t/tau)): 1 mm
     # plus a transient remainder of ~0.14 m * tau/5 s * e^-10 = 0.6 um
     tail = np.mean(np.exp(-t[t >= 5.0] / tau))
-    assert m['steady_state_error_m'] == pytest.approx(
-        np.linalg.norm(offset - (target + offset) * tail), rel=1e-9)
+    assert m['steady_state_error_m'] == pytest.approx(np.linalg.norm(offset - (target + offset) * tail), rel=1e-9)
     assert m['steady_state_error_m'] == pytest.approx(0.001, abs=1e-6)
     assert m['final_position_m'] == pytest.approx(list(target + offset), abs=1e-9)
     # band = max(5 mm, 2 % of 0.1414 m) = 5 mm; |e| = |p - target| crosses it at the t solving
@@ -100,7 +99,7 @@ def test_default_stabilize_window_is_after_settling_and_midpoint():
     p = exponential_approach(t, target, 0.5)
     p_d = np.tile(target, (t.size, 1))
     assert default_steady_state_from_s(t, p, p_d, 'stabilize') == pytest.approx(5.0)
-    slow = exponential_approach(t, target, 3.0)   # settles at 3 ln(0.1414/0.005) = 10.02 s: never
+    slow = exponential_approach(t, target, 3.0)  # settles at 3 ln(0.1414/0.005) = 10.02 s: never
     assert default_steady_state_from_s(t, slow, p_d, 'stabilize') == pytest.approx(5.0)
     assert compute_metrics(t, slow, p_d, 'stabilize')['settling_time_s'] is None
 
@@ -116,7 +115,7 @@ def test_divergence_nan_and_off_plate():
     t = np.linspace(0.0, 2.0, 201)
     p_d = np.zeros((t.size, 2))
     p = np.zeros((t.size, 2))
-    p[150:, 0] = np.linspace(0.0, 0.5, 51)          # rolls off a 0.15 m half-width plate
+    p[150:, 0] = np.linspace(0.0, 0.5, 51)  # rolls off a 0.15 m half-width plate
     m = compute_metrics(t, p, p_d, 'stabilize', 0.5)
     assert m['diverged'] is True
     assert m['settling_time_s'] is None
@@ -134,16 +133,18 @@ def test_keys_json_and_context():
     json.loads(json.dumps(m, allow_nan=False))
 
 
-@pytest.mark.parametrize('args, match', [
-    (dict(kind='spiral'), 'unknown scenario kind'),
-    (dict(p=np.zeros((3, 2))), 'shape'),
-    (dict(t=np.array([0.0, 2.0, 1.0, 3.0])), 'increasing'),
-    (dict(p_d=np.full((4, 2), np.nan)), 'reference'),
-    (dict(steady_state_from_s=99.0), 'after the last sample'),
-])
+@pytest.mark.parametrize(
+    'args, match',
+    [
+        (dict(kind='spiral'), 'unknown scenario kind'),
+        (dict(p=np.zeros((3, 2))), 'shape'),
+        (dict(t=np.array([0.0, 2.0, 1.0, 3.0])), 'increasing'),
+        (dict(p_d=np.full((4, 2), np.nan)), 'reference'),
+        (dict(steady_state_from_s=99.0), 'after the last sample'),
+    ],
+)
 def test_bad_input(args, match):
-    base = dict(t=np.arange(4.0), p=np.zeros((4, 2)), p_d=np.zeros((4, 2)), kind='stabilize',
-                steady_state_from_s=None)
+    base = dict(t=np.arange(4.0), p=np.zeros((4, 2)), p_d=np.zeros((4, 2)), kind='stabilize', steady_state_from_s=None)
     base.update(args)
     with pytest.raises(ValueError, match=match):
         compute_metrics(base['t'], base['p'], base['p_d'], base['kind'], base['steady_state_from_s'])

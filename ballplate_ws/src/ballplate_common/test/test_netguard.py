@@ -1,4 +1,5 @@
 """netguard's /proc parsing against hand-decoded lines and against this process's own sockets."""
+
 import socket
 
 from ballplate_common import netguard
@@ -15,9 +16,11 @@ def test_addresses_decode_as_the_kernel_writes_them():
 
 
 def test_a_table_line_becomes_a_socket():
-    table = ('  sl  local_address rem_address   st tx_queue rx_queue tr tm->when retrnsmt   uid  timeout inode\n'
-             ' 1: 0100007F:6824 00000000:0000 07 00000000:00000000 00:00000000 00000000     0        0 4242 2 0\n'
-             ' 2: 00000000:A2E9 00000000:0000 07 00000000:00000000 00:00000000 00000000     0        0 4243 2 0\n')
+    table = (
+        '  sl  local_address rem_address   st tx_queue rx_queue tr tm->when retrnsmt   uid  timeout inode\n'
+        ' 1: 0100007F:6824 00000000:0000 07 00000000:00000000 00:00000000 00000000     0        0 4242 2 0\n'
+        ' 2: 00000000:A2E9 00000000:0000 07 00000000:00000000 00:00000000 00000000     0        0 4243 2 0\n'
+    )
     sockets = netguard.parse_table(table, 'udp')
     assert sockets[4242] == netguard.Socket('udp', '127.0.0.1', 26660, 'unconnected', 4242)
     assert sockets[4242].loopback and not sockets[4243].loopback
@@ -39,7 +42,9 @@ def test_this_process_sockets_are_found_and_judged():
         assert ('tcp', listener.getsockname()[1], 'listen') in exposed
         assert ('udp', inside.getsockname()[1], 'unconnected') not in exposed
         problem = netguard.loopback_problem({})
-        assert problem and f'0.0.0.0:{outside.getsockname()[1]}' in problem and 'FASTRTPS_DEFAULT_PROFILES_FILE' in problem
+        assert (
+            problem and f'0.0.0.0:{outside.getsockname()[1]}' in problem and 'FASTRTPS_DEFAULT_PROFILES_FILE' in problem
+        )
         assert netguard.loopback_problem({'BALLPLATE_DDS_OPEN': '1'}) is None
     finally:
         inside.close(), outside.close(), listener.close()

@@ -1,4 +1,5 @@
 """Reading the project's YAML parameter files: one section reader, one unknown-name check."""
+
 import pytest
 import yaml
 
@@ -8,8 +9,7 @@ from ballplate_common.params import PlantParams, check_fields, read_section
 
 def test_a_section_is_read_from_a_ros_parameters_file_or_a_bare_mapping(tmp_path):
     ros = tmp_path / 'ros.yaml'
-    ros.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'plant': {'m_b': 0.05},
-                                                                'camera': {'fx': 300.0}}}}))
+    ros.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'plant': {'m_b': 0.05}, 'camera': {'fx': 300.0}}}}))
     bare = tmp_path / 'bare.yaml'
     bare.write_text('camera:\n  fx: 301.0\n  width: 64\n')
     assert read_section(ros, 'plant') == {'m_b': 0.05}
@@ -22,8 +22,8 @@ def test_a_section_is_read_from_a_ros_parameters_file_or_a_bare_mapping(tmp_path
 
 
 def test_unknown_names_are_named_with_the_known_ones():
-    with pytest.raises(ValueError, match=r"unknown camera parameter\(s\): fxx, zoom; known: cx, cy, distortion"):
+    with pytest.raises(ValueError, match=r'unknown camera parameter\(s\): fxx, zoom; known: cx, cy, distortion'):
         CameraConfig.from_mapping({'fxx': 1.0, 'zoom': 2, 'fy': 300.0})
     with pytest.raises(ValueError, match=r'unknown plant parameter\(s\): mb;'):
         PlantParams.from_mapping({'mb': 0.1})
-    check_fields(CameraConfig, {'fx': 1.0, 'tvec': (0, 0, 1)}, 'camera')     # all known: no error
+    check_fields(CameraConfig, {'fx': 1.0, 'tvec': (0, 0, 1)}, 'camera')  # all known: no error

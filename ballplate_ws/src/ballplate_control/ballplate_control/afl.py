@@ -23,6 +23,7 @@ Readings chosen (see docs/controller.md):
 
 Scalar ``math`` code on purpose: one evaluation is a few dozen flops and runs every 10 ms.
 """
+
 from __future__ import annotations
 
 import math
@@ -57,20 +58,17 @@ def gains_from_poles(poles: Sequence[complex]) -> tuple[float, float, float, flo
 def closed_loop_matrix(gains: Sequence[float]) -> np.ndarray:
     """The error system of eqs. 25 + 27: d/dt [e, e', e'', e'''] = A_cl [e, e', e'', e''']."""
     k1, k2, k3, k4 = gains
-    return np.array([[0.0, 1.0, 0.0, 0.0],
-                     [0.0, 0.0, 1.0, 0.0],
-                     [0.0, 0.0, 0.0, 1.0],
-                     [-k1, -k2, -k3, -k4]])
+    return np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [-k1, -k2, -k3, -k4]])
 
 
 @dataclass(frozen=True)
 class AflOutput:
-    tau: float                 #: law torque (v - alpha)/beta, unsaturated, law coordinates
-    zeta: tuple                #: (zeta_1, zeta_2, zeta_3, zeta_4), eqs. 21-24
-    v: float                   #: the linear input of eq. 27
+    tau: float  #: law torque (v - alpha)/beta, unsaturated, law coordinates
+    zeta: tuple  #: (zeta_1, zeta_2, zeta_3, zeta_4), eqs. 21-24
+    v: float  #: the linear input of eq. 27
     alpha: float
-    beta: float                #: beta as used (after the guard)
-    beta_guarded: bool         #: True when |beta| was raised to the minimum
+    beta: float  #: beta as used (after the guard)
+    beta_guarded: bool  #: True when |beta| was raised to the minimum
 
 
 class AflLaw:
@@ -80,9 +78,16 @@ class AflLaw:
     for the y axis law (``for_axis``). The design model may differ from the plant on purpose.
     """
 
-    def __init__(self, m_b: float, r: float, I_b: float, I_p: float, g: float,
-                 poles: Sequence[complex] = (-7.0, -7.0, -7.0, -7.0),
-                 beta_min_fraction: float = 0.1) -> None:
+    def __init__(
+        self,
+        m_b: float,
+        r: float,
+        I_b: float,
+        I_p: float,
+        g: float,
+        poles: Sequence[complex] = (-7.0, -7.0, -7.0, -7.0),
+        beta_min_fraction: float = 0.1,
+    ) -> None:
         for name, value in (('m_b', m_b), ('r', r), ('I_b', I_b), ('I_p', I_p), ('g', g)):
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'AFL design parameter {name} must be finite and > 0, got {value!r}')
@@ -91,14 +96,15 @@ class AflLaw:
         self.m_b, self.r, self.I_b, self.I_p, self.g = float(m_b), float(r), float(I_b), float(I_p), float(g)
         self.poles = tuple(complex(p) for p in poles)
         self.gains = gains_from_poles(self.poles)
-        self.A = 1.0 / (self.m_b + self.I_b / self.r ** 2)          # A_x of the Appendix
+        self.A = 1.0 / (self.m_b + self.I_b / self.r**2)  # A_x of the Appendix
         #: beta at rest at the plate centre, A m_b g/(I_b + I_p): the scale of the guard.
         self.beta_rest = self.A * self.m_b * self.g / (self.I_b + self.I_p)
         self.beta_min = beta_min_fraction * self.beta_rest
 
     @classmethod
-    def for_axis(cls, design, axis: str, poles: Sequence[complex] = (-7.0, -7.0, -7.0, -7.0),
-                 beta_min_fraction: float = 0.1) -> AflLaw:
+    def for_axis(
+        cls, design, axis: str, poles: Sequence[complex] = (-7.0, -7.0, -7.0, -7.0), beta_min_fraction: float = 0.1
+    ) -> AflLaw:
         """Law for the 'x' axis (I_p = I_py, joint theta_y) or the 'y' axis (I_p = I_px, joint theta_x)."""
         if axis == 'x':
             I_p = design.I_py
@@ -113,10 +119,7 @@ class AflLaw:
         """eqs. 21-24 (zeta_4 without the 2 m_b x theta' theta''/(m_b + I_b/r^2) term)."""
         m, g, A = self.m_b, self.g, self.A
         w2 = thdot * thdot
-        return (x,
-                xdot,
-                A * (m * x * w2 + m * g * math.sin(th)),
-                A * (m * xdot * w2 + m * g * thdot * math.cos(th)))
+        return (x, xdot, A * (m * x * w2 + m * g * math.sin(th)), A * (m * xdot * w2 + m * g * thdot * math.cos(th)))
 
     def alpha_beta_raw(self, x: float, xdot: float, th: float, thdot: float) -> tuple:
         """(alpha, beta) of the Appendix, beta unguarded; d zeta_4/dt = alpha + beta tau on eq. 17."""
@@ -126,9 +129,11 @@ class AflLaw:
         B = 1.0 / (m * x * x + self.I_b + self.I_p)
         coupling = 2.0 * m * xdot * thdot + m * g * c
         beta = A * B * coupling
-        alpha = (A * A * m * w2 * (m * x * w2 + m * g * s)
-                 - A * m * g * w2 * s
-                 + beta * (-2.0 * m * x * xdot * thdot + m * g * x * c + m * g * r * s))
+        alpha = (
+            A * A * m * w2 * (m * x * w2 + m * g * s)
+            - A * m * g * w2 * s
+            + beta * (-2.0 * m * x * xdot * thdot + m * g * x * c + m * g * r * s)
+        )
         return alpha, beta
 
     # ------------------------------------------------------------------ law

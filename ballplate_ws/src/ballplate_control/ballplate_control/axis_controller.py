@@ -16,6 +16,7 @@ One ``update`` call = one control period: AFL torque, NN gains and tau_NN, the s
 clamped to the torque limit, then one NN learning step (forward, command, learn, in that order:
 eq. 44 uses x(n) and tau(n), both known once the command is formed).
 """
+
 from __future__ import annotations
 
 import math
@@ -42,26 +43,32 @@ _PRETRAIN_CACHE: dict = {}
 
 @dataclass(slots=True)
 class AxisOutput:
-    tau: float            #: joint torque to command, N m, raw joint convention (= tau_afl + tau_nn, clamped)
-    tau_afl: float        #: AFL share (eq. 26 solved for tau), raw joint convention, unclamped
-    tau_nn: float         #: NN-PID share (eq. 28), raw joint convention; 0 when the NN is off
-    kp: float             #: gains of eq. 28 after the clamp (0 in mode 'afl' or after divergence)
+    tau: float  #: joint torque to command, N m, raw joint convention (= tau_afl + tau_nn, clamped)
+    tau_afl: float  #: AFL share (eq. 26 solved for tau), raw joint convention, unclamped
+    tau_nn: float  #: NN-PID share (eq. 28), raw joint convention; 0 when the NN is off
+    kp: float  #: gains of eq. 28 after the clamp (0 in mode 'afl' or after divergence)
     ki: float
     kd: float
-    nn_active: bool       #: the compensator contributed to this command
-    saturated: bool       #: |tau_afl + tau_nn| exceeded limits.tau_max and was clamped
-    beta_guarded: bool    #: |beta| was raised to its minimum this step
-    diverged: bool        #: the NN has been shut off (latched until reset)
-    message: str          #: '' or what happened (divergence reason, saturation, beta guard)
-    zeta: tuple           #: (zeta_1..zeta_4), eqs. 21-24, law coordinates (= the ball's x, x', ~x'', ~x''')
+    nn_active: bool  #: the compensator contributed to this command
+    saturated: bool  #: |tau_afl + tau_nn| exceeded limits.tau_max and was clamped
+    beta_guarded: bool  #: |beta| was raised to its minimum this step
+    diverged: bool  #: the NN has been shut off (latched until reset)
+    message: str  #: '' or what happened (divergence reason, saturation, beta guard)
+    zeta: tuple  #: (zeta_1..zeta_4), eqs. 21-24, law coordinates (= the ball's x, x', ~x'', ~x''')
     jacobian_sign: float  #: sgn(dx/dtau) used by this step's learning (eq. 44), 0 if no step
 
 
 class AxisController:
     """AFL (+ NN-PID) controller of one plate joint. See the module doc for conventions."""
 
-    def __init__(self, axis: str = 'x', mode: str = 'aflnn', config: AxisConfig | None = None,
-                 design: PlantParams | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        axis: str = 'x',
+        mode: str = 'aflnn',
+        config: AxisConfig | None = None,
+        design: PlantParams | None = None,
+        seed: int = 0,
+    ) -> None:
         if axis not in AXES:
             raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
         if mode not in MODES:
@@ -87,8 +94,9 @@ class AxisController:
                 key = (seed, nn.hidden, nn.init_scale, nn.input_scale, pre)
                 cached = _PRETRAIN_CACHE.get(key)
                 if cached is None:
-                    err = self.network.pretrain(pre.gains, pre.input_range, pre.samples, pre.epochs,
-                                                pre.learning_rate, 0.9, pre.tolerance, seed)
+                    err = self.network.pretrain(
+                        pre.gains, pre.input_range, pre.samples, pre.epochs, pre.learning_rate, 0.9, pre.tolerance, seed
+                    )
                     cached = (tuple(self.network.params), err)
                     if len(_PRETRAIN_CACHE) > 256:
                         _PRETRAIN_CACHE.clear()
@@ -108,7 +116,7 @@ class AxisController:
         self._t_prev: float | None = None
         self._integral = 0.0
         self._x_prev: float | None = None
-        self._tau_hist: list = []             # law torques commanded, newest last (<= 3 kept)
+        self._tau_hist: list = []  # law torques commanded, newest last (<= 3 kept)
         self._jac_prev = self.config.jacobian.initial_sign
         self._calls = 0
         self.diverged = False
@@ -117,8 +125,9 @@ class AxisController:
         self.jacobian_counts = {1.0: 0, -1.0: 0, 0.0: 0}
 
     # ------------------------------------------------------------------ the step
-    def update(self, t: float, pos: float, vel: float, joint_angle: float, joint_rate: float,
-               ref: Sequence[float]) -> AxisOutput:
+    def update(
+        self, t: float, pos: float, vel: float, joint_angle: float, joint_rate: float, ref: Sequence[float]
+    ) -> AxisOutput:
         t, pos, vel = float(t), float(pos), float(vel)
         joint_angle, joint_rate = float(joint_angle), float(joint_rate)
         try:
@@ -130,8 +139,10 @@ class AxisController:
         # one test for all ten inputs: nan/inf propagate through the sum (an overflow of finite
         # values near 1e308 is rejected too, which is just as well)
         if not math.isfinite(t + pos + vel + joint_angle + joint_rate + r[0] + r[1] + r[2] + r[3] + r[4]):
-            raise ValueError(f'non-finite controller input: t={t}, pos={pos}, vel={vel}, '
-                             f'joint_angle={joint_angle}, joint_rate={joint_rate}, ref={r}')
+            raise ValueError(
+                f'non-finite controller input: t={t}, pos={pos}, vel={vel}, '
+                f'joint_angle={joint_angle}, joint_rate={joint_rate}, ref={r}'
+            )
         if self._t_prev is None:
             self._t_start = self._t_prev = t
         elif t < self._t_prev:
@@ -154,7 +165,7 @@ class AxisController:
         active = False
         net = self.network
         if net is not None and cfg.divergence.enabled and not self.diverged:
-            self._check_weights()     # before use, so that a diverged net never adds to a command
+            self._check_weights()  # before use, so that a diverged net never adds to a command
         if net is not None and not self.diverged:
             nn = cfg.nn
             active = (t - self._t_start) >= nn.activation_delay
@@ -176,7 +187,7 @@ class AxisController:
                 active = False
                 kp = ki = kd = 0.0
             elif active:
-                tau_nn = kp * e + ki * ie + kd * de                       # eq. 28
+                tau_nn = kp * e + ki * ie + kd * de  # eq. 28
                 dv = cfg.divergence
                 if dv.enabled:
                     if not math.isfinite(tau_nn) or abs(tau_nn) > dv.tau_nn_max:
@@ -188,7 +199,7 @@ class AxisController:
                         active = False
                         kp = ki = kd = 0.0
 
-        tau_total = tau_afl + tau_nn                                       # eq. 33
+        tau_total = tau_afl + tau_nn  # eq. 33
         tmax = cfg.limits.tau_max
         saturated = abs(tau_total) > tmax
         tau_cmd = max(-tmax, min(tmax, tau_total))
@@ -205,9 +216,21 @@ class AxisController:
                 self._learn(e, self._integral, de, phi, jac)
         if self.diverged:
             messages.append(f'NN diverged ({self.divergence_reason}); AFL only')
-        return AxisOutput(sign * tau_cmd, sign * tau_afl, sign * tau_nn, kp, ki, kd, active,
-                          saturated, afl.beta_guarded, self.diverged, '; '.join(messages),
-                          afl.zeta, used_jac)
+        return AxisOutput(
+            sign * tau_cmd,
+            sign * tau_afl,
+            sign * tau_nn,
+            kp,
+            ki,
+            kd,
+            active,
+            saturated,
+            afl.beta_guarded,
+            self.diverged,
+            '; '.join(messages),
+            afl.zeta,
+            used_jac,
+        )
 
     # ------------------------------------------------------------------ pieces
     def _jacobian(self, x: float, tau: float) -> float:

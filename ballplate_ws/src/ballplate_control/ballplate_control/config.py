@@ -6,6 +6,7 @@ names. ``to_flat()`` gives the dotted names a ROS node declares (as ``controller
 ``from_yaml`` reads ``config/controller.yaml`` style files
 (``/**: ros__parameters: controller: {...}``).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -48,9 +49,10 @@ def _sign(name: str, value: float) -> None:
 @dataclass(frozen=True)
 class AflSection:
     """Sect. 3.1 / Sect. 5."""
-    poles: tuple = (-7.0, -7.0, -7.0, -7.0)        #: real parts of the 4 error-dynamics poles (Sect. 5)
-    poles_imag: tuple = (0.0, 0.0, 0.0, 0.0)       #: imaginary parts (conjugate pairs)
-    beta_min_fraction: float = 0.1                 #: |beta| >= this x beta at rest (guard)
+
+    poles: tuple = (-7.0, -7.0, -7.0, -7.0)  #: real parts of the 4 error-dynamics poles (Sect. 5)
+    poles_imag: tuple = (0.0, 0.0, 0.0, 0.0)  #: imaginary parts (conjugate pairs)
+    beta_min_fraction: float = 0.1  #: |beta| >= this x beta at rest (guard)
 
     def validate(self) -> None:
         if len(self.poles) != 4 or len(self.poles_imag) != 4:
@@ -68,7 +70,7 @@ class AflSection:
 
 @dataclass(frozen=True)
 class LimitsSection:
-    tau_max: float = 2.0     #: |tau| commanded to the joint, N m (plate torque)
+    tau_max: float = 2.0  #: |tau| commanded to the joint, N m (plate torque)
 
     def validate(self) -> None:
         _finite('limits.tau_max', self.tau_max, positive=True)
@@ -77,19 +79,20 @@ class LimitsSection:
 @dataclass(frozen=True)
 class NnSection:
     """Sect. 3.2 / Sect. 6 and the choices the paper leaves open."""
-    eta: float = 0.3                          #: learning rate (Sect. 6)
-    momentum: float = 0.6                     #: momentum rate alpha (Sect. 6)
-    momentum_rule: str = 'classic'            #: 'classic' (usual momentum) or 'paper' (eqs. 35-38 as printed)
-    hidden: int = 5                           #: hidden neurons (Fig. 4)
-    init_scale: float = 0.5                   #: initial weights ~ U(-init_scale, init_scale), seeded
-    activation_delay: float = 1.0             #: s after the first update (Sect. 6)
-    input_scale: tuple = (1.0, 1.0, 1.0)      #: network sees [e, int e, e'] / input_scale
-    gain_min: tuple = (0.0, 0.0, 0.0)         #: clamp of [Kp, Ki, Kd]
+
+    eta: float = 0.3  #: learning rate (Sect. 6)
+    momentum: float = 0.6  #: momentum rate alpha (Sect. 6)
+    momentum_rule: str = 'classic'  #: 'classic' (usual momentum) or 'paper' (eqs. 35-38 as printed)
+    hidden: int = 5  #: hidden neurons (Fig. 4)
+    init_scale: float = 0.5  #: initial weights ~ U(-init_scale, init_scale), seeded
+    activation_delay: float = 1.0  #: s after the first update (Sect. 6)
+    input_scale: tuple = (1.0, 1.0, 1.0)  #: network sees [e, int e, e'] / input_scale
+    gain_min: tuple = (0.0, 0.0, 0.0)  #: clamp of [Kp, Ki, Kd]
     gain_max: tuple = (20.0, 20.0, 5.0)
-    integral_limit: float = 0.2               #: |int e dt| clamp, m s (anti-windup)
-    integral_leak: float = 0.0                #: 1/s; int e decays as exp(-leak dt) per step
-    integrator_start: str = 'activation'      #: integrate from NN activation or from the first update
-    learn_every: int = 1                      #: learning step every n-th update call
+    integral_limit: float = 0.2  #: |int e dt| clamp, m s (anti-windup)
+    integral_leak: float = 0.0  #: 1/s; int e decays as exp(-leak dt) per step
+    integrator_start: str = 'activation'  #: integrate from NN activation or from the first update
+    learn_every: int = 1  #: learning step every n-th update call
 
     def validate(self) -> None:
         _finite('nn.eta', self.eta, nonneg=True)
@@ -108,8 +111,9 @@ class NnSection:
             _finite('nn.gain_min', lo)
             _finite('nn.gain_max', hi)
             if lo > hi:
-                raise ValueError(f'controller parameter nn.gain_min {self.gain_min} exceeds '
-                                 f'nn.gain_max {self.gain_max}')
+                raise ValueError(
+                    f'controller parameter nn.gain_min {self.gain_min} exceeds nn.gain_max {self.gain_max}'
+                )
         _finite('nn.integral_limit', self.integral_limit, positive=True)
         _finite('nn.integral_leak', self.integral_leak, nonneg=True)
         _choice('nn.integrator_start', self.integrator_start, INTEGRATOR_STARTS)
@@ -120,12 +124,13 @@ class NnSection:
 @dataclass(frozen=True)
 class JacobianSection:
     """dx/dtau of eq. 44, in the law's coordinates (after the y-axis sign mapping)."""
-    mode: str = 'eq44'                 #: 'eq44': sgn(dx/dtau) finite difference; 'constant'
-    constant_sign: float = 1.0         #: used by mode 'constant' and by zero_dtau 'constant'
-    zero_dtau: str = 'keep'            #: |dtau| <= dtau_eps: 'keep' previous sign, 'zero', 'constant'
-    dtau_eps: float = 1e-9             #: N m
-    initial_sign: float = 1.0          #: the "previous sign" before any difference exists
-    tau_lag: int = 0                   #: 0: dtau = tau(n)-tau(n-1) as printed; 1: tau(n-1)-tau(n-2)
+
+    mode: str = 'eq44'  #: 'eq44': sgn(dx/dtau) finite difference; 'constant'
+    constant_sign: float = 1.0  #: used by mode 'constant' and by zero_dtau 'constant'
+    zero_dtau: str = 'keep'  #: |dtau| <= dtau_eps: 'keep' previous sign, 'zero', 'constant'
+    dtau_eps: float = 1e-9  #: N m
+    initial_sign: float = 1.0  #: the "previous sign" before any difference exists
+    tau_lag: int = 0  #: 0: dtau = tau(n)-tau(n-1) as printed; 1: tau(n-1)-tau(n-2)
 
     def validate(self) -> None:
         _choice('jacobian.mode', self.mode, JACOBIAN_MODES)
@@ -140,13 +145,14 @@ class JacobianSection:
 @dataclass(frozen=True)
 class PretrainSection:
     """Offline training to a hand-tuned gain set (end of Sect. 3.2, Sect. 5)."""
+
     enabled: bool = True
-    gains: tuple = (1.0, 1.0, 0.1)             #: (Kp, Ki, Kd) target (Sect. 5)
-    input_range: tuple = (0.15, 0.1, 1.0)      #: +- box of raw [e (m), int e (m s), e' (m/s)]
+    gains: tuple = (1.0, 1.0, 0.1)  #: (Kp, Ki, Kd) target (Sect. 5)
+    input_range: tuple = (0.15, 0.1, 1.0)  #: +- box of raw [e (m), int e (m s), e' (m/s)]
     samples: int = 256
     epochs: int = 1500
     learning_rate: float = 0.5
-    tolerance: float = 1e-3                    #: max |phi - gains| on the training batch
+    tolerance: float = 1e-3  #: max |phi - gains| on the training batch
 
     def validate(self) -> None:
         if len(self.gains) != 3 or len(self.input_range) != 3:
@@ -164,10 +170,11 @@ class PretrainSection:
 @dataclass(frozen=True)
 class DivergenceSection:
     """When the NN is declared diverged and the controller falls back to AFL alone (latched)."""
+
     enabled: bool = True
-    max_weight_norm: float = 100.0     #: Euclidean norm of all weights and biases
-    tau_nn_max: float = 1.0            #: |tau_NN|, N m
-    error_limit: float = 0.3           #: |e| while the NN is on, m (2x the plate half-width)
+    max_weight_norm: float = 100.0  #: Euclidean norm of all weights and biases
+    tau_nn_max: float = 1.0  #: |tau_NN|, N m
+    error_limit: float = 0.3  #: |e| while the NN is on, m (2x the plate half-width)
 
     def validate(self) -> None:
         _finite('divergence.max_weight_norm', self.max_weight_norm, positive=True)
@@ -236,6 +243,7 @@ def _flatten(values: Mapping[str, Any], prefix: str = '') -> dict:
 @dataclass(frozen=True)
 class AxisConfig:
     """All parameters of one axis controller; ``AxisConfig()`` = the paper's defaults."""
+
     afl: AflSection = field(default_factory=AflSection)
     limits: LimitsSection = field(default_factory=LimitsSection)
     nn: NnSection = field(default_factory=NnSection)
@@ -267,8 +275,10 @@ class AxisConfig:
             default = known[leaf].default
             per_section[section][leaf] = _coerce(key, default, value)
         if unknown:
-            raise ValueError(f'unknown controller parameter(s): {", ".join(sorted(unknown))}; '
-                             f'known: {", ".join(sorted(cls().to_flat()))}')
+            raise ValueError(
+                f'unknown controller parameter(s): {", ".join(sorted(unknown))}; '
+                f'known: {", ".join(sorted(cls().to_flat()))}'
+            )
         return cls(**{name: _SECTIONS[name](**kw) for name, kw in per_section.items()})
 
     @classmethod

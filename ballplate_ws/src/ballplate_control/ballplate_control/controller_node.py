@@ -8,6 +8,7 @@ an exception in the law -- gives zero torque for that sample, a rate-limited err
 diagnostic; the node keeps running. A repeated sample stamp (the lockstep simulator re-sends an
 unanswered sample) is answered with the cached command without running the law again.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -28,7 +29,7 @@ from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.inputs import STALE, WAIT, InputBuffer
 
 COMMAND_QOS = stream_qos()
-REFERENCE_QOS = stream_qos(transient=True)   # transient-local: a late controller still gets the t = 0 reference
+REFERENCE_QOS = stream_qos(transient=True)  # transient-local: a late controller still gets the t = 0 reference
 
 
 def flatten(mapping, prefix=''):
@@ -46,8 +47,11 @@ def ros_value(value):
     """A declarable parameter default (ROS has no tuples or None)."""
     if isinstance(value, tuple):
         value = list(value)
-    if isinstance(value, list) and value and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+    if (
+        isinstance(value, list)
+        and value
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    ):
         return [float(v) for v in value]
     return value
 
@@ -55,45 +59,91 @@ def ros_value(value):
 class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__('controller')
-        self.axis = declare(self, 'axis', 'x', 'Ball axis this process controls (x tilts plate_y, '
-                            'y tilts plate_x).', choices=itf.AXES, read_only=True)
-        self.mode = declare(self, 'mode', 'aflnn', 'afl (base controller alone) or aflnn (with the '
-                            'NN-PID compensator, eq. 33).', choices=('afl', 'aflnn'), read_only=True)
-        seed = declare(self, 'seed', 0, 'Run seed; the axis derives its NN weight seed from it.', (0, 2**31 - 1),
-                       read_only=True)
+        self.axis = declare(
+            self,
+            'axis',
+            'x',
+            'Ball axis this process controls (x tilts plate_y, y tilts plate_x).',
+            choices=itf.AXES,
+            read_only=True,
+        )
+        self.mode = declare(
+            self,
+            'mode',
+            'aflnn',
+            'afl (base controller alone) or aflnn (with the NN-PID compensator, eq. 33).',
+            choices=('afl', 'aflnn'),
+            read_only=True,
+        )
+        seed = declare(
+            self, 'seed', 0, 'Run seed; the axis derives its NN weight seed from it.', (0, 2**31 - 1), read_only=True
+        )
         self.joint = itf.JOINT_FOR_AXIS[self.axis]
         self.axis_index = itf.AXES.index(self.axis)
-        sync = declare(self, 'sync_inputs', 'auto', 'Input policy: synchronised (lockstep stamps), latest, '
-                       'or auto (synchronised when use_sim_time).', choices=('auto', 'synchronised', 'latest'),
-                       read_only=True)
+        sync = declare(
+            self,
+            'sync_inputs',
+            'auto',
+            'Input policy: synchronised (lockstep stamps), latest, or auto (synchronised when use_sim_time).',
+            choices=('auto', 'synchronised', 'latest'),
+            read_only=True,
+        )
         use_sim_time = self.get_parameter('use_sim_time').value
         synchronised = sync == 'synchronised' or (sync == 'auto' and use_sim_time)
-        ball_timeout = declare(self, 'ball_timeout', 0.1, 'Ball state older than this (s) vs the joint '
-                               'sample is stale: zero torque.', (0.001, 10.0))
-        ref_timeout = declare(self, 'reference_timeout', 0.5, 'Reference older than this (s) is stale.',
-                              (0.001, 60.0))
-        self.wait_timeout = declare(self, 'sync_timeout', 2.0, 'Synchronised policy: wall seconds to wait '
-                                    'for a sample\'s inputs before answering it with zero torque.', (0.001, 600.0))
-        self.position_limit = declare(self, 'position_limit', 0.2, 'A ball beyond this (m) from the centre '
-                                      'is out of range: zero torque.', (0.0, 10.0))
-        self.angle_limit = declare(self, 'angle_limit', 0.35, 'A plate angle beyond this (rad) is out of '
-                                   'range: zero torque.', (0.0, 3.2))
+        ball_timeout = declare(
+            self,
+            'ball_timeout',
+            0.1,
+            'Ball state older than this (s) vs the joint sample is stale: zero torque.',
+            (0.001, 10.0),
+        )
+        ref_timeout = declare(self, 'reference_timeout', 0.5, 'Reference older than this (s) is stale.', (0.001, 60.0))
+        self.wait_timeout = declare(
+            self,
+            'sync_timeout',
+            2.0,
+            "Synchronised policy: wall seconds to wait for a sample's inputs before answering it with zero torque.",
+            (0.001, 600.0),
+        )
+        self.position_limit = declare(
+            self,
+            'position_limit',
+            0.2,
+            'A ball beyond this (m) from the centre is out of range: zero torque.',
+            (0.0, 10.0),
+        )
+        self.angle_limit = declare(
+            self, 'angle_limit', 0.35, 'A plate angle beyond this (rad) is out of range: zero torque.', (0.0, 3.2)
+        )
         design = declare_plant_params(self)
         config_defaults = flatten(dataclasses.asdict(AxisConfig()))
-        config_values = {name: declare(self, f'controller.{name}', ros_value(default),
-                                       f'AxisConfig.{name} (docs/controller.md).', read_only=True)
-                         for name, default in config_defaults.items() if ros_value(default) is not None}
-        self.law = AxisController(axis=self.axis, mode=self.mode, config=AxisConfig.from_mapping(config_values),
-                                  design=design, seed=axis_seed(seed, self.axis))
+        config_values = {
+            name: declare(
+                self,
+                f'controller.{name}',
+                ros_value(default),
+                f'AxisConfig.{name} (docs/controller.md).',
+                read_only=True,
+            )
+            for name, default in config_defaults.items()
+            if ros_value(default) is not None
+        }
+        self.law = AxisController(
+            axis=self.axis,
+            mode=self.mode,
+            config=AxisConfig.from_mapping(config_values),
+            design=design,
+            seed=axis_seed(seed, self.axis),
+        )
         self.inputs = InputBuffer(synchronised, ball_timeout, ref_timeout)
 
         self.pub_cmd = self.create_publisher(JointState, itf.TOPIC_EFFORT_COMMAND, COMMAND_QOS)
-        self.pub_internals = self.create_publisher(JointState, itf.TOPIC_INTERNALS.format(axis=self.axis),
-                                                   COMMAND_QOS)
+        self.pub_internals = self.create_publisher(JointState, itf.TOPIC_INTERNALS.format(axis=self.axis), COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Odometry, itf.TOPIC_BALL_STATE, self._on_ball, qos_profile_sensor_data, raw=True)
-        self.create_subscription(JointState, itf.TOPIC_REFERENCE.format(axis=self.axis), self._on_reference,
-                                 REFERENCE_QOS, raw=True)
+        self.create_subscription(
+            JointState, itf.TOPIC_REFERENCE.format(axis=self.axis), self._on_reference, REFERENCE_QOS, raw=True
+        )
         self.create_subscription(JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data, raw=True)
         # Wall-clock timers: in lockstep, sim time stands still while a sample waits for inputs.
         steady = steady_clock()
@@ -102,12 +152,20 @@ class ControllerNode(Node):
 
         #: (stamp_ns, angle, rate, first wall time) awaiting inputs
         self.pending: tuple[int, float, float, float] | None = None
-        self.last_answer: tuple[int, float] | None = None     # (stamp_ns, tau)
+        self.last_answer: tuple[int, float] | None = None  # (stamp_ns, tau)
         self.status = (DiagnosticStatus.OK, 'waiting for samples')
-        self.counts = {'samples': 0, 'zero_torque': 0, 'rejected_inputs': 0, 'repeats': 0,
-                       'waited_ball': 0, 'waited_reference': 0}
-        self.get_logger().info(f'controller axis={self.axis} mode={self.mode} joint={self.joint} '
-                               f'inputs={"synchronised" if synchronised else "latest"}')
+        self.counts = {
+            'samples': 0,
+            'zero_torque': 0,
+            'rejected_inputs': 0,
+            'repeats': 0,
+            'waited_ball': 0,
+            'waited_reference': 0,
+        }
+        self.get_logger().info(
+            f'controller axis={self.axis} mode={self.mode} joint={self.joint} '
+            f'inputs={"synchronised" if synchronised else "latest"}'
+        )
 
     # ------------------------------------------------------------------ inputs
     def _error(self, text: str) -> None:
@@ -186,7 +244,7 @@ class ControllerNode(Node):
             self._answer_zero(stamp_ns, selection.reason)
             return
         ball, reference = selection.ball, selection.reference
-        assert ball is not None and reference is not None      # a READY selection carries both
+        assert ball is not None and reference is not None  # a READY selection carries both
         problem = None
         if not (math.isfinite(angle) and math.isfinite(rate)):
             problem = f'joint {self.joint} not finite: angle={angle}, rate={rate}'
@@ -212,10 +270,22 @@ class ControllerNode(Node):
         self.last_answer = (stamp_ns, out.tau)
         self.counts['samples'] += 1
         self._publish_command(stamp_ns, out.tau)
-        self.pub_internals.publish(cdr.encode_joint_state(
-            stamp_ns, itf.PLATE_FRAME, itf.INTERNALS_NAMES,
-            (float(out.tau), float(out.tau_afl), float(out.tau_nn), float(out.kp), float(out.ki),
-             float(out.kd), 1.0 if out.nn_active else 0.0)))
+        self.pub_internals.publish(
+            cdr.encode_joint_state(
+                stamp_ns,
+                itf.PLATE_FRAME,
+                itf.INTERNALS_NAMES,
+                (
+                    float(out.tau),
+                    float(out.tau_afl),
+                    float(out.tau_nn),
+                    float(out.kp),
+                    float(out.ki),
+                    float(out.kd),
+                    1.0 if out.nn_active else 0.0,
+                ),
+            )
+        )
 
     def _answer_zero(self, stamp_ns: int, reason: str) -> None:
         self.counts['zero_torque'] += 1
@@ -224,13 +294,13 @@ class ControllerNode(Node):
         self._publish_command(stamp_ns, 0.0)
 
     def _publish_command(self, stamp_ns: int, tau: float) -> None:
-        self.pub_cmd.publish(cdr.encode_joint_state(stamp_ns, itf.PLATE_FRAME, (self.joint,),
-                                                    effort=(float(tau),)))
+        self.pub_cmd.publish(cdr.encode_joint_state(stamp_ns, itf.PLATE_FRAME, (self.joint,), effort=(float(tau),)))
 
     def _publish_diagnostics(self) -> None:
         level, text = self.status
-        status = DiagnosticStatus(level=level, name=f'ballplate/controller_{self.axis}', message=text,
-                                  hardware_id=f'controller_{self.axis}')
+        status = DiagnosticStatus(
+            level=level, name=f'ballplate/controller_{self.axis}', message=text, hardware_id=f'controller_{self.axis}'
+        )
         status.values = [KeyValue(key=k, value=str(v)) for k, v in self.counts.items()]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()

@@ -9,12 +9,13 @@ Two policies (docs/graph.md, "Time"):
   the newest of each stamped <= t_k. Message arrival order across topics is not deterministic,
   stamps are, so this makes a lockstep graph run reproduce the headless runner exactly.
 """
+
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Optional, Sequence, Tuple
 
 READY, WAIT, STALE = 'ready', 'wait', 'stale'
 
@@ -28,21 +29,20 @@ class BallSample:
 
 @dataclass(frozen=True)
 class Selection:
-    status: str                       #: READY, WAIT or STALE
-    ball: Optional[BallSample] = None
-    reference: Optional[Tuple[float, ...]] = None
+    status: str  #: READY, WAIT or STALE
+    ball: BallSample | None = None
+    reference: tuple[float, ...] | None = None
     reason: str = ''
 
 
 class InputBuffer:
-    def __init__(self, synchronised: bool, ball_timeout_s: float, reference_timeout_s: float,
-                 depth: int = 64) -> None:
+    def __init__(self, synchronised: bool, ball_timeout_s: float, reference_timeout_s: float, depth: int = 64) -> None:
         self.synchronised = synchronised
         self.ball_timeout_ns = int(ball_timeout_s * 1e9)
         self.reference_timeout_ns = int(reference_timeout_s * 1e9)
         self._balls: deque = deque(maxlen=depth)
         self._refs: deque = deque(maxlen=depth)
-        self._last_ball_used: Optional[int] = None
+        self._last_ball_used: int | None = None
 
     # ---- inputs (validated at the boundary: the node logs the ValueError)
     def add_ball(self, stamp_ns: int, position: float, velocity: float) -> None:
@@ -52,7 +52,7 @@ class InputBuffer:
 
     def add_reference(self, stamp_ns: int, values: Sequence[float]) -> None:
         if len(values) != 5:
-            raise ValueError(f'reference needs 5 values (x_d..x_d\'\'\'\'), got {len(values)}')
+            raise ValueError(f"reference needs 5 values (x_d..x_d''''), got {len(values)}")
         if not all(math.isfinite(v) for v in values):
             raise ValueError(f'reference not finite: {list(values)}')
         self._refs.append((int(stamp_ns), tuple(float(v) for v in values)))

@@ -14,6 +14,7 @@ its arithmetic (bench/bench_control.py measures both). Parameter layout of ``Pid
     [4H, 7H)     w_kj, output k from hidden j, index 4H + k*H + j
     [7H, 7H+3)   b_k
 """
+
 from __future__ import annotations
 
 import math
@@ -31,8 +32,7 @@ def n_params(hidden: int) -> int:
     return N_IN * hidden + hidden + N_OUT * hidden + N_OUT
 
 
-def momentum_step(params: list, grads: Sequence[float], memory: list, eta: float, alpha: float,
-                  rule: str) -> None:
+def momentum_step(params: list, grads: Sequence[float], memory: list, eta: float, alpha: float, rule: str) -> None:
     """One update of eqs. 35-38, in place on ``params`` and ``memory``.
 
     'paper'   (as printed): w(n+1) = w(n) - eta dw(n) + alpha dw(n-1); memory holds dw(n-1), the
@@ -55,8 +55,9 @@ def momentum_step(params: list, grads: Sequence[float], memory: list, eta: float
 class PidNetwork:
     """The 3-H-3 tanh/linear network of Fig. 4 with its forward pass and back-propagation."""
 
-    def __init__(self, hidden: int = 5, init_scale: float = 0.5, seed: int = 0,
-                 input_scale: Sequence[float] = (1.0, 1.0, 1.0)) -> None:
+    def __init__(
+        self, hidden: int = 5, init_scale: float = 0.5, seed: int = 0, input_scale: Sequence[float] = (1.0, 1.0, 1.0)
+    ) -> None:
         if int(hidden) != hidden or hidden < 1:
             raise ValueError(f'hidden layer size must be a positive integer, got {hidden!r}')
         if not (math.isfinite(init_scale) and init_scale >= 0.0):
@@ -67,12 +68,12 @@ class PidNetwork:
         self.hidden = int(hidden)
         self.input_scale = tuple(scale)
         self._inv_scale = tuple(1.0 / v for v in scale)
-        rng = random.Random(seed)      # seedable, independent of numpy's global state
+        rng = random.Random(seed)  # seedable, independent of numpy's global state
         self.params = [rng.uniform(-init_scale, init_scale) for _ in range(n_params(self.hidden))]
         H = self.hidden
         self.o_b1, self.o_w2, self.o_b2 = 3 * H, 4 * H, 7 * H
-        self._s = [0.0, 0.0, 0.0]       # scaled inputs of the last forward pass
-        self._h = [0.0] * H             # hidden activations of the last forward pass
+        self._s = [0.0, 0.0, 0.0]  # scaled inputs of the last forward pass
+        self._h = [0.0] * H  # hidden activations of the last forward pass
 
     # ------------------------------------------------------------------ forward / backward
     def forward(self, e: float, ie: float, de: float) -> list:
@@ -86,7 +87,7 @@ class PidNetwork:
         tanh = math.tanh
         for j in range(H):
             q = 3 * j
-            h[j] = tanh(p[q] * s0 + p[q + 1] * s1 + p[q + 2] * s2 + p[ob1 + j])   # eq. 31
+            h[j] = tanh(p[q] * s0 + p[q + 1] * s1 + p[q + 2] * s2 + p[ob1 + j])  # eq. 31
         out = []
         ow2, ob2 = self.o_w2, self.o_b2
         for k in range(N_OUT):
@@ -94,7 +95,7 @@ class PidNetwork:
             q = ow2 + k * H
             for j in range(H):
                 acc += p[q + j] * h[j]
-            out.append(acc)                                                     # eq. 32
+            out.append(acc)  # eq. 32
         return out
 
     def backprop(self, dphi: Sequence[float]) -> list:
@@ -128,13 +129,21 @@ class PidNetwork:
     # ------------------------------------------------------------------ health
     def weight_norm(self) -> float:
         """Euclidean norm of all weights and biases (nan if any is non-finite)."""
-        norm = math.hypot(*self.params)          # one C call; inf/nan propagate
+        norm = math.hypot(*self.params)  # one C call; inf/nan propagate
         return norm if math.isfinite(norm) else math.nan
 
     # ------------------------------------------------------------------ offline pre-training
-    def pretrain(self, target: Sequence[float], input_range: Sequence[float], samples: int = 256,
-                 epochs: int = 1500, learning_rate: float = 0.5, momentum: float = 0.9,
-                 tolerance: float = 1e-3, seed: int = 0) -> float:
+    def pretrain(
+        self,
+        target: Sequence[float],
+        input_range: Sequence[float],
+        samples: int = 256,
+        epochs: int = 1500,
+        learning_rate: float = 0.5,
+        momentum: float = 0.9,
+        tolerance: float = 1e-3,
+        seed: int = 0,
+    ) -> float:
         """Supervised regression so that phi(S) = target over the input box (end of Sect. 3.2).
 
         Inputs are drawn uniformly from +-input_range (raw units, before ``input_scale``), plus the
@@ -155,10 +164,10 @@ class PidNetwork:
         S = raw / np.asarray(self.input_scale)
         T = np.asarray([float(v) for v in target])
         p = np.asarray(self.params)
-        W1 = p[:3 * H].reshape(H, N_IN).copy()
-        b1 = p[3 * H:4 * H].copy()
-        W2 = p[4 * H:7 * H].reshape(N_OUT, H).copy()
-        b2 = p[7 * H:].copy()
+        W1 = p[: 3 * H].reshape(H, N_IN).copy()
+        b1 = p[3 * H : 4 * H].copy()
+        W2 = p[4 * H : 7 * H].reshape(N_OUT, H).copy()
+        b2 = p[7 * H :].copy()
         # warm start: the output biases that fit the target on average with the initial weights
         b2 = T - (np.tanh(S @ W1.T + b1) @ W2.T).mean(axis=0)
         vel = [np.zeros_like(a) for a in (W1, b1, W2, b2)]
@@ -169,7 +178,7 @@ class PidNetwork:
 
         for _ in range(int(epochs)):
             Hid = np.tanh(S @ W1.T + b1)
-            err = Hid @ W2.T + b2 - T                       # (n, 3)
+            err = Hid @ W2.T + b2 - T  # (n, 3)
             if float(np.max(np.abs(err))) < tolerance:
                 break
             gW2 = err.T @ Hid / n
@@ -184,8 +193,8 @@ class PidNetwork:
         worst = worst_error() if np.all(np.isfinite(W1)) and np.all(np.isfinite(W2)) else math.inf
         if not worst < tolerance:
             if not (np.all(np.isfinite(W1)) and np.all(np.isfinite(b1))):
-                W1 = p[:3 * H].reshape(H, N_IN).copy()
-                b1 = p[3 * H:4 * H].copy()
+                W1 = p[: 3 * H].reshape(H, N_IN).copy()
+                b1 = p[3 * H : 4 * H].copy()
             design = np.hstack([np.tanh(S @ W1.T + b1), np.ones((n, 1))])
             sol, *_ = np.linalg.lstsq(design, np.tile(T, (n, 1)), rcond=None)
             W2 = sol[:H].T.copy()

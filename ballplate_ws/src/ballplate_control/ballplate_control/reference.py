@@ -5,6 +5,7 @@ r(t) = (1 - s) r_old(t) + s r_new(t - t_s), s = S((t - t_s)/T), with S the degre
 whose first four derivatives vanish at both ends; derivatives of the blend follow from Leibniz'
 rule, so x_d'''' stays continuous and the AFL law (eq. 27) sees no impulse.
 """
+
 from __future__ import annotations
 
 from math import comb
@@ -23,7 +24,7 @@ def smoothstep9(u: float, duration: float) -> np.ndarray:
         return np.array([1.0, 0, 0, 0, 0])
     out, poly = np.empty(5), _SMOOTHSTEP9
     for n in range(5):
-        out[n] = poly(u) / duration ** n
+        out[n] = poly(u) / duration**n
         poly = poly.deriv()
     return out
 

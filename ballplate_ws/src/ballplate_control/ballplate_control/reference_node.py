@@ -9,6 +9,7 @@ sim-time timer that missed its wake-up stalled that loop for the controllers' 2 
 and they answered with zero torque); it also publishes once at start-up so the first sample
 (t = 0) has its reference.
 """
+
 from __future__ import annotations
 
 import math
@@ -26,7 +27,7 @@ from ballplate_common.scenarios import SCENARIOS, get_scenario
 from ballplate_control.reference import ReferenceGenerator
 from ballplate_control.trajectories import make_trajectory
 
-REFERENCE_QOS = stream_qos(transient=True)   # transient-local: a late controller still gets the t = 0 reference
+REFERENCE_QOS = stream_qos(transient=True)  # transient-local: a late controller still gets the t = 0 reference
 TRAJECTORY_KINDS = ('fixed', 'circle', 'figure8')
 #: At most this many grid stamps are published at once after a stall (real time).
 MAX_CATCH_UP = 100
@@ -38,8 +39,9 @@ def trajectory_from_values(values: dict):
     """Build a trajectory from the node's shape parameters (raises ValueError on bad values)."""
     kind = values['trajectory']
     if kind == 'fixed':
-        return make_trajectory('fixed', target=(values['target_x'], values['target_y']),
-                               transition_s=values['transition_s'])
+        return make_trajectory(
+            'fixed', target=(values['target_x'], values['target_y']), transition_s=values['transition_s']
+        )
     if kind == 'circle':
         return make_trajectory('circle', radius=values['radius'], omega=values['omega'])
     if kind == 'figure8':
@@ -50,47 +52,76 @@ def trajectory_from_values(values: dict):
 class ReferenceNode(Node):
     def __init__(self) -> None:
         super().__init__('reference')
-        scenario_name = declare(self, 'scenario', 'circle', 'Scenario whose trajectory is the default.',
-                                choices=tuple(SCENARIOS), read_only=True)
+        scenario_name = declare(
+            self,
+            'scenario',
+            'circle',
+            'Scenario whose trajectory is the default.',
+            choices=tuple(SCENARIOS),
+            read_only=True,
+        )
         scenario = get_scenario(scenario_name)
         tp = scenario.trajectory_params
         target = tp.get('target', (0.0, 0.0))
         self.values = {
-            'trajectory': declare(self, 'trajectory', scenario.trajectory, 'Trajectory kind.',
-                                  choices=TRAJECTORY_KINDS),
+            'trajectory': declare(
+                self, 'trajectory', scenario.trajectory, 'Trajectory kind.', choices=TRAJECTORY_KINDS
+            ),
             'target_x': declare(self, 'target_x', float(target[0]), 'Fixed point x, m.', (-0.15, 0.15)),
             'target_y': declare(self, 'target_y', float(target[1]), 'Fixed point y, m.', (-0.15, 0.15)),
-            'radius': declare(self, 'radius', float(tp.get('radius', 0.06)), 'Circle/figure-eight radius, m.',
-                              (0.0, 0.15)),
+            'radius': declare(
+                self, 'radius', float(tp.get('radius', 0.06)), 'Circle/figure-eight radius, m.', (0.0, 0.15)
+            ),
             'omega': declare(self, 'omega', float(tp.get('omega', 6.0)), 'Angular rate, rad/s.', (0.0, 50.0)),
-            'transition_s': declare(self, 'transition_s', float(tp.get('transition_s', 0.0)),
-                                    'Fixed point: smooth transition time from the start, s (0: a step).',
-                                    (0.0, 60.0)),
+            'transition_s': declare(
+                self,
+                'transition_s',
+                float(tp.get('transition_s', 0.0)),
+                'Fixed point: smooth transition time from the start, s (0: a step).',
+                (0.0, 60.0),
+            ),
         }
         self.blend_s = declare(self, 'blend_s', 1.0, 'Blend time when retargeting at run time, s.', (0.0, 60.0))
         rate = declare(self, 'rate', 100.0, 'Publishing rate, Hz (node clock).', (1.0, 2000.0), read_only=True)
-        self.lookahead_ns = int(round(1e9 * declare(
-            self, 'lookahead', 0.01, 'Publish the reference for now + lookahead (s), one control period '
-            'by default, so a controller never waits for it (it uses the newest stamped <= its sample).',
-            (0.0, 1.0), read_only=True)))
+        self.lookahead_ns = int(
+            round(
+                1e9
+                * declare(
+                    self,
+                    'lookahead',
+                    0.01,
+                    'Publish the reference for now + lookahead (s), one control period '
+                    'by default, so a controller never waits for it (it uses the newest stamped <= its sample).',
+                    (0.0, 1.0),
+                    read_only=True,
+                )
+            )
+        )
         # Trajectory time starts when this node does: t = 0 under a lockstep /clock (which starts at
         # 0), the node's start in real time (so a circle starts at its t = 0 point, not at a phase
         # set by the wall clock's epoch).
-        self.generator = ReferenceGenerator(trajectory_from_values(self.values),
-                                            t0=self.get_clock().now().nanoseconds * 1e-9)
-        self.publishers_ = {axis: self.create_publisher(JointState, itf.TOPIC_REFERENCE.format(axis=axis),
-                                                        REFERENCE_QOS) for axis in itf.AXES}
+        self.generator = ReferenceGenerator(
+            trajectory_from_values(self.values), t0=self.get_clock().now().nanoseconds * 1e-9
+        )
+        self.publishers_ = {
+            axis: self.create_publisher(JointState, itf.TOPIC_REFERENCE.format(axis=axis), REFERENCE_QOS)
+            for axis in itf.AXES
+        }
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_subscription(PointStamped, itf.TOPIC_REFERENCE_GOAL, self._on_goal, 10)
         self.period_ns = int(round(1e9 / rate))
         now_ns = self.get_clock().now().nanoseconds
-        self.next_stamp_ns = now_ns - now_ns % self.period_ns    # the grid point at or before now
+        self.next_stamp_ns = now_ns - now_ns % self.period_ns  # the grid point at or before now
         self.create_timer(1.0 / rate, self._publish)
         if self.get_parameter('use_sim_time').value:
             # the time itself, not the node clock: this callback may run before the time source's
-            self.create_subscription(Clock, '/clock', lambda msg: self._publish(
-                msg.clock.sec * 1_000_000_000 + msg.clock.nanosec), stream_qos())
-        self._publish()                  # the first sample (t = 0 in simulation) has its reference
+            self.create_subscription(
+                Clock,
+                '/clock',
+                lambda msg: self._publish(msg.clock.sec * 1_000_000_000 + msg.clock.nanosec),
+                stream_qos(),
+            )
+        self._publish()  # the first sample (t = 0 in simulation) has its reference
         self.get_logger().info(f'reference: scenario {scenario_name}, {self.values}')
 
     def _now(self) -> float:
@@ -111,14 +142,15 @@ class ReferenceNode(Node):
             self._publish_at(self.next_stamp_ns)
             self.next_stamp_ns += self.period_ns
             burst += 1
-        if self.next_stamp_ns <= horizon_ns:      # after a long stall: skip ahead, don't flood
+        if self.next_stamp_ns <= horizon_ns:  # after a long stall: skip ahead, don't flood
             self.next_stamp_ns = horizon_ns - horizon_ns % self.period_ns + self.period_ns
 
     def _publish_at(self, stamp_ns: int) -> None:
         ref = self.generator.sample(stamp_ns * 1e-9)
         for row, axis in enumerate(itf.AXES):
-            self.publishers_[axis].publish(cdr.encode_joint_state(
-                stamp_ns, itf.PLATE_FRAME, itf.REFERENCE_NAMES, [float(v) for v in ref[row]]))
+            self.publishers_[axis].publish(
+                cdr.encode_joint_state(stamp_ns, itf.PLATE_FRAME, itf.REFERENCE_NAMES, [float(v) for v in ref[row]])
+            )
 
     def _retarget(self, values: dict) -> None:
         trajectory = trajectory_from_values(values)

@@ -18,6 +18,7 @@ x_d''''], row 1 the y axis. ``make_trajectory(kind, **params)`` builds one of:
 Every point must stay within ``half_width`` (default 0.15 m, the plate's half-width) of the centre
 on each axis; bad parameters raise ValueError.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,7 +30,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ballplate_common.scenarios import Scenario
 
-PLATE_HALF_WIDTH = 0.15   #: m; default bound on |x_d|, |y_d|
+PLATE_HALF_WIDTH = 0.15  #: m; default bound on |x_d|, |y_d|
 KINDS = ('fixed', 'circle', 'figure8', 'square')
 
 
@@ -62,11 +63,13 @@ def smoothstep7(u: float) -> tuple:
     u2 = u * u
     u3 = u2 * u
     u4 = u3 * u
-    return (35 * u4 - 84 * u4 * u + 70 * u4 * u2 - 20 * u4 * u3,
-            140 * u3 - 420 * u4 + 420 * u4 * u - 140 * u4 * u2,
-            420 * u2 - 1680 * u3 + 2100 * u4 - 840 * u4 * u,
-            840 * u - 5040 * u2 + 8400 * u3 - 4200 * u4,
-            840 - 10080 * u + 25200 * u2 - 16800 * u3)
+    return (
+        35 * u4 - 84 * u4 * u + 70 * u4 * u2 - 20 * u4 * u3,
+        140 * u3 - 420 * u4 + 420 * u4 * u - 140 * u4 * u2,
+        420 * u2 - 1680 * u3 + 2100 * u4 - 840 * u4 * u,
+        840 * u - 5040 * u2 + 8400 * u3 - 4200 * u4,
+        840 - 10080 * u + 25200 * u2 - 16800 * u3,
+    )
 
 
 def _ramp(t: float, t0: float, duration: float) -> tuple:
@@ -75,7 +78,7 @@ def _ramp(t: float, t0: float, duration: float) -> tuple:
         return (1.0 if t >= t0 else 0.0, 0.0, 0.0, 0.0, 0.0)
     s = smoothstep7((t - t0) / duration)
     inv = 1.0 / duration
-    return (s[0], s[1] * inv, s[2] * inv ** 2, s[3] * inv ** 3, s[4] * inv ** 4)
+    return (s[0], s[1] * inv, s[2] * inv**2, s[3] * inv**3, s[4] * inv**4)
 
 
 def _sin_derivs(amplitude: float, omega: float, phase: float, t: float) -> tuple:
@@ -83,8 +86,7 @@ def _sin_derivs(amplitude: float, omega: float, phase: float, t: float) -> tuple
     a = omega * t + phase
     s, c = math.sin(a), math.cos(a)
     w = omega
-    return (amplitude * s, amplitude * w * c, -amplitude * w ** 2 * s, -amplitude * w ** 3 * c,
-            amplitude * w ** 4 * s)
+    return (amplitude * s, amplitude * w * c, -amplitude * w**2 * s, -amplitude * w**3 * c, amplitude * w**4 * s)
 
 
 _BINOM4 = ((1,), (1, 1), (1, 2, 1), (1, 3, 3, 1), (1, 4, 6, 4, 1))
@@ -104,7 +106,7 @@ class Trajectory:
         self.params = dict(params)
         self.half_width = half_width
 
-    def _rows(self, t: float) -> tuple:     # pragma: no cover - abstract
+    def _rows(self, t: float) -> tuple:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def sample(self, t: float) -> np.ndarray:
@@ -114,8 +116,10 @@ class Trajectory:
     def _check_bound(self, extent_x: float, extent_y: float) -> None:
         hw = self.half_width
         if extent_x > hw + 1e-12 or extent_y > hw + 1e-12:
-            raise ValueError(f'{self.kind} trajectory reaches (|x|, |y|) = ({extent_x:.4g}, {extent_y:.4g}) m, '
-                             f'beyond the plate half-width {hw:g} m')
+            raise ValueError(
+                f'{self.kind} trajectory reaches (|x|, |y|) = ({extent_x:.4g}, {extent_y:.4g}) m, '
+                f'beyond the plate half-width {hw:g} m'
+            )
 
     def __repr__(self) -> str:
         args = ', '.join(f'{k}={v!r}' for k, v in self.params.items())
@@ -125,13 +129,22 @@ class Trajectory:
 class FixedPoint(Trajectory):
     kind = 'fixed'
 
-    def __init__(self, x: float | None = None, y: float | None = None, x0: float = 0.0, y0: float = 0.0,
-                 duration: float | None = None, t0: float = 0.0, half_width: float = PLATE_HALF_WIDTH,
-                 target=None, transition_s: float | None = None) -> None:
+    def __init__(
+        self,
+        x: float | None = None,
+        y: float | None = None,
+        x0: float = 0.0,
+        y0: float = 0.0,
+        duration: float | None = None,
+        t0: float = 0.0,
+        half_width: float = PLATE_HALF_WIDTH,
+        target=None,
+        transition_s: float | None = None,
+    ) -> None:
         # aliases: target=(x, y), transition_s=duration (the names the scenarios use)
         if target is not None:
             if x is not None or y is not None:
-                raise ValueError("give the fixed point as target=(x, y) or as x=, y=, not both")
+                raise ValueError('give the fixed point as target=(x, y) or as x=, y=, not both')
             try:
                 x, y = target
             except (TypeError, ValueError):
@@ -143,8 +156,14 @@ class FixedPoint(Trajectory):
         x = 0.1 if x is None else x
         y = -0.1 if y is None else y
         duration = 0.0 if duration is None else duration
-        vals = {'x': _num('x', x), 'y': _num('y', y), 'x0': _num('x0', x0), 'y0': _num('y0', y0),
-                'duration': _num('duration', duration, nonneg=True), 't0': _num('t0', t0)}
+        vals = {
+            'x': _num('x', x),
+            'y': _num('y', y),
+            'x0': _num('x0', x0),
+            'y0': _num('y0', y0),
+            'duration': _num('duration', duration, nonneg=True),
+            't0': _num('t0', t0),
+        }
         super().__init__(vals, half_width)
         self.x, self.y, self.x0, self.y0 = vals['x'], vals['y'], vals['x0'], vals['y0']
         self.duration, self.t0 = vals['duration'], vals['t0']
@@ -153,13 +172,15 @@ class FixedPoint(Trajectory):
     def _rows(self, t: float) -> tuple:
         s = _ramp(t, self.t0, self.duration)
         dx, dy = self.x - self.x0, self.y - self.y0
-        return ((self.x0 + dx * s[0],) + tuple(dx * v for v in s[1:]),
-                (self.y0 + dy * s[0],) + tuple(dy * v for v in s[1:]))
+        return (
+            (self.x0 + dx * s[0],) + tuple(dx * v for v in s[1:]),
+            (self.y0 + dy * s[0],) + tuple(dy * v for v in s[1:]),
+        )
 
 
 class Circle(Trajectory):
     kind = 'circle'
-    radius: float       # the parameters, set from the validated values in __init__
+    radius: float  # the parameters, set from the validated values in __init__
     omega: float
     phase: float
     cx: float
@@ -167,12 +188,26 @@ class Circle(Trajectory):
     ramp_duration: float
     t0: float
 
-    def __init__(self, radius: float = 0.06, omega: float = 6.0, phase: float = 0.0,
-                 cx: float = 0.0, cy: float = 0.0, ramp_duration: float = 0.0, t0: float = 0.0,
-                 half_width: float = PLATE_HALF_WIDTH) -> None:
-        vals = {'radius': _num('radius', radius, nonneg=True), 'omega': _num('omega', omega, nonneg=True),
-                'phase': _num('phase', phase), 'cx': _num('cx', cx), 'cy': _num('cy', cy),
-                'ramp_duration': _num('ramp_duration', ramp_duration, nonneg=True), 't0': _num('t0', t0)}
+    def __init__(
+        self,
+        radius: float = 0.06,
+        omega: float = 6.0,
+        phase: float = 0.0,
+        cx: float = 0.0,
+        cy: float = 0.0,
+        ramp_duration: float = 0.0,
+        t0: float = 0.0,
+        half_width: float = PLATE_HALF_WIDTH,
+    ) -> None:
+        vals = {
+            'radius': _num('radius', radius, nonneg=True),
+            'omega': _num('omega', omega, nonneg=True),
+            'phase': _num('phase', phase),
+            'cx': _num('cx', cx),
+            'cy': _num('cy', cy),
+            'ramp_duration': _num('ramp_duration', ramp_duration, nonneg=True),
+            't0': _num('t0', t0),
+        }
         super().__init__(vals, half_width)
         for k, v in vals.items():
             setattr(self, k, v)
@@ -181,7 +216,7 @@ class Circle(Trajectory):
     def _rows(self, t: float) -> tuple:
         tr = t - self.t0
         sx = _sin_derivs(self.radius, self.omega, self.phase, tr)
-        sy = _sin_derivs(self.radius, self.omega, self.phase + math.pi / 2, tr)   # R cos(.)
+        sy = _sin_derivs(self.radius, self.omega, self.phase + math.pi / 2, tr)  # R cos(.)
         if self.ramp_duration > 0.0:
             ramp = _ramp(t, self.t0, self.ramp_duration)
             sx, sy = _product(ramp, sx), _product(ramp, sy)
@@ -190,7 +225,7 @@ class Circle(Trajectory):
 
 class FigureEight(Trajectory):
     kind = 'figure8'
-    ax: float           # the parameters, set from the validated values in __init__
+    ax: float  # the parameters, set from the validated values in __init__
     ay: float
     omega: float
     cx: float
@@ -198,9 +233,18 @@ class FigureEight(Trajectory):
     ramp_duration: float
     t0: float
 
-    def __init__(self, ax: float | None = None, ay: float | None = None, omega: float = 1.0, cx: float = 0.0,
-                 cy: float = 0.0, ramp_duration: float = 0.0, t0: float = 0.0,
-                 half_width: float = PLATE_HALF_WIDTH, radius: float | None = None) -> None:
+    def __init__(
+        self,
+        ax: float | None = None,
+        ay: float | None = None,
+        omega: float = 1.0,
+        cx: float = 0.0,
+        cy: float = 0.0,
+        ramp_duration: float = 0.0,
+        t0: float = 0.0,
+        half_width: float = PLATE_HALF_WIDTH,
+        radius: float | None = None,
+    ) -> None:
         # alias: radius=R means ax = ay = R (the eight fills the square a circle of radius R fits)
         if radius is not None:
             if ax is not None or ay is not None:
@@ -208,9 +252,15 @@ class FigureEight(Trajectory):
             ax = ay = radius
         ax = 0.08 if ax is None else ax
         ay = 0.05 if ay is None else ay
-        vals = {'ax': _num('ax', ax, nonneg=True), 'ay': _num('ay', ay, nonneg=True),
-                'omega': _num('omega', omega, nonneg=True), 'cx': _num('cx', cx), 'cy': _num('cy', cy),
-                'ramp_duration': _num('ramp_duration', ramp_duration, nonneg=True), 't0': _num('t0', t0)}
+        vals = {
+            'ax': _num('ax', ax, nonneg=True),
+            'ay': _num('ay', ay, nonneg=True),
+            'omega': _num('omega', omega, nonneg=True),
+            'cx': _num('cx', cx),
+            'cy': _num('cy', cy),
+            'ramp_duration': _num('ramp_duration', ramp_duration, nonneg=True),
+            't0': _num('t0', t0),
+        }
         super().__init__(vals, half_width)
         for k, v in vals.items():
             setattr(self, k, v)
@@ -228,16 +278,28 @@ class FigureEight(Trajectory):
 
 class SmoothSquare(Trajectory):
     kind = 'square'
-    side: float         # the parameters, set from the validated values in __init__
+    side: float  # the parameters, set from the validated values in __init__
     period: float
     cx: float
     cy: float
     t0: float
 
-    def __init__(self, side: float = 0.1, period: float = 8.0, cx: float = 0.0, cy: float = 0.0,
-                 t0: float = 0.0, half_width: float = PLATE_HALF_WIDTH) -> None:
-        vals = {'side': _num('side', side, positive=True), 'period': _num('period', period, positive=True),
-                'cx': _num('cx', cx), 'cy': _num('cy', cy), 't0': _num('t0', t0)}
+    def __init__(
+        self,
+        side: float = 0.1,
+        period: float = 8.0,
+        cx: float = 0.0,
+        cy: float = 0.0,
+        t0: float = 0.0,
+        half_width: float = PLATE_HALF_WIDTH,
+    ) -> None:
+        vals = {
+            'side': _num('side', side, positive=True),
+            'period': _num('period', period, positive=True),
+            'cx': _num('cx', cx),
+            'cy': _num('cy', cy),
+            't0': _num('t0', t0),
+        }
         super().__init__(vals, half_width)
         for k, v in vals.items():
             setattr(self, k, v)
@@ -254,12 +316,17 @@ class SmoothSquare(Trajectory):
         end = self._corners[(n + 1) % 4]
         s = _ramp(tr - n * leg, 0.0, leg)
         dx, dy = end[0] - start[0], end[1] - start[1]
-        return ((self.cx + start[0] + dx * s[0],) + tuple(dx * v for v in s[1:]),
-                (self.cy + start[1] + dy * s[0],) + tuple(dy * v for v in s[1:]))
+        return (
+            (self.cx + start[0] + dx * s[0],) + tuple(dx * v for v in s[1:]),
+            (self.cy + start[1] + dy * s[0],) + tuple(dy * v for v in s[1:]),
+        )
 
 
 _FACTORIES: dict[str, Callable[..., Trajectory]] = {
-    'fixed': FixedPoint, 'circle': Circle, 'figure8': FigureEight, 'square': SmoothSquare,
+    'fixed': FixedPoint,
+    'circle': Circle,
+    'figure8': FigureEight,
+    'square': SmoothSquare,
 }
 
 
@@ -270,7 +337,7 @@ def make_trajectory(kind: str, **params) -> Trajectory:
         raise ValueError(f'unknown trajectory kind {kind!r}; known: {", ".join(KINDS)}')
     try:
         return factory(**params)
-    except TypeError as exc:      # unexpected keyword
+    except TypeError as exc:  # unexpected keyword
         raise ValueError(f'bad parameters for {kind!r} trajectory: {exc}') from None
 
 

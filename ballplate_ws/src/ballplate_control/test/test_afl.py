@@ -1,4 +1,5 @@
 """AFL base law (Sect. 3.1, Appendix) against the simplified model eq. 17, written out here."""
+
 import math
 
 import numpy as np
@@ -20,9 +21,10 @@ def simplified_x_axis(params, torque):
 
     def accelerations(t, s):
         x, xd, th, thd = s
-        xdd = (m * x * thd ** 2 + m * g * math.sin(th)) / (m + Ib / r ** 2)
-        thdd = (torque(t) - 2 * m * x * xd * thd + m * g * x * math.cos(th)
-                + m * g * r * math.sin(th)) / (m * x ** 2 + Ib + Ip)
+        xdd = (m * x * thd**2 + m * g * math.sin(th)) / (m + Ib / r**2)
+        thdd = (torque(t) - 2 * m * x * xd * thd + m * g * x * math.cos(th) + m * g * r * math.sin(th)) / (
+            m * x**2 + Ib + Ip
+        )
         return xdd, thdd
 
     def rhs(t, s):
@@ -39,8 +41,9 @@ def torque_signal(t):
 @pytest.fixture(scope='module')
 def trajectory():
     rhs, acc = simplified_x_axis(P, torque_signal)
-    sol = solve_ivp(rhs, (0.0, 1.5), [0.04, 0.1, 0.05, -0.3], method='DOP853', rtol=1e-12,
-                    atol=1e-13, dense_output=True)
+    sol = solve_ivp(
+        rhs, (0.0, 1.5), [0.04, 0.1, 0.05, -0.3], method='DOP853', rtol=1e-12, atol=1e-13, dense_output=True
+    )
     assert sol.success
     return sol, acc
 
@@ -62,8 +65,9 @@ def test_closed_loop_matrix_has_the_chosen_eigenvalues():
     assert eig == pytest.approx(np.sort_complex(np.array(poles)), abs=1e-9)
 
 
-@pytest.mark.parametrize('poles', [[-7, -7, -7], [-7, -7, -7, 1.0], [-1 + 1j, -1 + 1j, -2, -3],
-                                   [-7, -7, -7, float('nan')]])
+@pytest.mark.parametrize(
+    'poles', [[-7, -7, -7], [-7, -7, -7, 1.0], [-1 + 1j, -1 + 1j, -2, -3], [-7, -7, -7, float('nan')]]
+)
 def test_bad_poles_are_rejected(poles):
     with pytest.raises(ValueError):
         gains_from_poles(poles)
@@ -92,10 +96,10 @@ def test_dzeta3_dt_minus_zeta4_is_exactly_the_dropped_term(trajectory):
         s = sol.sol(t)
         dz3 = (law.zeta(*sol.sol(t + h))[2] - law.zeta(*sol.sol(t - h))[2]) / (2 * h)
         _, thdd = acc(t, s)
-        dropped = 2 * m * s[0] * s[3] * thdd / (m + Ib / r ** 2)     # the term eq. 24 ignores
+        dropped = 2 * m * s[0] * s[3] * thdd / (m + Ib / r**2)  # the term eq. 24 ignores
         assert dz3 - law.zeta(*s)[3] == pytest.approx(dropped, rel=1e-5, abs=1e-8)
         worst = max(worst, abs(dropped))
-    assert worst > 1e-3        # the check has teeth: the term is not negligible on this path
+    assert worst > 1e-3  # the check has teeth: the term is not negligible on this path
 
 
 def test_zeta3_is_the_ball_acceleration_of_eq17a(trajectory):
@@ -137,7 +141,8 @@ def test_design_model_enters_the_law():
     wrong = AflLaw.for_axis(PlantParams.printed(), 'x')
     state = (0.05, 0.0, 0.01, 0.0)
     assert right.compute(*state, (0.1, 0, 0, 0, 0)).tau != pytest.approx(
-        wrong.compute(*state, (0.1, 0, 0, 0, 0)).tau, rel=1e-2)
+        wrong.compute(*state, (0.1, 0, 0, 0, 0)).tau, rel=1e-2
+    )
     y_law = AflLaw.for_axis(P.replace(I_px=2 * P.I_px), 'y')
     assert y_law.I_p == pytest.approx(2 * P.I_px)
     with pytest.raises(ValueError):

@@ -1,4 +1,5 @@
 """The combined per-axis controller: interface, y-axis sign mapping, NN schedule, guards, config."""
+
 import math
 
 import numpy as np
@@ -25,9 +26,10 @@ def plant_rhs(params, axis):
 
     def rhs(s, tau):
         q, qd, th, thd = s
-        qdd = (m * q * thd ** 2 + sgn * m * g * math.sin(th)) / (m + Ib / r ** 2)
-        thdd = (tau - 2 * m * q * qd * thd + sgn * m * g * q * math.cos(th)
-                + m * g * r * math.sin(th)) / (m * q ** 2 + Ib + Ip)
+        qdd = (m * q * thd**2 + sgn * m * g * math.sin(th)) / (m + Ib / r**2)
+        thdd = (tau - 2 * m * q * qd * thd + sgn * m * g * q * math.cos(th) + m * g * r * math.sin(th)) / (
+            m * q**2 + Ib + Ip
+        )
         return np.array([qd, qdd, thd, thdd])
 
     return rhs
@@ -43,7 +45,7 @@ def closed_loop(ctrl, rhs, ref_of_t, seconds, row=0, substeps=5):
         out = ctrl.update(t, s[0], s[1], s[2], s[3], ref)
         outs.append(out)
         errors.append(ref[0] - s[0])
-        for _ in range(substeps):                        # RK4 under zero-order hold
+        for _ in range(substeps):  # RK4 under zero-order hold
             k1 = rhs(s, out.tau)
             k2 = rhs(s + h / 2 * k1, out.tau)
             k3 = rhs(s + h / 2 * k2, out.tau)
@@ -118,8 +120,9 @@ def test_eq44_sign_is_taken_in_law_coordinates(axis, lag):
 
 @pytest.mark.parametrize('rule,expected', [('keep', 1.0), ('zero', 0.0), ('constant', -1.0)])
 def test_zero_dtau_rule(rule, expected):
-    cfg = AxisConfig.from_mapping({'nn.activation_delay': 0.0, 'jacobian.zero_dtau': rule,
-                                   'jacobian.constant_sign': -1.0})
+    cfg = AxisConfig.from_mapping(
+        {'nn.activation_delay': 0.0, 'jacobian.zero_dtau': rule, 'jacobian.constant_sign': -1.0}
+    )
     ctrl = AxisController('x', 'aflnn', cfg, P)
     # ball held exactly on a moving-free reference: e = 0, so tau is the same every step
     signs = [ctrl.update(n * DT, 0.05, 0.0, 0.01, 0.0, (0.05, 0, 0, 0, 0)).jacobian_sign for n in range(5)]
@@ -140,7 +143,7 @@ def test_output_fields_and_flags():
 def test_activation_delay_and_integrator_start():
     ctrl = AxisController('x', 'aflnn', AxisConfig(), P)
     active = [ctrl.update(n * DT, 0.05, 0.0, 0.0, 0.0, (0.1, 0, 0, 0, 0)).nn_active for n in range(150)]
-    assert not any(active[:100]) and all(active[100:])        # on at t = 1.0 s (Sect. 6)
+    assert not any(active[:100]) and all(active[100:])  # on at t = 1.0 s (Sect. 6)
 
 
 def test_saturation_is_clamped_and_reported():
@@ -160,25 +163,34 @@ def test_beta_guard_is_reported():
 
 
 def test_gain_clamp_and_anti_windup():
-    cfg = AxisConfig.from_mapping({'pretrain.gains': [30.0, 1.0, 0.1], 'nn.eta': 0.0,
-                                   'nn.momentum': 0.0, 'nn.activation_delay': 0.0,
-                                   'nn.integral_limit': 0.05, 'divergence.tau_nn_max': 10.0,
-                                   'limits.tau_max': 10.0})
+    cfg = AxisConfig.from_mapping(
+        {
+            'pretrain.gains': [30.0, 1.0, 0.1],
+            'nn.eta': 0.0,
+            'nn.momentum': 0.0,
+            'nn.activation_delay': 0.0,
+            'nn.integral_limit': 0.05,
+            'divergence.tau_nn_max': 10.0,
+            'limits.tau_max': 10.0,
+        }
+    )
     ctrl = AxisController('x', 'aflnn', cfg, P)
     e = 0.1
     for n in range(300):
         out = ctrl.update(n * DT, 0.0, 0.0, 0.0, 0.0, (e, 0, 0, 0, 0))
-    assert out.kp == pytest.approx(20.0)                  # gain_max[0]
+    assert out.kp == pytest.approx(20.0)  # gain_max[0]
     # int e dt would be 0.3 m s after 3 s; the clamp holds it at 0.05
     assert out.tau_nn == pytest.approx(out.kp * e + out.ki * 0.05, rel=1e-9)
 
 
 def test_learning_direction_with_a_positive_jacobian():
     def kp_trace(rule):
-        cfg = AxisConfig.from_mapping({'jacobian.mode': 'constant', 'nn.activation_delay': 0.0,
-                                       'nn.momentum_rule': rule})
+        cfg = AxisConfig.from_mapping(
+            {'jacobian.mode': 'constant', 'nn.activation_delay': 0.0, 'nn.momentum_rule': rule}
+        )
         ctrl = AxisController('x', 'aflnn', cfg, P)
         return [ctrl.update(n * DT, 0.0, 0.0, 0.0, 0.0, (0.1, 0, 0, 0, 0)).kp for n in range(50)]
+
     # dE/dKp = -e * (+1) * e < 0: gradient descent raises Kp while the error persists ...
     classic = kp_trace('classic')
     assert classic[-1] > classic[0] + 1e-3
@@ -191,8 +203,9 @@ def test_learning_direction_with_a_positive_jacobian():
 def test_momentum_rules_give_different_weights():
     runs = {}
     for rule in ('paper', 'classic'):
-        cfg = AxisConfig.from_mapping({'nn.momentum_rule': rule, 'nn.activation_delay': 0.0,
-                                       'jacobian.mode': 'constant'})
+        cfg = AxisConfig.from_mapping(
+            {'nn.momentum_rule': rule, 'nn.activation_delay': 0.0, 'jacobian.mode': 'constant'}
+        )
         ctrl = AxisController('x', 'aflnn', cfg, P)
         for n in range(20):
             ctrl.update(n * DT, 0.0, 0.0, 0.0, 0.0, (0.1, 0, 0, 0, 0))
@@ -203,9 +216,11 @@ def test_momentum_rules_give_different_weights():
 def test_deterministic_for_a_fixed_seed():
     def run(seed):
         ctrl = AxisController('x', 'aflnn', AxisConfig(), P, seed=seed)
-        _, outs = closed_loop(ctrl, plant_rhs(P, 'x'),
-                              lambda t: make_trajectory('circle').sample(t)[0], 2.0, substeps=2)
+        _, outs = closed_loop(
+            ctrl, plant_rhs(P, 'x'), lambda t: make_trajectory('circle').sample(t)[0], 2.0, substeps=2
+        )
         return [(o.tau, o.kp, o.ki, o.kd) for o in outs]
+
     assert run(0) == run(0)
     assert run(0) != run(1)
 
@@ -236,10 +251,11 @@ def test_divergence_falls_back_to_afl(inject, reason):
 
 
 def test_large_weight_norm_is_caught_before_use():
-    cfg = AxisConfig.from_mapping({'nn.activation_delay': 0.0, 'divergence.max_weight_norm': 5.0,
-                                   'divergence.tau_nn_max': 1e9})
+    cfg = AxisConfig.from_mapping(
+        {'nn.activation_delay': 0.0, 'divergence.max_weight_norm': 5.0, 'divergence.tau_nn_max': 1e9}
+    )
     ctrl = AxisController('x', 'aflnn', cfg, P)
-    ctrl.network.params[0] = 6.0          # a hidden weight: barely changes the output, norm > 5
+    ctrl.network.params[0] = 6.0  # a hidden weight: barely changes the output, norm > 5
     out = ctrl.update(0.0, 0.05, 0.0, 0.0, 0.0, (0.1, 0, 0, 0, 0))
     assert out.diverged and 'weight norm' in out.message
 
@@ -250,14 +266,17 @@ def test_error_limit_triggers_fallback():
     assert out.diverged and '|e|' in out.message
 
 
-@pytest.mark.parametrize('args', [
-    (0.0, math.nan, 0.0, 0.0, 0.0, (0, 0, 0, 0, 0)),
-    (0.0, 0.0, 0.0, math.inf, 0.0, (0, 0, 0, 0, 0)),
-    (math.nan, 0.0, 0.0, 0.0, 0.0, (0, 0, 0, 0, 0)),
-    (0.0, 0.0, 0.0, 0.0, 0.0, (0, 0, math.nan, 0, 0)),
-    (0.0, 0.0, 0.0, 0.0, 0.0, (0, 0, 0, 0)),
-    (0.0, 0.0, 0.0, 0.0, 0.0, 3.0),
-])
+@pytest.mark.parametrize(
+    'args',
+    [
+        (0.0, math.nan, 0.0, 0.0, 0.0, (0, 0, 0, 0, 0)),
+        (0.0, 0.0, 0.0, math.inf, 0.0, (0, 0, 0, 0, 0)),
+        (math.nan, 0.0, 0.0, 0.0, 0.0, (0, 0, 0, 0, 0)),
+        (0.0, 0.0, 0.0, 0.0, 0.0, (0, 0, math.nan, 0, 0)),
+        (0.0, 0.0, 0.0, 0.0, 0.0, (0, 0, 0, 0)),
+        (0.0, 0.0, 0.0, 0.0, 0.0, 3.0),
+    ],
+)
 def test_bad_inputs_raise_value_error(args):
     with pytest.raises(ValueError):
         AxisController('x', 'aflnn', AxisConfig(), P).update(*args)
@@ -294,14 +313,25 @@ def test_config_nested_and_flat_keys():
     assert nested.replace(**{'nn.eta': 0.2}).nn.eta == 0.2
 
 
-@pytest.mark.parametrize('bad', [{'nn.etaa': 0.1}, {'bogus': 1}, {'nn': {'eta': 'fast'}},
-                                 {'nn.momentum_rule': 'adam'}, {'afl.poles': [-7, -7, -7]},
-                                 {'afl.poles': [-7, -7, -7, 1]}, {'nn.gain_min': [5, 0, 0], 'nn.gain_max': [1, 1, 1]},
-                                 {'limits.tau_max': -1.0}, {'nn.eta': math.nan}, {'jacobian.tau_lag': 2}])
+@pytest.mark.parametrize(
+    'bad',
+    [
+        {'nn.etaa': 0.1},
+        {'bogus': 1},
+        {'nn': {'eta': 'fast'}},
+        {'nn.momentum_rule': 'adam'},
+        {'afl.poles': [-7, -7, -7]},
+        {'afl.poles': [-7, -7, -7, 1]},
+        {'nn.gain_min': [5, 0, 0], 'nn.gain_max': [1, 1, 1]},
+        {'limits.tau_max': -1.0},
+        {'nn.eta': math.nan},
+        {'jacobian.tau_lag': 2},
+    ],
+)
 def test_config_rejects_bad_values(bad):
     with pytest.raises(ValueError):
         cfg = AxisConfig.from_mapping(bad)
-        AxisController('x', 'afl', cfg, P)       # unstable poles are caught at the law
+        AxisController('x', 'afl', cfg, P)  # unstable poles are caught at the law
 
 
 def test_shipped_yaml_is_the_defaults():

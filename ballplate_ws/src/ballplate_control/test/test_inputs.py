@@ -1,4 +1,5 @@
 """Input selection: deterministic in lockstep, stale detection in real time."""
+
 import pytest
 
 from ballplate_control.inputs import READY, STALE, WAIT, InputBuffer
@@ -10,14 +11,14 @@ REF = (0.1, 0.0, 0.0, 0.0, 0.0)
 def test_synchronised_waits_for_reference_of_the_sample_and_a_new_ball_state():
     buf = InputBuffer(synchronised=True, ball_timeout_s=0.1, reference_timeout_s=0.5)
     buf.add_ball(0, 0.0, 0.0)
-    assert buf.select(0).status == WAIT                 # no reference for t=0 yet
+    assert buf.select(0).status == WAIT  # no reference for t=0 yet
     buf.add_reference(0, REF)
     sel = buf.select(0)
     assert sel.status == READY and sel.ball.stamp_ns == 0 and sel.reference == REF
     buf.add_reference(10 * MS, (0.2, 0, 0, 0, 0))
-    assert buf.select(10 * MS).status == WAIT            # ball for step 1 not in yet
+    assert buf.select(10 * MS).status == WAIT  # ball for step 1 not in yet
     buf.add_ball(10 * MS, 0.01, 0.0)
-    buf.add_reference(20 * MS, (0.3, 0, 0, 0, 0))       # arrives early: must not be used for step 1
+    buf.add_reference(20 * MS, (0.3, 0, 0, 0, 0))  # arrives early: must not be used for step 1
     sel = buf.select(10 * MS)
     assert sel.status == READY and sel.ball.position == 0.01 and sel.reference[0] == 0.2
 
@@ -26,7 +27,7 @@ def test_synchronised_uses_delayed_ball_states_by_stamp():
     buf = InputBuffer(synchronised=True, ball_timeout_s=0.1, reference_timeout_s=0.5)
     for k in range(3):
         buf.add_reference(k * 10 * MS, REF)
-    buf.add_ball(-20 * MS, 0.5, 0.0)                    # measured 20 ms before the sample
+    buf.add_ball(-20 * MS, 0.5, 0.0)  # measured 20 ms before the sample
     assert buf.select(0).ball.position == 0.5
 
 

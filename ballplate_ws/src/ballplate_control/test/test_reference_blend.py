@@ -1,4 +1,5 @@
 """Run-time retargeting: the blend keeps x_d..x_d'''' continuous and its derivatives consistent."""
+
 import numpy as np
 import pytest
 
@@ -26,7 +27,7 @@ class Sine:
 
     def sample(self, t):
         d = [np.sin(self.w * t), np.cos(self.w * t), -np.sin(self.w * t), -np.cos(self.w * t), np.sin(self.w * t)]
-        row = np.array([self.amp * self.w ** n * d[n] for n in range(5)])
+        row = np.array([self.amp * self.w**n * d[n] for n in range(5)])
         return np.vstack([row, 0.5 * row])
 
 

@@ -1,4 +1,5 @@
 """Reference trajectories: analytic derivatives against finite differences, shapes, bad input."""
+
 import math
 
 import numpy as np
@@ -34,7 +35,7 @@ def test_circle_is_eqs_54_55():
         s = traj.sample(t)
         assert s[0, 0] == pytest.approx(0.06 * math.sin(6 * t))
         assert s[1, 0] == pytest.approx(0.06 * math.cos(6 * t))
-        assert s[0, 4] == pytest.approx(0.06 * 6 ** 4 * math.sin(6 * t))
+        assert s[0, 4] == pytest.approx(0.06 * 6**4 * math.sin(6 * t))
 
 
 def test_circle_ramp_starts_at_rest_and_reaches_the_radius():
@@ -44,17 +45,17 @@ def test_circle_ramp_starts_at_rest_and_reaches_the_radius():
 
 
 def test_fixed_step_and_transition():
-    step = make_trajectory('fixed', x=0.1, y=-0.1)          # the paper's stabilisation target
+    step = make_trajectory('fixed', x=0.1, y=-0.1)  # the paper's stabilisation target
     assert step.sample(0.0) == pytest.approx(np.array([[0.1, 0, 0, 0, 0], [-0.1, 0, 0, 0, 0]]))
     smooth = make_trajectory('fixed', x=0.1, y=-0.1, duration=1.0)
     assert smooth.sample(0.0)[:, 0] == pytest.approx([0.0, 0.0])
-    assert smooth.sample(0.5)[:, 0] == pytest.approx([0.05, -0.05])     # s(1/2) = 1/2 by symmetry
+    assert smooth.sample(0.5)[:, 0] == pytest.approx([0.05, -0.05])  # s(1/2) = 1/2 by symmetry
     assert smooth.sample(1.0) == pytest.approx(step.sample(0.0))
 
 
 def test_smoothstep7_is_the_rest_to_rest_polynomial():
     poly = np.polynomial.Polynomial([0, 0, 0, 0, 35, -84, 70, -20])
-    for k in (1, 2, 3):      # velocity, acceleration and jerk vanish at both ends
+    for k in (1, 2, 3):  # velocity, acceleration and jerk vanish at both ends
         assert poly.deriv(k)(0.0) == 0.0 and poly.deriv(k)(1.0) == pytest.approx(0.0, abs=1e-9)
     for u in (0.1, 0.37, 0.8):
         assert smoothstep7(u) == pytest.approx([poly.deriv(k)(u) for k in range(5)], rel=1e-12, abs=1e-12)
@@ -77,22 +78,26 @@ def test_aliases_used_by_the_scenarios():
 def test_square_visits_the_corners():
     sq = make_trajectory('square', side=0.1, period=8.0)
     corners = [sq.sample(t)[:, 0] for t in (0.0, 2.0, 4.0, 6.0, 8.0)]
-    assert corners == [pytest.approx(c) for c in ([0.05, 0.05], [-0.05, 0.05], [-0.05, -0.05],
-                                                  [0.05, -0.05], [0.05, 0.05])]
+    assert corners == [
+        pytest.approx(c) for c in ([0.05, 0.05], [-0.05, 0.05], [-0.05, -0.05], [0.05, -0.05], [0.05, 0.05])
+    ]
 
 
-@pytest.mark.parametrize('kind,params', [
-    ('circle', dict(radius=0.2, omega=1.0)),          # beyond the 0.15 m half-width
-    ('circle', dict(radius=0.06, omega=-6.0)),
-    ('circle', dict(radius=float('nan'), omega=6.0)),
-    ('circle', dict(radius=0.06, omega=6.0, cx=0.1)),
-    ('fixed', dict(x=0.2, y=0.0)),
-    ('fixed', dict(x=0.1, y=0.1, duration=-1.0)),
-    ('figure8', dict(ax=0.08, ay=0.05, omega=float('inf'))),
-    ('square', dict(side=0.0)),
-    ('circle', dict(radius=0.06, omega=6.0, speed=3)),
-    ('spiral', dict()),
-])
+@pytest.mark.parametrize(
+    'kind,params',
+    [
+        ('circle', dict(radius=0.2, omega=1.0)),  # beyond the 0.15 m half-width
+        ('circle', dict(radius=0.06, omega=-6.0)),
+        ('circle', dict(radius=float('nan'), omega=6.0)),
+        ('circle', dict(radius=0.06, omega=6.0, cx=0.1)),
+        ('fixed', dict(x=0.2, y=0.0)),
+        ('fixed', dict(x=0.1, y=0.1, duration=-1.0)),
+        ('figure8', dict(ax=0.08, ay=0.05, omega=float('inf'))),
+        ('square', dict(side=0.0)),
+        ('circle', dict(radius=0.06, omega=6.0, speed=3)),
+        ('spiral', dict()),
+    ],
+)
 def test_bad_parameters_raise_value_error(kind, params):
     with pytest.raises(ValueError):
         make_trajectory(kind, **params)

@@ -13,6 +13,7 @@ adaptations, both subclasses:
 * ``_SyncRead``: GroupSyncRead drops each status packet's error byte; the subclass keeps it so
   the hardware alert bit (0x80) is seen on every cycle without an extra read.
 """
+
 from __future__ import annotations
 
 import select
@@ -41,13 +42,14 @@ class MotorRefused(BusError):
 @dataclass(frozen=True)
 class Feedback:
     """One motor's sync-read block, decoded to register values (no unit conversion)."""
+
     dxl_id: int
-    status_error: int       #: the status packet's error byte (bit 7 = hardware alert)
-    current: int            #: Present Current, 2.69 mA units
-    velocity: int           #: Present Velocity, 0.229 rpm units
-    position: int           #: Present Position, pulses
-    voltage: int            #: Present Input Voltage, 0.1 V
-    temperature: int        #: Present Temperature, degC
+    status_error: int  #: the status packet's error byte (bit 7 = hardware alert)
+    current: int  #: Present Current, 2.69 mA units
+    velocity: int  #: Present Velocity, 0.229 rpm units
+    position: int  #: Present Position, pulses
+    voltage: int  #: Present Input Voltage, 0.1 V
+    temperature: int  #: Present Temperature, degC
 
     @property
     def alert(self) -> bool:
@@ -55,10 +57,15 @@ class Feedback:
 
     @classmethod
     def decode(cls, dxl_id: int, error: int, block: bytes) -> Feedback:
-        return cls(dxl_id, error,
-                   ct.field(block, 'present_current'), ct.field(block, 'present_velocity'),
-                   ct.field(block, 'present_position'), ct.field(block, 'present_input_voltage'),
-                   ct.field(block, 'present_temperature'))
+        return cls(
+            dxl_id,
+            error,
+            ct.field(block, 'present_current'),
+            ct.field(block, 'present_velocity'),
+            ct.field(block, 'present_position'),
+            ct.field(block, 'present_input_voltage'),
+            ct.field(block, 'present_temperature'),
+        )
 
 
 class _PortHandler(sdk.PortHandler):
@@ -96,8 +103,7 @@ class _SyncRead(sdk.GroupSyncRead):
 class DynamixelBus:
     """The driver's view of the two motors on one port."""
 
-    def __init__(self, port: str, baud_rate: int, motor_ids: tuple[int, ...],
-                 usb_latency_ms: float = 4.0) -> None:
+    def __init__(self, port: str, baud_rate: int, motor_ids: tuple[int, ...], usb_latency_ms: float = 4.0) -> None:
         self.port_name = port
         self.baud_rate = baud_rate
         self.motor_ids = tuple(motor_ids)
@@ -133,8 +139,9 @@ class DynamixelBus:
             self.low_latency_note = f'ASYNC_LOW_LATENCY not available ({exc}); fine on a pty'
         self.port = port
         self._sync_read = _SyncRead(port, self.packet, ct.FEEDBACK_START, ct.FEEDBACK_LENGTH)
-        self._sync_write = sdk.GroupSyncWrite(port, self.packet, ct.REGISTERS['goal_current'].address,
-                                              ct.REGISTERS['goal_current'].size)
+        self._sync_write = sdk.GroupSyncWrite(
+            port, self.packet, ct.REGISTERS['goal_current'].address, ct.REGISTERS['goal_current'].size
+        )
         for dxl_id in self.motor_ids:
             self._sync_read.addParam(dxl_id)
 
@@ -163,7 +170,7 @@ class DynamixelBus:
         try:
             return fn(*args)
         except Exception as exc:  # pyserial raises when the device disappears
-            port.is_using = False      # the SDK would stay "busy" forever otherwise
+            port.is_using = False  # the SDK would stay "busy" forever otherwise
             raise BusError(f'{what}: serial error: {exc}') from exc
 
     def _check(self, what: str, result: int, error: int) -> None:
@@ -181,8 +188,7 @@ class DynamixelBus:
     def write(self, dxl_id: int, name: str, value: int) -> None:
         reg = ct.REGISTERS[name]
         raw = ct.to_unsigned(value, reg.size)
-        fn = {1: self.packet.write1ByteTxRx, 2: self.packet.write2ByteTxRx,
-              4: self.packet.write4ByteTxRx}[reg.size]
+        fn = {1: self.packet.write1ByteTxRx, 2: self.packet.write2ByteTxRx, 4: self.packet.write4ByteTxRx}[reg.size]
         what = f'write {name}({reg.address}) = {value} to ID {dxl_id}'
         result, error = self._call(what, fn, self.port, dxl_id, reg.address, raw)
         self._check(what, result, error)
@@ -214,14 +220,14 @@ class DynamixelBus:
         tx[sdk.PKT_ID] = dxl_id
         tx[sdk.PKT_LENGTH_L], tx[sdk.PKT_LENGTH_H] = 7, 0
         tx[sdk.PKT_INSTRUCTION] = sdk.INST_READ
-        tx[sdk.PKT_PARAMETER0:sdk.PKT_PARAMETER0 + 4] = [address & 0xFF, address >> 8, length & 0xFF, length >> 8]
+        tx[sdk.PKT_PARAMETER0 : sdk.PKT_PARAMETER0 + 4] = [address & 0xFF, address >> 8, length & 0xFF, length >> 8]
         rx, result, error = self.packet.txRxPacket(self.port, tx)
         if result != sdk.COMM_SUCCESS:
             return [], result, error
         # Protocol 2.0 status packet: LENGTH = instruction + error + parameters + CRC = length + 4
         if rx[sdk.PKT_LENGTH_L] | (rx[sdk.PKT_LENGTH_H] << 8) != length + 4:
             return [], _WRONG_LENGTH, 0
-        return rx[sdk.PKT_PARAMETER0 + 1:sdk.PKT_PARAMETER0 + 1 + length], result, rx[sdk.PKT_ERROR]
+        return rx[sdk.PKT_PARAMETER0 + 1 : sdk.PKT_PARAMETER0 + 1 + length], result, rx[sdk.PKT_ERROR]
 
     def reboot(self, dxl_id: int) -> None:
         result, error = self._call(f'reboot ID {dxl_id}', self.packet.reboot, self.port, dxl_id)
@@ -258,8 +264,13 @@ class DynamixelBus:
             raise BusError(f'sync write: {self.packet.getTxRxResult(result)}')
 
     # ------------------------------------------------------------------ sequences
-    def start_up(self, current_limit_units: int, watchdog_units: int, return_delay_units: int,
-                 expected_model: int | None = ct.XM430_W210_MODEL_NUMBER) -> dict[int, int]:
+    def start_up(
+        self,
+        current_limit_units: int,
+        watchdog_units: int,
+        return_delay_units: int,
+        expected_model: int | None = ct.XM430_W210_MODEL_NUMBER,
+    ) -> dict[int, int]:
         """Ping, torque off, current mode, limits, Goal Current 0, torque on, arm the watchdog.
 
         Returns each motor's Hardware Error Status (all 0, else a HardwareFault is raised before
@@ -272,7 +283,7 @@ class DynamixelBus:
                 raise BusError(f'ID {dxl_id} is model {model}, expected {expected_model} (XM430-W210)')
         for dxl_id in self.motor_ids:
             self.write(dxl_id, 'torque_enable', 0)
-            self.write(dxl_id, 'bus_watchdog', 0)       # also clears a watchdog error
+            self.write(dxl_id, 'bus_watchdog', 0)  # also clears a watchdog error
         errors = {dxl_id: self.read(dxl_id, 'hardware_error_status') for dxl_id in self.motor_ids}
         bad = {i: e for i, e in errors.items() if e}
         if bad:
@@ -308,7 +319,7 @@ class DynamixelBus:
                     self.write(dxl_id, 'torque_enable', 0)
                     break
                 except MotorRefused:
-                    break   # the motor answered: it is not in a state to refuse torque off
+                    break  # the motor answered: it is not in a state to refuse torque off
                 except BusError as exc:
                     if attempt == attempts - 1:
                         failures.append(str(exc))

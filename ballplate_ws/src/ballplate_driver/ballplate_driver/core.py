@@ -25,6 +25,7 @@ tau_m = (d/l) tau_j / (cos theta_m cos theta_cross) (Sect. 4.1), then eq. 53 inv
 and rounded to 2.69 mA units within Current Limit (ballplate_common.actuation.Actuation), then
 times sign_j on the wire.
 """
+
 from __future__ import annotations
 
 import math
@@ -53,31 +54,32 @@ STOPPED = 'stopped'
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 # exit codes of the driver and of the torque_off tool (docs/hardware.md; scripts/hw.sh relies on them)
-EXIT_OK = 0               #: clean, torque off confirmed by read-back
-EXIT_FAILURE = 1          #: another failure, torque off confirmed
-EXIT_BAD_CONFIG = 2       #: bad configuration, the bus was not touched
-EXIT_NOT_CONFIRMED = 3    #: torque off not confirmed
+EXIT_OK = 0  #: clean, torque off confirmed by read-back
+EXIT_FAILURE = 1  #: another failure, torque off confirmed
+EXIT_BAD_CONFIG = 2  #: bad configuration, the bus was not touched
+EXIT_NOT_CONFIRMED = 3  #: torque off not confirmed
 
 
 @dataclass(frozen=True)
 class DriverConfig:
     """Everything the driver is told; ``driver_node`` fills it from ROS parameters."""
+
     port: str = '/dev/ttyUSB0'
     baud_rate: int = 1_000_000
-    motor_ids: tuple[int, int] = (1, 2)          #: the motor turning plate_x, then plate_y
+    motor_ids: tuple[int, int] = (1, 2)  #: the motor turning plate_x, then plate_y
     mounting_signs: tuple[int, int] = (1, 1)
     zero_offsets: tuple[int, int] = (ct.CENTRE_TICKS, ct.CENTRE_TICKS)
     actuation: Actuation = field(default_factory=lambda: Actuation(current_limit=1.0))
-    angle_limits: tuple[float, float] = (0.25, 0.25)   #: |plate angle| limit per joint, rad
-    command_timeout: float = 0.1                 #: s without a command -> zero current
-    rate: float = 100.0                          #: Hz
-    bus_watchdog: float = 0.1                    #: s (20 ms units on the motor)
-    return_delay_us: float = 0.0                 #: Return Delay Time, us (2 us units)
-    max_consecutive_errors: int = 3              #: failed cycles before comm_fault
-    reconnect_period: float = 1.0                #: s between reconnection attempts
+    angle_limits: tuple[float, float] = (0.25, 0.25)  #: |plate angle| limit per joint, rad
+    command_timeout: float = 0.1  #: s without a command -> zero current
+    rate: float = 100.0  #: Hz
+    bus_watchdog: float = 0.1  #: s (20 ms units on the motor)
+    return_delay_us: float = 0.0  #: Return Delay Time, us (2 us units)
+    max_consecutive_errors: int = 3  #: failed cycles before comm_fault
+    reconnect_period: float = 1.0  #: s between reconnection attempts
     usb_latency_ms: float = 4.0
     expected_model: int | None = ct.XM430_W210_MODEL_NUMBER
-    watchdog_check_period: float = 0.1           #: s between Bus Watchdog(98) reads
+    watchdog_check_period: float = 0.1  #: s between Bus Watchdog(98) reads
 
     def __post_init__(self) -> None:
         if len(self.motor_ids) != 2 or len(set(self.motor_ids)) != 2:
@@ -89,18 +91,21 @@ class DriverConfig:
             raise ValueError(f'mounting_signs must be two of +1/-1, got {self.mounting_signs!r}')
         if len(self.zero_offsets) != 2 or any(not 0 <= z < ct.TICKS_PER_REV for z in self.zero_offsets):
             raise ValueError(f'zero_offsets must be two tick values in 0..4095, got {self.zero_offsets!r}')
-        if len(self.angle_limits) != 2 or any(not (math.isfinite(a) and 0 < a < math.pi / 2)
-                                              for a in self.angle_limits):
+        if len(self.angle_limits) != 2 or any(
+            not (math.isfinite(a) and 0 < a < math.pi / 2) for a in self.angle_limits
+        ):
             raise ValueError(f'angle_limits must be two values in (0, pi/2) rad, got {self.angle_limits!r}')
         limit_motor = max(self.angle_limits) / self.actuation.ratio
         if limit_motor >= math.pi / 2:
-            raise ValueError(f'angle limit {max(self.angle_limits)} rad needs a motor angle of {limit_motor:.2f} '
-                             'rad >= pi/2, where the linkage torque cos(theta_m) vanishes')
+            raise ValueError(
+                f'angle limit {max(self.angle_limits)} rad needs a motor angle of {limit_motor:.2f} '
+                'rad >= pi/2, where the linkage torque cos(theta_m) vanishes'
+            )
         for name in ('command_timeout', 'rate', 'reconnect_period', 'usb_latency_ms', 'watchdog_check_period'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be finite and > 0, got {value!r}')
-        ct.watchdog_units(self.bus_watchdog)   # raises if out of 20 ms .. 2.54 s
+        ct.watchdog_units(self.bus_watchdog)  # raises if out of 20 ms .. 2.54 s
         if self.bus_watchdog <= 1.0 / self.rate:
             raise ValueError(f'bus_watchdog {self.bus_watchdog} s must exceed one cycle (1/rate)')
         if not 0 <= self.return_delay_us <= 508:
@@ -108,8 +113,10 @@ class DriverConfig:
         if self.max_consecutive_errors < 1:
             raise ValueError('max_consecutive_errors must be >= 1')
         if self.actuation.current_limit > ct.REGISTERS['current_limit'].maximum * ct.CURRENT_UNIT_A + 1e-12:
-            raise ValueError(f'current limit {self.actuation.current_limit} A exceeds the XM430-W210 maximum '
-                             f'{ct.REGISTERS["current_limit"].maximum * ct.CURRENT_UNIT_A:.3f} A')
+            raise ValueError(
+                f'current limit {self.actuation.current_limit} A exceeds the XM430-W210 maximum '
+                f'{ct.REGISTERS["current_limit"].maximum * ct.CURRENT_UNIT_A:.3f} A'
+            )
 
     @property
     def current_limit_units(self) -> int:
@@ -127,13 +134,16 @@ class DriverConfig:
 
 class Bus(Protocol):
     """What DriverCore needs of the bus (``bus.DynamixelBus``, or a fake in unit tests)."""
+
     motor_ids: tuple[int, ...]
+
     def open(self) -> None: ...
     def close(self) -> None: ...
     @property
     def is_open(self) -> bool: ...
-    def start_up(self, current_limit_units: int, watchdog_units: int, return_delay_units: int,
-                 expected_model: int | None = ...) -> dict[int, int]: ...
+    def start_up(
+        self, current_limit_units: int, watchdog_units: int, return_delay_units: int, expected_model: int | None = ...
+    ) -> dict[int, int]: ...
     def read_feedback(self) -> dict[int, Feedback]: ...
     def write_goal_currents(self, units: dict[int, int]) -> None: ...
     def read(self, dxl_id: int, name: str) -> int: ...
@@ -145,9 +155,9 @@ class Bus(Protocol):
 @dataclass(frozen=True)
 class JointSample:
     names: tuple[str, str]
-    position: tuple[float, float]     #: plate angles, rad
-    velocity: tuple[float, float]     #: rad/s
-    effort: tuple[float, float]       #: applied plate torque estimate from Present Current, N m
+    position: tuple[float, float]  #: plate angles, rad
+    velocity: tuple[float, float]  #: rad/s
+    effort: tuple[float, float]  #: applied plate torque estimate from Present Current, N m
 
 
 @dataclass
@@ -206,6 +216,7 @@ def format_ids(ids: Sequence[int]) -> str:
 class TorqueOffReport:
     """What a torque-off attempt read back: per motor ID, Torque Enable(64) as read (an int) or
     the reason it could not be read (a str)."""
+
     read_back: dict[int, int | str]
 
     @property
@@ -214,7 +225,7 @@ class TorqueOffReport:
 
     def problems(self) -> str:
         """Per motor, what is not known to be off ('' when confirmed)."""
-        groups: dict[int | str, list[int]] = {}      # motors with the same answer share one entry
+        groups: dict[int | str, list[int]] = {}  # motors with the same answer share one entry
         for dxl_id, value in self.read_back.items():
             groups.setdefault(value, []).append(dxl_id)
         parts = []
@@ -240,11 +251,15 @@ def watchdog_note(bus_watchdog_s: float | None, certain: bool = True) -> str:
     1 (only the goal values become read-only), so the supply switch is the remedy. ``certain``:
     this driver armed it (False for the torque_off tool, which only knows the configured value)."""
     if bus_watchdog_s is None:
-        return ('no Bus Watchdog was armed by this driver: the motors keep whatever torque and goal '
-                'current they had; switch the motor supply off')
+        return (
+            'no Bus Watchdog was armed by this driver: the motors keep whatever torque and goal '
+            'current they had; switch the motor supply off'
+        )
     armed = 'armed at start-up' if certain else 'if the driver armed it'
-    return (f"the motors' Bus Watchdog ({bus_watchdog_s * 1e3:.0f} ms, {armed}) stops their motion when "
-            'no instruction arrives but leaves Torque Enable 1: switch the motor supply off')
+    return (
+        f"the motors' Bus Watchdog ({bus_watchdog_s * 1e3:.0f} ms, {armed}) stops their motion when "
+        'no instruction arrives but leaves Torque Enable 1: switch the motor supply off'
+    )
 
 
 def verify_torque_off(bus: Bus, port_name: str) -> TorqueOffReport:
@@ -264,13 +279,12 @@ def verify_torque_off(bus: Bus, port_name: str) -> TorqueOffReport:
             except BusError as exc:
                 reason = f'port {port_name} cannot be opened ({exc})'
                 # keep what the first attempt read; the rest stays unknown for this reason
-                return TorqueOffReport({i: read_back[i] if isinstance(read_back.get(i), int) else reason
-                                        for i in ids})
+                return TorqueOffReport({i: read_back[i] if isinstance(read_back.get(i), int) else reason for i in ids})
         try:
-            bus.write_goal_currents({i: 0 for i in ids})   # sync write: no reply, not a proof
+            bus.write_goal_currents({i: 0 for i in ids})  # sync write: no reply, not a proof
         except BusError:
             pass
-        bus.torque_off()       # its failures show in the read-back below
+        bus.torque_off()  # its failures show in the read-back below
         read_back = {}
         for dxl_id in ids:
             try:
@@ -280,7 +294,7 @@ def verify_torque_off(bus: Bus, port_name: str) -> TorqueOffReport:
             except BusError as exc:
                 read_back[dxl_id] = f'no valid reply ({exc})'
         if all(isinstance(v, int) for v in read_back.values()):
-            break              # every motor answered: reopening cannot change what they said
+            break  # every motor answered: reopening cannot change what they said
     return TorqueOffReport(read_back)
 
 
@@ -299,8 +313,10 @@ class Conversions:
         c = self.config
         theta_m = self.motor_angles([fb.position for fb in feedback])
         plate = tuple(self.act.plate_angle(t) for t in theta_m)
-        velocity = tuple(self.act.plate_angle(c.mounting_signs[j] * ct.velocity_units_to_rad_s(feedback[j].velocity))
-                         for j in range(2))
+        velocity = tuple(
+            self.act.plate_angle(c.mounting_signs[j] * ct.velocity_units_to_rad_s(feedback[j].velocity))
+            for j in range(2)
+        )
         effort = []
         for j in range(2):
             tau_m = self.act.torque_for_current(c.mounting_signs[j] * ct.units_to_amps(feedback[j].current))
@@ -337,7 +353,7 @@ class DriverCore:
         self.conv = Conversions(config)
         self.state = DISCONNECTED
         self.state_reason = 'not started'
-        self.log: list[tuple[int, str]] = []           #: (level, text) for the node to print
+        self.log: list[tuple[int, str]] = []  #: (level, text) for the node to print
         self._commands: dict[str, _Command] = {}
         self._theta_m: tuple[float, float] | None = None
         self.last_feedback: dict[int, Feedback] = {}
@@ -346,16 +362,27 @@ class DriverCore:
         self.hardware_errors: dict[int, int] = {}
         self.rtt = _Stats()
         self.cycle_cost = _Stats()
-        self.counts = dict(bus_errors=0, consecutive_errors=0, reconnects=0, watchdog_trips=0,
-                           rejected_commands=0, rejected_nonfinite=0, rejected_stale_stamps=0,
-                           rejected_future_stamps=0, unknown_joints=0, stale_cycles=0, limit_cycles=0,
-                           cycles=0, hardware_faults=0)
+        self.counts = dict(
+            bus_errors=0,
+            consecutive_errors=0,
+            reconnects=0,
+            watchdog_trips=0,
+            rejected_commands=0,
+            rejected_nonfinite=0,
+            rejected_stale_stamps=0,
+            rejected_future_stamps=0,
+            unknown_joints=0,
+            stale_cycles=0,
+            limit_cycles=0,
+            cycles=0,
+            hardware_faults=0,
+        )
         self._last_attempt = -math.inf
         self._last_watchdog_check = -math.inf
         self._last_cycle: float | None = None
-        self._published: deque[int] = deque(maxlen=2)   #: stamps of the last two samples published, ns
+        self._published: deque[int] = deque(maxlen=2)  #: stamps of the last two samples published, ns
         self.period_ns = int(round(1e9 / config.rate))
-        self.watchdog_armed = False      #: a start-up armed the motors' Bus Watchdog
+        self.watchdog_armed = False  #: a start-up armed the motors' Bus Watchdog
         self.state_at_stop: str | None = None
         self.stop_reason = ''
         self.last_torque_off: TorqueOffReport | None = None
@@ -389,8 +416,12 @@ class DriverCore:
     def reject(self, kind: str, text: str) -> CommandRejected:
         """Count a refused command (``kind`` in REJECT_KINDS) and return the error to raise."""
         self.counts['rejected_commands'] += 1
-        key = {'nonfinite': 'rejected_nonfinite', 'stale_stamp': 'rejected_stale_stamps',
-               'future_stamp': 'rejected_future_stamps', 'no_sample': 'rejected_stale_stamps'}.get(kind)
+        key = {
+            'nonfinite': 'rejected_nonfinite',
+            'stale_stamp': 'rejected_stale_stamps',
+            'future_stamp': 'rejected_future_stamps',
+            'no_sample': 'rejected_stale_stamps',
+        }.get(kind)
         if key:
             self.counts[key] += 1
         return CommandRejected(kind, text)
@@ -406,15 +437,21 @@ class DriverCore:
             self.counts['unknown_joints'] += 1
             raise CommandRejected('unknown_joint', f'unknown joint {joint!r}; expected one of {JOINTS}')
         if isinstance(effort, bool) or not isinstance(effort, (int, float)) or not math.isfinite(effort):
-            raise self.reject('nonfinite', f'effort for {joint} must be finite, got {effort!r}: rejected, '
-                                           'the last good command stays')
+            raise self.reject(
+                'nonfinite', f'effort for {joint} must be finite, got {effort!r}: rejected, the last good command stays'
+            )
         verdict = stamp_verdict(stamp_ns, self._published, self.period_ns)
         if verdict is not None:
-            what = {'stale_stamp': 'older than the previous joint state',
-                    'future_stamp': 'newer than the current period',
-                    'no_sample': 'no joint state published yet'}[verdict]
-            raise self.reject(verdict, f'command for {joint} stamped {stamp_ns * 1e-9:.9f} s rejected: '
-                                       f'{what}; accepted window {self.command_window()}')
+            what = {
+                'stale_stamp': 'older than the previous joint state',
+                'future_stamp': 'newer than the current period',
+                'no_sample': 'no joint state published yet',
+            }[verdict]
+            raise self.reject(
+                verdict,
+                f'command for {joint} stamped {stamp_ns * 1e-9:.9f} s rejected: '
+                f'{what}; accepted window {self.command_window()}',
+            )
         self._commands[joint] = _Command(float(effort), now, int(stamp_ns))
 
     def _safe_torque(self, joint_index: int, now: float) -> float:
@@ -424,8 +461,9 @@ class DriverCore:
         plate_angle = self.config.actuation.plate_angle(self._theta_m[joint_index])
         if abs(plate_angle) > self.config.angle_limits[joint_index]:
             self.counts['limit_cycles'] += 1
-            self.joint_flags[joint] = (f'angle {plate_angle:+.3f} rad beyond limit '
-                                       f'{self.config.angle_limits[joint_index]:.3f}: zero current')
+            self.joint_flags[joint] = (
+                f'angle {plate_angle:+.3f} rad beyond limit {self.config.angle_limits[joint_index]:.3f}: zero current'
+            )
             return 0.0
         if command is None:
             if not self.joint_flags[joint].startswith('rejected'):
@@ -475,8 +513,9 @@ class DriverCore:
         self.counts['consecutive_errors'] = 0
         self.hardware_errors = {}
         self.watchdog_armed = True
-        self._enter(RUNNING, f'motors {list(c.motor_ids)} in current mode, torque on, '
-                             f'watchdog {c.watchdog_units * 20} ms')
+        self._enter(
+            RUNNING, f'motors {list(c.motor_ids)} in current mode, torque on, watchdog {c.watchdog_units * 20} ms'
+        )
         return True
 
     def _watchdog_note(self) -> str:
@@ -494,12 +533,19 @@ class DriverCore:
         self.last_torque_off = report
         if report.confirmed:
             self.counts['consecutive_errors'] = 0
-            self._enter(STANDBY, f'{recovered or cause}; {report.line("")}; torque stays off until ~/reset',
-                        WARN if recovered else ERROR)
+            self._enter(
+                STANDBY,
+                f'{recovered or cause}; {report.line("")}; torque stays off until ~/reset',
+                WARN if recovered else ERROR,
+            )
             return True
         self.bus.close()
-        self._enter(COMM_FAULT, f'{self._fault_cause}; {report.line(self._watchdog_note())}; retrying every '
-                                f'{self.config.reconnect_period} s', ERROR)
+        self._enter(
+            COMM_FAULT,
+            f'{self._fault_cause}; {report.line(self._watchdog_note())}; retrying every '
+            f'{self.config.reconnect_period} s',
+            ERROR,
+        )
         return False
 
     def _hardware_fault(self, errors: dict[int, int], text: str) -> None:
@@ -522,7 +568,7 @@ class DriverCore:
         try:
             if not self.bus.is_open:
                 self.bus.open()
-            for dxl_id in (self.hardware_errors or {}):
+            for dxl_id in self.hardware_errors or {}:
                 self.bus.reboot(dxl_id)
         except BusError as exc:
             return False, f'reset failed: {exc}'
@@ -596,8 +642,9 @@ class DriverCore:
             except BusError as exc:
                 errors[dxl_id] = -1
                 self._note(WARN, f'ID {dxl_id}: alert bit set, status read failed: {exc}')
-        text = '; '.join(f'ID {i}: {ct.describe_hardware_error(e) if e >= 0 else "unreadable"}'
-                         for i, e in errors.items())
+        text = '; '.join(
+            f'ID {i}: {ct.describe_hardware_error(e) if e >= 0 else "unreadable"}' for i, e in errors.items()
+        )
         self._hardware_fault(errors, f'hardware error: {text}')
 
     def _check_watchdog(self, now: float, stalled_for: float | None) -> bool:
@@ -614,8 +661,9 @@ class DriverCore:
         if tripped:
             self.counts['watchdog_trips'] += 1
             cause = f'driver cycle gap {stalled_for:.3f} s' if stalled_for else 'no instruction in time'
-            self._note(WARN, f'bus watchdog expired on IDs {tripped} ({cause}); the motors stopped; '
-                             'clearing and re-arming it')
+            self._note(
+                WARN, f'bus watchdog expired on IDs {tripped} ({cause}); the motors stopped; clearing and re-arming it'
+            )
             try:
                 self.bus.rearm_watchdog(self.config.watchdog_units)
             except BusError as exc:
@@ -631,7 +679,7 @@ class DriverCore:
             self._note(WARN, f'{text} ({n}/{self.config.max_consecutive_errors})')
             return None
         self._fault_torque_off(f'{text}; {n} consecutive bus errors')
-        self._last_attempt = self._last_cycle or 0.0   # next reconnection one period from now
+        self._last_attempt = self._last_cycle or 0.0  # next reconnection one period from now
 
     def shutdown(self) -> TorqueOffReport:
         """Torque off with read-back (reopening the port if needed), close, stop.
@@ -643,8 +691,9 @@ class DriverCore:
         report = verify_torque_off(self.bus, self.config.port)
         self.last_torque_off = report
         self.bus.close()
-        self._enter(STOPPED, report.line('' if report.confirmed else self._watchdog_note()),
-                    OK if report.confirmed else ERROR)
+        self._enter(
+            STOPPED, report.line('' if report.confirmed else self._watchdog_note()), OK if report.confirmed else ERROR
+        )
         return report
 
     def shutdown_line(self) -> str:
@@ -666,15 +715,32 @@ class DriverCore:
     # ------------------------------------------------------------------ diagnostics
     def diagnostics(self, now: float) -> list[DiagnosticEntry]:
         c = self.config
-        level = {RUNNING: OK, DISCONNECTED: WARN, COMM_FAULT: ERROR, HARDWARE_FAULT: ERROR, STANDBY: WARN,
-                 STOPPED: WARN}[self.state]
+        level = {
+            RUNNING: OK,
+            DISCONNECTED: WARN,
+            COMM_FAULT: ERROR,
+            HARDWARE_FAULT: ERROR,
+            STANDBY: WARN,
+            STOPPED: WARN,
+        }[self.state]
         p50, p99 = self.rtt.percentile(50), self.rtt.percentile(99)
-        entries = [DiagnosticEntry('ballplate_driver: bus', level, f'{self.state}: {self.state_reason}', {
-            'port': c.port, 'baud_rate': str(c.baud_rate), 'state': self.state,
-            'round_trip_p50_ms': f'{p50 * 1e3:.3f}', 'round_trip_p99_ms': f'{p99 * 1e3:.3f}',
-            'round_trip_max_ms': f'{max(self.rtt.samples, default=float("nan")) * 1e3:.3f}',
-            'cycle_cost_p99_ms': f'{self.cycle_cost.percentile(99) * 1e3:.3f}',
-            **{k: str(v) for k, v in self.counts.items()}})]
+        entries = [
+            DiagnosticEntry(
+                'ballplate_driver: bus',
+                level,
+                f'{self.state}: {self.state_reason}',
+                {
+                    'port': c.port,
+                    'baud_rate': str(c.baud_rate),
+                    'state': self.state,
+                    'round_trip_p50_ms': f'{p50 * 1e3:.3f}',
+                    'round_trip_p99_ms': f'{p99 * 1e3:.3f}',
+                    'round_trip_max_ms': f'{max(self.rtt.samples, default=float("nan")) * 1e3:.3f}',
+                    'cycle_cost_p99_ms': f'{self.cycle_cost.percentile(99) * 1e3:.3f}',
+                    **{k: str(v) for k, v in self.counts.items()},
+                },
+            )
+        ]
         for j, joint in enumerate(JOINTS):
             dxl_id = c.motor_ids[j]
             fb = self.last_feedback.get(dxl_id)
@@ -689,15 +755,20 @@ class DriverCore:
             else:
                 lvl, msg = WARN, flag
             cmd = self._commands.get(joint)
-            values = {'joint': joint, 'motor_id': str(dxl_id),
-                      'goal_current_units': str(self.last_goal.get(dxl_id, 0)),
-                      'hardware_error_status': f'0x{max(hw, 0):02x}',
-                      'command_age_s': f'{now - cmd.received:.3f}' if cmd else 'none'}
+            values = {
+                'joint': joint,
+                'motor_id': str(dxl_id),
+                'goal_current_units': str(self.last_goal.get(dxl_id, 0)),
+                'hardware_error_status': f'0x{max(hw, 0):02x}',
+                'command_age_s': f'{now - cmd.received:.3f}' if cmd else 'none',
+            }
             if fb is not None:
-                values.update(temperature_c=str(fb.temperature),
-                              input_voltage_v=f'{fb.voltage * ct.VOLTAGE_UNIT_V:.1f}',
-                              present_current_a=f'{ct.units_to_amps(fb.current):.4f}',
-                              present_position_ticks=str(fb.position))
+                values.update(
+                    temperature_c=str(fb.temperature),
+                    input_voltage_v=f'{fb.voltage * ct.VOLTAGE_UNIT_V:.1f}',
+                    present_current_a=f'{ct.units_to_amps(fb.current):.4f}',
+                    present_position_ticks=str(fb.position),
+                )
             entries.append(DiagnosticEntry(f'ballplate_driver: motor {dxl_id} ({joint})', lvl, msg, values))
         return entries
 

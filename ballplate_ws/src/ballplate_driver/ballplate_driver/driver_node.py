@@ -18,6 +18,7 @@ from every motor and prints one line starting ``torque off confirmed:`` or ``tor
 confirmed:`` to stderr (and its log); the exit code is 0 (clean, confirmed), 1 (confirmed, but
 the driver failed or was not running), 2 (bad configuration, bus not touched) or 3 (not confirmed).
 """
+
 from __future__ import annotations
 
 import sys
@@ -36,7 +37,7 @@ from ballplate_common.rosutil import declare, run_node, stamp_to_ns
 
 from . import control_table as ct
 from .bus import DynamixelBus
-from .core import EXIT_BAD_CONFIG, ERROR, STOPPED, WARN, CommandRejected, DriverConfig, DriverCore
+from .core import ERROR, EXIT_BAD_CONFIG, STOPPED, WARN, CommandRejected, DriverConfig, DriverCore
 
 #: Samples go out reliable (a reliable writer also serves best-effort readers, e.g. controllers
 #: reading with qos_profile_sensor_data, and a recorder asking for reliable); commands are read
@@ -62,15 +63,17 @@ class DriverNode(Node):
         self.core = DriverCore(c, self.bus)
         self.pub_joints = self.create_publisher(JointState, TOPIC_JOINT_STATES, SAMPLE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.sub_cmd = self.create_subscription(JointState, TOPIC_EFFORT_COMMAND, self._on_command,
-                                                qos_profile_sensor_data)
+        self.sub_cmd = self.create_subscription(
+            JointState, TOPIC_EFFORT_COMMAND, self._on_command, qos_profile_sensor_data
+        )
         self.srv_reset = self.create_service(Trigger, '~/reset', self._on_reset)
         self.timer = self.create_timer(1.0 / c.rate, self._on_timer)
         self.diag_timer = self.create_timer(self.diagnostics_period, self._on_diagnostics)
         self.get_logger().info(
             f'driver on {c.port} at {c.baud_rate} bit/s, IDs {list(c.motor_ids)} (plate_x, plate_y), '
             f'signs {list(c.mounting_signs)}, zero offsets {list(c.zero_offsets)}, {c.rate} Hz, '
-            f'current limit {c.current_limit_units} units ({c.current_limit_units * ct.CURRENT_UNIT_A:.3f} A)')
+            f'current limit {c.current_limit_units} units ({c.current_limit_units * ct.CURRENT_UNIT_A:.3f} A)'
+        )
 
     def _declare_config(self) -> DriverConfig:
         """Declare every parameter (``rosutil.declare``: description, range; read-only, as the
@@ -81,64 +84,140 @@ class DriverNode(Node):
         ro = dict(read_only=True)
         v = dict(
             port=declare(self, 'port', d.port, 'serial device of the U2D2 (or the emulator pty)', **ro),
-            baud_rate=declare(self, 'baud_rate', d.baud_rate, 'bit/s; the motors must be set to the same '
-                              '(Baud Rate(8) = 3 for 1 Mbps; factory default is 57600, too slow for 100 Hz)',
-                              (9600, 4_500_000, 1), **ro),
-            motor_ids=declare(self, 'motor_ids', list(d.motor_ids),
-                              '[ID of the motor turning plate_x, ID of the motor turning plate_y]', **ro),
-            mounting_signs=declare(self, 'mounting_signs', list(d.mounting_signs),
-                                   '+1/-1 per motor: sign from motor ticks to the plate angle (REP 103)', **ro),
-            zero_offsets=declare(self, 'zero_offsets', list(d.zero_offsets),
-                                 'Present Position (ticks) of each motor with the plate level', **ro),
-            link_d=declare(self, 'link_d', act.link_d, 'lower link on the motor shaft, m (Table 2)',
-                           (1e-3, 1.0), **ro),
-            link_l=declare(self, 'link_l', act.link_l, 'plate centre to the upper link joint, m (Table 2)',
-                           (1e-3, 1.0), **ro),
-            torque_per_amp=declare(self, 'torque_per_amp', act.torque_per_amp, 'eq. 53 slope, N m/A',
-                                   (0.01, 10.0), **ro),
-            torque_offset=declare(self, 'torque_offset', act.torque_offset, 'eq. 53 offset (dead band), N m',
-                                  (0.0, 5.0), **ro),
-            current_limit=declare(self, 'current_limit', act.current_limit,
-                                  'A; written to Current Limit(38), clamps Goal Current',
-                                  (ct.CURRENT_UNIT_A, 1193 * ct.CURRENT_UNIT_A), **ro),
-            angle_limits=declare(self, 'angle_limits', list(d.angle_limits), '|plate angle| limit per joint '
-                                 '[plate_x, plate_y], rad: beyond it the joint gets zero current', **ro),
-            command_timeout=declare(self, 'command_timeout', d.command_timeout,
-                                    's without a fresh command -> zero current', (0.01, 0.5), **ro),
+            baud_rate=declare(
+                self,
+                'baud_rate',
+                d.baud_rate,
+                'bit/s; the motors must be set to the same '
+                '(Baud Rate(8) = 3 for 1 Mbps; factory default is 57600, too slow for 100 Hz)',
+                (9600, 4_500_000, 1),
+                **ro,
+            ),
+            motor_ids=declare(
+                self,
+                'motor_ids',
+                list(d.motor_ids),
+                '[ID of the motor turning plate_x, ID of the motor turning plate_y]',
+                **ro,
+            ),
+            mounting_signs=declare(
+                self,
+                'mounting_signs',
+                list(d.mounting_signs),
+                '+1/-1 per motor: sign from motor ticks to the plate angle (REP 103)',
+                **ro,
+            ),
+            zero_offsets=declare(
+                self,
+                'zero_offsets',
+                list(d.zero_offsets),
+                'Present Position (ticks) of each motor with the plate level',
+                **ro,
+            ),
+            link_d=declare(self, 'link_d', act.link_d, 'lower link on the motor shaft, m (Table 2)', (1e-3, 1.0), **ro),
+            link_l=declare(
+                self, 'link_l', act.link_l, 'plate centre to the upper link joint, m (Table 2)', (1e-3, 1.0), **ro
+            ),
+            torque_per_amp=declare(
+                self, 'torque_per_amp', act.torque_per_amp, 'eq. 53 slope, N m/A', (0.01, 10.0), **ro
+            ),
+            torque_offset=declare(
+                self, 'torque_offset', act.torque_offset, 'eq. 53 offset (dead band), N m', (0.0, 5.0), **ro
+            ),
+            current_limit=declare(
+                self,
+                'current_limit',
+                act.current_limit,
+                'A; written to Current Limit(38), clamps Goal Current',
+                (ct.CURRENT_UNIT_A, 1193 * ct.CURRENT_UNIT_A),
+                **ro,
+            ),
+            angle_limits=declare(
+                self,
+                'angle_limits',
+                list(d.angle_limits),
+                '|plate angle| limit per joint [plate_x, plate_y], rad: beyond it the joint gets zero current',
+                **ro,
+            ),
+            command_timeout=declare(
+                self,
+                'command_timeout',
+                d.command_timeout,
+                's without a fresh command -> zero current',
+                (0.01, 0.5),
+                **ro,
+            ),
             rate=declare(self, 'rate', d.rate, 'bus cycle rate, Hz', (1.0, 330.0), **ro),
-            bus_watchdog=declare(self, 'bus_watchdog', d.bus_watchdog,
-                                 's; Bus Watchdog(98) on the motors (20 ms units)', (0.02, 2.54), **ro),
-            return_delay_us=declare(self, 'return_delay_us', d.return_delay_us,
-                                    'Return Delay Time(9), us (2 us units)', (0.0, 508.0), **ro),
-            max_consecutive_errors=declare(self, 'max_consecutive_errors', d.max_consecutive_errors,
-                                           'failed cycles before comm fault', (1, 100, 1), **ro),
-            reconnect_period=declare(self, 'reconnect_period', d.reconnect_period,
-                                     's between reconnection attempts', (0.05, 60.0), **ro),
-            usb_latency_ms=declare(self, 'usb_latency_ms', d.usb_latency_ms,
-                                   'USB latency allowed in the reply timeout, ms', (0.0, 32.0), **ro))
-        self.diagnostics_period = declare(self, 'diagnostics_period', 1.0, 's between /diagnostics messages',
-                                          (0.05, 60.0), **ro)
-        actuation = Actuation(link_d=v['link_d'], link_l=v['link_l'], torque_per_amp=v['torque_per_amp'],
-                              torque_offset=v['torque_offset'], current_limit=v['current_limit'])
+            bus_watchdog=declare(
+                self,
+                'bus_watchdog',
+                d.bus_watchdog,
+                's; Bus Watchdog(98) on the motors (20 ms units)',
+                (0.02, 2.54),
+                **ro,
+            ),
+            return_delay_us=declare(
+                self, 'return_delay_us', d.return_delay_us, 'Return Delay Time(9), us (2 us units)', (0.0, 508.0), **ro
+            ),
+            max_consecutive_errors=declare(
+                self,
+                'max_consecutive_errors',
+                d.max_consecutive_errors,
+                'failed cycles before comm fault',
+                (1, 100, 1),
+                **ro,
+            ),
+            reconnect_period=declare(
+                self, 'reconnect_period', d.reconnect_period, 's between reconnection attempts', (0.05, 60.0), **ro
+            ),
+            usb_latency_ms=declare(
+                self,
+                'usb_latency_ms',
+                d.usb_latency_ms,
+                'USB latency allowed in the reply timeout, ms',
+                (0.0, 32.0),
+                **ro,
+            ),
+        )
+        self.diagnostics_period = declare(
+            self, 'diagnostics_period', 1.0, 's between /diagnostics messages', (0.05, 60.0), **ro
+        )
+        actuation = Actuation(
+            link_d=v['link_d'],
+            link_l=v['link_l'],
+            torque_per_amp=v['torque_per_amp'],
+            torque_offset=v['torque_offset'],
+            current_limit=v['current_limit'],
+        )
         return DriverConfig(
-            port=v['port'], baud_rate=int(v['baud_rate']), motor_ids=tuple(int(i) for i in v['motor_ids']),
+            port=v['port'],
+            baud_rate=int(v['baud_rate']),
+            motor_ids=tuple(int(i) for i in v['motor_ids']),
             mounting_signs=tuple(int(s) for s in v['mounting_signs']),
-            zero_offsets=tuple(int(z) for z in v['zero_offsets']), actuation=actuation,
-            angle_limits=tuple(float(a) for a in v['angle_limits']), command_timeout=v['command_timeout'],
-            rate=v['rate'], bus_watchdog=v['bus_watchdog'], return_delay_us=v['return_delay_us'],
-            max_consecutive_errors=int(v['max_consecutive_errors']), reconnect_period=v['reconnect_period'],
-            usb_latency_ms=v['usb_latency_ms'])
+            zero_offsets=tuple(int(z) for z in v['zero_offsets']),
+            actuation=actuation,
+            angle_limits=tuple(float(a) for a in v['angle_limits']),
+            command_timeout=v['command_timeout'],
+            rate=v['rate'],
+            bus_watchdog=v['bus_watchdog'],
+            return_delay_us=v['return_delay_us'],
+            max_consecutive_errors=int(v['max_consecutive_errors']),
+            reconnect_period=v['reconnect_period'],
+            usb_latency_ms=v['usb_latency_ms'],
+        )
 
     # ------------------------------------------------------------------ callbacks
     def _on_command(self, msg: JointState) -> None:
         now = time.monotonic()
         if len(msg.name) != len(msg.effort) or not msg.name:
             self.core.counts['rejected_commands'] += 1
-            self.get_logger().warn(f'effort command with {len(msg.name)} names and {len(msg.effort)} efforts '
-                                   'ignored', throttle_duration_sec=1.0)
+            self.get_logger().warn(
+                f'effort command with {len(msg.name)} names and {len(msg.effort)} efforts ignored',
+                throttle_duration_sec=1.0,
+            )
             return
         stamp_ns = stamp_to_ns(msg.header.stamp)
-        for name, effort in zip(msg.name, msg.effort):
+        for name, effort in zip(msg.name, msg.effort, strict=True):
             try:
                 self.core.set_command(name, effort, now, stamp_ns)
             except CommandRejected as exc:
@@ -160,7 +239,7 @@ class DriverNode(Node):
             msg.position = [float(x) for x in sample.position]
             msg.velocity = [float(x) for x in sample.velocity]
             msg.effort = [float(x) for x in sample.effort]
-            if self.context.ok():   # a signal may shut the context down mid-callback
+            if self.context.ok():  # a signal may shut the context down mid-callback
                 self.pub_joints.publish(msg)
                 self.core.note_published(stamp_to_ns(stamp))
         self.core.cycle_cost.add(time.perf_counter() - t0)
@@ -181,9 +260,15 @@ class DriverNode(Node):
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         for entry in self.core.diagnostics(time.monotonic()):
-            array.status.append(DiagnosticStatus(
-                level=bytes([entry.level]), name=entry.name, message=entry.message,
-                hardware_id=f'{self.config.port}', values=[KeyValue(key=k, value=v) for k, v in entry.values.items()]))
+            array.status.append(
+                DiagnosticStatus(
+                    level=bytes([entry.level]),
+                    name=entry.name,
+                    message=entry.message,
+                    hardware_id=f'{self.config.port}',
+                    values=[KeyValue(key=k, value=v) for k, v in entry.values.items()],
+                )
+            )
         if self.context.ok():
             self.pub_diag.publish(array)
 
@@ -195,8 +280,10 @@ class DriverNode(Node):
     def shutdown_motors(self) -> str:
         """Torque off with read-back (run_node's on_exit); prints and logs the contract's line."""
         if self.core is None:
-            line = (f'torque off NOT confirmed: bad configuration, the bus was not touched: {self.config_error}; '
-                    'the motors are in whatever state they were left in')
+            line = (
+                f'torque off NOT confirmed: bad configuration, the bus was not touched: {self.config_error}; '
+                'the motors are in whatever state they were left in'
+            )
         else:
             try:
                 if self.core.state != STOPPED:
@@ -235,8 +322,12 @@ def main(args: list[str] | None = None) -> int:
         code = 1
     if not made:
         # the node was never made (bad arguments, rclpy failure): nothing touched the bus
-        print('torque off NOT confirmed: the driver failed before it touched the bus; the motors are '
-              'in whatever state they were left in', file=sys.stderr, flush=True)
+        print(
+            'torque off NOT confirmed: the driver failed before it touched the bus; the motors are '
+            'in whatever state they were left in',
+            file=sys.stderr,
+            flush=True,
+        )
         return EXIT_BAD_CONFIG
     return made[-1].final_exit_code(code)
 

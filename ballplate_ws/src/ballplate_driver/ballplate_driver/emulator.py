@@ -38,6 +38,7 @@ last ``writes``), ``disconnect``, ``reconnect``, ``offline ID 0|1``, ``hardware_
 ``--hold`` keeps the shafts where they are (a plate jig: goal currents do not move them), and
 ``--dump FILE`` writes the registers on exit.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -59,11 +60,19 @@ from ballplate_common.actuation import Actuation
 from . import control_table as ct
 from . import protocol as p2
 
-TABLE_SIZE = 662   # addresses 0..661 (Indirect Data 56 is the last entry)
+TABLE_SIZE = 662  # addresses 0..661 (Indirect Data 56 is the last entry)
 
 #: Registers in a register dump (the emulator's --control ``dump`` and emulated_plant's report).
-REPORTED_REGISTERS = ('torque_enable', 'goal_current', 'present_current', 'bus_watchdog',
-                      'hardware_error_status', 'operating_mode', 'current_limit', 'present_position')
+REPORTED_REGISTERS = (
+    'torque_enable',
+    'goal_current',
+    'present_current',
+    'bus_watchdog',
+    'hardware_error_status',
+    'operating_mode',
+    'current_limit',
+    'present_position',
+)
 
 #: Reflected inertia on a motor shaft, kg m^2: rotor/gears are small next to the plate, whose
 #: I_p = 4.315e-3 kg m^2 (corrected Table 2) seen through the linkage is (d/l)^2 I_p = 6.9e-4.
@@ -75,9 +84,15 @@ DEFAULT_DAMPING = 0.02
 class EmulatedMotor:
     """One XM430-W210: control table, access rules, watchdog, faults and shaft dynamics."""
 
-    def __init__(self, dxl_id: int, clock: Callable[[], float] = time.monotonic,
-                 inertia: float = DEFAULT_INERTIA, damping: float = DEFAULT_DAMPING,
-                 actuation: Actuation | None = None, position_ticks: int = ct.CENTRE_TICKS) -> None:
+    def __init__(
+        self,
+        dxl_id: int,
+        clock: Callable[[], float] = time.monotonic,
+        inertia: float = DEFAULT_INERTIA,
+        damping: float = DEFAULT_DAMPING,
+        actuation: Actuation | None = None,
+        position_ticks: int = ct.CENTRE_TICKS,
+    ) -> None:
         if inertia <= 0 or damping <= 0:
             raise ValueError('inertia and damping must be > 0')
         self._clock = clock
@@ -91,12 +106,12 @@ class EmulatedMotor:
         # shaft state, raw motor direction: rad from tick 0, rad/s
         self.position = position_ticks * ct.RAD_PER_TICK
         self.velocity = 0.0
-        self.external_torque = 0.0      #: N m on the shaft from outside (e.g. plate load)
-        self.coupled = False            #: True: dynamics driven from outside via set_state
-        self.temperature: float = 35    #: degC
-        self.voltage = 120              #: 0.1 V units
+        self.external_torque = 0.0  #: N m on the shaft from outside (e.g. plate load)
+        self.coupled = False  #: True: dynamics driven from outside via set_state
+        self.temperature: float = 35  #: degC
+        self.voltage = 120  #: 0.1 V units
         self.hardware_error = 0
-        self.persistent_error = 0       #: bits that survive a reboot (a fault still present)
+        self.persistent_error = 0  #: bits that survive a reboot (a fault still present)
         self.watchdog_tripped = False
         # faults
         self.offline = False
@@ -132,7 +147,7 @@ class EmulatedMotor:
     def _set(self, name: str, value: int) -> None:
         reg = ct.REGISTERS[name]
         raw = ct.to_unsigned(value, reg.size)
-        self.table[reg.address:reg.address + reg.size] = raw.to_bytes(reg.size, 'little')
+        self.table[reg.address : reg.address + reg.size] = raw.to_bytes(reg.size, 'little')
 
     def get(self, name: str) -> int:
         """A register's value as the motor would report it now (with its sign)."""
@@ -147,10 +162,10 @@ class EmulatedMotor:
     def _refresh(self) -> None:
         """Write the measured quantities into the table before a read."""
         ticks = int(round(self.position / ct.RAD_PER_TICK))
-        self._set('present_position', max(-2**31, min(2**31 - 1, ticks)))
-        self._set('position_trajectory', max(-2**31, min(2**31 - 1, ticks)))
+        self._set('present_position', max(-(2**31), min(2**31 - 1, ticks)))
+        self._set('position_trajectory', max(-(2**31), min(2**31 - 1, ticks)))
         vel_units = ct.rad_s_to_velocity_units(self.velocity)
-        self._set('present_velocity', max(-2**31, min(2**31 - 1, vel_units)))
+        self._set('present_velocity', max(-(2**31), min(2**31 - 1, vel_units)))
         self._set('present_current', self._effective_goal_units())
         self._set('present_temperature', max(0, min(255, int(self.temperature))))
         self._set('present_input_voltage', int(self.voltage))
@@ -159,8 +174,12 @@ class EmulatedMotor:
         self._set('moving', 1 if abs(vel_units) > self._get('moving_threshold') else 0)
 
     def _effective_goal_units(self) -> int:
-        if (self._get('torque_enable') != 1 or self.watchdog_tripped or self.hardware_error
-                or self._get('operating_mode') != ct.OPERATING_MODE_CURRENT):
+        if (
+            self._get('torque_enable') != 1
+            or self.watchdog_tripped
+            or self.hardware_error
+            or self._get('operating_mode') != ct.OPERATING_MODE_CURRENT
+        ):
             return 0
         return self._get('goal_current')
 
@@ -171,7 +190,7 @@ class EmulatedMotor:
                 return p2.ERR_ACCESS, b''
             self.advance()
             self._refresh()
-            return 0, bytes(self.table[address:address + length])
+            return 0, bytes(self.table[address : address + length])
 
     def write(self, address: int, data: bytes) -> int:
         """Apply a Write; returns the status error number (0 = done). All or nothing."""
@@ -180,13 +199,12 @@ class EmulatedMotor:
             end = address + len(data)
             if not data or address < 0 or end > TABLE_SIZE:
                 return p2.ERR_ACCESS
-            touched = [reg for reg in ct.REGISTERS.values()
-                       if reg.address < end and reg.address + reg.size > address]
+            touched = [reg for reg in ct.REGISTERS.values() if reg.address < end and reg.address + reg.size > address]
             covered: set[int] = set()
             for reg in touched:
                 covered.update(range(reg.address, reg.address + reg.size))
             if any(a not in covered for a in range(address, end)):
-                return p2.ERR_ACCESS           # an address that is not defined
+                return p2.ERR_ACCESS  # an address that is not defined
             updates = []
             for reg in touched:
                 if reg.address < address or reg.address + reg.size > end:
@@ -194,8 +212,8 @@ class EmulatedMotor:
                 if not reg.writable:
                     return p2.ERR_ACCESS
                 if reg.eeprom and self._get('torque_enable'):
-                    return p2.ERR_ACCESS       # EEPROM is locked while torque is on
-                chunk = data[reg.address - address:reg.address - address + reg.size]
+                    return p2.ERR_ACCESS  # EEPROM is locked while torque is on
+                chunk = data[reg.address - address : reg.address - address + reg.size]
                 value = int.from_bytes(chunk, 'little')
                 if reg.signed:
                     value = ct.to_signed(value, reg.size)
@@ -211,13 +229,13 @@ class EmulatedMotor:
         if reg.minimum is not None and not reg.minimum <= value <= reg.maximum:
             return p2.ERR_DATA_RANGE
         if reg.name.startswith('goal_') and self.watchdog_tripped:
-            return p2.ERR_DATA_RANGE           # Goal values are read-only after a watchdog error
+            return p2.ERR_DATA_RANGE  # Goal values are read-only after a watchdog error
         if reg.name == 'goal_current' and abs(value) > self._get('current_limit'):
             return p2.ERR_DATA_LIMIT
         if reg.name == 'bus_watchdog' and self.watchdog_tripped and value != 0:
             return p2.ERR_DATA_RANGE
         if reg.name == 'torque_enable' and value == 1 and self.hardware_error:
-            return p2.ERR_RESULT_FAIL          # only a reboot re-enables torque after a shutdown
+            return p2.ERR_RESULT_FAIL  # only a reboot re-enables torque after a shutdown
         return 0
 
     def _apply(self, reg: ct.Register, value: int) -> None:
@@ -251,14 +269,17 @@ class EmulatedMotor:
             if not self.coupled:
                 self._integrate(dt)
             self._t_last = now
-            if (self.temperature > self._get('temperature_limit')
-                    and self._get('shutdown') & 0x04):
+            if self.temperature > self._get('temperature_limit') and self._get('shutdown') & 0x04:
                 self.inject_hardware_error(0x04)
 
     def _check_watchdog(self, now: float) -> None:
         units = self._get('bus_watchdog')
-        if (units > 0 and not self.watchdog_tripped and self._get('torque_enable') == 1
-                and now - self._t_packet > units * ct.WATCHDOG_UNIT_S):
+        if (
+            units > 0
+            and not self.watchdog_tripped
+            and self._get('torque_enable') == 1
+            and now - self._t_packet > units * ct.WATCHDOG_UNIT_S
+        ):
             self.watchdog_tripped = True
             self._set('bus_watchdog', ct.WATCHDOG_ERROR)
             self.write_log.append(('bus_watchdog_expired', ct.WATCHDOG_ERROR))
@@ -347,8 +368,13 @@ class EmulatedMotor:
 class EmulatedBus:
     """The pty and the motors on it; serves packets on a background thread."""
 
-    def __init__(self, motor_ids: Iterable[int] = (1, 2), link_path: str | None = None,
-                 clock: Callable[[], float] = time.monotonic, **motor_kwargs) -> None:
+    def __init__(
+        self,
+        motor_ids: Iterable[int] = (1, 2),
+        link_path: str | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        **motor_kwargs,
+    ) -> None:
         self.motors: dict[int, EmulatedMotor] = {}
         for dxl_id in motor_ids:
             self.motors[dxl_id] = EmulatedMotor(dxl_id, clock=clock, **motor_kwargs)
@@ -402,7 +428,7 @@ class EmulatedBus:
     def _open_pty(self) -> None:
         with self._io_lock:
             master, slave = os.openpty()
-            tty.setraw(slave)       # no echo, no CR/LF translation: a byte pipe
+            tty.setraw(slave)  # no echo, no CR/LF translation: a byte pipe
             tty.setraw(master)
             self._master, self._slave = master, slave
             self._slave_name = os.ttyname(slave)
@@ -482,8 +508,11 @@ class EmulatedBus:
 
     def _handle(self, packet: p2.Packet) -> None:
         self.packets_in += 1
-        targets = ([m for m in self.motors.values() if not m.offline] if packet.dxl_id == p2.BROADCAST_ID
-                   else [m for m in [self._online(packet.dxl_id)] if m is not None])
+        targets = (
+            [m for m in self.motors.values() if not m.offline]
+            if packet.dxl_id == p2.BROADCAST_ID
+            else [m for m in [self._online(packet.dxl_id)] if m is not None]
+        )
         if not packet.crc_ok:
             self.crc_errors_in += 1
             if packet.dxl_id != p2.BROADCAST_ID:
@@ -548,7 +577,7 @@ class EmulatedBus:
             for start in range(0, len(body) - length, length + 1):
                 online = self._online(body[start])
                 if online is not None:
-                    online.write(address, body[start + 1:start + 1 + length])
+                    online.write(address, body[start + 1 : start + 1 + length])
         elif inst == p2.INST_BULK_READ and broadcast:
             for start in range(0, len(params) - 4, 5):
                 online = self._online(params[start])
@@ -561,7 +590,7 @@ class EmulatedBus:
                 dxl_id, address, length = params[i], _u16(params, i + 1), _u16(params, i + 3)
                 online = self._online(dxl_id)
                 if online is not None:
-                    online.write(address, params[i + 5:i + 5 + length])
+                    online.write(address, params[i + 5 : i + 5 + length])
                 i += 5 + length
         elif not broadcast:
             for motor in targets:
@@ -589,7 +618,7 @@ class ControlServer:
     def __init__(self, bus: EmulatedBus, path: str) -> None:
         self.bus = bus
         self.path = path
-        self._seen = {dxl_id: 0 for dxl_id in bus.motors}   # write_log entries already reported
+        self._seen = {dxl_id: 0 for dxl_id in bus.motors}  # write_log entries already reported
         if os.path.lexists(path):
             os.unlink(path)
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -610,7 +639,7 @@ class ControlServer:
                 out = {}
                 for dxl_id, motor in self.bus.motors.items():
                     with motor.lock:
-                        log = motor.write_log[self._seen[dxl_id]:]
+                        log = motor.write_log[self._seen[dxl_id] :]
                         self._seen[dxl_id] += len(log)
                     out[str(dxl_id)] = [list(entry) for entry in log]
                 return out
@@ -635,7 +664,7 @@ class ControlServer:
             try:
                 conn, _ = self.sock.accept()
             except OSError:
-                return   # closed
+                return  # closed
             with conn, conn.makefile('rw', encoding='utf-8') as f:
                 for line in f:
                     f.write(json.dumps(self.handle(line)) + '\n')
@@ -664,12 +693,18 @@ def control(path: str, command: str, timeout: float = 5.0) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description='Emulated XM430-W210-T Protocol 2.0 bus on a pty.')
     parser.add_argument('--ids', type=int, nargs='+', default=[1, 2], help='motor IDs (default 1 2)')
-    parser.add_argument('--link', default=os.path.join(tempfile.gettempdir(), 'ttyXM430'),
-                        help='stable symlink to the pty slave (default %(default)s); "" for none')
-    parser.add_argument('--control', default='', metavar='SOCKET',
-                        help='Unix socket for fault injection and register reads (see the module doc)')
-    parser.add_argument('--hold', action='store_true',
-                        help='hold the shafts at their positions (no motor dynamics)')
+    parser.add_argument(
+        '--link',
+        default=os.path.join(tempfile.gettempdir(), 'ttyXM430'),
+        help='stable symlink to the pty slave (default %(default)s); "" for none',
+    )
+    parser.add_argument(
+        '--control',
+        default='',
+        metavar='SOCKET',
+        help='Unix socket for fault injection and register reads (see the module doc)',
+    )
+    parser.add_argument('--hold', action='store_true', help='hold the shafts at their positions (no motor dynamics)')
     parser.add_argument('--dump', default='', metavar='FILE', help='write the registers (JSON) here on exit')
     args = parser.parse_args(argv)
     bus = EmulatedBus(args.ids, link_path=args.link or None).start()
@@ -678,8 +713,7 @@ def main(argv: list[str] | None = None) -> int:
             motor.couple()
     server = ControlServer(bus, args.control) if args.control else None
     print(bus.port, flush=True)
-    print(f'# emulated XM430-W210 IDs {args.ids} on {bus._slave_name}; Ctrl-C to stop',
-          file=sys.stderr, flush=True)
+    print(f'# emulated XM430-W210 IDs {args.ids} on {bus._slave_name}; Ctrl-C to stop', file=sys.stderr, flush=True)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:

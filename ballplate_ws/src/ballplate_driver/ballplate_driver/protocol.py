@@ -12,6 +12,7 @@ from the first header byte to the last parameter.
 The emulator speaks through this module; the driver speaks through dynamixel_sdk, so the two
 implementations check each other in the tests. No rclpy here.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -82,8 +83,14 @@ def unstuff(payload: bytes) -> bytes:
     i = 0
     while i < len(payload):
         out.append(payload[i])
-        if (payload[i] == 0xFD and len(out) >= 3 and out[-3] == 0xFF and out[-2] == 0xFF
-                and i + 1 < len(payload) and payload[i + 1] == 0xFD):
+        if (
+            payload[i] == 0xFD
+            and len(out) >= 3
+            and out[-3] == 0xFF
+            and out[-2] == 0xFF
+            and i + 1 < len(payload)
+            and payload[i + 1] == 0xFD
+        ):
             i += 1  # skip the stuffing byte
         i += 1
     return bytes(out)
@@ -109,7 +116,7 @@ def build_status(dxl_id: int, error: int, params: bytes = b'') -> bytes:
 class Packet:
     dxl_id: int
     instruction: int
-    params: bytes          #: unstuffed; for a status packet the parameters after the error byte
+    params: bytes  #: unstuffed; for a status packet the parameters after the error byte
     error: int | None = None
     crc_ok: bool = True
 
@@ -141,7 +148,7 @@ class PacketParser:
             start = buf.find(HEADER)
             if start < 0:
                 # keep a possible partial header at the end
-                del buf[:max(0, len(buf) - 3)]
+                del buf[: max(0, len(buf) - 3)]
                 return None
             if start:
                 del buf[:start]
@@ -149,7 +156,7 @@ class PacketParser:
                 return None
             length = buf[5] | (buf[6] << 8)
             if length < 3 or length > self._max_length or buf[4] == 0xFD or buf[4] == 0xFF:
-                del buf[:1]   # not a real header: resynchronise
+                del buf[:1]  # not a real header: resynchronise
                 continue
             total = 7 + length
             if len(buf) < total:

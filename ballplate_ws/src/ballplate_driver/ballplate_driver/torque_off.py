@@ -14,6 +14,7 @@ one line on stderr starting ``torque off confirmed:`` or ``torque off NOT confir
 Do not run it while a driver owns the port: two writers on one bus corrupt each other's packets.
 No rclpy: it must work when the ROS graph is what failed.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,7 +24,7 @@ from typing import Any
 
 from .core import EXIT_BAD_CONFIG, EXIT_NOT_CONFIRMED, EXIT_OK, DriverConfig, verify_torque_off, watchdog_note
 
-NODE_SECTIONS = ('/**', 'ballplate_driver', '/ballplate_driver')   #: in increasing precedence
+NODE_SECTIONS = ('/**', 'ballplate_driver', '/ballplate_driver')  #: in increasing precedence
 KEYS = ('port', 'baud_rate', 'motor_ids', 'usb_latency_ms', 'bus_watchdog')
 
 
@@ -77,36 +78,49 @@ def config_from(params: dict[str, Any], port: str | None) -> DriverConfig:
         if isinstance(values[key], bool) or not isinstance(values[key], (int, float)):
             raise ConfigError(f'{key} must be a number, got {values[key]!r}')
     try:
-        return DriverConfig(port=values['port'], baud_rate=baud, motor_ids=tuple(ids),
-                            usb_latency_ms=float(values['usb_latency_ms']), bus_watchdog=float(values['bus_watchdog']))
+        return DriverConfig(
+            port=values['port'],
+            baud_rate=baud,
+            motor_ids=tuple(ids),
+            usb_latency_ms=float(values['usb_latency_ms']),
+            bus_watchdog=float(values['bus_watchdog']),
+        )
     except ValueError as exc:
         raise ConfigError(str(exc)) from exc
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):   # the contract allows one line: no usage block, exit code 2
+    def error(self, message):  # the contract allows one line: no usage block, exit code 2
         raise ConfigError(f'{message} (usage: torque_off --params-file FILE [--params-file FILE ...] [--port DEV])')
 
 
 def run(argv: Sequence[str] | None = None, bus_factory=None) -> tuple[int, str]:
     """(exit code, the contract's line). ``bus_factory(config)`` replaces the real bus in tests."""
     parser = _Parser(prog='torque_off', description=__doc__.split('\n\n')[0])
-    parser.add_argument('--params-file', action='append', default=[], metavar='FILE',
-                        help='a ROS 2 parameter file the driver was started with (repeatable; later files win)')
+    parser.add_argument(
+        '--params-file',
+        action='append',
+        default=[],
+        metavar='FILE',
+        help='a ROS 2 parameter file the driver was started with (repeatable; later files win)',
+    )
     parser.add_argument('--port', help='serial device; overrides the files')
     try:
         args = parser.parse_args(argv)
         if not args.params_file and args.port is None:
-            raise ConfigError('give --params-file (the driver\'s parameter files) and/or --port')
+            raise ConfigError("give --params-file (the driver's parameter files) and/or --port")
         config = config_from(load_parameters(args.params_file), args.port)
     except ConfigError as exc:
-        return EXIT_BAD_CONFIG, (f'torque off NOT confirmed: bad configuration, the bus was not touched: {exc}; '
-                                 'the motors are in whatever state they were left in')
+        return EXIT_BAD_CONFIG, (
+            f'torque off NOT confirmed: bad configuration, the bus was not touched: {exc}; '
+            'the motors are in whatever state they were left in'
+        )
     if bus_factory is None:
         from .bus import DynamixelBus
 
         def bus_factory(c):
             return DynamixelBus(c.port, c.baud_rate, c.motor_ids, c.usb_latency_ms)
+
     bus = bus_factory(config)
     try:
         report = verify_torque_off(bus, config.port)

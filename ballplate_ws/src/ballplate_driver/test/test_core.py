@@ -1,5 +1,6 @@
 """DriverCore without ROS or a serial port: conversions against hand computations, safety
 decisions and the state machine against a scripted fake bus."""
+
 import math
 
 import pytest
@@ -34,9 +35,9 @@ class FakeBus:
         self.fail_open = False
         self.watchdog = {1: 5, 2: 5}
         self.hw_status = {1: 0, 2: 0}
-        self.torque = {1: 0, 2: 0}        # Torque Enable(64) as the motors hold it
-        self.unreachable = set()          # IDs that answer nothing (cable cut behind the adapter)
-        self.stuck_on = set()             # IDs that ignore Torque Enable 0 (a fake, to see it read back)
+        self.torque = {1: 0, 2: 0}  # Torque Enable(64) as the motors hold it
+        self.unreachable = set()  # IDs that answer nothing (cable cut behind the adapter)
+        self.stuck_on = set()  # IDs that ignore Torque Enable 0 (a fake, to see it read back)
         self.calls = []
         self.written = []
 
@@ -74,8 +75,9 @@ class FakeBus:
             raise BusError('port is not open')
         if dxl_id in self.unreachable:
             raise BusError(f'read {name} from ID {dxl_id}: There is no status packet!')
-        return {'bus_watchdog': self.watchdog, 'hardware_error_status': self.hw_status,
-                'torque_enable': self.torque}[name][dxl_id]
+        return {'bus_watchdog': self.watchdog, 'hardware_error_status': self.hw_status, 'torque_enable': self.torque}[
+            name
+        ][dxl_id]
 
     def reboot(self, dxl_id):
         self.calls.append(('reboot', dxl_id))
@@ -165,12 +167,19 @@ def test_unit_helpers():
     assert ct.describe_hardware_error(0x24) == 'overheating error, overload error'
 
 
-@pytest.mark.parametrize('kwargs', [
-    dict(motor_ids=(1, 1)), dict(mounting_signs=(1, 0)), dict(zero_offsets=(4096, 0)),
-    dict(angle_limits=(0.7, 0.2)),    # 0.7/0.4 rad > pi/2 at the motor
-    dict(command_timeout=float('nan')), dict(bus_watchdog=0.005), dict(rate=0.0),
-    dict(actuation=Actuation(current_limit=4.0)),
-])
+@pytest.mark.parametrize(
+    'kwargs',
+    [
+        dict(motor_ids=(1, 1)),
+        dict(mounting_signs=(1, 0)),
+        dict(zero_offsets=(4096, 0)),
+        dict(angle_limits=(0.7, 0.2)),  # 0.7/0.4 rad > pi/2 at the motor
+        dict(command_timeout=float('nan')),
+        dict(bus_watchdog=0.005),
+        dict(rate=0.0),
+        dict(actuation=Actuation(current_limit=4.0)),
+    ],
+)
 def test_bad_config_is_refused(kwargs):
     with pytest.raises(ValueError):
         DriverConfig(**kwargs)
@@ -182,7 +191,7 @@ def test_fresh_command_is_applied_stale_one_zeroed():
     command(core, 'plate_y', 0.1, 0.0)
     core.cycle(0.01)
     assert bus.written[-1] == {1: 0, 2: 103}
-    core.cycle(0.2)   # 0.2 s old > command_timeout 0.1 s
+    core.cycle(0.2)  # 0.2 s old > command_timeout 0.1 s
     assert bus.written[-1] == {1: 0, 2: 0}
     assert 'stale' in core.joint_flags['plate_y']
 
@@ -197,21 +206,21 @@ def test_nonfinite_and_unknown_commands_are_refused_and_the_last_good_one_stays(
     with pytest.raises(CommandRejected):
         command(core, 'plate_z', 0.1, 0.0)
     core.cycle(0.05)
-    assert bus.written[-1] == {1: 0, 2: 103}     # 0.1 N m, as the hand computation above
+    assert bus.written[-1] == {1: 0, 2: 103}  # 0.1 N m, as the hand computation above
     assert core.counts['rejected_commands'] == 3 and core.counts['rejected_nonfinite'] == 3
     assert core.counts['unknown_joints'] == 1
-    core.cycle(0.15)   # the good command was received at 0: 0.15 s > command_timeout, NaNs renew nothing
+    core.cycle(0.15)  # the good command was received at 0: 0.15 s > command_timeout, NaNs renew nothing
     assert bus.written[-1] == {1: 0, 2: 0} and 'stale' in core.joint_flags['plate_y']
 
 
 def test_stamp_window_by_hand():
     # samples published at 1.000 s and 1.010 s, 100 Hz: [1.000, 1.020) s is accepted
     published, period = [1_000_000_000, 1_010_000_000], 10_000_000
-    assert stamp_verdict(1_000_000_000, published, period) is None       # the one before
-    assert stamp_verdict(1_010_000_000, published, period) is None       # the current sample
-    assert stamp_verdict(1_019_999_999, published, period) is None       # within the current period
+    assert stamp_verdict(1_000_000_000, published, period) is None  # the one before
+    assert stamp_verdict(1_010_000_000, published, period) is None  # the current sample
+    assert stamp_verdict(1_019_999_999, published, period) is None  # within the current period
     assert stamp_verdict(999_999_999, published, period) == 'stale_stamp'
-    assert stamp_verdict(1, published, period) == 'stale_stamp'          # 1970
+    assert stamp_verdict(1, published, period) == 'stale_stamp'  # 1970
     assert stamp_verdict(1_020_000_000, published, period) == 'future_stamp'
     assert stamp_verdict(1_000_000_000, [], period) == 'no_sample'
 
@@ -220,16 +229,16 @@ def test_commands_outside_the_window_are_rejected_counted_and_change_nothing():
     core, bus = running_core()
     for k in (1, 2):
         core.cycle(0.01 * k)
-        publish(core, 0.01 * k)            # samples at 0.01 s and 0.02 s; window [0.01, 0.03) s
+        publish(core, 0.01 * k)  # samples at 0.01 s and 0.02 s; window [0.01, 0.03) s
     command(core, 'plate_y', 0.1, 0.02)
     with pytest.raises(CommandRejected, match=r'stamped 0\.000000001 s.*window \[0\.010000, 0\.030000\) s'):
-        core.set_command('plate_y', 0.5, 0.02, 1)                       # the 1970 stamp, 0.5 N m
+        core.set_command('plate_y', 0.5, 0.02, 1)  # the 1970 stamp, 0.5 N m
     with pytest.raises(CommandRejected) as info:
-        core.set_command('plate_y', 0.5, 0.02, 30_000_000)              # a sample not yet taken
+        core.set_command('plate_y', 0.5, 0.02, 30_000_000)  # a sample not yet taken
     assert info.value.kind == 'future_stamp'
     with pytest.raises(CommandRejected):
-        core.set_command('plate_y', 0.5, 0.02, 9_999_999)               # older than the one before
-    core.set_command('plate_x', 0.1, 0.02, 10_000_000)                  # one period late: accepted
+        core.set_command('plate_y', 0.5, 0.02, 9_999_999)  # older than the one before
+    core.set_command('plate_x', 0.1, 0.02, 10_000_000)  # one period late: accepted
     core.cycle(0.03)
     assert bus.written[-1] == {1: 103, 2: 103}
     assert core.counts['rejected_stale_stamps'] == 2 and core.counts['rejected_future_stamps'] == 1
@@ -263,19 +272,19 @@ def test_bounded_retries_then_comm_fault_then_reconnect_with_torque_off():
     core.cycle(0.01)
     core.cycle(0.02)
     assert core.state == RUNNING
-    core.cycle(0.03)          # a success resets the count
+    core.cycle(0.03)  # a success resets the count
     # the adapter is unplugged: nothing answers and the port cannot be reopened
     bus.fail_reads, bus.unreachable, bus.fail_open = 3, {1, 2}, True
     for k in range(3):
         core.cycle(0.04 + 0.01 * k)
     assert core.state == COMM_FAULT and not bus.is_open
     assert not core.last_torque_off.confirmed and 'torque off NOT confirmed' in core.state_reason
-    assert bus.torque == {1: 1, 2: 1}          # what the motors really hold: nothing claims otherwise
-    core.cycle(0.5)           # too early to retry
-    core.cycle(1.2)           # retry fails: port still missing
+    assert bus.torque == {1: 1, 2: 1}  # what the motors really hold: nothing claims otherwise
+    core.cycle(0.5)  # too early to retry
+    core.cycle(1.2)  # retry fails: port still missing
     assert core.state == COMM_FAULT
     bus.fail_open, bus.unreachable = False, set()
-    core.cycle(1.5)           # too early after the failed attempt at 1.2
+    core.cycle(1.5)  # too early after the failed attempt at 1.2
     assert core.state == COMM_FAULT
     before = start_ups(bus)
     sample = core.cycle(2.3)  # the port is back: torque off, read back, joint states again
@@ -295,7 +304,7 @@ def test_bounded_retries_then_comm_fault_then_reconnect_with_torque_off():
 
 def test_bus_errors_with_the_motors_still_answering_go_to_standby_at_once():
     core, bus = running_core(max_consecutive_errors=2)
-    bus.fail_reads = 2        # e.g. corrupted sync reads; single reads still work
+    bus.fail_reads = 2  # e.g. corrupted sync reads; single reads still work
     core.cycle(0.01)
     core.cycle(0.02)
     assert core.state == STANDBY and bus.torque == {1: 0, 2: 0}
@@ -312,14 +321,14 @@ def test_hardware_alert_latches_until_reset():
     assert 'torque_off' in bus.calls
     n_written = len(bus.written)
     sample = core.cycle(0.02)
-    assert sample is not None and len(bus.written) == n_written   # still reading, never writing
+    assert sample is not None and len(bus.written) == n_written  # still reading, never writing
     diag = {d.name: d for d in core.diagnostics(0.02)}
     assert diag['ballplate_driver: motor 2 (plate_y)'].level == 2
     assert 'overload' in diag['ballplate_driver: motor 2 (plate_y)'].message
     ok, _ = core.reset(0.03)
     assert ok and core.state == RUNNING and ('reboot', 2) in bus.calls
     core.cycle(0.04)
-    assert bus.written[-1] == {1: 0, 2: 0}    # the pre-fault command did not survive the reset
+    assert bus.written[-1] == {1: 0, 2: 0}  # the pre-fault command did not survive the reset
 
 
 def test_fault_at_start_up_refuses_torque_on():
@@ -334,7 +343,7 @@ def test_watchdog_expiry_after_a_stall_is_cleared_and_rearmed():
     core, bus = running_core(bus_watchdog=0.1)
     core.cycle(0.01)
     bus.watchdog = {1: -1, 2: -1}
-    core.cycle(0.5)           # gap 0.49 s > 0.1 s: check at once
+    core.cycle(0.5)  # gap 0.49 s > 0.1 s: check at once
     assert ('rearm', 5) in bus.calls and core.counts['watchdog_trips'] == 1
     assert any('watchdog expired' in text for _, text in core.drain_log())
 
@@ -359,7 +368,7 @@ def test_shutdown_after_an_unplug_is_not_confirmed():
     line = core.shutdown_line()
     assert line.startswith('torque off NOT confirmed: ')
     assert 'IDs 1, 2 unknown: port /dev/ttyUSB0 cannot be opened (no such port)' in line
-    assert "Bus Watchdog (100 ms, armed at start-up)" in line and 'leaves Torque Enable 1' in line
+    assert 'Bus Watchdog (100 ms, armed at start-up)' in line and 'leaves Torque Enable 1' in line
     assert core.exit_code() == 3 and bus.torque == {1: 1, 2: 1}
 
 
@@ -369,12 +378,13 @@ def test_shutdown_reopens_the_port_and_names_a_motor_that_stays_on():
     bus.unreachable = {1, 2}
     core.cycle(0.01)
     assert core.state == COMM_FAULT and not bus.is_open
-    bus.fail_open, bus.unreachable = False, set()     # the port came back before the stop
+    bus.fail_open, bus.unreachable = False, set()  # the port came back before the stop
     bus.stuck_on = {2}
     core.shutdown()
     assert core.last_torque_off.read_back == {1: 0, 2: 1}
-    assert core.shutdown_line().startswith('torque off NOT confirmed: ID 1 read back Torque Enable 0; '
-                                           'ID 2 read back Torque Enable 1 (torque still ON)')
+    assert core.shutdown_line().startswith(
+        'torque off NOT confirmed: ID 1 read back Torque Enable 0; ID 2 read back Torque Enable 1 (torque still ON)'
+    )
     assert core.exit_code() == 3
 
 
@@ -407,7 +417,7 @@ def test_first_start_up_failure_stays_disconnected():
 
 def test_a_torque_enable_other_than_0_or_1_is_no_confirmation():
     core, bus = running_core()
-    bus.stuck_on, bus.torque[1] = {1}, 155     # a reply that is not Torque Enable (a late packet)
+    bus.stuck_on, bus.torque[1] = {1}, 155  # a reply that is not Torque Enable (a late packet)
     report = core.shutdown()
     assert report.read_back[1] == 'implausible reply: Torque Enable 155' and not report.confirmed
     assert core.exit_code() == 3

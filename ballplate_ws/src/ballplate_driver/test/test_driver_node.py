@@ -2,6 +2,7 @@
 
 DDS stays on loopback in a random domain of the test's own (set for the child and for the
 in-process rclpy context that publishes commands and listens)."""
+
 import math
 import os
 import random
@@ -36,14 +37,24 @@ class Harness:
         self.domain = random.randint(120, 230)
         self.emu = EmulatedBus((1, 2), link_path=str(tmp_path / 'ttyXM430')).start()
         for motor in self.emu.motors.values():
-            motor.couple()          # positions set by the test
+            motor.couple()  # positions set by the test
             motor.set_position_ticks(2048)
-        env = loopback_env(ROS_DOMAIN_ID=str(self.domain),
-                           PYTHONUNBUFFERED='1')
-        args = [sys.executable, '-m', 'ballplate_driver.driver_node', '--ros-args',
-                '-p', f'port:={self.emu.port}', '-p', 'diagnostics_period:=0.2', '-p', 'reconnect_period:=0.2',
-                # the SDK's own 16 ms allowance: the emulator thread shares this process's GIL
-                '-p', 'usb_latency_ms:=16.0']
+        env = loopback_env(ROS_DOMAIN_ID=str(self.domain), PYTHONUNBUFFERED='1')
+        args = [
+            sys.executable,
+            '-m',
+            'ballplate_driver.driver_node',
+            '--ros-args',
+            '-p',
+            f'port:={self.emu.port}',
+            '-p',
+            'diagnostics_period:=0.2',
+            '-p',
+            'reconnect_period:=0.2',
+            # the SDK's own 16 ms allowance: the emulator thread shares this process's GIL
+            '-p',
+            'usb_latency_ms:=16.0',
+        ]
         for key, value in params.items():
             args += ['-p', f'{key}:={value}']
         self.proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -52,15 +63,17 @@ class Harness:
         self.node = rclpy.create_node('driver_test', context=self.ctx)
         self.pub = self.node.create_publisher(JointState, 'plate/effort_command', 10)
         self.joints, self.diags = [], []
-        self.answer = None         # (joint, effort) answered to every joint state, as a controller does
+        self.answer = None  # (joint, effort) answered to every joint state, as a controller does
         self.node.create_subscription(JointState, 'plate/joint_states', self._on_joints, qos_profile_sensor_data)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, 10)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         # start-up ends with torque on, then the watchdog armed: wait for both (no race)
-        wait_for(lambda: all(m.get('torque_enable') == 1 and m.get('bus_watchdog') != 0
-                             for m in self.emu.motors.values()), 10.0)
-        wait_for(lambda: self.pub.get_subscription_count() > 0, 10.0)   # discovery done
+        wait_for(
+            lambda: all(m.get('torque_enable') == 1 and m.get('bus_watchdog') != 0 for m in self.emu.motors.values()),
+            10.0,
+        )
+        wait_for(lambda: self.pub.get_subscription_count() > 0, 10.0)  # discovery done
 
     def spin(self):
         self.executor.spin_once(timeout_sec=0.01)
@@ -134,13 +147,19 @@ def test_start_up_commands_joint_states_safety_and_sigterm(harness):
     h, emu = harness, harness.emu
     for dxl_id in (1, 2):
         m = emu.motor(dxl_id)
-        assert (m.get('operating_mode'), m.get('current_limit'), m.get('bus_watchdog'),
-                m.get('goal_current'), m.get('return_delay_time')) == (0, 371, 5, 0, 0)
+        assert (
+            m.get('operating_mode'),
+            m.get('current_limit'),
+            m.get('bus_watchdog'),
+            m.get('goal_current'),
+            m.get('return_delay_time'),
+        ) == (0, 371, 5, 0, 0)
     # joint states are the emulated positions through the linkage (d/l = 0.4)
     emu.motor(1).set_position_ticks(2048 + 100)
     emu.motor(2).set_position_ticks(2048 - 50)
-    msg = wait_for(lambda: next((m for m in reversed(h.joints)
-                                 if abs(m.position[0] - 0.4 * 100 * TICK) < 1e-9), None), spin=h.spin)
+    msg = wait_for(
+        lambda: next((m for m in reversed(h.joints) if abs(m.position[0] - 0.4 * 100 * TICK) < 1e-9), None), spin=h.spin
+    )
     assert list(msg.name) == ['plate_x', 'plate_y'] and msg.header.frame_id == 'plate'
     assert msg.position[1] == pytest.approx(-0.4 * 50 * TICK)
     # 0.1 N m on plate_y: 0.04/(cos(theta_m = -50 ticks) cos(plate_x)) N m -> 103 units
@@ -173,10 +192,10 @@ def test_start_up_commands_joint_states_safety_and_sigterm(harness):
 
 def test_hardware_error_turns_torque_off_until_reset(harness):
     h, emu = harness, harness.emu
-    emu.motor(2).inject_hardware_error(0x20)   # overload on the plate_y motor
-    wait_for(lambda: emu.motor(1).get('torque_enable') == 0)   # the driver turns the healthy one off too
+    emu.motor(2).inject_hardware_error(0x20)  # overload on the plate_y motor
+    wait_for(lambda: emu.motor(1).get('torque_enable') == 0)  # the driver turns the healthy one off too
     time.sleep(0.3)
-    assert h.torque() == [0, 0]                # no restart on its own
+    assert h.torque() == [0, 0]  # no restart on its own
     client = h.node.create_client(Trigger, 'ballplate_driver/reset')
     assert client.wait_for_service(timeout_sec=5.0)
     future = client.call_async(Trigger.Request())
@@ -192,12 +211,12 @@ def test_watchdog_trips_when_the_driver_stalls(harness):
     h.hold_until('plate_y', 0.1, lambda: emu.motor(2).get('goal_current') == 103)
     os.kill(h.proc.pid, signal.SIGSTOP)
     try:
-        time.sleep(0.4)                        # > 100 ms watchdog
+        time.sleep(0.4)  # > 100 ms watchdog
         assert emu.motor(2).get('bus_watchdog') == -1
-        assert emu.motor(2).goal_current_a() == 0.0   # the motor stopped itself
+        assert emu.motor(2).goal_current_a() == 0.0  # the motor stopped itself
     finally:
         os.kill(h.proc.pid, signal.SIGCONT)
-    wait_for(lambda: all(emu.motor(i).get('bus_watchdog') == 5 for i in (1, 2)))   # cleared, re-armed
+    wait_for(lambda: all(emu.motor(i).get('bus_watchdog') == 5 for i in (1, 2)))  # cleared, re-armed
     assert h.stop() == 0
     assert h.torque() == [0, 0]
 
@@ -207,11 +226,12 @@ def test_port_disappears_then_driver_reconnects_with_torque_off_until_reset(harn
     emu.disconnect()
     time.sleep(0.5)
     emu.reconnect()
-    wait_for(lambda: h.bus_status().get('state') == 'standby' and h.bus_status().get('reconnects') == '1',
-             5.0, spin=h.spin)
-    assert h.torque() == [0, 0]                # back on the bus, torque off read back, not on again
+    wait_for(
+        lambda: h.bus_status().get('state') == 'standby' and h.bus_status().get('reconnects') == '1', 5.0, spin=h.spin
+    )
+    assert h.torque() == [0, 0]  # back on the bus, torque off read back, not on again
     n = len(h.joints)
-    wait_for(lambda: len(h.joints) > n + 5, spin=h.spin)   # joint states flow in standby
+    wait_for(lambda: len(h.joints) > n + 5, spin=h.spin)  # joint states flow in standby
     client = h.node.create_client(Trigger, 'ballplate_driver/reset')
     assert client.wait_for_service(timeout_sec=5.0)
     future = client.call_async(Trigger.Request())

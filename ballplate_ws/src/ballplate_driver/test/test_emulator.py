@@ -1,5 +1,6 @@
 """The emulated XM430 bus through the real dynamixel_sdk on a pty, and DriverCore + DynamixelBus
 on it (no ROS). Expected values come from the e-Manual's rules and hand computations."""
+
 import math
 import termios
 import time
@@ -41,32 +42,32 @@ def test_ping_reports_the_xm430_w210_model(sdk_port):
 
 def test_access_rules(sdk_port, emu):
     port, ph = sdk_port
-    assert ph.write1ByteTxRx(port, 1, 146, 20) == (sdk.COMM_SUCCESS, 7)    # read-only temperature
+    assert ph.write1ByteTxRx(port, 1, 146, 20) == (sdk.COMM_SUCCESS, 7)  # read-only temperature
     assert ph.write1ByteTxRx(port, 1, 64, 1) == (sdk.COMM_SUCCESS, 0)
-    assert ph.write1ByteTxRx(port, 1, 11, 0) == (sdk.COMM_SUCCESS, 7)      # EEPROM locked, torque on
+    assert ph.write1ByteTxRx(port, 1, 11, 0) == (sdk.COMM_SUCCESS, 7)  # EEPROM locked, torque on
     assert ph.write2ByteTxRx(port, 1, 38, 500) == (sdk.COMM_SUCCESS, 7)
     assert ph.write1ByteTxRx(port, 1, 64, 0) == (sdk.COMM_SUCCESS, 0)
     assert ph.write1ByteTxRx(port, 1, 11, 0) == (sdk.COMM_SUCCESS, 0)
     # switching the mode resets Goal Current to Current Limit (1193 factory)
     assert ph.read2ByteTxRx(port, 1, 102)[0] == 1193
     assert ph.write2ByteTxRx(port, 1, 38, 300) == (sdk.COMM_SUCCESS, 0)
-    assert ph.write2ByteTxRx(port, 1, 102, 301)[1] == 6                     # beyond Current Limit
-    assert ph.write1ByteTxRx(port, 1, 98, 200)[1] == 4                      # watchdog range 0..127
-    assert ph.write1ByteTxRx(port, 1, 102, 0)[1] == 5                       # half of a 2-byte entry
+    assert ph.write2ByteTxRx(port, 1, 102, 301)[1] == 6  # beyond Current Limit
+    assert ph.write1ByteTxRx(port, 1, 98, 200)[1] == 4  # watchdog range 0..127
+    assert ph.write1ByteTxRx(port, 1, 102, 0)[1] == 5  # half of a 2-byte entry
     assert ph.read2ByteTxRx(port, 1, 38)[0] == 300
 
 
 def test_watchdog_expiry_stops_the_motor_and_locks_goal_values(sdk_port, emu):
     port, ph = sdk_port
-    for addr, size, value in ((11, 1, 0), (102, 2, 50), (64, 1, 1), (98, 1, 2)):   # 2 x 20 ms
+    for addr, size, value in ((11, 1, 0), (102, 2, 50), (64, 1, 1), (98, 1, 2)):  # 2 x 20 ms
         assert (ph.write1ByteTxRx if size == 1 else ph.write2ByteTxRx)(port, 1, addr, value)[1] == 0
     assert emu.motor(1).goal_current_a() == pytest.approx(50 * 2.69e-3)
     time.sleep(0.15)
-    assert ph.read1ByteTxRx(port, 1, 98)[0] == 0xFF                          # -1
+    assert ph.read1ByteTxRx(port, 1, 98)[0] == 0xFF  # -1
     assert emu.motor(1).goal_current_a() == 0.0
-    assert ph.read2ByteTxRx(port, 1, 126)[0] == 0                            # present current
-    assert ph.write2ByteTxRx(port, 1, 102, 10)[1] == 4                       # data range error
-    assert ph.write1ByteTxRx(port, 1, 98, 0)[1] == 0                         # clears
+    assert ph.read2ByteTxRx(port, 1, 126)[0] == 0  # present current
+    assert ph.write2ByteTxRx(port, 1, 102, 10)[1] == 4  # data range error
+    assert ph.write1ByteTxRx(port, 1, 98, 0)[1] == 0  # clears
     assert ph.write2ByteTxRx(port, 1, 102, 10)[1] == 0
 
 
@@ -76,15 +77,15 @@ def test_hardware_error_sets_alert_and_only_reboot_clears_it(sdk_port, emu):
     emu.motor(2).inject_hardware_error(0x20)
     value, result, error = ph.read1ByteTxRx(port, 2, 70)
     assert (value, result, error) == (0x20, sdk.COMM_SUCCESS, 0x80)
-    assert ph.read1ByteTxRx(port, 2, 64)[0] == 0                             # shutdown: torque off
-    assert ph.write1ByteTxRx(port, 2, 64, 1)[1] & 0x7F != 0                  # refused
+    assert ph.read1ByteTxRx(port, 2, 64)[0] == 0  # shutdown: torque off
+    assert ph.write1ByteTxRx(port, 2, 64, 1)[1] & 0x7F != 0  # refused
     assert ph.reboot(port, 2)[0] == sdk.COMM_SUCCESS
     assert ph.read1ByteTxRx(port, 2, 70)[:3:2] == (0, 0)
 
 
 def test_overheating_trips_above_the_temperature_limit(sdk_port, emu):
     port, ph = sdk_port
-    emu.motor(1).set_temperature(85)        # Temperature Limit(31) 80 degC, Shutdown bit 2 set
+    emu.motor(1).set_temperature(85)  # Temperature Limit(31) 80 degC, Shutdown bit 2 set
     assert ph.read1ByteTxRx(port, 1, 70)[0] == 0x04
 
 
@@ -128,14 +129,14 @@ def test_motor_model_against_fine_euler():
     motor.advance()
     assert motor.velocity == pytest.approx(vel, rel=1e-3)
     assert motor.position == pytest.approx(pos, rel=1e-4)
-    assert motor.position > 2048 * ct.RAD_PER_TICK     # positive current turns positive
+    assert motor.position > 2048 * ct.RAD_PER_TICK  # positive current turns positive
 
 
 def test_port_disappears_and_comes_back(emu):
     port = sdk.PortHandler(emu.port)
     assert port.openPort()
     emu.disconnect()
-    with pytest.raises((termios.error, OSError)):    # the pty is gone: EIO from termios or the read
+    with pytest.raises((termios.error, OSError)):  # the pty is gone: EIO from termios or the read
         sdk.PacketHandler(2.0).ping(port, 1)
     emu.reconnect()
     port2 = sdk.PortHandler(emu.port)
@@ -157,10 +158,19 @@ def test_start_up_sequence_and_register_values(emu):
     assert core.connect(time.monotonic()) and core.state == RUNNING
     for dxl_id in (1, 2):
         m = emu.motor(dxl_id)
-        assert {n: m.get(n) for n in ('torque_enable', 'operating_mode', 'current_limit', 'goal_current',
-                                      'bus_watchdog', 'return_delay_time')} == dict(
-            torque_enable=1, operating_mode=0, current_limit=371, goal_current=0, bus_watchdog=5,
-            return_delay_time=0)
+        assert {
+            n: m.get(n)
+            for n in (
+                'torque_enable',
+                'operating_mode',
+                'current_limit',
+                'goal_current',
+                'bus_watchdog',
+                'return_delay_time',
+            )
+        } == dict(
+            torque_enable=1, operating_mode=0, current_limit=371, goal_current=0, bus_watchdog=5, return_delay_time=0
+        )
         names = [n for n, _ in m.write_log]
         # torque off first; mode before limit; Goal Current 0 after the mode reset, before torque on
         assert m.write_log[0] == ('torque_enable', 0)
@@ -174,7 +184,7 @@ def test_cycle_writes_the_hand_computed_current_and_reads_the_linkage(emu):
     core, bus = make_core(emu)
     for motor in emu.motors.values():
         motor.couple()
-    emu.motor(1).set_position_ticks(2048 + 100)      # plate_x
+    emu.motor(1).set_position_ticks(2048 + 100)  # plate_x
     emu.motor(2).set_position_ticks(2048)
     now = time.monotonic()
     core.note_published(1_000_000_000)
@@ -198,7 +208,7 @@ def test_lost_port_leads_to_comm_fault_and_reconnects(emu):
     core.cycle(now + 0.01)
     core.cycle(now + 0.02)
     assert core.state == COMM_FAULT and not core.last_torque_off.confirmed
-    assert emu.motor(1).get('torque_enable') == 1      # unplugged: nothing reached the motors
+    assert emu.motor(1).get('torque_enable') == 1  # unplugged: nothing reached the motors
     emu.reconnect()
     core.cycle(now + 0.1)
     # back on the bus with torque off (read back), joint states again; torque only on ~/reset
@@ -245,9 +255,10 @@ def test_a_late_reply_of_another_length_is_not_read_as_the_register(emu):
     def late_reply_first(port, tx):
         calls.append(tx[sdk.PKT_INSTRUCTION])
         rx, result, error = real(port, tx)
-        if len(calls) == 1:     # ID 1's 21 feedback bytes instead of the 1-byte reply
+        if len(calls) == 1:  # ID 1's 21 feedback bytes instead of the 1-byte reply
             rx = [0xFF, 0xFF, 0xFD, 0x00, 1, 25, 0, 0x55, 0] + [155] * 21 + [0, 0]
         return rx, result, error
+
     bus.packet.txRxPacket = late_reply_first
     try:
         assert bus.read(1, 'torque_enable') == 0 and len(calls) == 2

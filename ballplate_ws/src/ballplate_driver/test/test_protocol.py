@@ -1,4 +1,5 @@
 """Protocol 2.0 framing against the packets printed in the ROBOTIS e-Manual (Protocol 2.0 page)."""
+
 import pytest
 
 from ballplate_driver import protocol as p2
@@ -19,8 +20,13 @@ EXAMPLES = [
     (1, p2.INST_REBOOT, b'', None, 'ff ff fd 00 01 03 00 08 2f 4e'),
     (0xFE, p2.INST_SYNC_READ, h('84 00 04 00 01 02'), None, 'ff ff fd 00 fe 09 00 82 84 00 04 00 01 02 ce fa'),
     (2, p2.INST_STATUS, h('1f 08 00 00'), 0, 'ff ff fd 00 02 08 00 55 00 1f 08 00 00 ba be'),
-    (0xFE, p2.INST_SYNC_WRITE, h('74 00 04 00 01 96 00 00 00 02 aa 00 00 00'), None,
-     'ff ff fd 00 fe 11 00 83 74 00 04 00 01 96 00 00 00 02 aa 00 00 00 82 87'),
+    (
+        0xFE,
+        p2.INST_SYNC_WRITE,
+        h('74 00 04 00 01 96 00 00 00 02 aa 00 00 00'),
+        None,
+        'ff ff fd 00 fe 11 00 83 74 00 04 00 01 96 00 00 00 02 aa 00 00 00 82 87',
+    ),
 ]
 
 
@@ -40,9 +46,9 @@ def test_stuffing_inserts_fd_after_ff_ff_fd_and_round_trips():
 
 
 def test_parser_unstuffs_and_checks_crc_split_feeds_and_garbage():
-    params = h('74 00 ff ff fd 00')   # a Write whose data contains the header pattern
+    params = h('74 00 ff ff fd 00')  # a Write whose data contains the header pattern
     packet = p2.build_packet(1, p2.INST_WRITE, params)
-    assert packet[5] == len(params) + 1 + 1 + 2   # LEN counts the stuffing byte
+    assert packet[5] == len(params) + 1 + 1 + 2  # LEN counts the stuffing byte
     parser = p2.PacketParser()
     got = parser.feed(b'\x00\xff\x12' + packet[:5])
     got += parser.feed(packet[5:])

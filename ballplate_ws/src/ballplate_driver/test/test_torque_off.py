@@ -1,5 +1,6 @@
 """The torque_off tool without a serial port: its reading of the driver's parameter files, its
 output line and exit codes, against a scripted bus."""
+
 import pytest
 
 from ballplate_driver import torque_off
@@ -45,14 +46,18 @@ def write(path, text):
 
 
 def test_later_files_and_the_node_section_win_and_port_overrides(tmp_path):
-    a = write(tmp_path / 'a.yaml', '/**:\n  ros__parameters:\n    port: /dev/wild\n    motor_ids: [3, 4]\n'
-                                   'ballplate_driver:\n  ros__parameters:\n    port: /dev/a\n    baud_rate: 57600\n')
+    a = write(
+        tmp_path / 'a.yaml',
+        '/**:\n  ros__parameters:\n    port: /dev/wild\n    motor_ids: [3, 4]\n'
+        'ballplate_driver:\n  ros__parameters:\n    port: /dev/a\n    baud_rate: 57600\n',
+    )
     b = write(tmp_path / 'b.yaml', 'ballplate_driver:\n  ros__parameters:\n    port: /dev/b\n    rate: 100.0\n')
     seen = []
 
     def factory(config):
         seen.append(config)
         return Bus(config)
+
     code, line = torque_off.run(['--params-file', a, '--params-file', b], bus_factory=factory)
     assert (seen[0].port, seen[0].baud_rate, seen[0].motor_ids) == ('/dev/b', 57600, (3, 4))
     assert (code, line) == (0, 'torque off confirmed: IDs 3, 4 read back Torque Enable 0')
@@ -65,22 +70,26 @@ def test_unreachable_motor_is_not_confirmed(tmp_path):
     code, line = torque_off.run(['--params-file', f], bus_factory=lambda c: Bus(c, unreachable={2}))
     assert code == 3
     assert line.startswith('torque off NOT confirmed: ID 1 read back Torque Enable 0; ID 2 unknown: no valid reply')
-    assert "Bus Watchdog (200 ms, if the driver armed it)" in line
+    assert 'Bus Watchdog (200 ms, if the driver armed it)' in line
     code, line = torque_off.run(['--port', '/dev/gone'], bus_factory=lambda c: Bus(c, fail_open=True))
     assert code == 3 and 'IDs 1, 2 unknown: port /dev/gone cannot be opened' in line
 
 
-@pytest.mark.parametrize('text, expected', [
-    ('ballplate_driver:\n  ros__parameters:\n    motor_ids: [1, 1]\n', 'motor_ids must be two different IDs'),
-    ('ballplate_driver:\n  ros__parameters:\n    baud_rate: fast\n', 'baud_rate must be an integer'),
-    ('ballplate_driver: [1, 2]\n', "section 'ballplate_driver' has no ros__parameters"),
-    ('ballplate_driver:\n  ros__parameters: {port: [\n', 'is not valid YAML'),
-])
+@pytest.mark.parametrize(
+    'text, expected',
+    [
+        ('ballplate_driver:\n  ros__parameters:\n    motor_ids: [1, 1]\n', 'motor_ids must be two different IDs'),
+        ('ballplate_driver:\n  ros__parameters:\n    baud_rate: fast\n', 'baud_rate must be an integer'),
+        ('ballplate_driver: [1, 2]\n', "section 'ballplate_driver' has no ros__parameters"),
+        ('ballplate_driver:\n  ros__parameters: {port: [\n', 'is not valid YAML'),
+    ],
+)
 def test_bad_configuration_exits_2_without_touching_the_bus(tmp_path, text, expected):
     f = write(tmp_path / 'bad.yaml', text)
 
     def factory(config):
         raise AssertionError('the bus must not be touched')
+
     code, line = torque_off.run(['--params-file', f], bus_factory=factory)
     assert code == 2 and line.startswith('torque off NOT confirmed: bad configuration, the bus was not touched: ')
     assert expected in line

@@ -19,6 +19,7 @@ The scenario comes from --scenario, else the metadata, else the reference (const
 moving: circle). A stabilize run without reference topics needs --target (or metadata 'target'
 as 'x,y'). With --json the last line of stdout is one JSON object.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,12 +32,10 @@ import numpy as np
 
 from ballplate_common import metrics as M
 from ballplate_common.interfaces import TOPIC_BALL_STATE, TOPIC_GROUND_TRUTH, TOPIC_JOINT_STATES
+from ballplate_common.scenarios import SCENARIOS as SCENARIO_DEFS
 
 from . import census
-from .bag import (TOPIC_INTERNALS, TOPIC_REFERENCE, BagError, RunData, Series, contract_problems,
-                  frame_check, load_run)
-
-from ballplate_common.scenarios import SCENARIOS as SCENARIO_DEFS
+from .bag import TOPIC_INTERNALS, TOPIC_REFERENCE, BagError, RunData, Series, contract_problems, frame_check, load_run
 
 SCENARIOS = tuple(SCENARIO_DEFS)
 METADATA_KEYS = ('scenario', 'controller', 'profile', 'seed')
@@ -76,9 +75,14 @@ def _parse_target(text: str) -> tuple[float, float]:
     return parts[0], parts[1]
 
 
-def analyse(run: RunData, scenario: str | None = None, *, steady_from_s: float | None = None,
-            target: tuple[float, float] | None = None, radius_m: float | None = None
-            ) -> tuple[dict[str, Any], dict[str, Any]]:
+def analyse(
+    run: RunData,
+    scenario: str | None = None,
+    *,
+    steady_from_s: float | None = None,
+    target: tuple[float, float] | None = None,
+    radius_m: float | None = None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """(metrics dict, aligned series for plotting)."""
     meta = run.metadata.get('ballplate', {})
     scenario = scenario or meta.get('scenario') or infer_scenario(run)
@@ -87,19 +91,23 @@ def analyse(run: RunData, scenario: str | None = None, *, steady_from_s: float |
         target = _parse_target(meta['target'])
     ball = run.get(TOPIC_BALL_STATE)
     if ball is None or len(ball) < 2:
-        raise BagError(f'{run.path}: fewer than 2 samples on {TOPIC_BALL_STATE}; '
-                       + (run.describe_missing() or 'nothing to analyse'))
+        raise BagError(
+            f'{run.path}: fewer than 2 samples on {TOPIC_BALL_STATE}; '
+            + (run.describe_missing() or 'nothing to analyse')
+        )
 
     def aligned(series: Series) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         order = np.argsort(series.t, kind='stable')
         t, p = series.t[order], series['p'][order]
-        keep = np.concatenate([[True], np.diff(t) > 0])      # drop duplicate stamps
+        keep = np.concatenate([[True], np.diff(t) > 0])  # drop duplicate stamps
         t, p = t[keep], p[keep]
         p_d = reference_at(run, t)
         if p_d is None:
             if target is None:
-                raise BagError(f'{run.path}: no reference topics ({TOPIC_REFERENCE["x"]}, '
-                               f'{TOPIC_REFERENCE["y"]}); give --target for a stabilize run')
+                raise BagError(
+                    f'{run.path}: no reference topics ({TOPIC_REFERENCE["x"]}, '
+                    f'{TOPIC_REFERENCE["y"]}); give --target for a stabilize run'
+                )
             p_d = np.tile(np.asarray(target, dtype=float), (t.size, 1))
         ok = np.all(np.isfinite(p_d), axis=1)
         return t[ok], p[ok], p_d[ok]
@@ -130,8 +138,7 @@ def analyse(run: RunData, scenario: str | None = None, *, steady_from_s: float |
         if tb.size >= 2:
             result['measured'] = M.compute_metrics(tb - t0, pb, pdb, kind, steady_from_s, **kwargs)
     start_ns = run.origin_ns + round(t0 * 1e9)
-    result.update(bag=str(run.path), truncated=run.truncated, missing_topics=run.missing,
-                  start_time_ns=start_ns)
+    result.update(bag=str(run.path), truncated=run.truncated, missing_topics=run.missing, start_time_ns=start_ns)
     result.update(integrity(run, start_ns))
     return result, {'t0': t0, 't': t - t0, 'p': p, 'p_d': p_d, 'kind': kind}
 
@@ -143,7 +150,7 @@ def _json_field(record: dict, key: str, default):
     try:
         return json.loads(record.get(key, '')) if record.get(key) else default
     except ValueError:
-        raise BagError(f"metadata {RECORDER_METADATA!r}: {key} is not JSON") from None
+        raise BagError(f'metadata {RECORDER_METADATA!r}: {key} is not JSON') from None
 
 
 def integrity(run: RunData, start_ns: int) -> dict[str, Any]:
@@ -153,8 +160,9 @@ def integrity(run: RunData, start_ns: int) -> dict[str, Any]:
       (receive times; the metrics were computed without these samples);
     - ``dds_lost``: per topic, messages DDS reported lost to the recorder (its
       'ballplate_record' record; ``dds_lost_before_start``: reported before the topic's first
-      message, i.e. published before the recorder joined, not counted as lost); ``recorder_finished``: that record says the recorder finished
-      the file (False for a killed recorder or a bag from before the record existed);
+      message, i.e. published before the recorder joined, not counted as lost);
+      ``recorder_finished``: that record says the recorder finished the file (False for a killed
+      recorder or a bag from before the record existed);
     - ``frames``: per camera topic, recorded vs expected from the stamps, the gaps
       [[after_s, before_s, frames]], and what the recorder received;
     - ``lost_messages``: the sum of all the above (+ messages of channels whose definition was lost);
@@ -164,11 +172,14 @@ def integrity(run: RunData, start_ns: int) -> dict[str, Any]:
       stream the recorder received whole -- ``received`` == ``recorded``, nothing in ``dds_lost``
       -- were never published: a real-time camera timer that fell behind.)
     """
+
     def rel(ns):
         return None if ns is None else round((ns - start_ns) * 1e-9, 6)
 
-    lost_chunks = [{'from_s': rel(c['from_ns']), 'to_s': rel(c['to_ns']), 'messages': c['messages'],
-                    'error': c['error']} for c in run.lost_chunks]
+    lost_chunks = [
+        {'from_s': rel(c['from_ns']), 'to_s': rel(c['to_ns']), 'messages': c['messages'], 'error': c['error']}
+        for c in run.lost_chunks
+    ]
     record = run.metadata.get(RECORDER_METADATA) or {}
     received = _json_field(record, 'received', {})
     dds_lost = {t: int(n) for t, n in _json_field(record, 'lost', {}).items() if int(n)}
@@ -180,8 +191,7 @@ def integrity(run: RunData, start_ns: int) -> dict[str, Any]:
         if topic in received:
             check['received'] = int(received[topic])
         frames[topic] = check
-    lost = (sum(sum(c['messages'].values()) for c in lost_chunks) + sum(dds_lost.values())
-            + run.unknown_channel_messages)
+    lost = sum(sum(c['messages'].values()) for c in lost_chunks) + sum(dds_lost.values()) + run.unknown_channel_messages
     graph = census.read_metadata(run.metadata.get(census.METADATA_NAME))
     return {
         'lost_chunks': lost_chunks,
@@ -202,25 +212,25 @@ def integrity_lines(result: dict[str, Any]) -> list[str]:
     lines = []
     if result.get('foreign_nodes'):
         reasons = result.get('foreign_reasons', {})
-        lines.append('graph: FOREIGN NODES ' + ', '.join(f'{n} ({reasons.get(n, "not expected")})'
-                                                        for n in result['foreign_nodes'])
-                     + ': this bag may hold another run\'s messages')
+        lines.append(
+            'graph: FOREIGN NODES '
+            + ', '.join(f'{n} ({reasons.get(n, "not expected")})' for n in result['foreign_nodes'])
+            + ": this bag may hold another run's messages"
+        )
     elif result.get('graph_census'):
-        lines.append('graph: only this run\'s nodes')
+        lines.append("graph: only this run's nodes")
     for chunk in result.get('lost_chunks', []):
-        span = ('time unknown' if chunk['from_s'] is None
-                else f"t = {chunk['from_s']:.3f} .. {chunk['to_s']:.3f} s")
+        span = 'time unknown' if chunk['from_s'] is None else f't = {chunk["from_s"]:.3f} .. {chunk["to_s"]:.3f} s'
         what = ', '.join(f'{t} {n}' for t, n in chunk['messages'].items()) or 'messages unknown'
         lines.append(f'data: LOST an unreadable chunk, {span} ({what}): {chunk["error"]}')
     for topic, n in result.get('dds_lost', {}).items():
-        lines.append(f'data: LOST {n} messages of {topic} in transport (the recorder\'s count)')
+        lines.append(f"data: LOST {n} messages of {topic} in transport (the recorder's count)")
     for topic, f in result.get('frames', {}).items():
-        text = f"frames: {topic} {f['recorded']} recorded of {f['expected']} expected from the stamps"
+        text = f'frames: {topic} {f["recorded"]} recorded of {f["expected"]} expected from the stamps'
         if 'received' in f:
-            text += f", {f['received']} received"
+            text += f', {f["received"]} received'
         if f['gaps']:
-            text += '; gaps in the stamps: ' + ', '.join(f'{n} after t = {a:.3f} s'
-                                                       for a, _, n in f['gaps'][:10])
+            text += '; gaps in the stamps: ' + ', '.join(f'{n} after t = {a:.3f} s' for a, _, n in f['gaps'][:10])
             if len(f['gaps']) > 10:
                 text += f' (and {len(f["gaps"]) - 10} more)'
             if f.get('received') == f['recorded'] and topic not in result.get('dds_lost', {}):
@@ -254,29 +264,33 @@ def run_series(run: RunData, aligned: dict[str, Any]) -> dict[str, np.ndarray]:
     if any(present):
         nan = np.full(t_abs.shape, np.nan)
 
-        def column(i: int, key: str) -> np.ndarray:   # an axis without internals plots as a gap
+        def column(i: int, key: str) -> np.ndarray:  # an axis without internals plots as a gap
             return on_t(internals[i], key) if present[i] else nan
 
         series['tau_afl'] = np.column_stack([column(i, 'tau_afl') for i in range(2)])
         series['tau_nn'] = np.column_stack([column(i, 'tau_nn') for i in range(2)])
-        series['gains'] = np.stack([np.column_stack([column(i, k) for k in ('kp', 'ki', 'kd')])
-                                    for i in range(2)], axis=1)
+        series['gains'] = np.stack(
+            [np.column_stack([column(i, k) for k in ('kp', 'ki', 'kd')]) for i in range(2)], axis=1
+        )
     return series
 
 
 def make_figures(run: RunData, aligned: dict[str, Any], out: Path, title: str) -> list[str]:
     from .figures import plot_run
+
     return plot_run(run_series(run, aligned), {}, out, title)
 
 
 # ----------------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m ballplate_record.analyze',
-                                 description='Metrics and figures of a recorded ballplate run.')
+    ap = argparse.ArgumentParser(
+        prog='python -m ballplate_record.analyze', description='Metrics and figures of a recorded ballplate run.'
+    )
     ap.add_argument('bag', type=Path)
     ap.add_argument('--scenario', help=f'{" | ".join(SCENARIOS)} (default: metadata, else inferred)')
-    ap.add_argument('--out', type=Path, help='directory for metrics.json and figures '
-                                             '(default: <bag>_analysis next to the bag)')
+    ap.add_argument(
+        '--out', type=Path, help='directory for metrics.json and figures (default: <bag>_analysis next to the bag)'
+    )
     ap.add_argument('--json', action='store_true', help='print the metrics as one JSON line last')
     ap.add_argument('--steady-from', type=float, help='steady state from this many s after start')
     ap.add_argument('--target', type=float, nargs=2, metavar=('X', 'Y'))
@@ -290,12 +304,15 @@ def main(argv=None) -> int:
         run = load_run(opts.bag)
         if run.missing:
             print(f'note: {run.describe_missing()}', file=sys.stderr)
-        result, aligned = analyse(run, opts.scenario, steady_from_s=opts.steady_from,
-                                  target=tuple(opts.target) if opts.target else None,
-                                  radius_m=opts.radius)
+        result, aligned = analyse(
+            run,
+            opts.scenario,
+            steady_from_s=opts.steady_from,
+            target=tuple(opts.target) if opts.target else None,
+            radius_m=opts.radius,
+        )
         out = opts.out or opts.bag.with_name(opts.bag.stem + '_analysis')
-        title = ' / '.join(str(result[k]) for k in ('scenario', 'controller', 'profile')
-                           if result.get(k) is not None)
+        title = ' / '.join(str(result[k]) for k in ('scenario', 'controller', 'profile') if result.get(k) is not None)
         result['figures'] = [] if opts.no_figures else make_figures(run, aligned, out, title)
         out.mkdir(parents=True, exist_ok=True)
         (out / 'metrics.json').write_text(json.dumps(result, indent=2, allow_nan=False) + '\n')
@@ -307,7 +324,8 @@ def main(argv=None) -> int:
     if opts.json:
         print(json.dumps(result, allow_nan=False))
     else:
-        from .summary import lines         # here, not at the top: summary imports report, which imports this module
+        from .summary import lines  # here, not at the top: summary imports report, which imports this module
+
         for line in lines(result):
             print(line)
     return 0

@@ -19,20 +19,29 @@ Topic layouts read here (the contract; see docs/recording.md):
 - ``controller/x/internals``, ``controller/y/internals``: sensor_msgs/JointState whose ``name``
   lists INTERNALS_NAMES and ``position`` holds their values; time = header stamp.
 """
+
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 from mcap_ros2.decoder import DecoderFactory
 
 from ballplate_common import interfaces as itf
 from ballplate_common.cdr import header_stamp_ns
-from ballplate_common.interfaces import (INTERNALS_NAMES, JOINT_X, JOINT_Y, REFERENCE_NAMES,
-                                         TOPIC_BALL_STATE, TOPIC_EFFORT_COMMAND, TOPIC_GROUND_TRUTH,
-                                         TOPIC_JOINT_STATES, TOPIC_VISION_ESTIMATE)
+from ballplate_common.interfaces import (
+    INTERNALS_NAMES,
+    JOINT_X,
+    JOINT_Y,
+    REFERENCE_NAMES,
+    TOPIC_BALL_STATE,
+    TOPIC_EFFORT_COMMAND,
+    TOPIC_GROUND_TRUTH,
+    TOPIC_JOINT_STATES,
+    TOPIC_VISION_ESTIMATE,
+)
 
 from .mcap_records import BagError, read_records
 
@@ -40,8 +49,15 @@ TOPIC_REFERENCE = {a: itf.TOPIC_REFERENCE.format(axis=a) for a in itf.AXES}
 TOPIC_INTERNALS = {a: itf.TOPIC_INTERNALS.format(axis=a) for a in itf.AXES}
 #: what an analysis of a closed-loop run needs; the rest is optional
 REQUIRED_TOPICS = (TOPIC_BALL_STATE,)
-KNOWN_TOPICS = (TOPIC_BALL_STATE, TOPIC_GROUND_TRUTH, TOPIC_VISION_ESTIMATE, TOPIC_JOINT_STATES,
-                TOPIC_EFFORT_COMMAND, *TOPIC_REFERENCE.values(), *TOPIC_INTERNALS.values())
+KNOWN_TOPICS = (
+    TOPIC_BALL_STATE,
+    TOPIC_GROUND_TRUTH,
+    TOPIC_VISION_ESTIMATE,
+    TOPIC_JOINT_STATES,
+    TOPIC_EFFORT_COMMAND,
+    *TOPIC_REFERENCE.values(),
+    *TOPIC_INTERNALS.values(),
+)
 
 #: loaded when present, not listed as missing: only camera open-loop runs have them
 UNREPORTED_TOPICS = (TOPIC_VISION_ESTIMATE,)
@@ -52,6 +68,7 @@ UNREPORTED_TOPICS = (TOPIC_VISION_ESTIMATE,)
 class Series:
     """One topic's samples: t (s since RunData.origin_ns on the topic's time base), plus named
     (N,) or (N, k) arrays (``log_t``: receive time, same origin)."""
+
     t: np.ndarray
     values: dict[str, np.ndarray]
 
@@ -65,12 +82,12 @@ class Series:
 @dataclass
 class RunData:
     path: Path
-    topics: dict[str, int]                  #: recorded topic (as in the file) -> message count
-    series: dict[str, Series]               #: contract topic name -> data
+    topics: dict[str, int]  #: recorded topic (as in the file) -> message count
+    series: dict[str, Series]  #: contract topic name -> data
     metadata: dict[str, dict[str, str]]
     truncated: bool
-    missing: list[str]                      #: contract topics the file does not have
-    origin_ns: int = 0                      #: every Series.t is seconds since this (ns, file clock)
+    missing: list[str]  #: contract topics the file does not have
+    origin_ns: int = 0  #: every Series.t is seconds since this (ns, file clock)
     #: chunks that could not be read: {'from_ns', 'to_ns' (log time), 'messages': {topic: n},
     #: 'error'}
     lost_chunks: list[dict] = field(default_factory=list)
@@ -84,8 +101,9 @@ class RunData:
     def describe_missing(self) -> str:
         if not self.missing:
             return ''
-        return (f'{self.path}: no messages on {", ".join(self.missing)}'
-                + (' (file truncated)' if self.truncated else ''))
+        return f'{self.path}: no messages on {", ".join(self.missing)}' + (
+            ' (file truncated)' if self.truncated else ''
+        )
 
 
 def _match_topic(recorded: str, contract: Iterable[str]) -> str | None:
@@ -145,11 +163,9 @@ def load_run(path: str | Path) -> RunData:
             continue
         decode = decoders.get(channel.id)
         if decode is None:
-            decode = factory.decoder_for(channel.message_encoding,
-                                         raw.schemas.get(channel.schema_id))
+            decode = factory.decoder_for(channel.message_encoding, raw.schemas.get(channel.schema_id))
             if decode is None:
-                raise BagError(f'{path}: cannot decode {channel.topic} '
-                               f'(encoding {channel.message_encoding!r})')
+                raise BagError(f'{path}: cannot decode {channel.topic} (encoding {channel.message_encoding!r})')
             decoders[channel.id] = decode
         msg = decode(message.data)
         log_t = message.log_time
@@ -158,41 +174,70 @@ def load_run(path: str | Path) -> RunData:
             add(name, _stamp_ns(msg), p=[pos.x, pos.y], v=[vel.x, vel.y], log_t=log_t)
         elif name == TOPIC_JOINT_STATES:
             joints = (JOINT_X, JOINT_Y)
-            add(name, _stamp_ns(msg), theta=_joint_values(msg, joints, 'position'),
+            add(
+                name,
+                _stamp_ns(msg),
+                theta=_joint_values(msg, joints, 'position'),
                 omega=_joint_values(msg, joints, 'velocity'),
-                effort=_joint_values(msg, joints, 'effort'), log_t=log_t)
+                effort=_joint_values(msg, joints, 'effort'),
+                log_t=log_t,
+            )
         elif name == TOPIC_EFFORT_COMMAND:
-            for joint, tau in zip(msg.name, msg.effort):
+            for joint, tau in zip(msg.name, msg.effort, strict=False):
                 add(f'{name}:{joint}', _stamp_ns(msg), effort=float(tau), log_t=log_t)
         elif name in TOPIC_REFERENCE.values():
             if tuple(msg.name) != REFERENCE_NAMES or len(msg.position) != len(REFERENCE_NAMES):
-                raise BagError(f'{path}: {channel.topic} is not a reference stack (names '
-                               f'{list(msg.name)}, expected {list(REFERENCE_NAMES)})')
+                raise BagError(
+                    f'{path}: {channel.topic} is not a reference stack (names '
+                    f'{list(msg.name)}, expected {list(REFERENCE_NAMES)})'
+                )
             add(name, _stamp_ns(msg), derivatives=[float(v) for v in msg.position], log_t=log_t)
         elif name in TOPIC_INTERNALS.values():
-            add(name, _stamp_ns(msg), log_t=log_t,
-                **dict(zip(INTERNALS_NAMES, _joint_values(msg, INTERNALS_NAMES, 'position'))))
+            add(
+                name,
+                _stamp_ns(msg),
+                log_t=log_t,
+                **dict(zip(INTERNALS_NAMES, _joint_values(msg, INTERNALS_NAMES, 'position'), strict=True)),
+            )
 
     # times stay integer ns until the origin is subtracted, so float seconds keep ns resolution
     origin = min((min(store['t']) for store in rows.values()), default=0)
     series = {}
     for name, store in rows.items():
         t = (np.asarray(store.pop('t'), dtype=np.int64) - origin) * 1e-9
-        values = {k: (np.asarray(v, dtype=np.int64) - origin) * 1e-9 if k == 'log_t'
-                  else np.asarray(v, dtype=float) for k, v in store.items()}
+        values = {
+            k: (np.asarray(v, dtype=np.int64) - origin) * 1e-9 if k == 'log_t' else np.asarray(v, dtype=float)
+            for k, v in store.items()
+        }
         series[name] = Series(t, values)
     present = {n.split(':')[0] for n in series}
     missing = [n for n in KNOWN_TOPICS if n not in present and n not in UNREPORTED_TOPICS]
     lost = []
     for chunk in raw.lost_chunks:
-        lost.append({'from_ns': chunk.start_ns, 'to_ns': chunk.end_ns,
-                     'messages': {(raw.channels[c].topic if c in raw.channels else f'channel {c}'): n
-                                  for c, n in sorted(chunk.messages.items())},
-                     'error': chunk.error, 'offset': chunk.offset})
-    return RunData(path=path, topics=counts, series=series, metadata=raw.metadata,
-                   truncated=raw.truncated, missing=missing, origin_ns=int(origin),
-                   lost_chunks=lost, unknown_channel_messages=raw.unknown_channel_messages,
-                   stamps={t: np.asarray(v, dtype=np.int64) for t, v in stamps.items()})
+        lost.append(
+            {
+                'from_ns': chunk.start_ns,
+                'to_ns': chunk.end_ns,
+                'messages': {
+                    (raw.channels[c].topic if c in raw.channels else f'channel {c}'): n
+                    for c, n in sorted(chunk.messages.items())
+                },
+                'error': chunk.error,
+                'offset': chunk.offset,
+            }
+        )
+    return RunData(
+        path=path,
+        topics=counts,
+        series=series,
+        metadata=raw.metadata,
+        truncated=raw.truncated,
+        missing=missing,
+        origin_ns=int(origin),
+        lost_chunks=lost,
+        unknown_channel_messages=raw.unknown_channel_messages,
+        stamps={t: np.asarray(v, dtype=np.int64) for t, v in stamps.items()},
+    )
 
 
 # ----------------------------------------------------------------------------- stream checks
@@ -214,8 +259,7 @@ def frame_check(stamps_ns: np.ndarray, rate_hz: float | None = None) -> dict:
     less than a quarter period).
     """
     t = np.unique(np.asarray(stamps_ns, dtype=np.int64))
-    out = {'recorded': int(t.size), 'expected': int(t.size), 'missing': 0, 'period_s': None,
-           'gaps': []}
+    out = {'recorded': int(t.size), 'expected': int(t.size), 'missing': 0, 'period_s': None, 'gaps': []}
     if t.size < 3:
         return out
     dt = np.diff(t).astype(float)
@@ -256,7 +300,7 @@ def contract_problems(path: str | Path) -> list[str]:
     if not path.is_file():
         raise BagError(f'{path}: no such file')
     raw, records = read_records(path, topics=())
-    for _ in records:           # no message is wanted: this only collects schemas and channels
+    for _ in records:  # no message is wanted: this only collects schemas and channels
         pass
     problems = []
     for channel in raw.channels.values():
@@ -266,12 +310,15 @@ def contract_problems(path: str | Path) -> list[str]:
         schema = raw.schemas.get(channel.schema_id)
         expected = CONTRACT_TYPES[name]
         if channel.message_encoding != 'cdr':
-            problems.append(f'{channel.topic}: message encoding {channel.message_encoding!r}, '
-                            f'expected cdr ({expected})')
+            problems.append(
+                f'{channel.topic}: message encoding {channel.message_encoding!r}, expected cdr ({expected})'
+            )
         elif schema is None or schema.encoding != 'ros2msg':
-            problems.append(f'{channel.topic}: schema '
-                            + ('missing' if schema is None else f'encoding {schema.encoding!r}')
-                            + f', expected ros2msg {expected}')
+            problems.append(
+                f'{channel.topic}: schema '
+                + ('missing' if schema is None else f'encoding {schema.encoding!r}')
+                + f', expected ros2msg {expected}'
+            )
         elif schema.name not in (expected, expected.replace('/msg/', '/')):
             problems.append(f'{channel.topic}: type {schema.name}, expected {expected}')
     return problems

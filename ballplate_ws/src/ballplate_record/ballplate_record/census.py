@@ -6,11 +6,12 @@ writes what it saw into the bag's ``ballplate_graph`` metadata record, so the ba
 whether it holds only its own graph. A node is *foreign* when its name is not expected, or when
 an expected name is held by more than one node at once (a second ``/sim``).
 """
+
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Iterable
 
 METADATA_NAME = 'ballplate_graph'
 
@@ -32,12 +33,13 @@ def normalise(expected: str) -> str:
 @dataclass
 class GraphCensus:
     """``observe`` every poll of the graph; ``foreign`` lists what did not belong, once each."""
+
     expected: frozenset[str]
     seen: set[str] = field(default_factory=set)
-    foreign: dict[str, str] = field(default_factory=dict)    #: full name -> why (first time)
+    foreign: dict[str, str] = field(default_factory=dict)  #: full name -> why (first time)
 
     @classmethod
-    def of(cls, expected: Iterable[str], own: str) -> 'GraphCensus':
+    def of(cls, expected: Iterable[str], own: str) -> GraphCensus:
         """The census of a run whose nodes are `expected`; the recorder's own name `own` always is."""
         return cls(frozenset({normalise(e) for e in expected} | {normalise(own)}))
 
@@ -65,10 +67,12 @@ class GraphCensus:
 
     def metadata(self) -> dict[str, str]:
         """The ``ballplate_graph`` record: JSON lists (and the reasons as a JSON object)."""
-        return {'expected': json.dumps(sorted(self.expected)),
-                'seen': json.dumps(sorted(self.seen)),
-                'foreign': json.dumps(sorted(self.foreign)),
-                'reasons': json.dumps(dict(sorted(self.foreign.items())))}
+        return {
+            'expected': json.dumps(sorted(self.expected)),
+            'seen': json.dumps(sorted(self.seen)),
+            'foreign': json.dumps(sorted(self.foreign)),
+            'reasons': json.dumps(dict(sorted(self.foreign.items()))),
+        }
 
 
 def read_metadata(record: dict[str, str] | None) -> dict | None:
@@ -77,9 +81,11 @@ def read_metadata(record: dict[str, str] | None) -> dict | None:
     if not record:
         return None
     try:
-        return {'expected': list(json.loads(record.get('expected', '[]'))),
-                'seen': list(json.loads(record.get('seen', '[]'))),
-                'foreign': list(json.loads(record.get('foreign', '[]'))),
-                'reasons': dict(json.loads(record.get('reasons', '{}')))}
+        return {
+            'expected': list(json.loads(record.get('expected', '[]'))),
+            'seen': list(json.loads(record.get('seen', '[]'))),
+            'foreign': list(json.loads(record.get('foreign', '[]'))),
+            'reasons': dict(json.loads(record.get('reasons', '{}'))),
+        }
     except (ValueError, TypeError) as exc:
-        raise ValueError(f'{METADATA_NAME} metadata is not the recorder\'s JSON: {exc}') from None
+        raise ValueError(f"{METADATA_NAME} metadata is not the recorder's JSON: {exc}") from None

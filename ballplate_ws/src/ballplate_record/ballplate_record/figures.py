@@ -7,10 +7,11 @@ The headless runner (ballplate_bringup.experiment) and the bag analysis (analyze
 joints theta_x, theta_y; ``tau_afl``, ``tau_nn`` (N, 2) N m and ``gains`` (N, 2, 3) Kp, Ki, Kd,
 per ball axis. Missing keys leave their figure out.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any
 
 import numpy as np
 
@@ -18,6 +19,7 @@ import numpy as np
 def save_figure(fig, path: Path, title: str) -> str:
     """Title, lay out, write (110 dpi) and close a matplotlib figure; its path as a string."""
     import matplotlib.pyplot as plt
+
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -25,16 +27,18 @@ def save_figure(fig, path: Path, title: str) -> str:
     return str(path)
 
 
-def plot_run(series: Dict[str, np.ndarray], metrics: Dict[str, Any], out: Path, title: str = '') -> List[str]:
+def plot_run(series: dict[str, np.ndarray], metrics: dict[str, Any], out: Path, title: str = '') -> list[str]:
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    title = title or ' / '.join(str(metrics[k]) for k in ('scenario', 'controller', 'profile')
-                                if metrics.get(k) is not None)
-    written: List[str] = []
+    title = title or ' / '.join(
+        str(metrics[k]) for k in ('scenario', 'controller', 'profile') if metrics.get(k) is not None
+    )
+    written: list[str] = []
     t = series['t']
 
     def save(fig, name):
@@ -67,7 +71,7 @@ def plot_run(series: Dict[str, np.ndarray], metrics: Dict[str, Any], out: Path, 
     if 'tau_afl' in series and 'tau_nn' in series:
         # Fig. 6 (torque split) and Fig. 8 (gains), per ball axis
         fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-        for i, (ax, a) in enumerate(zip(axes, 'xy')):
+        for i, (ax, a) in enumerate(zip(axes, 'xy', strict=True)):
             afl, nn = series['tau_afl'][:, i], series['tau_nn'][:, i]
             ax.plot(t, afl + nn, lw=1, label='tau')
             ax.plot(t, afl, lw=1, label='tau_AFL')
@@ -79,7 +83,7 @@ def plot_run(series: Dict[str, np.ndarray], metrics: Dict[str, Any], out: Path, 
         save(fig, 'torques.png')
     if 'gains' in series:
         fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-        for i, (ax, a) in enumerate(zip(axes, 'xy')):
+        for i, (ax, a) in enumerate(zip(axes, 'xy', strict=True)):
             for j, label in enumerate(('Kp', 'Ki', 'Kd')):
                 ax.plot(t, series['gains'][:, i, j], lw=1, label=label)
             ax.set(ylabel=f'{a}-ball gains')

@@ -7,21 +7,35 @@ decompress or fails its CRC is skipped and listed (``RawBag.lost_chunks``: its t
 messages per topic, from the chunk header and the message indexes after it); every other chunk
 is read. What the messages mean (the topic contract) is ``bag``'s.
 """
+
 from __future__ import annotations
 
 import io
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import (Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer,
-                          Header, Message, MessageIndex, Metadata, MetadataIndex, Schema, Statistics,
-                          SummaryOffset)
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.stream_reader import get_chunk_data_stream
-
 
 MAGIC = b'\x89MCAP0\r\n'
 
@@ -61,21 +75,29 @@ class LostChunk:
     """A chunk that could not be read (corrupted data, bad CRC, unknown compression, broken
     framing), with what the file still says about it: the receive-time range and, from the
     message index records that follow a chunk, how many messages of each channel it held."""
-    offset: int                             #: file offset of the record (or of the damage)
+
+    offset: int  #: file offset of the record (or of the damage)
     error: str
-    start_ns: int | None = None             #: log_time range (the chunk header, else the index)
+    start_ns: int | None = None  #: log_time range (the chunk header, else the index)
     end_ns: int | None = None
-    messages: dict[int, int] = field(default_factory=dict)   #: channel id -> messages lost
-    length: int = 0                         #: bytes skipped
+    messages: dict[int, int] = field(default_factory=dict)  #: channel id -> messages lost
+    length: int = 0  #: bytes skipped
 
     def describe(self, channels: dict[int, Channel] | None = None) -> str:
-        span = ('times unknown' if self.start_ns is None else
-                f'log time {self.start_ns * 1e-9:.3f}-{self.end_ns * 1e-9:.3f} s')
-        counts = ', '.join(f'{(channels or {}).get(c).topic if (channels or {}).get(c) else f"channel {c}"}: {n}'
-                           for c, n in sorted(self.messages.items()))
-        return (f'unreadable chunk at byte {self.offset} ({span}; '
-                + (f'{sum(self.messages.values())} messages: {counts}' if self.messages
-                   else 'message count unknown') + f'): {self.error}')
+        span = (
+            'times unknown'
+            if self.start_ns is None
+            else f'log time {self.start_ns * 1e-9:.3f}-{self.end_ns * 1e-9:.3f} s'
+        )
+        counts = ', '.join(
+            f'{(channels or {}).get(c).topic if (channels or {}).get(c) else f"channel {c}"}: {n}'
+            for c, n in sorted(self.messages.items())
+        )
+        return (
+            f'unreadable chunk at byte {self.offset} ({span}; '
+            + (f'{sum(self.messages.values())} messages: {counts}' if self.messages else 'message count unknown')
+            + f'): {self.error}'
+        )
 
 
 @dataclass
@@ -90,14 +112,24 @@ class RawBag:
     unknown_channel_messages: int = 0
 
 
-_FOOTER_BODY = 8 + 8 + 4            # summary_start, summary_offset_start, summary_crc
+_FOOTER_BODY = 8 + 8 + 4  # summary_start, summary_offset_start, summary_crc
 _FOOTER_RECORD = 1 + 8 + _FOOTER_BODY
 _RECORD_TYPES = {
-    Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.MESSAGE: Message,
-    Opcode.CHUNK: Chunk, Opcode.MESSAGE_INDEX: MessageIndex, Opcode.CHUNK_INDEX: ChunkIndex,
-    Opcode.METADATA: Metadata, Opcode.METADATA_INDEX: MetadataIndex, Opcode.STATISTICS: Statistics,
-    Opcode.ATTACHMENT: Attachment, Opcode.ATTACHMENT_INDEX: AttachmentIndex,
-    Opcode.SUMMARY_OFFSET: SummaryOffset, Opcode.DATA_END: DataEnd, Opcode.FOOTER: Footer,
+    Opcode.HEADER: Header,
+    Opcode.SCHEMA: Schema,
+    Opcode.CHANNEL: Channel,
+    Opcode.MESSAGE: Message,
+    Opcode.CHUNK: Chunk,
+    Opcode.MESSAGE_INDEX: MessageIndex,
+    Opcode.CHUNK_INDEX: ChunkIndex,
+    Opcode.METADATA: Metadata,
+    Opcode.METADATA_INDEX: MetadataIndex,
+    Opcode.STATISTICS: Statistics,
+    Opcode.ATTACHMENT: Attachment,
+    Opcode.ATTACHMENT_INDEX: AttachmentIndex,
+    Opcode.SUMMARY_OFFSET: SummaryOffset,
+    Opcode.DATA_END: DataEnd,
+    Opcode.FOOTER: Footer,
 }
 
 
@@ -115,7 +147,7 @@ def _footer(f, size: int) -> tuple[int, int] | None:
     f.seek(at)
     tail = f.read(_FOOTER_RECORD + len(MAGIC))
     opcode, length = struct.unpack_from('<BQ', tail)
-    if tail[-len(MAGIC):] != MAGIC or opcode != Opcode.FOOTER or length != _FOOTER_BODY:
+    if tail[-len(MAGIC) :] != MAGIC or opcode != Opcode.FOOTER or length != _FOOTER_BODY:
         return None
     (summary_start,) = struct.unpack_from('<Q', tail, 9)
     return (summary_start if len(MAGIC) <= summary_start <= at else 0), at
@@ -131,7 +163,7 @@ def _summary(f, start: int, end: int) -> tuple[dict, dict, list, Statistics | No
     try:
         while pos + 9 <= len(data):
             opcode, length = struct.unpack_from('<BQ', data, pos)
-            body = data[pos + 9:pos + 9 + length]
+            body = data[pos + 9 : pos + 9 + length]
             pos += 9 + length
             if opcode == Opcode.SCHEMA:
                 r = _parse(opcode, body)
@@ -143,7 +175,7 @@ def _summary(f, start: int, end: int) -> tuple[dict, dict, list, Statistics | No
                 chunk_offsets.append(_parse(opcode, body).chunk_start_offset)
             elif opcode == Opcode.STATISTICS:
                 statistics = _parse(opcode, body)
-    except Exception:       # noqa: BLE001 - a damaged summary only costs the shortcut
+    except Exception:  # noqa: BLE001 - a damaged summary only costs the shortcut
         return {}, {}, [], None
     return schemas, channels, sorted(chunk_offsets), statistics
 
@@ -164,8 +196,9 @@ def _chunk_records(chunk: Chunk) -> list:
     return records
 
 
-def read_records(path: str | Path, topics: Iterable[str] | None = None
-                 ) -> tuple[RawBag, Iterator[tuple[Channel, Message]]]:
+def read_records(
+    path: str | Path, topics: Iterable[str] | None = None
+) -> tuple[RawBag, Iterator[tuple[Channel, Message]]]:
     """Open `path` read-only; return the bag's bookkeeping and an iterator of (channel, message).
 
     Messages come in file order (chunks are time-ordered as the recorder writes them). The
@@ -196,13 +229,12 @@ def read_records(path: str | Path, topics: Iterable[str] | None = None
         summary_start, footer_at = footer
         data_end = summary_start or footer_at
         if summary_start:
-            raw.schemas, raw.channels, chunk_offsets, raw.statistics = _summary(
-                f, summary_start, footer_at)
+            raw.schemas, raw.channels, chunk_offsets, raw.statistics = _summary(f, summary_start, footer_at)
 
     def iterate():
         offset = len(MAGIC)
-        lost: LostChunk | None = None       # the lost chunk whose message indexes may follow
-        last_ns = None                      # log time of the last message read
+        lost: LostChunk | None = None  # the lost chunk whose message indexes may follow
+        last_ns = None  # log time of the last message read
 
         def take(record):
             """A Channel or Schema goes into raw; a Message -> its channel when it is to be yielded
@@ -236,10 +268,13 @@ def read_records(path: str | Path, topics: Iterable[str] | None = None
                 if opcode not in _RECORD_TYPES or end > data_end:
                     resume = next((o for o in chunk_offsets if o > offset), None)
                     if footer is None and resume is None:
-                        break                              # a cut: truncated, as before
+                        break  # a cut: truncated, as before
                     close_lost(None)
-                    lost = LostChunk(offset, f'damaged record framing (opcode {opcode:#x}, '
-                                             f'length {length})', length=(resume or data_end) - offset)
+                    lost = LostChunk(
+                        offset,
+                        f'damaged record framing (opcode {opcode:#x}, length {length})',
+                        length=(resume or data_end) - offset,
+                    )
                     raw.lost_chunks.append(lost)
                     if resume is None:
                         break
@@ -251,7 +286,7 @@ def read_records(path: str | Path, topics: Iterable[str] | None = None
                     if lost is not None:
                         try:
                             index = _parse(opcode, body)
-                        except Exception:              # noqa: BLE001
+                        except Exception:  # noqa: BLE001
                             continue
                         times = [t for t, _ in index.records]
                         if times:
@@ -266,18 +301,21 @@ def read_records(path: str | Path, topics: Iterable[str] | None = None
                     close_lost(None)
                     try:
                         chunk = _parse(opcode, body)
-                    except Exception as exc:           # noqa: BLE001
+                    except Exception as exc:  # noqa: BLE001
                         lost = LostChunk(offset - 9 - length, f'chunk header: {exc!r}', length=length)
                         raw.lost_chunks.append(lost)
                         continue
                     try:
                         records = _chunk_records(chunk)
-                    except Exception as exc:           # noqa: BLE001 (zstd, lz4, CRC, struct)
+                    except Exception as exc:  # noqa: BLE001 (zstd, lz4, CRC, struct)
                         sane = chunk.message_start_time <= chunk.message_end_time
-                        lost = LostChunk(offset - 9 - length,
-                                         f'{chunk.compression or "uncompressed"} data: {exc}',
-                                         chunk.message_start_time if sane else None,
-                                         chunk.message_end_time if sane else None, length=length)
+                        lost = LostChunk(
+                            offset - 9 - length,
+                            f'{chunk.compression or "uncompressed"} data: {exc}',
+                            chunk.message_start_time if sane else None,
+                            chunk.message_end_time if sane else None,
+                            length=length,
+                        )
                         raw.lost_chunks.append(lost)
                         continue
                     for record in records:
@@ -287,11 +325,11 @@ def read_records(path: str | Path, topics: Iterable[str] | None = None
                     continue
                 try:
                     record = _parse(opcode, body)
-                except Exception as exc:               # noqa: BLE001
+                except Exception as exc:  # noqa: BLE001
                     if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
-                        raw.lost_chunks.append(LostChunk(offset - 9 - length,
-                                                         f'{Opcode(opcode).name} record: {exc!r}',
-                                                         length=length))
+                        raw.lost_chunks.append(
+                            LostChunk(offset - 9 - length, f'{Opcode(opcode).name} record: {exc!r}', length=length)
+                        )
                     continue
                 if isinstance(record, Message):
                     close_lost(record.log_time)

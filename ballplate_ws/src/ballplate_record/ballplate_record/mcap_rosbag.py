@@ -15,6 +15,7 @@ Crash safety (:class:`BagWriter`): the current chunk is closed and flushed to th
 ``chunk_interval_s`` (and when it exceeds ``chunk_size`` bytes), so a SIGKILLed recorder leaves a
 file whose complete chunks a non-seeking reader recovers (see ``mcap_records.read_records``).
 """
+
 from __future__ import annotations
 
 import os
@@ -22,8 +23,8 @@ import re
 import sys
 import time
 import zlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Callable, Iterable, Mapping, Sequence
 
 import lz4.frame
 import yaml
@@ -35,15 +36,30 @@ from mcap.writer import CompressionType, IndexType, Writer
 ROS_DISTRO_DEFAULT = 'jazzy'
 BAG_METADATA_VERSION = 9  #: Jazzy's rosbag2 BagMetadata version (QoS policies as strings)
 DELIMITER = '=' * 80 + '\n'
-COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
-                'none': CompressionType.NONE}
+COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4, 'none': CompressionType.NONE}
 
 # rosbag2's message_definition_cache regexes: a field type at a line start, primitives skipped.
 _TYPENAME = re.compile(r'^([a-zA-Z][a-zA-Z0-9_]*)/(?:(msg|srv)/)?([a-zA-Z][a-zA-Z0-9_]*)$')
 _FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
-PRIMITIVE_TYPES = frozenset({'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8',
-                             'int16', 'uint16', 'int32', 'uint32', 'int64', 'uint64', 'string',
-                             'wstring'})
+PRIMITIVE_TYPES = frozenset(
+    {
+        'bool',
+        'byte',
+        'char',
+        'float32',
+        'float64',
+        'int8',
+        'uint8',
+        'int16',
+        'uint16',
+        'int32',
+        'uint32',
+        'int64',
+        'uint64',
+        'string',
+        'wstring',
+    }
+)
 
 
 class DefinitionNotFound(LookupError):
@@ -66,12 +82,11 @@ def msg_file(type_name: str, share_dirs: Sequence[Path] | None = None) -> Path:
     if not match:
         raise DefinitionNotFound(f'message type name {type_name!r} is not pkg/msg/Type')
     pkg, ns, name = match.group(1), match.group(2) or 'msg', match.group(3)
-    for share in (share_dirs if share_dirs is not None else _share_dirs()):
+    for share in share_dirs if share_dirs is not None else _share_dirs():
         path = share / pkg / ns / f'{name}.msg'
         if path.is_file():
             return path
-    raise DefinitionNotFound(f'no {pkg}/{ns}/{name}.msg in the ament index '
-                             f'(AMENT_PREFIX_PATH); is {pkg} installed?')
+    raise DefinitionNotFound(f'no {pkg}/{ns}/{name}.msg in the ament index (AMENT_PREFIX_PATH); is {pkg} installed?')
 
 
 def msg_dependencies(text: str, package: str) -> list[str]:
@@ -119,15 +134,26 @@ def _rmw_time(ns: int) -> dict[str, int]:
     return {'sec': ns // 1_000_000_000, 'nsec': ns % 1_000_000_000}
 
 
-def qos_profile_dict(*, history: str, depth: int, reliability: str, durability: str,
-                     deadline_ns: int, lifespan_ns: int, liveliness: str,
-                     liveliness_lease_duration_ns: int,
-                     avoid_ros_namespace_conventions: bool) -> dict:
+def qos_profile_dict(
+    *,
+    history: str,
+    depth: int,
+    reliability: str,
+    durability: str,
+    deadline_ns: int,
+    lifespan_ns: int,
+    liveliness: str,
+    liveliness_lease_duration_ns: int,
+    avoid_ros_namespace_conventions: bool,
+) -> dict:
     """One offered QoS profile in rosbag2's metadata-version-9 layout (policies as rmw strings)."""
     return {
-        'history': history, 'depth': int(depth),
-        'reliability': reliability, 'durability': durability,
-        'deadline': _rmw_time(deadline_ns), 'lifespan': _rmw_time(lifespan_ns),
+        'history': history,
+        'depth': int(depth),
+        'reliability': reliability,
+        'durability': durability,
+        'deadline': _rmw_time(deadline_ns),
+        'lifespan': _rmw_time(lifespan_ns),
         'liveliness': liveliness,
         'liveliness_lease_duration': _rmw_time(liveliness_lease_duration_ns),
         'avoid_ros_namespace_conventions': bool(avoid_ros_namespace_conventions),
@@ -148,20 +174,23 @@ def bag_metadata_yaml(ros_distro: str, storage_identifier: str = 'mcap') -> str:
     rosbag2 overwrites counts, times and topics from the file's Statistics and Channels when it
     reads the file, so the record only has to parse and carry version and ros_distro.
     """
-    return yaml.safe_dump({
-        'version': BAG_METADATA_VERSION,
-        'storage_identifier': storage_identifier,
-        'duration': {'nanoseconds': 0},
-        'starting_time': {'nanoseconds_since_epoch': 0},
-        'message_count': 0,
-        'topics_with_message_count': [],
-        'compression_format': '',
-        'compression_mode': '',
-        'relative_file_paths': [],
-        'files': [],
-        'custom_data': {},
-        'ros_distro': ros_distro,
-    }, sort_keys=False)
+    return yaml.safe_dump(
+        {
+            'version': BAG_METADATA_VERSION,
+            'storage_identifier': storage_identifier,
+            'duration': {'nanoseconds': 0},
+            'starting_time': {'nanoseconds_since_epoch': 0},
+            'message_count': 0,
+            'topics_with_message_count': [],
+            'compression_format': '',
+            'compression_mode': '',
+            'relative_file_paths': [],
+            'files': [],
+            'custom_data': {},
+            'ros_distro': ros_distro,
+        },
+        sort_keys=False,
+    )
 
 
 # --------------------------------------------------------------------- the writer
@@ -185,23 +214,22 @@ class _LevelWriter(Writer):
         super().__init__(*args, **kwargs)
         self._compression_type = kwargs.get('compression', CompressionType.ZSTD)
         self.set_level(level)
-        self.compress_s = 0.0      #: CPU seconds spent compressing chunks (this thread)
+        self.compress_s = 0.0  #: CPU seconds spent compressing chunks (this thread)
 
     def set_level(self, level: int | None) -> None:
         """The level of the chunks finished from now on (None: the library's default)."""
         compression = self._compression_type
         if compression == CompressionType.ZSTD:
-            self._compress = (zstandard.ZstdCompressor(level=level).compress if level is not None
-                              else zstandard.compress)
+            self._compress = zstandard.ZstdCompressor(level=level).compress if level is not None else zstandard.compress
         elif compression == CompressionType.LZ4:
-            self._compress = ((lambda d: lz4.frame.compress(d, compression_level=level))
-                              if level is not None else lz4.frame.compress)
+            self._compress = (
+                (lambda d: lz4.frame.compress(d, compression_level=level)) if level is not None else lz4.frame.compress
+            )
         else:
             self._compress = None
-        self._compression_name = {CompressionType.ZSTD: 'zstd', CompressionType.LZ4: 'lz4'}.get(
-            compression, '')
+        self._compression_name = {CompressionType.ZSTD: 'zstd', CompressionType.LZ4: 'lz4'}.get(compression, '')
 
-    def _Writer__finalize_chunk(self):     # noqa: N802 (overrides Writer.__finalize_chunk)
+    def _Writer__finalize_chunk(self):  # noqa: N802 (overrides Writer.__finalize_chunk)
         builder = self._Writer__chunk_builder
         if not builder or builder.num_messages == 0:
             return
@@ -210,20 +238,29 @@ class _LevelWriter(Writer):
         t0 = time.thread_time()
         compressed = self._compress(chunk_data) if self._compress else chunk_data
         self.compress_s += time.thread_time() - t0
-        chunk = Chunk(compression=self._compression_name, data=compressed,
-                      message_start_time=builder.message_start_time,
-                      message_end_time=builder.message_end_time,
-                      uncompressed_crc=zlib.crc32(chunk_data) if self._Writer__enable_crcs else 0,
-                      uncompressed_size=len(chunk_data))
+        chunk = Chunk(
+            compression=self._compression_name,
+            data=compressed,
+            message_start_time=builder.message_start_time,
+            message_end_time=builder.message_end_time,
+            uncompressed_crc=zlib.crc32(chunk_data) if self._Writer__enable_crcs else 0,
+            uncompressed_size=len(chunk_data),
+        )
         records, stream = self._Writer__record_builder, self._Writer__stream
         self._Writer__flush()
         start = stream.tell()
         chunk.write(records)
-        index = ChunkIndex(message_start_time=chunk.message_start_time,
-                           message_end_time=chunk.message_end_time, chunk_start_offset=start,
-                           chunk_length=records.count, message_index_offsets={},
-                           message_index_length=0, compression=chunk.compression,
-                           compressed_size=len(compressed), uncompressed_size=chunk.uncompressed_size)
+        index = ChunkIndex(
+            message_start_time=chunk.message_start_time,
+            message_end_time=chunk.message_end_time,
+            chunk_start_offset=start,
+            chunk_length=records.count,
+            message_index_offsets={},
+            message_index_length=0,
+            compression=chunk.compression,
+            compressed_size=len(compressed),
+            uncompressed_size=chunk.uncompressed_size,
+        )
         self._Writer__flush()
         index_start = stream.tell()
         if self._Writer__index_types & IndexType.MESSAGE:
@@ -254,11 +291,18 @@ class BagWriter:
     monotonic clock that ages chunks (injectable for tests).
     """
 
-    def __init__(self, path: str | os.PathLike, *, compression: str = 'zstd',
-                 compression_level: int | None = None,
-                 chunk_size: int = 1024 * 1024, chunk_interval_s: float = 0.5,
-                 ros_distro: str | None = None, library: str = 'ballplate_record',
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        compression: str = 'zstd',
+        compression_level: int | None = None,
+        chunk_size: int = 1024 * 1024,
+        chunk_interval_s: float = 0.5,
+        ros_distro: str | None = None,
+        library: str = 'ballplate_record',
+        clock: Callable[[], float] = time.monotonic,
+    ):
         if compression not in COMPRESSIONS:
             raise ValueError(f'unknown compression {compression!r}; known: {", ".join(COMPRESSIONS)}')
         _check_level(compression, compression_level)
@@ -269,8 +313,9 @@ class BagWriter:
         self.path = Path(path)
         self._stream = open(self.path, 'wb')
         self.compression, self.compression_level = compression, compression_level
-        self._writer = _LevelWriter(self._stream, chunk_size=chunk_size,
-                                    compression=COMPRESSIONS[compression], level=compression_level)
+        self._writer = _LevelWriter(
+            self._stream, chunk_size=chunk_size, compression=COMPRESSIONS[compression], level=compression_level
+        )
         self._writer.start(profile='ros2', library=library)
         self._clock = clock
         self._interval = float(chunk_interval_s)
@@ -280,23 +325,22 @@ class BagWriter:
         self.message_count = 0
         self.finished = False
         distro = ros_distro or os.environ.get('ROS_DISTRO') or ROS_DISTRO_DEFAULT
-        self._writer.add_metadata('rosbag2', {'serialized_metadata': bag_metadata_yaml(distro),
-                                              'ROS_DISTRO': distro})
+        self._writer.add_metadata('rosbag2', {'serialized_metadata': bag_metadata_yaml(distro), 'ROS_DISTRO': distro})
         self.flush()
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         self._stream.flush()
 
-    def add_topic(self, topic: str, type_name: str, definition: str, *,
-                  offered_qos_profiles: str = '', topic_type_hash: str = '') -> int:
+    def add_topic(
+        self, topic: str, type_name: str, definition: str, *, offered_qos_profiles: str = '', topic_type_hash: str = ''
+    ) -> int:
         """Register a topic (schema once per type); returns its channel id."""
         if topic in self._channels:
             return self._channels[topic]
         schema_id = self._schemas.get(type_name)
         if schema_id is None:
-            schema_id = self._writer.register_schema(type_name, SchemaEncoding.ROS2,
-                                                     definition.encode('utf-8'))
+            schema_id = self._writer.register_schema(type_name, SchemaEncoding.ROS2, definition.encode('utf-8'))
             self._schemas[type_name] = schema_id
         metadata = {'offered_qos_profiles': offered_qos_profiles}
         if topic_type_hash:
@@ -305,14 +349,18 @@ class BagWriter:
         self._channels[topic] = channel_id
         return channel_id
 
-    def write(self, channel_id: int, data: bytes, log_time_ns: int,
-              publish_time_ns: int | None = None, sequence: int = 0) -> None:
+    def write(
+        self, channel_id: int, data: bytes, log_time_ns: int, publish_time_ns: int | None = None, sequence: int = 0
+    ) -> None:
         if self.finished:
             raise RuntimeError(f'{self.path} is already finished')
-        self._writer.add_message(channel_id=channel_id, log_time=int(log_time_ns), data=data,
-                                 publish_time=int(log_time_ns if publish_time_ns is None
-                                                  else publish_time_ns),
-                                 sequence=int(sequence) & 0xFFFFFFFF)
+        self._writer.add_message(
+            channel_id=channel_id,
+            log_time=int(log_time_ns),
+            data=data,
+            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+            sequence=int(sequence) & 0xFFFFFFFF,
+        )
         self.message_count += 1
         if self._chunk_opened_at is None:
             self._chunk_opened_at = self._clock()
@@ -321,14 +369,13 @@ class BagWriter:
 
     def maybe_flush(self) -> bool:
         """Close the open chunk if it is older than chunk_interval_s; True if it did."""
-        if self._chunk_opened_at is not None and \
-                self._clock() - self._chunk_opened_at >= self._interval:
+        if self._chunk_opened_at is not None and self._clock() - self._chunk_opened_at >= self._interval:
             self.flush()
             return True
         return False
 
     def flush(self) -> None:
-        self._writer.flush()   # finishes the chunk in progress and flushes the stream
+        self._writer.flush()  # finishes the chunk in progress and flushes the stream
         self._chunk_opened_at = None
 
     def set_compression_level(self, level: int | None) -> None:

@@ -4,6 +4,7 @@ the timers that run ``replay_plan``'s schedulers (every decision is theirs; this
 Started by ``python -m ballplate_record.replay`` (:mod:`ballplate_record.replay`), which reads the
 bag and checks the options first.
 """
+
 from __future__ import annotations
 
 import time
@@ -17,8 +18,15 @@ from ballplate_common.rosutil import stamp_to_ns, steady_clock
 
 from .bag import BagError
 from .recorder_node import message_class
-from .replay_plan import (LockstepSchedule, ReplayMessage, StartGate, TimedSchedule, lockstep_plan,
-                          published_topics, timed_order)
+from .replay_plan import (
+    LockstepSchedule,
+    ReplayMessage,
+    StartGate,
+    TimedSchedule,
+    lockstep_plan,
+    published_topics,
+    timed_order,
+)
 from .replay_source import ReplayQos, ReplaySource, absolute
 
 #: wall periods of the timers: the timed replay's release check, the lockstep watchdog
@@ -27,12 +35,15 @@ WATCHDOG_S = 0.005
 
 
 def qos_profile(q: ReplayQos) -> QoSProfile:
-    kwargs = dict(history=HistoryPolicy.KEEP_LAST, depth=q.depth,
-                  reliability=(ReliabilityPolicy.RELIABLE if q.reliability == 'reliable'
-                               else ReliabilityPolicy.BEST_EFFORT),
-                  durability=(DurabilityPolicy.TRANSIENT_LOCAL if q.durability == 'transient_local'
-                              else DurabilityPolicy.VOLATILE),
-                  avoid_ros_namespace_conventions=q.avoid_ros_namespace_conventions)
+    kwargs = dict(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=q.depth,
+        reliability=(ReliabilityPolicy.RELIABLE if q.reliability == 'reliable' else ReliabilityPolicy.BEST_EFFORT),
+        durability=(
+            DurabilityPolicy.TRANSIENT_LOCAL if q.durability == 'transient_local' else DurabilityPolicy.VOLATILE
+        ),
+        avoid_ros_namespace_conventions=q.avoid_ros_namespace_conventions,
+    )
     if q.deadline_ns:
         kwargs['deadline'] = Duration(nanoseconds=q.deadline_ns)
     if q.lifespan_ns:
@@ -63,15 +74,17 @@ class ReplayNode(Node):
             try:
                 cls = message_class(topic.type_name)
             except (ImportError, AttributeError, ValueError) as exc:
-                raise BagError(f'{name}: message type {topic.type_name} is not installed '
-                               f'({exc}); exclude the topic with --exclude') from None
+                raise BagError(
+                    f'{name}: message type {topic.type_name} is not installed ({exc}); exclude the topic with --exclude'
+                ) from None
             self.pubs[name] = self.create_publisher(cls, name, qos_profile(topic.qos))
         self.step_name = source.published_name(opts.step_topic)
         self.gate = StartGate(opts.settle, opts.startup_timeout, time.monotonic())
         steady = steady_clock()
         if opts.lockstep:
-            self.lockstep = LockstepSchedule(lockstep_plan(source, opts.step_topic), opts.answers,
-                                             opts.answer_timeout, opts.resend_period)
+            self.lockstep = LockstepSchedule(
+                lockstep_plan(source, opts.step_topic), opts.answers, opts.answer_timeout, opts.resend_period
+            )
             self.answer_topic = absolute(opts.wait_for)
             if opts.answers:
                 self.create_subscription(JointState, self.answer_topic, self._on_answer, 100)
@@ -81,7 +94,8 @@ class ReplayNode(Node):
             self.create_timer(TIMED_TICK_S, self._tick, clock=steady)
         self.get_logger().info(
             f'replaying {source.path} ({"lockstep" if opts.lockstep else f"rate {opts.rate}"}): '
-            f'{len(source.messages)} messages on {len(source.topics)} topics')
+            f'{len(source.messages)} messages on {len(source.topics)} topics'
+        )
 
     # ---------------------------------------------------------------- start-up
     def _ready(self) -> bool:
@@ -90,11 +104,16 @@ class ReplayNode(Node):
         for name, pub in self.pubs.items():
             if pub.get_subscription_count() < self.count_subscribers(name):
                 return False
-        if self.step_name is not None and \
-                self.pubs[self.step_name].get_subscription_count() < self.opts.wait_subscribers:
+        if (
+            self.step_name is not None
+            and self.pubs[self.step_name].get_subscription_count() < self.opts.wait_subscribers
+        ):
             return False
-        if self.opts.lockstep and self.opts.answers and \
-                self.count_publishers(self.answer_topic) < self.opts.wait_publishers:
+        if (
+            self.opts.lockstep
+            and self.opts.answers
+            and self.count_publishers(self.answer_topic) < self.opts.wait_publishers
+        ):
             return False
         return True
 
@@ -110,15 +129,22 @@ class ReplayNode(Node):
         return False
 
     def _graph_text(self) -> str:
-        parts = [f'{name}: {pub.get_subscription_count()} of {self.count_subscribers(name)} '
-                 'readers matched (QoS incompatible?)' for name, pub in self.pubs.items()
-                 if pub.get_subscription_count() < self.count_subscribers(name)]
+        parts = [
+            f'{name}: {pub.get_subscription_count()} of {self.count_subscribers(name)} '
+            'readers matched (QoS incompatible?)'
+            for name, pub in self.pubs.items()
+            if pub.get_subscription_count() < self.count_subscribers(name)
+        ]
         if self.step_name is not None:
-            parts.append(f'{self.pubs[self.step_name].get_subscription_count()} of '
-                         f'{self.opts.wait_subscribers} readers on {self.step_name}')
+            parts.append(
+                f'{self.pubs[self.step_name].get_subscription_count()} of '
+                f'{self.opts.wait_subscribers} readers on {self.step_name}'
+            )
         if self.opts.lockstep and self.opts.answers:
-            parts.append(f'{self.count_publishers(self.answer_topic)} of {self.opts.wait_publishers} '
-                         f'writers on {self.answer_topic}')
+            parts.append(
+                f'{self.count_publishers(self.answer_topic)} of {self.opts.wait_publishers} '
+                f'writers on {self.answer_topic}'
+            )
         return ', '.join(parts)
 
     def _fail(self, text: str) -> None:
@@ -129,8 +155,9 @@ class ReplayNode(Node):
     def _finish(self) -> None:
         for pub in self.pubs.values():
             pub.wait_for_all_acked(timeout=_duration(1.0))
-        self.get_logger().info(f'replay finished: {self.published} messages in '
-                               f'{time.monotonic() - self.gate.started_at:.2f} s')
+        self.get_logger().info(
+            f'replay finished: {self.published} messages in {time.monotonic() - self.gate.started_at:.2f} s'
+        )
         self.done = True
 
     def _publish(self, msg: ReplayMessage) -> None:
@@ -158,7 +185,7 @@ class ReplayNode(Node):
                 self._publish(msg)
             if self.lockstep.waiting is not None:
                 return
-            if batch.step is not None:              # --answers 0: pace by the readers' acks
+            if batch.step is not None:  # --answers 0: pace by the readers' acks
                 for pub in self.pubs.values():
                     pub.wait_for_all_acked(timeout=_duration(self.opts.answer_timeout))
         if self.lockstep.done:
@@ -175,8 +202,10 @@ class ReplayNode(Node):
         waiting = self.lockstep.waiting
         if self.lockstep.timed_out(now):
             got = sorted(waiting.got)
-            self._fail(f'step t={waiting.step.time_ns * 1e-9:.3f} s: {len(got)} of {self.opts.answers} '
-                       f'answers on {self.answer_topic} after {self.opts.answer_timeout} s '
-                       f'(got {got or "none"}; is the controller running with use_sim_time?)')
+            self._fail(
+                f'step t={waiting.step.time_ns * 1e-9:.3f} s: {len(got)} of {self.opts.answers} '
+                f'answers on {self.answer_topic} after {self.opts.answer_timeout} s '
+                f'(got {got or "none"}; is the controller running with use_sim_time?)'
+            )
         elif (step := self.lockstep.resend(now)) is not None:
             self._publish(step)

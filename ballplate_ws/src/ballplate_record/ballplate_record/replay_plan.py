@@ -9,15 +9,23 @@ schedulers the replay node runs (pure: no rclpy; every method takes the wall tim
 * :class:`StartGate`: start once the graph has been ready for a settle time, give up after a
   start-up timeout.
 """
+
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 from ballplate_common import cdr
 
-from .replay_source import (CLOCK_TOPIC, CLOCK_TYPE, DEFAULT_STEP_TOPIC, ReplayMessage, ReplayQos,
-                            ReplaySource, ReplayTopic)
+from .replay_source import (
+    CLOCK_TOPIC,
+    CLOCK_TYPE,
+    DEFAULT_STEP_TOPIC,
+    ReplayMessage,
+    ReplayQos,
+    ReplaySource,
+    ReplayTopic,
+)
 
 
 def _has_clock(source: ReplaySource) -> bool:
@@ -37,6 +45,7 @@ def published_topics(source: ReplaySource, lockstep: bool) -> dict[str, ReplayTo
 @dataclass
 class Batch:
     """Messages published back to back; ``step_ns`` set: then wait for that step's answers."""
+
     messages: list[ReplayMessage]
     step_ns: int | None = None
     step: ReplayMessage | None = None
@@ -79,7 +88,7 @@ def lockstep_plan(source: ReplaySource, step_topic: str = DEFAULT_STEP_TOPIC) ->
     released = [False] * len(others)
     by_topic: dict[str, list[int]] = {}
     for i, msg in enumerate(others):
-        if msg.rank == 1:                       # not /clock
+        if msg.rank == 1:  # not /clock
             by_topic.setdefault(msg.topic, []).append(i)
     cursor = {topic: 0 for topic in by_topic}
     batches: list[Batch] = []
@@ -104,8 +113,7 @@ def lockstep_plan(source: ReplaySource, step_topic: str = DEFAULT_STEP_TOPIC) ->
                 j += 1
             cursor[topic] = j
         if not has_clock and (clock_ns is None or step.time_ns > clock_ns):
-            batch.append(ReplayMessage(CLOCK_TOPIC, cdr.encode_clock(step.time_ns), step.log_ns,
-                                       step.time_ns, -1, 0))
+            batch.append(ReplayMessage(CLOCK_TOPIC, cdr.encode_clock(step.time_ns), step.log_ns, step.time_ns, -1, 0))
             clock_ns = step.time_ns
         batch.append(step)
         batches.append(Batch(batch, step.time_ns, step))
@@ -119,6 +127,7 @@ def lockstep_plan(source: ReplaySource, step_topic: str = DEFAULT_STEP_TOPIC) ->
 class StartGate:
     """Start once the graph has stayed ready (every reader matched) for ``settle_s``; time out
     ``timeout_s`` after ``t0`` if it has not."""
+
     WAIT, START, TIMEOUT = 'wait', 'start', 'timeout'
 
     def __init__(self, settle_s: float, timeout_s: float, t0: float):
@@ -142,7 +151,7 @@ class StartGate:
                 self.started_at = now
                 return self.START
         else:
-            self.ready_since = None         # a reader that went away: settle again
+            self.ready_since = None  # a reader that went away: settle again
         return self.TIMEOUT if now - self.t0 > self.timeout_s else self.WAIT
 
 
@@ -169,16 +178,17 @@ class TimedSchedule:
         start = self.next
         while self.next < len(self.order) and self.order[self.next].log_ns - t0 <= elapsed_ns:
             self.next += 1
-        return self.order[start:self.next]
+        return self.order[start : self.next]
 
 
 @dataclass
 class Waiting:
     """A step published and not yet answered."""
+
     step: ReplayMessage
-    sent: float                 #: wall time it was last (re-)sent
-    first: float                #: wall time it was first sent
-    got: set                    #: distinct joint names answered so far
+    sent: float  #: wall time it was last (re-)sent
+    first: float  #: wall time it was first sent
+    got: set  #: distinct joint names answered so far
 
 
 class LockstepSchedule:
@@ -186,8 +196,7 @@ class LockstepSchedule:
     once ``answers`` distinct joints have answered it (with ``answers`` 0 the node paces by its
     readers' acknowledgements instead, and the schedule does not wait)."""
 
-    def __init__(self, batches: list[Batch], answers: int, answer_timeout_s: float,
-                 resend_period_s: float):
+    def __init__(self, batches: list[Batch], answers: int, answer_timeout_s: float, resend_period_s: float):
         if answers < 0:
             raise ValueError(f'answers must be >= 0, got {answers!r}')
         self.batches, self.answers = batches, answers

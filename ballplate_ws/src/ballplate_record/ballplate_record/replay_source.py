@@ -6,11 +6,12 @@ with the QoS its recorded publishers offered (:func:`replay_qos`) and whether it
 with a Header, and every message with its receive time and sample time. What to publish when is
 ``replay_plan``'s; the node is ``replay_node``; the command line ``replay``. No rclpy here.
 """
+
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
 
 import yaml
 
@@ -25,7 +26,7 @@ CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 HIDDEN_TOPICS = ('/rosout', '/parameter_events')
 DEFAULT_STEP_TOPIC = '/' + itf.TOPIC_JOINT_STATES
 DEFAULT_ANSWER_TOPIC = '/' + itf.TOPIC_EFFORT_COMMAND
-_INFINITE_SEC = 9223372036          # rmw's "infinite" duration as rosbag2 writes it (sec part)
+_INFINITE_SEC = 9223372036  # rmw's "infinite" duration as rosbag2 writes it (sec part)
 # Receive times at or after this (2001) are wall clock; before it, sim time, where a zero stamp is
 # the sample at t = 0 (recorded late, its receive time can be a step later).
 _WALL_CLOCK_NS = 10**18
@@ -53,15 +54,16 @@ def parse_remaps(items: Iterable[str]) -> dict[str, str]:
 @dataclass(frozen=True)
 class ReplayQos:
     """What a replay publisher offers (policy names as rmw short keys)."""
+
     reliability: str = 'reliable'
     durability: str = 'volatile'
     depth: int = 100
-    deadline_ns: int | None = None          #: None = the rmw default (infinite)
+    deadline_ns: int | None = None  #: None = the rmw default (infinite)
     lifespan_ns: int | None = None
     liveliness: str | None = None
     liveliness_lease_ns: int | None = None
     avoid_ros_namespace_conventions: bool = False
-    recorded: bool = True                   #: False: the channel had no QoS metadata
+    recorded: bool = True  #: False: the channel had no QoS metadata
 
 
 def _duration_ns(value) -> int | None:
@@ -97,49 +99,51 @@ def replay_qos(offered_qos_profiles: str, default_depth: int = 100) -> ReplayQos
         values = {repr(convert(o.get(key))) for o in offers}
         return convert(offers[0].get(key)) if len(values) == 1 else None
 
-    reliability = ('reliable' if any(o.get('reliability') == 'reliable' for o in offers)
-                   else 'best_effort')
-    durability = ('transient_local' if any(o.get('durability') == 'transient_local' for o in offers)
-                  else 'volatile')
+    reliability = 'reliable' if any(o.get('reliability') == 'reliable' for o in offers) else 'best_effort'
+    durability = 'transient_local' if any(o.get('durability') == 'transient_local' for o in offers) else 'volatile'
     depth = max(int(o.get('depth') or 0) for o in offers) or default_depth
     liveliness = agreed('liveliness')
-    return ReplayQos(reliability=reliability, durability=durability, depth=depth,
-                     deadline_ns=agreed('deadline', _duration_ns),
-                     lifespan_ns=agreed('lifespan', _duration_ns),
-                     liveliness=liveliness if liveliness in ('automatic', 'manual_by_topic') else None,
-                     liveliness_lease_ns=agreed('liveliness_lease_duration', _duration_ns),
-                     avoid_ros_namespace_conventions=bool(agreed('avoid_ros_namespace_conventions')))
+    return ReplayQos(
+        reliability=reliability,
+        durability=durability,
+        depth=depth,
+        deadline_ns=agreed('deadline', _duration_ns),
+        lifespan_ns=agreed('lifespan', _duration_ns),
+        liveliness=liveliness if liveliness in ('automatic', 'manual_by_topic') else None,
+        liveliness_lease_ns=agreed('liveliness_lease_duration', _duration_ns),
+        avoid_ros_namespace_conventions=bool(agreed('avoid_ros_namespace_conventions')),
+    )
 
 
 # ----------------------------------------------------------------------------- reading
 @dataclass(frozen=True)
 class ReplayTopic:
-    recorded: str          #: the topic as in the bag
-    name: str              #: the topic it is published on (after --remap)
-    type_name: str         #: pkg/msg/Type
+    recorded: str  #: the topic as in the bag
+    name: str  #: the topic it is published on (after --remap)
+    type_name: str  #: pkg/msg/Type
     qos: ReplayQos
-    stamped: bool          #: the type starts with a std_msgs/Header
+    stamped: bool  #: the type starts with a std_msgs/Header
 
 
 @dataclass
 class ReplayMessage:
-    topic: str             #: published name
+    topic: str  #: published name
     data: bytes
-    log_ns: int            #: recorded receive time
-    time_ns: int           #: sample time (lockstep order)
-    index: int             #: position in the file
-    rank: int = 1          #: 0 = /clock, 1 = other, 2 = step topic (tie order at equal time)
+    log_ns: int  #: recorded receive time
+    time_ns: int  #: sample time (lockstep order)
+    index: int  #: position in the file
+    rank: int = 1  #: 0 = /clock, 1 = other, 2 = step topic (tie order at equal time)
 
 
 @dataclass
 class ReplaySource:
     path: Path
-    topics: dict[str, ReplayTopic]                     #: published name -> topic
-    messages: list[ReplayMessage]                      #: file order
+    topics: dict[str, ReplayTopic]  #: published name -> topic
+    messages: list[ReplayMessage]  #: file order
     truncated: bool
     recorded_topics: dict[str, tuple[str, int]] = field(default_factory=dict)  #: all: type, count
     answers_per_stamp: dict[str, int] = field(default_factory=dict)  #: recorded topic -> joints
-    lost: list[str] = field(default_factory=list)      #: unreadable chunks, described
+    lost: list[str] = field(default_factory=list)  #: unreadable chunks, described
 
     def published_name(self, recorded: str) -> str | None:
         """The name a recorded topic is published on; None if it is not replayed."""
@@ -147,10 +151,15 @@ class ReplaySource:
         return next((t.name for t in self.topics.values() if t.recorded == recorded), None)
 
 
-def load_source(path: str | Path, topics: Sequence[str] | None = None,
-                exclude: Sequence[str] = (), remaps: dict[str, str] | None = None,
-                step_topic: str = DEFAULT_STEP_TOPIC, default_depth: int = 100,
-                include_hidden: bool = False) -> ReplaySource:
+def load_source(
+    path: str | Path,
+    topics: Sequence[str] | None = None,
+    exclude: Sequence[str] = (),
+    remaps: dict[str, str] | None = None,
+    step_topic: str = DEFAULT_STEP_TOPIC,
+    default_depth: int = 100,
+    include_hidden: bool = False,
+) -> ReplaySource:
     """Read what a replay publishes from `path` (read-only), with clear errors for bad bags."""
     path = Path(path)
     if not path.is_file():
@@ -172,24 +181,31 @@ def load_source(path: str | Path, topics: Sequence[str] | None = None,
         if channel.id in skipped:
             return None
         name = absolute(channel.topic)
-        if ((wanted is not None and name not in wanted) or name in dropped
-                or (wanted is None and not include_hidden and name in HIDDEN_TOPICS)):
+        if (
+            (wanted is not None and name not in wanted)
+            or name in dropped
+            or (wanted is None and not include_hidden and name in HIDDEN_TOPICS)
+        ):
             skipped.add(channel.id)
             return None
         schema = raw.schemas.get(channel.schema_id)
         if channel.message_encoding != 'cdr':
-            raise BagError(f'{path}: {name} is encoded {channel.message_encoding!r}; only ROS 2 '
-                           "'cdr' messages can be replayed (exclude it with --exclude)")
+            raise BagError(
+                f'{path}: {name} is encoded {channel.message_encoding!r}; only ROS 2 '
+                "'cdr' messages can be replayed (exclude it with --exclude)"
+            )
         if schema is None or schema.encoding != 'ros2msg' or schema.name.count('/') != 2:
             what = 'no schema' if schema is None else f'schema {schema.name!r} ({schema.encoding})'
-            raise BagError(f'{path}: {name} has {what}, not a ROS 2 pkg/msg/Type '
-                           '(exclude it with --exclude)')
+            raise BagError(f'{path}: {name} has {what}, not a ROS 2 pkg/msg/Type (exclude it with --exclude)')
         _check_contract(path, name, schema.name)
         definition = schema.data.decode('utf-8', errors='replace')
-        topic = ReplayTopic(recorded=name, name=remaps.get(name, name), type_name=schema.name,
-                            qos=replay_qos(channel.metadata.get('offered_qos_profiles', ''),
-                                           default_depth),
-                            stamped=cdr.definition_starts_with_header(schema.name, definition))
+        topic = ReplayTopic(
+            recorded=name,
+            name=remaps.get(name, name),
+            type_name=schema.name,
+            qos=replay_qos(channel.metadata.get('offered_qos_profiles', ''), default_depth),
+            stamped=cdr.definition_starts_with_header(schema.name, definition),
+        )
         kept[channel.id] = topic
         return topic
 
@@ -209,16 +225,22 @@ def load_source(path: str | Path, topics: Sequence[str] | None = None,
         else:
             stamp = cdr.leading_time_ns(data) if topic.stamped else None
             if stamp == 0 and message.log_time >= _WALL_CLOCK_NS:
-                stamp = None       # an unset stamp in a wall-clock recording: use receive time
+                stamp = None  # an unset stamp in a wall-clock recording: use receive time
             time_ns = message.log_time if stamp is None else stamp
             rank = 2 if topic.recorded == step_topic else 1
-        messages.append(ReplayMessage(topic.name, data, int(message.log_time),
-                                      int(message.log_time if time_ns is None else time_ns),
-                                      index, rank))
-    for channel in raw.channels.values():       # a replayed contract topic without messages too
+        messages.append(
+            ReplayMessage(
+                topic.name,
+                data,
+                int(message.log_time),
+                int(message.log_time if time_ns is None else time_ns),
+                index,
+                rank,
+            )
+        )
+    for channel in raw.channels.values():  # a replayed contract topic without messages too
         name = absolute(channel.topic)
-        if channel.id not in kept and not ((wanted is not None and name not in wanted)
-                                           or name in dropped):
+        if channel.id not in kept and not ((wanted is not None and name not in wanted) or name in dropped):
             schema = raw.schemas.get(channel.schema_id)
             if schema is not None:
                 _check_contract(path, name, schema.name)
@@ -229,20 +251,28 @@ def load_source(path: str | Path, topics: Sequence[str] | None = None,
     if wanted is not None:
         absent = sorted(wanted - set(recorded))
         if absent:
-            raise BagError(f'{path}: no topic {", ".join(absent)} in the bag (it has '
-                           f'{", ".join(sorted(recorded)) or "no topics"})')
+            raise BagError(
+                f'{path}: no topic {", ".join(absent)} in the bag (it has {", ".join(sorted(recorded)) or "no topics"})'
+            )
     if not messages:
-        raise BagError(f'{path}: no messages to replay'
-                       + (' (file truncated)' if raw.truncated else ''))
-    answers = {absolute(raw.channels[cid].topic): max((len(j) for j in per.values()), default=0)
-               for cid, per in joints_at.items()}
+        raise BagError(f'{path}: no messages to replay' + (' (file truncated)' if raw.truncated else ''))
+    answers = {
+        absolute(raw.channels[cid].topic): max((len(j) for j in per.values()), default=0)
+        for cid, per in joints_at.items()
+    }
     names = [t.name for t in kept.values()]
     clashes = sorted({n for n in names if names.count(n) > 1})
     if clashes:
         raise BagError(f'{path}: several recorded topics would be published on {", ".join(clashes)}')
-    return ReplaySource(path=path, topics={t.name: t for t in kept.values()}, messages=messages,
-                        truncated=raw.truncated, recorded_topics=recorded, answers_per_stamp=answers,
-                        lost=[c.describe(raw.channels) for c in raw.lost_chunks])
+    return ReplaySource(
+        path=path,
+        topics={t.name: t for t in kept.values()},
+        messages=messages,
+        truncated=raw.truncated,
+        recorded_topics=recorded,
+        answers_per_stamp=answers,
+        lost=[c.describe(raw.channels) for c in raw.lost_chunks],
+    )
 
 
 def _check_contract(path: Path, name: str, type_name: str) -> None:
@@ -253,8 +283,10 @@ def _check_contract(path: Path, name: str, type_name: str) -> None:
         return
     expected = CONTRACT_TYPES[contract]
     if type_name not in (expected, expected.replace('/msg/', '/')):
-        raise BagError(f'{path}: {name} has type {type_name}, expected {expected} (the topic '
-                       f'contract, docs/recording.md); leave it out with --exclude {name}')
+        raise BagError(
+            f'{path}: {name} has type {type_name}, expected {expected} (the topic '
+            f'contract, docs/recording.md); leave it out with --exclude {name}'
+        )
 
 
 def _joint_state(data: bytes) -> cdr.JointStateFields | None:
@@ -272,8 +304,11 @@ def describe(source: ReplaySource) -> str:
         mark = ''
         for t in source.topics.values():
             if t.recorded == name:
-                mark = (f'-> {t.name} ' if t.name != name else '') + \
-                    f'[{t.qos.reliability}/{t.qos.durability}, depth {t.qos.depth}' + \
-                    ('' if t.qos.recorded else ', no recorded QoS: default') + ']'
+                mark = (
+                    (f'-> {t.name} ' if t.name != name else '')
+                    + f'[{t.qos.reliability}/{t.qos.durability}, depth {t.qos.depth}'
+                    + ('' if t.qos.recorded else ', no recorded QoS: default')
+                    + ']'
+                )
         lines.append(f'  {name:32s} {type_name:32s} {count:7d}  {mark or "(not replayed)"}')
     return '\n'.join(lines)

@@ -21,6 +21,7 @@ short (no footer) is analysed as far as it goes and flagged. A bag that cannot b
 (not MCAP, no ball/state, foreign types) gets an error naming what is wrong; the report covers
 the others and the exit code is 1. Bags are opened read-only.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,8 +54,13 @@ TABLE_ROWS = (
     ('duration_s', 'analysed duration [s]', 1.0),
     ('n_samples', 'samples', None),
 )
-CONTEXT_ROWS = (('scenario', 'scenario'), ('controller', 'controller'), ('profile', 'profile'),
-                ('seed', 'seed'), ('metrics_from', 'metrics from'))
+CONTEXT_ROWS = (
+    ('scenario', 'scenario'),
+    ('controller', 'controller'),
+    ('profile', 'profile'),
+    ('seed', 'seed'),
+    ('metrics_from', 'metrics from'),
+)
 
 
 @dataclass
@@ -75,7 +81,7 @@ def default_labels(bags: list[Path], metadata: list[dict]) -> list[str]:
     """controller[/profile] from the bag's metadata, else the bag's directory or file name;
     made unique by suffixes."""
     labels = []
-    for bag, meta in zip(bags, metadata):
+    for bag, meta in zip(bags, metadata, strict=True):
         parts = [meta.get(k) for k in ('controller', 'profile') if meta.get(k)]
         name = '-'.join(parts) if parts else (bag.parent.name if bag.stem == 'run' else bag.stem)
         labels.append(_slug(name))
@@ -88,8 +94,7 @@ def default_labels(bags: list[Path], metadata: list[dict]) -> list[str]:
     return out
 
 
-def analyse_bag(bag: Path, label: str, out: Path, scenario: str | None = None,
-                run_figures: bool = True) -> RunReport:
+def analyse_bag(bag: Path, label: str, out: Path, scenario: str | None = None, run_figures: bool = True) -> RunReport:
     """One bag: metrics.json (+ its figures) in out/<label>; errors are recorded, not raised."""
     report = RunReport(bag=bag, label=label)
     try:
@@ -102,13 +107,13 @@ def analyse_bag(bag: Path, label: str, out: Path, scenario: str | None = None,
         report.error = str(exc)
         return report
     if run.truncated:
-        report.notes.append(f'truncated (no footer): analysed the first '
-                            f'{metrics["duration_s"]:.2f} s, what the file holds')
+        report.notes.append(
+            f'truncated (no footer): analysed the first {metrics["duration_s"]:.2f} s, what the file holds'
+        )
     if run.missing:
         report.notes.append('no messages on ' + ', '.join(run.missing))
     run_dir = out / label
-    title = ' / '.join(str(metrics[k]) for k in ('scenario', 'controller', 'profile')
-                       if metrics.get(k) is not None)
+    title = ' / '.join(str(metrics[k]) for k in ('scenario', 'controller', 'profile') if metrics.get(k) is not None)
     metrics['figures'] = make_figures(run, aligned, run_dir, title) if run_figures else []
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'metrics.json').write_text(json.dumps(metrics, indent=2, allow_nan=False) + '\n')
@@ -124,6 +129,7 @@ def analyse_bag(bag: Path, label: str, out: Path, scenario: str | None = None,
 def comparison_figures(runs: list[RunReport], out: Path) -> tuple[list[str], list[str]]:
     """(written figure paths, notes on what was skipped)."""
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
@@ -143,8 +149,15 @@ def comparison_figures(runs: list[RunReport], out: Path) -> tuple[list[str], lis
     fig, ax = plt.subplots(figsize=(5.5, 5.2))
     for k, r in enumerate(good):
         s = r.series
-        ax.plot(s['reference'][:, 0], s['reference'][:, 1], '--', color='k' if k == 0 else color[r.label],
-                lw=1, alpha=0.8 if k == 0 else 0.4, label='reference' if k == 0 else None)
+        ax.plot(
+            s['reference'][:, 0],
+            s['reference'][:, 1],
+            '--',
+            color='k' if k == 0 else color[r.label],
+            lw=1,
+            alpha=0.8 if k == 0 else 0.4,
+            label='reference' if k == 0 else None,
+        )
         ax.plot(s['position'][:, 0], s['position'][:, 1], color=color[r.label], lw=1.2, label=r.label)
         ax.plot(*s['position'][0], 'o', color=color[r.label], ms=4)
     ax.set(xlabel='x [m]', ylabel='y [m]', aspect='equal', title='ball path in the plate plane')
@@ -153,11 +166,18 @@ def comparison_figures(runs: list[RunReport], out: Path) -> tuple[list[str], lis
     save(fig, 'path.png')
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
-    for i, (ax, axis) in enumerate(zip(axes, 'xy')):
+    for i, (ax, axis) in enumerate(zip(axes, 'xy', strict=True)):
         for k, r in enumerate(good):
             s = r.series
-            ax.plot(s['t'], s['reference'][:, i], '--', color='k' if k == 0 else color[r.label], lw=1,
-                    alpha=0.8 if k == 0 else 0.4, label=f'{axis}_d' if k == 0 else None)
+            ax.plot(
+                s['t'],
+                s['reference'][:, i],
+                '--',
+                color='k' if k == 0 else color[r.label],
+                lw=1,
+                alpha=0.8 if k == 0 else 0.4,
+                label=f'{axis}_d' if k == 0 else None,
+            )
             ax.plot(s['t'], s['position'][:, i], color=color[r.label], lw=1.2, label=r.label)
         ax.set(ylabel=f'{axis} [m]')
         ax.legend(loc='upper right', fontsize=8)
@@ -168,8 +188,13 @@ def comparison_figures(runs: list[RunReport], out: Path) -> tuple[list[str], lis
     fig, ax = plt.subplots(figsize=(9, 3.5))
     for r in good:
         s = r.series
-        ax.plot(s['t'], 1e3 * np.linalg.norm(s['position'] - s['reference'], axis=1),
-                color=color[r.label], lw=1.1, label=r.label)
+        ax.plot(
+            s['t'],
+            1e3 * np.linalg.norm(s['position'] - s['reference'], axis=1),
+            color=color[r.label],
+            lw=1.1,
+            label=r.label,
+        )
     ax.set(xlabel='t [s]', ylabel='|p - p_d| [mm]', yscale='log', title='tracking error')
     ax.legend(loc='upper right', fontsize=8)
     ax.grid(alpha=0.3, which='both')
@@ -181,10 +206,9 @@ def comparison_figures(runs: list[RunReport], out: Path) -> tuple[list[str], lis
             notes.append(f'{r.label}: no {TOPIC_JOINT_STATES}: left out of plate_angles.png')
     if with_angles:
         fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
-        for i, (ax, name) in enumerate(zip(axes, ('theta_x', 'theta_y'))):
+        for i, (ax, name) in enumerate(zip(axes, ('theta_x', 'theta_y'), strict=True)):
             for r in with_angles:
-                ax.plot(r.series['t'], r.series['plate_angle'][:, i], color=color[r.label], lw=1,
-                        label=r.label)
+                ax.plot(r.series['t'], r.series['plate_angle'][:, i], color=color[r.label], lw=1, label=r.label)
             ax.set(ylabel=f'{name} [rad]')
             ax.legend(loc='upper right', fontsize=8)
             ax.grid(alpha=0.3)
@@ -196,12 +220,12 @@ def comparison_figures(runs: list[RunReport], out: Path) -> tuple[list[str], lis
     with_internals = [r for r in good if 'tau_afl' in r.series]
     for r in good:
         if r not in with_internals:
-            notes.append(f'{r.label}: no controller/<axis>/internals: left out of torques.png, '
-                         'gains.png')
+            notes.append(f'{r.label}: no controller/<axis>/internals: left out of torques.png, gains.png')
         elif not r.series['_internals'].all():
-            missing = [a for a, ok in zip('xy', r.series['_internals']) if not ok]
-            notes.append(f'{r.label}: no controller/{",".join(missing)}/internals: that axis is '
-                         'empty in torques.png, gains.png')
+            missing = [a for a, ok in zip('xy', r.series['_internals'], strict=True) if not ok]
+            notes.append(
+                f'{r.label}: no controller/{",".join(missing)}/internals: that axis is empty in torques.png, gains.png'
+            )
     if not with_internals:
         notes.append('torques.png, gains.png skipped: no run has controller/<axis>/internals')
         return written, notes
@@ -258,8 +282,7 @@ def markdown(runs: list[RunReport], figures: list[str], notes: list[str], out: P
     good = [r for r in runs if r.metrics is not None]
     lines = ['# Run report', '']
     if good:
-        lines += ['| | ' + ' | '.join(r.label for r in good) + ' |',
-                  '|---|' + '---|' * len(good)]
+        lines += ['| | ' + ' | '.join(r.label for r in good) + ' |', '|---|' + '---|' * len(good)]
         for key, label in CONTEXT_ROWS:
             lines.append(f'| {label} | ' + ' | '.join(_cell(r.metrics.get(key), None) for r in good) + ' |')
         for key, label, scale in TABLE_ROWS:
@@ -285,8 +308,9 @@ def markdown(runs: list[RunReport], figures: list[str], notes: list[str], out: P
     return '\n'.join(lines).rstrip() + '\n'
 
 
-def build_report(bags: list[Path], out: Path, labels: list[str] | None = None,
-                 scenario: str | None = None, run_figures: bool = True) -> list[RunReport]:
+def build_report(
+    bags: list[Path], out: Path, labels: list[str] | None = None, scenario: str | None = None, run_figures: bool = True
+) -> list[RunReport]:
     out.mkdir(parents=True, exist_ok=True)
     if labels is None:
         metadata = []
@@ -298,8 +322,7 @@ def build_report(bags: list[Path], out: Path, labels: list[str] | None = None,
         labels = default_labels(bags, metadata)
     elif len(labels) != len(bags) or len(set(labels)) != len(labels):
         raise ValueError(f'--labels needs {len(bags)} distinct labels, got {labels}')
-    runs = [analyse_bag(bag, _slug(label), out, scenario, run_figures)
-            for bag, label in zip(bags, labels)]
+    runs = [analyse_bag(bag, _slug(label), out, scenario, run_figures) for bag, label in zip(bags, labels, strict=True)]
     figures, notes = comparison_figures(runs, out)
     (out / 'report.md').write_text(markdown(runs, figures, notes, out))
     return runs
@@ -308,6 +331,7 @@ def build_report(bags: list[Path], out: Path, labels: list[str] | None = None,
 def load_metadata(bag: Path) -> dict:
     """The 'ballplate' metadata record (labels), without decoding messages."""
     from .bag import read_records
+
     if not Path(bag).is_file():
         raise BagError(f'{bag}: no such file')
     raw, records = read_records(bag, topics=())
@@ -317,13 +341,17 @@ def load_metadata(bag: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m ballplate_record.report',
-                                 description='Metrics, a side-by-side table and comparison figures '
-                                             'of recorded ballplate runs.')
+    ap = argparse.ArgumentParser(
+        prog='python -m ballplate_record.report',
+        description='Metrics, a side-by-side table and comparison figures of recorded ballplate runs.',
+    )
     ap.add_argument('bags', type=Path, nargs='+', metavar='BAG')
     ap.add_argument('--out', type=Path, default=Path('report'), help='output directory (default ./report)')
-    ap.add_argument('--labels', nargs='+', help='one column label per bag (default: controller-profile '
-                                                'from the metadata, else the bag name)')
+    ap.add_argument(
+        '--labels',
+        nargs='+',
+        help='one column label per bag (default: controller-profile from the metadata, else the bag name)',
+    )
     ap.add_argument('--scenario', help='override the scenario of every bag (default: metadata)')
     ap.add_argument('--no-run-figures', action='store_true', help="skip each run's own figures")
     opts = ap.parse_args(argv)

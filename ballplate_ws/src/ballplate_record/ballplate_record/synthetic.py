@@ -8,6 +8,7 @@ while the reference is the circle of radius R, so the analysis must find rms_rad
 on every topic, print {"started_ns": ...}, publish, and print one JSON line: messages published
 per topic.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -17,16 +18,21 @@ import sys
 import time
 
 import rclpy
+from nav_msgs.msg import Odometry
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
-from ballplate_common.interfaces import (JOINT_X, JOINT_Y, TOPIC_BALL_STATE, TOPIC_EFFORT_COMMAND,
-                                         TOPIC_JOINT_STATES)
-
-from ballplate_common.interfaces import INTERNALS_NAMES, REFERENCE_NAMES
+from ballplate_common.interfaces import (
+    INTERNALS_NAMES,
+    JOINT_X,
+    JOINT_Y,
+    REFERENCE_NAMES,
+    TOPIC_BALL_STATE,
+    TOPIC_EFFORT_COMMAND,
+    TOPIC_JOINT_STATES,
+)
 
 from .bag import TOPIC_INTERNALS, TOPIC_REFERENCE
 
@@ -36,8 +42,8 @@ COUNT_TOPICS = ('count/odometry', 'count/joint_states', 'count/best_effort')
 def circle_derivatives(radius: float, omega: float, t: float) -> tuple[list, list]:
     """x_d, y_d and their first four time derivatives for (R cos wt, R sin wt)."""
     c, s = math.cos(omega * t), math.sin(omega * t)
-    xs = [radius * omega ** k * v for k, v in enumerate([c, -s, -c, s, c])]
-    ys = [radius * omega ** k * v for k, v in enumerate([s, c, -s, -c, s])]
+    xs = [radius * omega**k * v for k, v in enumerate([c, -s, -c, s, c])]
+    ys = [radius * omega**k * v for k, v in enumerate([s, c, -s, -c, s])]
     return xs, ys
 
 
@@ -68,16 +74,11 @@ class SyntheticPublisher(Node):
             self.pubs = {
                 TOPIC_BALL_STATE: self.create_publisher(Odometry, TOPIC_BALL_STATE, reliable),
                 TOPIC_JOINT_STATES: self.create_publisher(JointState, TOPIC_JOINT_STATES, reliable),
-                TOPIC_EFFORT_COMMAND: self.create_publisher(JointState, TOPIC_EFFORT_COMMAND,
-                                                            reliable),
-                TOPIC_REFERENCE['x']: self.create_publisher(JointState,
-                                                            TOPIC_REFERENCE['x'], reliable),
-                TOPIC_REFERENCE['y']: self.create_publisher(JointState,
-                                                            TOPIC_REFERENCE['y'], reliable),
-                TOPIC_INTERNALS['x']: self.create_publisher(JointState, TOPIC_INTERNALS['x'],
-                                                            reliable),
-                TOPIC_INTERNALS['y']: self.create_publisher(JointState, TOPIC_INTERNALS['y'],
-                                                            reliable),
+                TOPIC_EFFORT_COMMAND: self.create_publisher(JointState, TOPIC_EFFORT_COMMAND, reliable),
+                TOPIC_REFERENCE['x']: self.create_publisher(JointState, TOPIC_REFERENCE['x'], reliable),
+                TOPIC_REFERENCE['y']: self.create_publisher(JointState, TOPIC_REFERENCE['y'], reliable),
+                TOPIC_INTERNALS['x']: self.create_publisher(JointState, TOPIC_INTERNALS['x'], reliable),
+                TOPIC_INTERNALS['y']: self.create_publisher(JointState, TOPIC_INTERNALS['y'], reliable),
             }
         self.counts = {topic: 0 for topic in self.pubs}
 
@@ -93,8 +94,8 @@ class SyntheticPublisher(Node):
             js = JointState()
             js.header.stamp = stamp
             js.name = [JOINT_X, JOINT_Y]
-            js.position = [float(self.counts[COUNT_TOPICS[1]]), 0.0]   # the publish index, as z
-            for topic, msg in zip(COUNT_TOPICS, (odom, js, js)):
+            js.position = [float(self.counts[COUNT_TOPICS[1]]), 0.0]  # the publish index, as z
+            for topic, msg in zip(COUNT_TOPICS, (odom, js, js), strict=True):
                 self.pubs[topic].publish(msg)
                 self.counts[topic] += 1
             return
@@ -114,16 +115,19 @@ class SyntheticPublisher(Node):
         joints.position = [0.01 * math.sin(t), 0.02 * math.cos(t)]
         joints.velocity = [0.01 * math.cos(t), -0.02 * math.sin(t)]
         joints.effort = [0.0, 0.0]
-        msgs = [(TOPIC_BALL_STATE, odom), (TOPIC_JOINT_STATES, joints),
-                (TOPIC_REFERENCE['x'], reference_msg(xs, stamp)), (TOPIC_REFERENCE['y'], reference_msg(ys, stamp))]
+        msgs = [
+            (TOPIC_BALL_STATE, odom),
+            (TOPIC_JOINT_STATES, joints),
+            (TOPIC_REFERENCE['x'], reference_msg(xs, stamp)),
+            (TOPIC_REFERENCE['y'], reference_msg(ys, stamp)),
+        ]
         for axis, joint in (('x', JOINT_Y), ('y', JOINT_X)):
             internals = JointState()
             internals.header.stamp = stamp
             internals.name = list(INTERNALS_NAMES)
             # tau = tau_afl + tau_nn, gains as after pre-training (Sect. 5), NN on after 1 s
             tau_afl, tau_nn = 0.1 * math.sin(t), 0.01 * math.cos(t)
-            internals.position = [tau_afl + tau_nn, tau_afl, tau_nn, 1.0, 1.0, 0.1,
-                                  1.0 if t >= 1.0 else 0.0]
+            internals.position = [tau_afl + tau_nn, tau_afl, tau_nn, 1.0, 1.0, 0.1, 1.0 if t >= 1.0 else 0.0]
             command = JointState()
             command.header.stamp = stamp
             command.name = [joint]

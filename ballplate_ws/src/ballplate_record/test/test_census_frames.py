@@ -1,4 +1,5 @@
 """Graph census, frame accounting and compression levels (pure: no ROS graph)."""
+
 import json
 
 import numpy as np
@@ -16,7 +17,7 @@ def test_census_names_unexpected_and_doubled_nodes_once():
     # another run's reference in a namespace, and a second /sim
     new = census.observe([('sim', '/'), ('sim', '/'), ('reference', '/other'), ('recorder', '/')])
     assert new == [('/other/reference', 'not a node of this run'), ('/sim', '2 nodes of this name at once')]
-    assert census.observe([('sim', '/'), ('sim', '/'), ('reference', '/other')]) == []   # once each
+    assert census.observe([('sim', '/'), ('sim', '/'), ('reference', '/other')]) == []  # once each
     meta = read_metadata(census.metadata())
     assert meta['foreign'] == ['/other/reference', '/sim']
     assert meta['expected'] == ['/controller_x', '/recorder', '/reference', '/sim']
@@ -35,7 +36,7 @@ def test_frame_check_on_the_lockstep_grid():
     keep = np.ones(961, bool)
     keep[100:105] = False
     keep[500] = False
-    check = frame_check(np.concatenate([t_ns[keep], t_ns[[7]]]))       # a re-sent frame counts once
+    check = frame_check(np.concatenate([t_ns[keep], t_ns[[7]]]))  # a re-sent frame counts once
     assert (check['recorded'], check['expected'], check['missing']) == (955, 961, 6)
     assert [(round(a, 3), round(b, 3), n) for a, b, n in check['gaps']] == [(0.825, 0.875, 5), (4.158, 4.175, 1)]
     assert check['period_s'] == pytest.approx(1 / 120, rel=1e-9)
@@ -51,7 +52,7 @@ def test_frame_check_on_the_lockstep_grid():
 @pytest.mark.parametrize('compression, level', [('zstd', 1), ('zstd', 19), ('lz4', 9), ('zstd', None)])
 def test_compression_levels_write_files_mcap_reads(tmp_path, compression, level):
     rng = np.random.default_rng(1)
-    payload = [bytes(rng.integers(0, 4, 4000, dtype=np.uint8)) for _ in range(60)]   # compressible
+    payload = [bytes(rng.integers(0, 4, 4000, dtype=np.uint8)) for _ in range(60)]  # compressible
     path = tmp_path / 'x.mcap'
     bag = BagWriter(path, compression=compression, compression_level=level, chunk_size=32 * 1024)
     ch = bag.add_topic('/x', 'std_msgs/msg/String', 'string data')

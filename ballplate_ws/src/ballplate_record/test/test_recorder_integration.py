@@ -1,6 +1,6 @@
 """The recorder node against a publisher process over real DDS on loopback (seconds each)."""
+
 import json
-import os
 import random
 import signal
 import subprocess
@@ -9,11 +9,10 @@ import time
 from collections import Counter
 
 import pytest
-
-from ballplate_common.testing import loopback_env
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from ballplate_common.testing import loopback_env
 from ballplate_record import analyze
 from ballplate_record.bag import load_run, read_records
 from ballplate_record.synthetic import COUNT_TOPICS
@@ -23,7 +22,7 @@ pytestmark = pytest.mark.integration
 
 def ros_env():
     env = loopback_env()
-    env['ROS_DOMAIN_ID'] = str(random.randint(100, 200))   # never a neighbour's domain
+    env['ROS_DOMAIN_ID'] = str(random.randint(100, 200))  # never a neighbour's domain
     env['PYTHONUNBUFFERED'] = '1'
     return env
 
@@ -36,8 +35,7 @@ class Procs:
         self.children = []
 
     def recorder(self, output, *params):
-        args = [sys.executable, '-m', 'ballplate_record.recorder_node', '--ros-args',
-                '-p', f'output:={output}']
+        args = [sys.executable, '-m', 'ballplate_record.recorder_node', '--ros-args', '-p', f'output:={output}']
         for p in params:
             args += ['-p', p]
         return self._start(args)
@@ -46,8 +44,7 @@ class Procs:
         return self._start([sys.executable, '-m', 'ballplate_record.synthetic', *args])
 
     def _start(self, args):
-        proc = subprocess.Popen(args, env=self.env, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(args, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.children.append(proc)
         return proc
 
@@ -81,17 +78,15 @@ def stop(proc, sig, timeout=15):
 def test_counts_schemas_metadata_and_sigterm(procs, tmp_path):
     bag = tmp_path / 'count.mcap'
     rec = procs.recorder(bag, 'run_metadata:=[scenario=circle, controller=afl]')
-    counts = published_counts(procs.publisher('--mode', 'count', '--rate', '1000',
-                                              '--duration', '3', '--linger', '1'))
+    counts = published_counts(procs.publisher('--mode', 'count', '--rate', '1000', '--duration', '3', '--linger', '1'))
     code, err = stop(rec, signal.SIGTERM)
     assert code == 0, err
     assert counts == {topic: 3000 for topic in COUNT_TOPICS}
 
     reader = make_reader(open(bag, 'rb'))
-    summary = reader.get_summary()                   # SIGTERM finished the file: summary present
+    summary = reader.get_summary()  # SIGTERM finished the file: summary present
     assert summary is not None and summary.chunk_indexes
-    recorded = {summary.channels[cid].topic: n
-                for cid, n in summary.statistics.channel_message_counts.items()}
+    recorded = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
     assert recorded == {'/' + topic: 3000 for topic in COUNT_TOPICS}
     for schema in summary.schemas.values():
         assert schema.encoding == 'ros2msg' and '/msg/' in schema.name
@@ -112,9 +107,8 @@ def test_counts_schemas_metadata_and_sigterm(procs, tmp_path):
     for schema, channel, message in make_reader(open(bag, 'rb')).iter_messages():
         decoded = factory.decoder_for(channel.message_encoding, schema)(message.data)
         if channel.topic == '/count/odometry':
-            assert decoded.pose.pose.position.z == seen[channel.topic]   # publish order kept
-        assert message.publish_time == (decoded.header.stamp.sec * 10 ** 9
-                                         + decoded.header.stamp.nanosec)
+            assert decoded.pose.pose.position.z == seen[channel.topic]  # publish order kept
+        assert message.publish_time == (decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec)
         assert message.log_time >= message.publish_time
         seen[channel.topic] += 1
     assert sum(seen.values()) == 9000
@@ -136,26 +130,26 @@ def test_sigkill_loses_at_most_the_last_second(procs, tmp_path):
     factory = DecoderFactory()
     for channel, message in messages:
         by_topic.setdefault(channel.topic, []).append(message)
-        decoded = factory.decoder_for(channel.message_encoding,
-                                      raw.schemas[channel.schema_id])(message.data)
+        decoded = factory.decoder_for(channel.message_encoding, raw.schemas[channel.schema_id])(message.data)
         # each message carries its publish index (odometry z, joint position[0])
         index.setdefault(channel.topic, []).append(
-            int(decoded.pose.pose.position.z if channel.topic == '/count/odometry' else decoded.position[0]))
+            int(decoded.pose.pose.position.z if channel.topic == '/count/odometry' else decoded.position[0])
+        )
     assert set(by_topic) == {'/' + t for t in COUNT_TOPICS}
     for topic, msgs in by_topic.items():
         seqs = index[topic]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), f'{topic}: a gap'
         newest = max(m.log_time for m in msgs)
-        assert newest >= kill_ns - 10 ** 9, f'{topic}: lost {(kill_ns - newest) / 1e9:.2f} s'
-        assert len(msgs) >= 1500   # ~3 s at 1 kHz minus the last second at most
+        assert newest >= kill_ns - 10**9, f'{topic}: lost {(kill_ns - newest) / 1e9:.2f} s'
+        assert len(msgs) >= 1500  # ~3 s at 1 kHz minus the last second at most
 
 
 def test_recorded_run_analysis_matches_hand_computation(procs, tmp_path):
     bag = tmp_path / 'run.mcap'
-    rec = procs.recorder(bag, 'run_metadata:=[scenario=circle, controller=aflnn, profile=paper, '
-                              'seed=7]')
-    counts = published_counts(procs.publisher('--mode', 'run', '--rate', '200', '--duration', '3',
-                                              '--delta', '0.002', '--radius', '0.06'))
+    rec = procs.recorder(bag, 'run_metadata:=[scenario=circle, controller=aflnn, profile=paper, seed=7]')
+    counts = published_counts(
+        procs.publisher('--mode', 'run', '--rate', '200', '--duration', '3', '--delta', '0.002', '--radius', '0.06')
+    )
     code, err = stop(rec, signal.SIGINT)
     assert code == 0, err
     run = load_run(bag)
@@ -165,22 +159,44 @@ def test_recorded_run_analysis_matches_hand_computation(procs, tmp_path):
     # the ball runs on radius R + delta whatever the timing: rms radial error = delta exactly
     assert result['rms_radial_m'] == pytest.approx(0.002, abs=1e-9)
     assert result['mean_radial_error_m'] == pytest.approx(0.002, abs=1e-9)
-    assert (result['scenario'], result['controller'], result['profile'], result['seed']) == \
-        ('circle', 'aflnn', 'paper', '7')
+    assert (result['scenario'], result['controller'], result['profile'], result['seed']) == (
+        'circle',
+        'aflnn',
+        'paper',
+        '7',
+    )
     assert not result['diverged'] and not run.truncated
 
 
 def test_start_gate_holds_the_gate_topic_until_every_writer_is_matched(procs, tmp_path):
     # recorder a: odometry only once both other topics have their writer matched;
     # recorder b: waits for a topic nobody publishes, so its gate opens on the timeout
-    a = procs.recorder(tmp_path / 'a.mcap', 'start_gate.topic:=count/odometry',
-                       'start_gate.after:=[count/joint_states,count/best_effort]')
-    b = procs._start([sys.executable, '-m', 'ballplate_record.recorder_node', '--ros-args',
-                      '-r', '__node:=recorder_b', '-p', f'output:={tmp_path / "b.mcap"}',
-                      '-p', 'start_gate.topic:=/count/odometry', '-p', 'start_gate.after:=[/gate/absent]',
-                      '-p', 'start_gate.timeout_s:=1.5'])
-    counts = published_counts(procs.publisher('--mode', 'count', '--rate', '500', '--duration', '1',
-                                              '--linger', '1', '--subscribers', '2'))
+    a = procs.recorder(
+        tmp_path / 'a.mcap',
+        'start_gate.topic:=count/odometry',
+        'start_gate.after:=[count/joint_states,count/best_effort]',
+    )
+    b = procs._start(
+        [
+            sys.executable,
+            '-m',
+            'ballplate_record.recorder_node',
+            '--ros-args',
+            '-r',
+            '__node:=recorder_b',
+            '-p',
+            f'output:={tmp_path / "b.mcap"}',
+            '-p',
+            'start_gate.topic:=/count/odometry',
+            '-p',
+            'start_gate.after:=[/gate/absent]',
+            '-p',
+            'start_gate.timeout_s:=1.5',
+        ]
+    )
+    counts = published_counts(
+        procs.publisher('--mode', 'count', '--rate', '500', '--duration', '1', '--linger', '1', '--subscribers', '2')
+    )
     assert counts == {topic: 500 for topic in COUNT_TOPICS}
     logs = {}
     for name, proc in (('a', a), ('b', b)):
@@ -191,17 +207,18 @@ def test_start_gate_holds_the_gate_topic_until_every_writer_is_matched(procs, tm
         assert recorded == {'/' + t: 500 for t in COUNT_TOPICS}, name
     log_a = logs['a']
     assert 'start gate open' in log_a and 'without' not in log_a
-    assert log_a.index('start gate open') > max(log_a.index('recording /count/joint_states'),
-                                                log_a.index('recording /count/best_effort'))
+    assert log_a.index('start gate open') > max(
+        log_a.index('recording /count/joint_states'), log_a.index('recording /count/best_effort')
+    )
     assert log_a.index('start gate open') < log_a.index('recording /count/odometry')
     log_b = logs['b']
-    opened = log_b[log_b.index('start gate open after'):].split()[4]
+    opened = log_b[log_b.index('start gate open after') :].split()[4]
     assert float(opened) >= 1.5 and 'without: /gate/absent (0 of 0 writers matched)' in log_b
     assert log_b.index('start gate open') < log_b.index('recording /count/odometry')
 
 
 # a JointState publisher named by argv[1] on /late with argv[2] reliability, for argv[3] seconds
-LATE_PUBLISHER = '''
+LATE_PUBLISHER = """
 import signal, sys, time
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -229,7 +246,7 @@ while not stop and (count == 0 or sent < count):      # count 0: until SIGTERM
 time.sleep(0.5)                              # let the last best-effort samples arrive
 node.destroy_node()
 rclpy.try_shutdown()
-'''
+"""
 
 
 def test_a_later_publisher_with_weaker_qos_is_recorded_too(procs, tmp_path):
@@ -253,4 +270,4 @@ def test_a_later_publisher_with_weaker_qos_is_recorded_too(procs, tmp_path):
     factory = DecoderFactory()
     for schema, channel, message in make_reader(open(bag, 'rb')).iter_messages():
         names[factory.decoder_for(channel.message_encoding, schema)(message.data).name[0]] += 1
-    assert names['A'] > 100 and names['B'] > 100, names      # B sent 200
+    assert names['A'] > 100 and names['B'] > 100, names  # B sent 200

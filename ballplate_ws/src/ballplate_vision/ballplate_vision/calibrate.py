@@ -15,6 +15,7 @@ by ``--yaw`` about z, levels the plate (theta = 0 so plate frame = world frame) 
 cv2.solvePnP; which corner OpenCV's ordering starts at (four choices, two of them mirrored) is
 resolved with the base pose (the ordering closest to where the base pose projects the corners).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,7 +38,7 @@ class IntrinsicsResult:
     K: np.ndarray
     D: np.ndarray
     rms_px: float
-    used: int          # images with a detected board
+    used: int  # images with a detected board
 
 
 @dataclass(frozen=True)
@@ -66,16 +67,18 @@ def board_points(board: tuple[int, int], square: float) -> np.ndarray:
 
 def find_corners(image: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-    found, corners = cv2.findChessboardCorners(grey, board, flags=cv2.CALIB_CB_ADAPTIVE_THRESH
-                                               + cv2.CALIB_CB_NORMALIZE_IMAGE)
+    found, corners = cv2.findChessboardCorners(
+        grey, board, flags=cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
+    )
     if not found:
         return None
     corners = cv2.cornerSubPix(grey, corners, (5, 5), (-1, -1), _SUBPIX_CRITERIA)
     return corners.reshape(-1, 2)
 
 
-def calibrate_intrinsics(images: Iterable[np.ndarray], board: tuple[int, int], square: float,
-                         fix_k3: bool = True) -> IntrinsicsResult:
+def calibrate_intrinsics(
+    images: Iterable[np.ndarray], board: tuple[int, int], square: float, fix_k3: bool = True
+) -> IntrinsicsResult:
     object_points, image_points, size = [], [], None
     for image in images:
         if size is None:
@@ -93,8 +96,9 @@ def calibrate_intrinsics(images: Iterable[np.ndarray], board: tuple[int, int], s
     return IntrinsicsResult(K=K, D=D.reshape(-1)[:5], rms_px=float(rms), used=len(image_points))
 
 
-def plate_board_points(config: CameraConfig, board: tuple[int, int], square: float,
-                       origin: Sequence[float], yaw: float = 0.0) -> np.ndarray:
+def plate_board_points(
+    config: CameraConfig, board: tuple[int, int], square: float, origin: Sequence[float], yaw: float = 0.0
+) -> np.ndarray:
     """The board's inner corners in the (level) plate frame."""
     c, s = math.cos(yaw), math.sin(yaw)
     local = board_points(board, square)
@@ -105,8 +109,14 @@ def plate_board_points(config: CameraConfig, board: tuple[int, int], square: flo
     return pts
 
 
-def calibrate_pose(image: np.ndarray, config: CameraConfig, board: tuple[int, int], square: float,
-                   origin: Sequence[float], yaw: float = 0.0) -> PoseResult:
+def calibrate_pose(
+    image: np.ndarray,
+    config: CameraConfig,
+    board: tuple[int, int],
+    square: float,
+    origin: Sequence[float],
+    yaw: float = 0.0,
+) -> PoseResult:
     """Camera pose (world -> camera) from a board lying on the level plate; config gives K, D
     and the approximate pose that picks between the board's two orderings."""
     corners = find_corners(image, board)
@@ -119,8 +129,9 @@ def calibrate_pose(image: np.ndarray, config: CameraConfig, board: tuple[int, in
     cols, rows = board
     grid = corners.reshape(rows, cols, 2)
     orderings = [grid, grid[::-1, ::-1], grid[:, ::-1], grid[::-1, :]]
-    corners = min((g.reshape(-1, 2) for g in orderings),
-                  key=lambda c: float(np.sum(np.linalg.norm(c - nominal, axis=1)))).copy()
+    corners = min(
+        (g.reshape(-1, 2) for g in orderings), key=lambda c: float(np.sum(np.linalg.norm(c - nominal, axis=1)))
+    ).copy()
     ok, rvec, tvec = cv2.solvePnP(obj, corners, config.K, config.D, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         raise ValueError('solvePnP failed')
@@ -146,12 +157,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.add_argument('--square', type=float, default=0.025, help='square side, m (default 0.025)')
         p.add_argument('--base', help='camera YAML to start from (default: the nominal 48 cm camera)')
         p.add_argument('--output', required=True, help='camera YAML to write')
-    sub.choices['intrinsics'].add_argument('--images', required=True, nargs='+',
-                                           help='image files or glob patterns')
+    sub.choices['intrinsics'].add_argument('--images', required=True, nargs='+', help='image files or glob patterns')
     sub.choices['intrinsics'].add_argument('--k3', action='store_true', help='also estimate k3')
     sub.choices['pose'].add_argument('--image', required=True)
-    sub.choices['pose'].add_argument('--origin', type=float, nargs=2, required=True, metavar=('X', 'Y'),
-                                     help="plate-frame position of the board's first inner corner, m")
+    sub.choices['pose'].add_argument(
+        '--origin',
+        type=float,
+        nargs=2,
+        required=True,
+        metavar=('X', 'Y'),
+        help="plate-frame position of the board's first inner corner, m",
+    )
     sub.choices['pose'].add_argument('--yaw', type=float, default=0.0, help='board yaw on the plate, rad')
     args = parser.parse_args(argv)
     try:
@@ -164,9 +180,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             images = [_read_image(p) for p in paths]
             res = calibrate_intrinsics(images, board, args.square, fix_k3=not args.k3)
             size = (images[0].shape[1], images[0].shape[0])
-            out = base.replace(width=size[0], height=size[1], fx=float(res.K[0, 0]), fy=float(res.K[1, 1]),
-                               cx=float(res.K[0, 2]), cy=float(res.K[1, 2]),
-                               distortion=tuple(float(v) for v in res.D))
+            out = base.replace(
+                width=size[0],
+                height=size[1],
+                fx=float(res.K[0, 0]),
+                fy=float(res.K[1, 1]),
+                cx=float(res.K[0, 2]),
+                cy=float(res.K[1, 2]),
+                distortion=tuple(float(v) for v in res.D),
+            )
             note = f'intrinsics from {res.used}/{len(images)} images, RMS reprojection {res.rms_px:.3f} px'
         else:
             pose = calibrate_pose(_read_image(args.image), base, board, args.square, args.origin, args.yaw)

@@ -8,6 +8,7 @@ ratio. The centre is the blob's area centroid: for a disc of radius ~9 px its qu
 is ~0.03 px (sqrt(perimeter)/area); on an exposure-blurred ball it is the mean of the
 sub-positions, i.e. the mid-exposure position.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,8 +31,7 @@ def check_image(image: object, width: int, height: int) -> np.ndarray:
     if image.ndim != 3 or image.shape[2] != 3:
         raise ImageFormatError(f'image must be 3-channel BGR (H, W, 3), got shape {image.shape}')
     if image.shape[:2] != (height, width):
-        raise ImageFormatError(f'image is {image.shape[1]}x{image.shape[0]}, the camera model is '
-                               f'{width}x{height}')
+        raise ImageFormatError(f'image is {image.shape[1]}x{image.shape[0]}, the camera model is {width}x{height}')
     return image
 
 
@@ -39,15 +39,15 @@ def check_image(image: object, width: int, height: int) -> np.ndarray:
 class DetectorConfig:
     """Segmentation thresholds (OpenCV HSV: H in [0, 180), S and V in [0, 255]) and blob gates."""
 
-    hue_low: int = 3            # hue window; hue_low > hue_high wraps through 0 (red balls)
+    hue_low: int = 3  # hue window; hue_low > hue_high wraps through 0 (red balls)
     hue_high: int = 22
     saturation_min: int = 60
     value_min: int = 45
-    close_kernel: int = 3       # px, morphological closing (fills the highlight); 0 disables
-    area_ratio_min: float = 0.35    # blob area / expected silhouette area
+    close_kernel: int = 3  # px, morphological closing (fills the highlight); 0 disables
+    area_ratio_min: float = 0.35  # blob area / expected silhouette area
     area_ratio_max: float = 2.5
-    fill_min: float = 0.55          # area / bounding-box area (disc: pi/4 = 0.785)
-    aspect_max: float = 2.2         # bounding-box long / short side (blur elongates)
+    fill_min: float = 0.55  # area / bounding-box area (disc: pi/4 = 0.785)
+    aspect_max: float = 2.2  # bounding-box long / short side (blur elongates)
 
     def __post_init__(self) -> None:
         for name in ('hue_low', 'hue_high'):
@@ -66,12 +66,12 @@ class DetectorConfig:
 
 @dataclass(frozen=True)
 class Blob:
-    u: float            # sub-pixel centroid, full-image pixel coordinates
+    u: float  # sub-pixel centroid, full-image pixel coordinates
     v: float
-    area: float         # px
+    area: float  # px
     fill: float
     aspect: float
-    score: float        # lower is better
+    score: float  # lower is better
 
 
 class BallDetector:
@@ -80,13 +80,18 @@ class BallDetector:
     def __init__(self, config: DetectorConfig | None = None) -> None:
         self.config = config if config is not None else DetectorConfig()
         c = self.config
-        self._kernel = (cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (c.close_kernel, c.close_kernel))
-                        if c.close_kernel > 1 else None)
+        self._kernel = (
+            cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (c.close_kernel, c.close_kernel))
+            if c.close_kernel > 1
+            else None
+        )
         if c.hue_low <= c.hue_high:
             self._ranges = [((c.hue_low, c.saturation_min, c.value_min), (c.hue_high, 255, 255))]
         else:
-            self._ranges = [((c.hue_low, c.saturation_min, c.value_min), (179, 255, 255)),
-                            ((0, c.saturation_min, c.value_min), (c.hue_high, 255, 255))]
+            self._ranges = [
+                ((c.hue_low, c.saturation_min, c.value_min), (179, 255, 255)),
+                ((0, c.saturation_min, c.value_min), (c.hue_high, 255, 255)),
+            ]
         self._ranges = [(np.array(lo, np.uint8), np.array(hi, np.uint8)) for lo, hi in self._ranges]
 
     def mask(self, bgr: np.ndarray) -> np.ndarray:
@@ -98,9 +103,13 @@ class BallDetector:
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
         return mask
 
-    def detect(self, image: np.ndarray, expected_radius_px: float,
-               roi: tuple[int, int, int, int] | None = None,
-               prediction: tuple[float, float] | None = None) -> list[Blob]:
+    def detect(
+        self,
+        image: np.ndarray,
+        expected_radius_px: float,
+        roi: tuple[int, int, int, int] | None = None,
+        prediction: tuple[float, float] | None = None,
+    ) -> list[Blob]:
         """Ball candidates in ``roi`` = (u0, v0, u1, v1) (half-open; None: the full frame)."""
         if not (math.isfinite(expected_radius_px) and expected_radius_px > 0):
             raise ValueError(f'expected_radius_px must be > 0, got {expected_radius_px!r}')
@@ -112,7 +121,7 @@ class BallDetector:
         mask = self.mask(image[v0:v1, u0:u1])
         count, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
         c = self.config
-        expected_area = math.pi * expected_radius_px ** 2
+        expected_area = math.pi * expected_radius_px**2
         blobs = []
         for k in range(1, count):
             bw, bh, area = int(stats[k, 2]), int(stats[k, 3]), float(stats[k, 4])
@@ -121,8 +130,12 @@ class BallDetector:
                 continue
             # a blob cut by the ROI border or the image border has a biased centroid
             x0, y0 = int(stats[k, 0]), int(stats[k, 1])
-            touches = (x0 == 0 and u0 > 0) or (y0 == 0 and v0 > 0) or \
-                      (x0 + bw == u1 - u0 and u1 < w) or (y0 + bh == v1 - v0 and v1 < h)
+            touches = (
+                (x0 == 0 and u0 > 0)
+                or (y0 == 0 and v0 > 0)
+                or (x0 + bw == u1 - u0 and u1 < w)
+                or (y0 + bh == v1 - v0 and v1 < h)
+            )
             fill = area / float(bw * bh)
             aspect = max(bw, bh) / float(min(bw, bh))
             if fill < c.fill_min or aspect > c.aspect_max:
@@ -139,8 +152,15 @@ class BallDetector:
 _CHANNELS = {'bgr8': 3, 'rgb8': 3, 'bgra8': 4, 'rgba8': 4}
 
 
-def decode_image(encoding: str, height: int, width: int, step: int, data: bytes | bytearray | memoryview,
-                 expect_width: int, expect_height: int) -> np.ndarray:
+def decode_image(
+    encoding: str,
+    height: int,
+    width: int,
+    step: int,
+    data: bytes | bytearray | memoryview,
+    expect_width: int,
+    expect_height: int,
+) -> np.ndarray:
     """A sensor_msgs/Image's fields -> (H, W, 3) uint8 BGR, or a clear ImageFormatError.
 
     Accepts bgr8/rgb8 (and bgra8/rgba8, alpha dropped); row padding (step > width * channels) is
@@ -148,14 +168,15 @@ def decode_image(encoding: str, height: int, width: int, step: int, data: bytes 
     """
     channels = _CHANNELS.get(encoding)
     if channels is None:
-        raise ImageFormatError(f'unsupported image encoding {encoding!r}; expected one of '
-                               f'{", ".join(sorted(_CHANNELS))}')
+        raise ImageFormatError(
+            f'unsupported image encoding {encoding!r}; expected one of {", ".join(sorted(_CHANNELS))}'
+        )
     if (width, height) != (expect_width, expect_height):
         raise ImageFormatError(f'image is {width}x{height}, the camera model is {expect_width}x{expect_height}')
     if step < width * channels or len(data) < step * height:
         raise ImageFormatError(f'image data too short: step {step}, {len(data)} bytes for {width}x{height} {encoding}')
     rows = np.frombuffer(data, dtype=np.uint8, count=step * height).reshape(height, step)
-    img = rows[:, :width * channels].reshape(height, width, channels)
+    img = rows[:, : width * channels].reshape(height, width, channels)
     if encoding == 'bgr8':
         return np.ascontiguousarray(img)
     code = {'rgb8': cv2.COLOR_RGB2BGR, 'bgra8': cv2.COLOR_BGRA2BGR, 'rgba8': cv2.COLOR_RGBA2BGR}[encoding]

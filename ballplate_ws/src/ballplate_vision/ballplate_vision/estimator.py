@@ -11,6 +11,7 @@ For a step dt the discretised white-jerk model (jerk spectral density q, m^2/s^5
 frame; a missed frame is a longer prediction. A measurement whose squared Mahalanobis distance
 nu' S^-1 nu exceeds ``gate_chi2`` (chi-square, 2 dof) is rejected and counted.
 """
+
 from __future__ import annotations
 
 import math
@@ -24,11 +25,11 @@ DEFAULT_GATE_CHI2 = -2.0 * math.log(1e-4)
 
 @dataclass(frozen=True)
 class FilterConfig:
-    jerk_psd: float = 300.0             # q, m^2/s^5 (a 6 rad/s, 0.06 m circle has jerk 13 m/s^3)
-    initial_velocity_std: float = 0.5   # m/s, at (re)initialisation
+    jerk_psd: float = 300.0  # q, m^2/s^5 (a 6 rad/s, 0.06 m circle has jerk 13 m/s^3)
+    initial_velocity_std: float = 0.5  # m/s, at (re)initialisation
     initial_acceleration_std: float = 5.0  # m/s^2
     gate_chi2: float = DEFAULT_GATE_CHI2
-    max_dt: float = 0.5                 # s, longer predictions are refused (reinitialise instead)
+    max_dt: float = 0.5  # s, longer predictions are refused (reinitialise instead)
 
     def __post_init__(self) -> None:
         for name in ('jerk_psd', 'initial_velocity_std', 'initial_acceleration_std', 'gate_chi2', 'max_dt'):
@@ -39,9 +40,9 @@ class FilterConfig:
 
 def _axis_matrices(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
     F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-    Q = q * np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
-                      [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
-                      [dt ** 3 / 6, dt ** 2 / 2, dt]])
+    Q = q * np.array(
+        [[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2], [dt**3 / 6, dt**2 / 2, dt]]
+    )
     return F, Q
 
 
@@ -76,7 +77,7 @@ class BallKalmanFilter:
         self.t: float | None = None
         self.rejected_in_a_row = 0
         self._transitions: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-        self._prediction: tuple[float, np.ndarray, np.ndarray] | None = None   # (t, x, P)
+        self._prediction: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, x, P)
 
     @property
     def initialised(self) -> bool:
@@ -91,8 +92,16 @@ class BallKalmanFilter:
         z = _check_measurement(z, R)
         c = self.config
         self.x = np.array([z[0], 0.0, 0.0, z[1], 0.0, 0.0])
-        self.P = np.diag([R[0, 0], c.initial_velocity_std ** 2, c.initial_acceleration_std ** 2,
-                          R[1, 1], c.initial_velocity_std ** 2, c.initial_acceleration_std ** 2])
+        self.P = np.diag(
+            [
+                R[0, 0],
+                c.initial_velocity_std**2,
+                c.initial_acceleration_std**2,
+                R[1, 1],
+                c.initial_velocity_std**2,
+                c.initial_acceleration_std**2,
+            ]
+        )
         self.P[0, 3] = self.P[3, 0] = R[0, 1]
         self.t = float(t)
         self.rejected_in_a_row = 0
@@ -143,12 +152,12 @@ class BallKalmanFilter:
         if d2 > self.config.gate_chi2:
             self.rejected_in_a_row += 1
             return False
-        PHt = self.P[:, 0::3]                         # P H' (H picks x and y)
+        PHt = self.P[:, 0::3]  # P H' (H picks x and y)
         K = PHt @ S_inv
         I_KH = _EYE6.copy()
         I_KH[:, 0::3] -= K
         self.x = self.x + K @ nu
-        self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T   # Joseph form: stays symmetric PSD
+        self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T  # Joseph form: stays symmetric PSD
         self.rejected_in_a_row = 0
         return True
 

@@ -8,6 +8,7 @@ each lookup says how old the joint state it used is: one older than the longest 
 means the plate angles are not known (in a lagging node reading best effort, 20 joint states were
 lost on the wire and its estimates erred up to 8 mm on a plate turning at 1.8 rad/s).
 """
+
 from __future__ import annotations
 
 import bisect
@@ -22,8 +23,8 @@ DEFAULT_MAX_EXTRAPOLATION_S = 0.05
 
 @dataclass(frozen=True)
 class AnglesAt:
-    angles: tuple[float, float]   # (theta_x, theta_y), rad
-    age_s: float                  # frame stamp - the joint state's (< 0: the frame is older than all kept)
+    angles: tuple[float, float]  # (theta_x, theta_y), rad
+    age_s: float  # frame stamp - the joint state's (< 0: the frame is older than all kept)
 
     @property
     def covered(self) -> bool:
@@ -33,8 +34,9 @@ class AnglesAt:
 class AngleHistory:
     """Joint states (stamp, angles, rates) in stamp order over the last ``span_s`` seconds."""
 
-    def __init__(self, span_s: float = DEFAULT_SPAN_S,
-                 max_extrapolation_s: float = DEFAULT_MAX_EXTRAPOLATION_S) -> None:
+    def __init__(
+        self, span_s: float = DEFAULT_SPAN_S, max_extrapolation_s: float = DEFAULT_MAX_EXTRAPOLATION_S
+    ) -> None:
         if not (span_s > 0 and max_extrapolation_s >= 0):
             raise ValueError('need span_s > 0 and max_extrapolation_s >= 0')
         self.span_s = float(span_s)
@@ -59,7 +61,7 @@ class AngleHistory:
         if self._stamps and stamp < self._stamps[-1] - self.span_s:
             self._stamps.clear()
             self._states.clear()
-        k = bisect.bisect_right(self._stamps, stamp)      # in order, re-sent states included
+        k = bisect.bisect_right(self._stamps, stamp)  # in order, re-sent states included
         self._stamps.insert(k, stamp)
         self._states.insert(k, (tuple(angles), tuple(rates)))
         drop = bisect.bisect_left(self._stamps, self._stamps[-1] - self.span_s)
@@ -104,8 +106,8 @@ class FrameAngleSync:
         self.history = history
         self.max_wait_s = float(max_wait_s)
         self.max_pending = int(max_pending)
-        self._pending: list[tuple[object, float, float]] = []      # (item, stamp, arrival)
-        self.waited = 0                                             # frames that had to wait
+        self._pending: list[tuple[object, float, float]] = []  # (item, stamp, arrival)
+        self.waited = 0  # frames that had to wait
 
     @property
     def pending(self) -> int:
@@ -132,9 +134,13 @@ class FrameAngleSync:
         while self._pending:
             item, stamp, arrival = self._pending[0]
             found = self.history.at(stamp)
-            ready = (found is None or 0.0 <= found.age_s <= self.history.max_extrapolation_s
-                     or self.history.newest_stamp > stamp or now - arrival >= self.max_wait_s
-                     or len(self._pending) > self.max_pending)
+            ready = (
+                found is None
+                or 0.0 <= found.age_s <= self.history.max_extrapolation_s
+                or self.history.newest_stamp > stamp
+                or now - arrival >= self.max_wait_s
+                or len(self._pending) > self.max_pending
+            )
             if not ready:
                 break
             out.append(item)

@@ -12,6 +12,7 @@ Per frame (``BallTracker.process``):
    distance; its covariance comes from ``pixel_sigma`` through the ray-plane Jacobian.
 4. Coast on prediction through missed frames; declare the ball lost after ``lost_timeout``.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,9 +30,9 @@ from .estimator import BallKalmanFilter, FilterConfig
 
 
 class TrackStatus(StrEnum):
-    LOST = 'lost'             # no estimate; full-frame search
-    TRACKING = 'tracking'     # this frame's measurement was fused
-    COASTING = 'coasting'     # no (accepted) measurement this frame; prediction within timeout
+    LOST = 'lost'  # no estimate; full-frame search
+    TRACKING = 'tracking'  # this frame's measurement was fused
+    COASTING = 'coasting'  # no (accepted) measurement this frame; prediction within timeout
 
 
 @dataclass(frozen=True)
@@ -39,14 +40,14 @@ class TrackerConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     ball_radius: float = PlantParams().r
-    pixel_sigma: float = 0.15           # px, centroid noise (measured on rendered frames: ~0.05)
-    lost_timeout: float = 0.1           # s without an accepted measurement -> lost
-    reinit_after_rejections: int = 3    # consecutive gated-out detections -> restart the track
-    roi_sigmas: float = 5.0             # ROI half-size: this many predicted pixel std devs ...
-    roi_margin_px: float = 6.0          # ... plus the ball radius and this margin
+    pixel_sigma: float = 0.15  # px, centroid noise (measured on rendered frames: ~0.05)
+    lost_timeout: float = 0.1  # s without an accepted measurement -> lost
+    reinit_after_rejections: int = 3  # consecutive gated-out detections -> restart the track
+    roi_sigmas: float = 5.0  # ROI half-size: this many predicted pixel std devs ...
+    roi_margin_px: float = 6.0  # ... plus the ball radius and this margin
     roi_max_half_px: float = 60.0
-    plate_margin: float = 0.01          # m: accept ball centres up to this far off the plate edge
-    sphere_correction: bool = True      # undo the perspective centroid offset of a sphere
+    plate_margin: float = 0.01  # m: accept ball centres up to this far off the plate edge
+    sphere_correction: bool = True  # undo the perspective centroid offset of a sphere
 
     def __post_init__(self) -> None:
         for name in ('ball_radius', 'pixel_sigma', 'lost_timeout', 'roi_sigmas', 'roi_max_half_px'):
@@ -61,15 +62,15 @@ class TrackerConfig:
 class TrackResult:
     status: TrackStatus
     stamp: float
-    position: np.ndarray | None = None            # [x, y] m, plate frame (ball centre)
-    velocity: np.ndarray | None = None            # [vx, vy] m/s, plate frame
+    position: np.ndarray | None = None  # [x, y] m, plate frame (ball centre)
+    velocity: np.ndarray | None = None  # [vx, vy] m/s, plate frame
     position_covariance: np.ndarray | None = None
     velocity_covariance: np.ndarray | None = None
-    measurement: np.ndarray | None = None         # this frame's plate-frame measurement, if any
-    pixel: tuple[float, float] | None = None      # detected centroid
+    measurement: np.ndarray | None = None  # this frame's plate-frame measurement, if any
+    pixel: tuple[float, float] | None = None  # detected centroid
     roi: tuple[int, int, int, int] | None = None  # searched region (None: full frame)
     candidates: int = 0
-    rejected: bool = False                        # a detection was gated out
+    rejected: bool = False  # a detection was gated out
 
 
 class BallTracker:
@@ -90,8 +91,14 @@ class BallTracker:
 
     # geometry ---------------------------------------------------------------------
     def plane(self, theta_x: float, theta_y: float) -> PlatePlane:
-        return PlatePlane(self.model.centre_floats, self.model.R_cw_rows, theta_x, theta_y,
-                          self.camera.plate_surface_offset, self.config.ball_radius)
+        return PlatePlane(
+            self.model.centre_floats,
+            self.model.R_cw_rows,
+            theta_x,
+            theta_y,
+            self.camera.plate_surface_offset,
+            self.config.ball_radius,
+        )
 
     def pixel_to_plate(self, u: float, v: float, theta_x: float, theta_y: float) -> np.ndarray:
         """Ball centre [x, y] (plate frame) from its image centroid (u, v) (distorted pixels)."""
@@ -118,8 +125,8 @@ class BallTracker:
             k = (n[0] * m[0] + n[1] * m[1] + n[2] * m[2]) / nd
             dz = plane.to_plate((s * (m[0] - d[0] * k), s * (m[1] - d[1] * k), s * (m[2] - d[2] * k)))
             columns.append((dz[0] / focal, dz[1] / focal))
-        (a, c), (b, e) = columns                  # J = [[a, b], [c, e]]
-        var = self.config.pixel_sigma ** 2
+        (a, c), (b, e) = columns  # J = [[a, b], [c, e]]
+        var = self.config.pixel_sigma**2
         cross = var * (a * c + b * e)
         return np.array([[var * (a * a + b * b), cross], [cross, var * (c * c + e * e)]])
 
@@ -153,8 +160,12 @@ class BallTracker:
             metres_per_px = cfg.ball_radius / radius_px
             sigma_px = math.sqrt(max(P_pred[0, 0], P_pred[3, 3])) / metres_per_px
             half = min(cfg.roi_sigmas * sigma_px + radius_px + cfg.roi_margin_px, cfg.roi_max_half_px)
-            roi = (int(math.floor(px[0] - half)), int(math.floor(px[1] - half)),
-                   int(math.ceil(px[0] + half)) + 1, int(math.ceil(px[1] + half)) + 1)
+            roi = (
+                int(math.floor(px[0] - half)),
+                int(math.floor(px[1] - half)),
+                int(math.ceil(px[0] + half)) + 1,
+                int(math.ceil(px[1] + half)) + 1,
+            )
             prediction_px = px
         else:
             radius_px = self._radius_px(plane, 0.0, 0.0)
@@ -168,7 +179,7 @@ class BallTracker:
             except ValueError:
                 continue
             if abs(zx) > limit or abs(zy) > limit:
-                continue                                   # a look-alike off the plate
+                continue  # a look-alike off the plate
             z = np.array([zx, zy])
             R = self._measurement_covariance(plane, xn, yn)
             result.measurement, result.pixel = z, (blob.u, blob.v)
@@ -178,7 +189,7 @@ class BallTracker:
             else:
                 accepted = f.update(stamp, z, R)
                 if not accepted and f.rejected_in_a_row >= cfg.reinit_after_rejections:
-                    f.initialise(stamp, z, R)             # the ball really is somewhere else
+                    f.initialise(stamp, z, R)  # the ball really is somewhere else
                     accepted = True
             result.rejected = not accepted
             if accepted:
@@ -198,4 +209,3 @@ class BallTracker:
             result.velocity_covariance = f.velocity_covariance
         result.status = self.status
         return result
-

@@ -15,6 +15,7 @@ deterministic). A frame repeating the previous frame's stamp (a re-send) is not 
 the previous estimate is published again. The per-frame cost of detection + estimation is logged
 at exit (p50/p99).
 """
+
 from __future__ import annotations
 
 import functools
@@ -62,34 +63,63 @@ class VisionNode(Node):
         super().__init__('vision')
         d = functools.partial(declare, self)
         d('camera_config', '', 'Camera YAML (calibrate output); empty: the nominal 48 cm camera.', read_only=True)
-        d('input', 'topic', 'Frame source: camera/image_raw or a V4L2 device.', choices=('topic', 'v4l2'),
-          read_only=True)
+        d(
+            'input',
+            'topic',
+            'Frame source: camera/image_raw or a V4L2 device.',
+            choices=('topic', 'v4l2'),
+            read_only=True,
+        )
         d('device', '/dev/video0', 'V4L2 device (path or index) for input:=v4l2.', read_only=True)
-        d('requested_fps', 120.0, 'Frame rate asked of the V4L2 device, Hz (a video file is played at it).',
-          (1.0, 1000.0), read_only=True)
-        d('capture_api', 'v4l2', 'OpenCV capture backend for input:=v4l2: v4l2, or any (OpenCV picks: a video '
-          'file, a GStreamer pipeline, another platform\'s camera API).', choices=('v4l2', 'any'), read_only=True)
+        d(
+            'requested_fps',
+            120.0,
+            'Frame rate asked of the V4L2 device, Hz (a video file is played at it).',
+            (1.0, 1000.0),
+            read_only=True,
+        )
+        d(
+            'capture_api',
+            'v4l2',
+            'OpenCV capture backend for input:=v4l2: v4l2, or any (OpenCV picks: a video '
+            "file, a GStreamer pipeline, another platform's camera API).",
+            choices=('v4l2', 'any'),
+            read_only=True,
+        )
         d('ball_radius', PlantParams().r, 'Ball radius, m.', (1e-3, 0.1), read_only=True)
         d('pixel_sigma', 0.15, 'Centroid noise, px (measurement covariance).', (1e-3, 10.0), read_only=True)
-        d('lost_timeout', 0.1, 'Seconds without a measurement before the ball is lost.', (1e-3, 10.0),
-          read_only=True)
+        d('lost_timeout', 0.1, 'Seconds without a measurement before the ball is lost.', (1e-3, 10.0), read_only=True)
         d('jerk_psd', 300.0, 'Kalman white-jerk spectral density, m^2/s^5.', (1e-6, 1e9), read_only=True)
         d('hue_low', 3, 'Ball hue window, low end (OpenCV H, 0..179).', (0, 179), read_only=True)
         d('hue_high', 22, 'Ball hue window, high end (low > high wraps through red).', (0, 179), read_only=True)
         d('saturation_min', 60, 'Ball saturation floor (0..255).', (0, 255), read_only=True)
         d('value_min', 45, 'Ball value floor (0..255).', (0, 255), read_only=True)
         d('diagnostics_period', 1.0, 'Seconds between diagnostics.', (0.05, 60.0), read_only=True)
-        d('joint_qos', 'reliable', 'plate/joint_states subscription: reliable (the simulator and the ballplate '
-          'driver) or sensor_data (best effort: any driver, but a busy node may lose joint states).',
-          choices=('reliable', 'sensor_data'), read_only=True)
-        d('joint_wait', 0.1, 'Longest wall time a frame waits for the joint state of its time (a frame '
-          f'whose nearest joint state is older than {DEFAULT_MAX_EXTRAPOLATION_S * 1e3:g} ms waits; 0: never), s.',
-          (0.0, 1.0), read_only=True)
-        d('image_qos', 'sensor_data', 'camera/image_raw subscription: sensor_data (best effort, any camera '
-          'driver) or reliable (the lockstep simulator: no frame lost on the wire).',
-          choices=('sensor_data', 'reliable'), read_only=True)
-        d('angle_extrapolation', True, 'Carry the joint state to the frame stamp with its velocity.',
-          read_only=True)
+        d(
+            'joint_qos',
+            'reliable',
+            'plate/joint_states subscription: reliable (the simulator and the ballplate '
+            'driver) or sensor_data (best effort: any driver, but a busy node may lose joint states).',
+            choices=('reliable', 'sensor_data'),
+            read_only=True,
+        )
+        d(
+            'joint_wait',
+            0.1,
+            'Longest wall time a frame waits for the joint state of its time (a frame '
+            f'whose nearest joint state is older than {DEFAULT_MAX_EXTRAPOLATION_S * 1e3:g} ms waits; 0: never), s.',
+            (0.0, 1.0),
+            read_only=True,
+        )
+        d(
+            'image_qos',
+            'sensor_data',
+            'camera/image_raw subscription: sensor_data (best effort, any camera '
+            'driver) or reliable (the lockstep simulator: no frame lost on the wire).',
+            choices=('sensor_data', 'reliable'),
+            read_only=True,
+        )
+        d('angle_extrapolation', True, 'Carry the joint state to the frame stamp with its velocity.', read_only=True)
 
         def g(name):
             return self.get_parameter(name).value
@@ -97,10 +127,17 @@ class VisionNode(Node):
         path = g('camera_config')
         self.camera = CameraConfig.from_yaml(path) if path else CameraConfig.looking_down()
         config = TrackerConfig(
-            detector=DetectorConfig(hue_low=g('hue_low'), hue_high=g('hue_high'),
-                                    saturation_min=g('saturation_min'), value_min=g('value_min')),
-            filter=FilterConfig(jerk_psd=g('jerk_psd')), ball_radius=g('ball_radius'),
-            pixel_sigma=g('pixel_sigma'), lost_timeout=g('lost_timeout'))
+            detector=DetectorConfig(
+                hue_low=g('hue_low'),
+                hue_high=g('hue_high'),
+                saturation_min=g('saturation_min'),
+                value_min=g('value_min'),
+            ),
+            filter=FilterConfig(jerk_psd=g('jerk_psd')),
+            ball_radius=g('ball_radius'),
+            pixel_sigma=g('pixel_sigma'),
+            lost_timeout=g('lost_timeout'),
+        )
         self.tracker = BallTracker(self.camera, config)
         self._lock = threading.Lock()
         # held from releasing frames to tracking them (taken before _lock, never inside it): with
@@ -111,11 +148,11 @@ class VisionNode(Node):
         self._joints = AngleHistory()
         self._sync = FrameAngleSync(self._joints, max_wait_s=g('joint_wait'))
         self._last_submitted: float | None = None
-        self._stale_angle_frames = 0           # frames whose joint state is older than the carry
+        self._stale_angle_frames = 0  # frames whose joint state is older than the carry
         self._extrapolate = bool(g('angle_extrapolation'))
-        self._last_msg: bytes | None = None      # the last estimate, serialised
-        self.process_s: list[float] = []        # wall time per frame (includes waiting for a core)
-        self.process_cpu_s: list[float] = []    # this thread's CPU time per frame
+        self._last_msg: bytes | None = None  # the last estimate, serialised
+        self.process_s: list[float] = []  # wall time per frame (includes waiting for a core)
+        self.process_cpu_s: list[float] = []  # this thread's CPU time per frame
         self._frames = 0
         self._tracked = 0
         self._lost_events = 0
@@ -132,29 +169,37 @@ class VisionNode(Node):
         # find the joint state of each frame's period, not only the newest five; reliable (the
         # simulator and the driver publish reliable): best effort lost 20 joint states in a row
         # on a busy machine while the node worked through a backlog of frames
-        joint_qos = QoSProfile(depth=JOINT_READER_DEPTH, history=HistoryPolicy.KEEP_LAST,
-                               reliability=ReliabilityPolicy.RELIABLE if g('joint_qos') == 'reliable'
-                               else ReliabilityPolicy.BEST_EFFORT)
+        joint_qos = QoSProfile(
+            depth=JOINT_READER_DEPTH,
+            history=HistoryPolicy.KEEP_LAST,
+            reliability=ReliabilityPolicy.RELIABLE if g('joint_qos') == 'reliable' else ReliabilityPolicy.BEST_EFFORT,
+        )
         self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joints, joint_qos)
         self.create_timer(g('diagnostics_period'), self._publish_diagnostics)
         # releases frames that waited joint_wait for their joint state (steady: in lockstep sim
         # time stands still while the simulator waits); runs only while a frame waits
-        self._expiry_timer = self.create_timer(max(0.005, g('joint_wait') / 4), self._expire_waiting_frames,
-                                               clock=steady_clock())
+        self._expiry_timer = self.create_timer(
+            max(0.005, g('joint_wait') / 4), self._expire_waiting_frames, clock=steady_clock()
+        )
         self._expiry_timer.cancel()
         self._capture_thread = None
         self._stop = threading.Event()
         mode = g('input')
         if mode == 'topic':
-            image_qos = qos_profile_sensor_data if g('image_qos') == 'sensor_data' else QoSProfile(
-                depth=120, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+            image_qos = (
+                qos_profile_sensor_data
+                if g('image_qos') == 'sensor_data'
+                else QoSProfile(depth=120, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+            )
             self.create_subscription(Image, TOPIC_IMAGE, self._on_image, image_qos, raw=True)
         else:
-            self._capture_thread = threading.Thread(target=self._capture_loop, daemon=True,
-                                                    args=(g('device'), g('requested_fps'), g('capture_api')))
+            self._capture_thread = threading.Thread(
+                target=self._capture_loop, daemon=True, args=(g('device'), g('requested_fps'), g('capture_api'))
+            )
             self._capture_thread.start()
-        self.get_logger().info(f'vision: {self.camera.width}x{self.camera.height}, input {mode}, '
-                               f'camera {path or "nominal"}')
+        self.get_logger().info(
+            f'vision: {self.camera.width}x{self.camera.height}, input {mode}, camera {path or "nominal"}'
+        )
 
     # ---------------------------------------------------------------- inputs
     def _on_joints(self, msg: JointState) -> None:
@@ -162,7 +207,7 @@ class VisionNode(Node):
             ix, iy = msg.name.index(JOINT_X), msg.name.index(JOINT_Y)
             angles = (float(msg.position[ix]), float(msg.position[iy]))
         except (ValueError, IndexError):
-            return                                       # a message for other joints
+            return  # a message for other joints
         try:
             rates = (float(msg.velocity[ix]), float(msg.velocity[iy]))
         except IndexError:
@@ -171,8 +216,7 @@ class VisionNode(Node):
             with self._release_lock:
                 with self._lock:
                     self._angles = angles
-                    ready = self._sync.add_joint(stamp_to_ns(msg.header.stamp) * 1e-9, angles, rates,
-                                                 time.monotonic())
+                    ready = self._sync.add_joint(stamp_to_ns(msg.header.stamp) * 1e-9, angles, rates, time.monotonic())
                 self._track_all(ready)
 
     def _on_image(self, data: bytes) -> None:
@@ -180,8 +224,9 @@ class VisionNode(Node):
         # into the received buffer (no copy into a message and out again)
         try:
             msg = cdr.decode_image(data)
-            image = decode_image(msg.encoding, msg.height, msg.width, msg.step, msg.data,
-                                 self.camera.width, self.camera.height)
+            image = decode_image(
+                msg.encoding, msg.height, msg.width, msg.step, msg.data, self.camera.width, self.camera.height
+            )
         except ImageFormatError as err:
             self._report_format_error(str(err))
             return
@@ -192,6 +237,7 @@ class VisionNode(Node):
 
     def _capture_loop(self, device: str, fps: float, api: str = 'v4l2') -> None:
         import cv2
+
         source = int(device) if device.isdigit() else device
         cap = cv2.VideoCapture(source, cv2.CAP_V4L2 if api == 'v4l2' else cv2.CAP_ANY)
         if not cap.isOpened():
@@ -200,9 +246,11 @@ class VisionNode(Node):
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.camera.width)
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.camera.height)
         cap.set(cv2.CAP_PROP_FPS, fps)
-        self.get_logger().info(f'capture {device} ({cap.getBackendName()}): asked {self.camera.width}x'
-                               f'{self.camera.height}@{fps:g}, driver says {cap.get(cv2.CAP_PROP_FRAME_WIDTH):g}x'
-                               f'{cap.get(cv2.CAP_PROP_FRAME_HEIGHT):g}@{cap.get(cv2.CAP_PROP_FPS):g}')
+        self.get_logger().info(
+            f'capture {device} ({cap.getBackendName()}): asked {self.camera.width}x'
+            f'{self.camera.height}@{fps:g}, driver says {cap.get(cv2.CAP_PROP_FRAME_WIDTH):g}x'
+            f'{cap.get(cv2.CAP_PROP_FRAME_HEIGHT):g}@{cap.get(cv2.CAP_PROP_FPS):g}'
+        )
         # a camera paces the reads itself; a video file would be read as fast as it decodes
         pace = 1.0 / fps if isinstance(source, str) and os.path.isfile(source) else 0.0
         next_read = time.monotonic()
@@ -218,8 +266,10 @@ class VisionNode(Node):
                     continue
                 now = self.get_clock().now()
                 if frame.shape[:2] != (self.camera.height, self.camera.width):
-                    self._report_format_error(f'captured frames are {frame.shape[1]}x{frame.shape[0]}, the camera '
-                                              f'model is {self.camera.width}x{self.camera.height}')
+                    self._report_format_error(
+                        f'captured frames are {frame.shape[1]}x{frame.shape[0]}, the camera '
+                        f'model is {self.camera.width}x{self.camera.height}'
+                    )
                     continue
                 self._process(frame, now.nanoseconds)
         finally:
@@ -239,7 +289,7 @@ class VisionNode(Node):
         stamp = stamp_ns // 1_000_000_000 + 1e-9 * (stamp_ns % 1_000_000_000)
         with self._release_lock:
             with self._lock:
-                if stamp == self._last_submitted:        # a re-sent frame: answer it again, once tracked
+                if stamp == self._last_submitted:  # a re-sent frame: answer it again, once tracked
                     if self._last_msg is not None and not self._sync.pending:
                         self.pub_state.publish(self._last_msg)
                     return
@@ -268,20 +318,21 @@ class VisionNode(Node):
         with self._lock:
             found = self._joints.at(stamp, self._extrapolate)
             if found is None:
-                angles = (0.0, 0.0)       # no joint states yet: assume the plate level (diagnosed)
+                angles = (0.0, 0.0)  # no joint states yet: assume the plate level (diagnosed)
             else:
                 angles = found.angles
                 if not 0.0 <= found.age_s <= self._joints.max_extrapolation_s:
-                    self._stale_angle_frames += 1          # the plate angles are a guess
+                    self._stale_angle_frames += 1  # the plate angles are a guess
                     if self._stale_angle_frames == 1:
                         self.get_logger().warn(
                             f'frame at {stamp:.3f} s: the nearest joint state is {found.age_s * 1e3:.0f} ms '
                             'away (joint states lost, or the node further behind than its history): its '
-                            'plate angles are a guess (counted as frames_without_current_joint_state)')
+                            'plate angles are a guess (counted as frames_without_current_joint_state)'
+                        )
             started, started_cpu = time.perf_counter(), time.thread_time()
             try:
                 result = self.tracker.process(image, stamp, *angles)
-            except ValueError as err:   # out-of-order stamp and the like: drop the frame
+            except ValueError as err:  # out-of-order stamp and the like: drop the frame
                 self._report_format_error(str(err))
                 return
             self.process_s.append(time.perf_counter() - started)
@@ -299,12 +350,19 @@ class VisionNode(Node):
         if result.position is None:
             return
         msg = cdr.encode_odometry(
-            stamp_ns, PLATE_FRAME, BALL_FRAME,
-            (float(result.position[0]), float(result.position[1]),
-             self.camera.plate_surface_offset + self.tracker.config.ball_radius),
-            (0.0, 0.0, 0.0, 1.0), (float(result.velocity[0]), float(result.velocity[1]), 0.0),
+            stamp_ns,
+            PLATE_FRAME,
+            BALL_FRAME,
+            (
+                float(result.position[0]),
+                float(result.position[1]),
+                self.camera.plate_surface_offset + self.tracker.config.ball_radius,
+            ),
+            (0.0, 0.0, 0.0, 1.0),
+            (float(result.velocity[0]), float(result.velocity[1]), 0.0),
             pose_covariance=_covariance6(result.position_covariance),
-            twist_covariance=_covariance6(result.velocity_covariance))
+            twist_covariance=_covariance6(result.velocity_covariance),
+        )
         self._last_msg = msg
         self.pub_state.publish(msg)
 
@@ -323,11 +381,18 @@ class VisionNode(Node):
                 status.level, status.message = DiagnosticStatus.WARN, 'no plate/joint_states: assuming a level plate'
             else:
                 status.level, status.message = DiagnosticStatus.OK, self._last_status.value
-            status.values = [KeyValue(key=k, value=str(v)) for k, v in (
-                ('frames', self._frames), ('tracked_frames', self._tracked), ('lost_events', self._lost_events),
-                ('frame_rate_hz', f'{rate:.1f}'), ('frames_without_current_joint_state', self._stale_angle_frames),
-                ('frames_waited_for_joint_state', self._sync.waited),
-                ('status', self._last_status.value))]
+            status.values = [
+                KeyValue(key=k, value=str(v))
+                for k, v in (
+                    ('frames', self._frames),
+                    ('tracked_frames', self._tracked),
+                    ('lost_events', self._lost_events),
+                    ('frame_rate_hz', f'{rate:.1f}'),
+                    ('frames_without_current_joint_state', self._stale_angle_frames),
+                    ('frames_waited_for_joint_state', self._sync.waited),
+                    ('status', self._last_status.value),
+                )
+            ]
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [status]
@@ -355,10 +420,13 @@ def report_timing(node: VisionNode) -> None:
     if node.process_s:
         ms = np.array(node.process_s) * 1e3
         cpu = np.array(node.process_cpu_s) * 1e3
-        print(f'vision: {ms.size} frames, {node._tracked} tracked, {node._lost_events} lost events, '
-              f'{node._stale_angle_frames} without a current joint state ({node._sync.waited} waited for one); '
-              f'detection+estimation p50 {np.percentile(ms, 50):.3f} ms, p99 {np.percentile(ms, 99):.3f} ms '
-              f'(CPU time p50 {np.percentile(cpu, 50):.3f} ms, p99 {np.percentile(cpu, 99):.3f} ms)', flush=True)
+        print(
+            f'vision: {ms.size} frames, {node._tracked} tracked, {node._lost_events} lost events, '
+            f'{node._stale_angle_frames} without a current joint state ({node._sync.waited} waited for one); '
+            f'detection+estimation p50 {np.percentile(ms, 50):.3f} ms, p99 {np.percentile(ms, 99):.3f} ms '
+            f'(CPU time p50 {np.percentile(cpu, 50):.3f} ms, p99 {np.percentile(cpu, 99):.3f} ms)',
+            flush=True,
+        )
 
 
 def main(args=None) -> int:

@@ -1,4 +1,5 @@
 """Constant-acceleration Kalman filter: exactness on its own model, gating, covariance, bad input."""
+
 import math
 
 import numpy as np
@@ -17,7 +18,7 @@ def test_discretisation_matches_the_integrated_white_jerk_model():
     F, Q = _axis_matrices(dt, q)
     # Q = int_0^dt F(s) G q G' F(s)' ds with G = [0, 0, 1]': integrate numerically
     s = np.linspace(0, dt, 20001)
-    g = np.stack([s ** 2 / 2, s, np.ones_like(s)])
+    g = np.stack([s**2 / 2, s, np.ones_like(s)])
     Qn = q * TRAPEZOID(g[:, None, :] * g[None, :, :], s, axis=2)
     assert np.allclose(Q, Qn, rtol=1e-6)
     assert F @ np.array([1.0, 2.0, 3.0]) == pytest.approx([1 + 2 * dt + 1.5 * dt * dt, 2 + 3 * dt, 3])
@@ -33,7 +34,7 @@ def test_tracks_a_constant_acceleration_exactly_with_variable_dt():
 
     kf.initialise(t, pos(t), R_MEAS)
     for _ in range(300):
-        t += rng.uniform(0.004, 0.02)              # jittered frame times, occasional long gaps
+        t += rng.uniform(0.004, 0.02)  # jittered frame times, occasional long gaps
         assert kf.update(t, pos(t), R_MEAS)
     assert kf.position == pytest.approx(pos(t), abs=1e-6)
     assert kf.velocity == pytest.approx([0.2 + 1.5 * t, -0.1 - 0.7 * t], abs=1e-3)
@@ -47,7 +48,7 @@ def test_outlier_is_gated_and_counted():
     kf.initialise(0.0, [0.0, 0.0], R)
     for k in range(1, 50):
         kf.update(k / 120, [0.0, 0.0], R)
-    assert not kf.update(50 / 120, [0.03, 0.0], R)       # 3 cm jump: hundreds of sigma
+    assert not kf.update(50 / 120, [0.03, 0.0], R)  # 3 cm jump: hundreds of sigma
     assert kf.rejected_in_a_row == 1
     assert kf.position == pytest.approx([0, 0], abs=1e-4)
     assert kf.update(51 / 120, [0.0, 0.0], R) and kf.rejected_in_a_row == 0
@@ -94,12 +95,12 @@ def test_cached_prediction_and_closed_form_gate_match_the_textbook_update():
         t += rng.choice([0.008, 0.009, 0.025])
         z = np.array([0.01 + 0.05 * t, -0.02 + 0.02 * math.sin(5 * t)]) + rng.normal(0, 2e-4, 2)
         if k == 120:
-            z += 0.02                                  # an outlier: both must gate it out
+            z += 0.02  # an outlier: both must gate it out
         F3, Q3 = _axis_matrices(t - kf.t, kf.config.jerk_psd)
         F, Q = np.kron(np.eye(2), F3), np.kron(np.eye(2), Q3)
         x, P = F @ x, F @ P @ F.T + Q
         if k % 3 == 0:
-            kf.predicted(t)                            # the tracker's ROI look-ahead, cached
+            kf.predicted(t)  # the tracker's ROI look-ahead, cached
         S = H @ P @ H.T + R
         nu = z - H @ x
         gated = nu @ np.linalg.solve(S, nu) > kf.config.gate_chi2
@@ -116,6 +117,7 @@ def test_cached_prediction_and_closed_form_gate_match_the_textbook_update():
 
 def test_closed_form_innovation_against_solve_with_correlated_noise():
     from ballplate_vision.estimator import _innovation
+
     rng = np.random.default_rng(4)
     for _ in range(20):
         A = rng.normal(size=(6, 6))
