@@ -29,7 +29,7 @@ from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import PROFILES, SCENARIOS, Scenario, axis_seed, get_scenario
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.trajectories import scenario_trajectory
-from ballplate_sim.integrator import PlantSim
+from ballplate_sim.integrator import PlantSim, diverged
 from ballplate_sim.sensors import BallSensor
 
 
@@ -100,7 +100,7 @@ def run(
         ref = trajectory.sample(t)
         s['t'][k], s['position'][k], s['velocity'][k] = t, q[:2], qd[:2]
         s['reference'][k], s['plate_angle'][k] = ref[:, 0], q[2:]
-        if not np.all(np.isfinite(q)) or np.any(np.abs(q[:2]) > 1.0):
+        if diverged(q):
             diverged_at = k
             break
         # The x-ball law tilts about y (theta_y = q[3]); the y-ball law about x (q[2]).

@@ -5,6 +5,7 @@
     sim.step(tau_cmd)              # one dt under commanded plate torques (tau_x, tau_y), held
     sim.run(tau_cmd, n_steps)      # n steps under the same held command (njit loop)
     sim.t, sim.q, sim.qd, sim.tau_applied, sim.events, sim.reset(q0=None, qd0=None)
+    diverged(sim.q)                # the ball left the plate or the state is not finite: end the run
 
 Per step, the commanded plate torque goes through (each stage off in ``PlantParams.paper()``):
 
@@ -38,6 +39,17 @@ METHODS = {'euler': 0, 'rk2': 1, 'rk4': 2}
 #: Order of accuracy of each method (for the convergence test).
 ORDER = {'euler': 1, 'rk2': 2, 'rk4': 4}
 EVENT_NAMES = ('angle_limit', 'torque_saturated', 'current_clamped')
+#: |x| or |y| (m) beyond which a run is over: the ball is far off the plate (half side 0.15 m),
+#: so a ball merely rolling over the edge in a transient is not cut short, and a state that
+#: grows without bound is caught long before it overflows.
+OFF_PLATE_M = 1.0
+
+
+def diverged(q: Any) -> bool:
+    """The run's end test, one for the simulator node and the headless runner: q = (x, y,
+    theta_x, theta_y) is not finite, or the ball is beyond OFF_PLATE_M on either axis."""
+    q = np.asarray(q, dtype=float)
+    return not bool(np.all(np.isfinite(q))) or bool(np.any(np.abs(q[:2]) > OFF_PLATE_M))
 
 
 @jit

@@ -53,7 +53,7 @@ from ballplate_common.command_gate import FUTURE, NO_SAMPLE, STALE, UNMATCHED, C
 from ballplate_common.rosutil import (declare, declare_plant_params, ns_to_stamp, run_node,
                                      steady_clock, stream_qos)
 from ballplate_common.stale_policy import StaleCommandPolicy
-from ballplate_sim.integrator import PlantSim
+from ballplate_sim.integrator import PlantSim, diverged
 from ballplate_sim.sensors import BallSensor
 
 COMMAND_QOS = stream_qos()
@@ -609,7 +609,7 @@ class SimNode(Node):
     # ------------------------------------------------------------------ ending
     def sim_ok(self) -> bool:
         q = self.sim.q
-        if not np.all(np.isfinite(q)) or np.any(np.abs(q[:2]) > 1.0):
+        if diverged(q):
             self._fail(f'plant state diverged at t={self.sim.t:.3f}s: q={q.tolist()}')
             return False
         return True

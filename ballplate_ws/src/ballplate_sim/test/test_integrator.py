@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from ballplate_common.actuation import CURRENT_UNIT_A, Actuation
-from ballplate_sim.integrator import ORDER, PlantSim
+from ballplate_sim.integrator import OFF_PLATE_M, ORDER, PlantSim, diverged
 from ballplate_sim.plant import PlantParams, accelerations, energy
 
 PAPER = PlantParams.paper()
@@ -222,3 +222,19 @@ def test_bad_params_and_step_count_are_rejected():
         PlantSim(PAPER).run([0, 0], -1)
     with pytest.raises(ValueError):
         PlantSim(PAPER.replace(angle_limit=0.1), q0=[0, 0, 0.2, 0])
+
+
+@pytest.mark.parametrize('q, expected', [
+    ([0.0, 0.0, 0.0, 0.0], False),
+    ([0.15, -0.15, 0.2, -0.2], False),            # on the plate's corner, tilted
+    ([1.0, -1.0, 0.0, 0.0], False),               # at the limit: still on (strictly beyond ends)
+    ([1.0 + 1e-9, 0.0, 0.0, 0.0], True),
+    ([0.0, -1.5, 0.0, 0.0], True),
+    ([0.0, 0.0, 5.0, 0.0], False),                # the plate angle is the hard stop's job, not this test's
+    ([math.nan, 0.0, 0.0, 0.0], True),
+    ([0.0, 0.0, 0.0, math.inf], True),            # a non-finite angle too
+])
+def test_diverged_is_off_the_plate_by_a_metre_or_not_finite(q, expected):
+    assert OFF_PLATE_M == 1.0
+    assert diverged(q) is expected
+    assert diverged(np.array(q)) is expected
