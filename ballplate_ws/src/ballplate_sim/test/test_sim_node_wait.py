@@ -1,0 +1,69 @@
+"""The simulator node's wait lists (wait_for.readers / wait_for.writers), as real processes on DDS
+over loopback in a domain of the test's own."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from ballplate_common.testing import graph_env
+
+pytestmark = pytest.mark.integration
+
+SIM = [sys.executable, '-m', 'ballplate_sim.sim_node', '--ros-args']
+
+READER = r'''
+import sys, time
+import rclpy
+from sensor_msgs.msg import JointState
+rclpy.init()
+node = rclpy.create_node('reader')
+got = []
+node.create_subscription(JointState, 'plate/joint_states', lambda msg: got.append(msg), 10)
+deadline = time.monotonic() + 60
+while rclpy.ok() and len(got) < int(sys.argv[1]) and time.monotonic() < deadline:
+    rclpy.spin_once(node, timeout_sec=0.1)
+print('received', len(got), flush=True)
+'''
+
+
+@pytest.mark.parametrize('param, entry, message', [
+    ('wait_for.readers', 'plate/joint_states', "'plate/joint_states' is not TOPIC:COUNT"),
+    ('wait_for.writers', 'plate/effort_command:-2', "'plate/effort_command:-2': COUNT must be >= 0"),
+    ('wait_for.readers', 'plate joint:1', "'plate joint:1': 'plate joint' is not a valid topic name"),
+])
+def test_a_bad_entry_exits_2_naming_it(param, entry, message):
+    proc = subprocess.run(SIM + ['-p', f'{param}:=["/clock:1", "{entry}"]'], env=graph_env(),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert f'sim: error: {param}: {message}' in proc.stderr, proc.stderr[-2000:]
+
+
+def test_an_unmet_list_times_out_naming_what_is_missing():
+    proc = subprocess.run(SIM + ['-p', 'wait_for.readers:=["plate/joint_states:1"]',
+                                 '-p', 'wait_for.writers:=["plate/effort_command:0"]', '-p', 'startup_timeout:=1.0'],
+                          env=graph_env(), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert 'graph not ready after 1 s: /plate/joint_states has 0 of 1 readers' in proc.stderr, proc.stderr[-2000:]
+    assert 'effort_command has' not in proc.stderr      # 0 writers asked for: met
+
+
+def test_the_lists_replace_the_reader_counts():
+    # One reader of joint_states and no controller at all: the rule of wait_for_subscribers (2
+    # readers, 2 command writers by default) would never start; the list starts the run, which
+    # steps on zero torque (command_timeout 10 ms) to its end: 5 steps, 6 samples.
+    env = graph_env()
+    reader = subprocess.Popen([sys.executable, '-c', READER, '6'], env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        sim = subprocess.run(SIM + ['-p', 'wait_for.readers:=["plate/joint_states:1"]', '-p', 'duration:=0.05',
+                                    '-p', 'on_missing_command:=zero', '-p', 'command_timeout:=0.01'],
+                             env=env, capture_output=True, text=True, timeout=120)
+        out = reader.communicate(timeout=60)[0]
+    finally:
+        if reader.poll() is None:
+            reader.kill()
+    assert sim.returncode == 0, sim.stderr[-2000:]
+    assert 'waiting for /plate/joint_states:1 readers\n' in sim.stderr, sim.stderr[-2000:]
+    assert "finished: 0.05 s simulated" in sim.stderr and "'steps': 5," in sim.stderr, sim.stderr[-2000:]
+    assert out.strip() == 'received 6'
