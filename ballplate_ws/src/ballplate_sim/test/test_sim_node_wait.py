@@ -40,13 +40,19 @@ def test_a_bad_entry_exits_2_naming_it(param, entry, message):
     assert f'sim: error: {param}: {message}' in proc.stderr, proc.stderr[-2000:]
 
 
-def test_an_unmet_list_times_out_naming_what_is_missing():
-    proc = subprocess.run(SIM + ['-p', 'wait_for.readers:=["plate/joint_states:1"]',
-                                 '-p', 'wait_for.writers:=["plate/effort_command:0"]', '-p', 'startup_timeout:=1.0'],
+@pytest.mark.parametrize('ros_args, topic', [
+    ([], '/plate/joint_states'),
+    (['-r', '__ns:=/rig'], '/rig/plate/joint_states'),                 # relative: in the node's namespace
+    (['-r', 'plate/joint_states:=/elsewhere/joints'], '/elsewhere/joints'),   # the node's own remapping
+], ids=['root', 'namespace', 'remapped'])
+def test_an_unmet_list_times_out_naming_what_is_missing(ros_args, topic):
+    proc = subprocess.run(SIM + ros_args + ['-p', 'wait_for.readers:=["plate/joint_states:1", "/clock:0"]',
+                                            '-p', 'wait_for.writers:=["plate/effort_command:0"]',
+                                            '-p', 'startup_timeout:=1.0'],
                           env=graph_env(), capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr[-2000:]
-    assert 'graph not ready after 1 s: /plate/joint_states has 0 of 1 readers' in proc.stderr, proc.stderr[-2000:]
-    assert 'effort_command has' not in proc.stderr      # 0 writers asked for: met
+    assert f'graph not ready after 1 s: {topic} has 0 of 1 readers\n' in proc.stderr, proc.stderr[-2000:]
+    assert f'waiting for {topic}:1 readers, /clock:0 readers, ' in proc.stderr, proc.stderr[-2000:]
 
 
 def test_the_lists_replace_the_reader_counts():
