@@ -2,22 +2,15 @@
 
 Publishes ``plate/joint_states`` (what the driver would), ``ball/state`` (what the vision node
 would; truth plus the profile's noise and delay) and ``ground_truth/ball/state``; consumes
-``plate/effort_command``. Two time modes (docs/graph.md, "Time"), each scheduled by the pure
-``ballplate_sim.scheduler`` (what to publish when, when a step is complete, re-sends, timeouts,
-real-time overruns); this node wires it to timers on the steady clock, subscriptions and
-publishers:
-
-* ``lockstep``: publishes ``/clock`` and the samples of step k, waits until both joints'
-  commands stamped k have arrived, then integrates one control period; deterministic, as fast as
-  the graph answers. A sample unanswered for ``command_timeout`` wall seconds ends the run with
-  an error (exit code 2) by default; one unanswered for ``resend_period`` is re-sent.
-* ``realtime``: a wall timer steps the plant and holds the last command (zero-order hold; a
-  stale one is replaced by ``realtime_stale_policy``, docs/graph.md, "Stalls"); the latency
-  from a sample's stamp to its command's arrival is measured.
-
-The run starts once the graph is ready (``ballplate_sim.readiness``): every topic of
-``wait_for.readers`` / ``wait_for.writers`` has its readers / writers, or, with both lists empty,
-the rule of ``wait_for_subscribers`` / ``wait_for_command_publishers``.
+``plate/effort_command``. Two time modes (docs/graph.md, "Time"): ``lockstep`` (publishes
+``/clock`` and the samples of step k, integrates one control period once both joints' commands
+stamped k are in; deterministic, as fast as the graph answers) and ``realtime`` (a wall timer
+steps the plant under the last commands, zero-order hold; a stale one is replaced by
+``realtime_stale_policy``, docs/graph.md, "Stalls"; latencies measured). What goes out when, re-sends,
+timeouts and overruns are decided by the pure ``ballplate_sim.scheduler``; this node wires it to
+timers on the steady clock, subscriptions and publishers. The run starts once the graph is ready
+(``ballplate_sim.readiness``: the ``wait_for.readers`` / ``wait_for.writers`` lists, or with both
+empty the rule of ``wait_for_subscribers`` / ``wait_for_command_publishers``).
 
 Commands are judged by ballplate_common.command_gate: a non-finite effort is rejected (the last
 good command stays), and a command must carry the stamp of a sample this simulator published
