@@ -16,8 +16,8 @@ Pure Python, no rclpy: the node counts endpoints and asks ``unmet``.
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterable, Optional, Sequence
 
 from ballplate_common import interfaces as itf
 
@@ -71,7 +71,7 @@ def parse_needs(entries: Iterable[str], kind: str, parameter: str,
 
 
 def legacy_needs(readers: int, writers: int, *, lockstep: bool, publishes_ball_state: bool,
-                 truth_differs: bool, estimate_topic: Optional[str], vision_beside: bool) -> list[Need]:
+                 truth_differs: bool, estimate_topic: str | None, vision_beside: bool) -> list[Need]:
     """The rule of ``wait_for_subscribers`` (readers) and ``wait_for_command_publishers``
     (writers), for a graph that gives no wait lists; topics unresolved (itf names).
 

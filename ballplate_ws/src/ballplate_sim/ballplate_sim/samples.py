@@ -5,7 +5,7 @@ the step's integration: the node publishes these bytes as they are (``raw``).
 """
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -17,7 +17,7 @@ JOINTS = (itf.JOINT_X, itf.JOINT_Y)
 CLOCK, BALL, TRUTH, JOINT_STATES = 'clock', 'ball', 'truth', 'joint_states'
 
 
-def odometry(stamp_ns: int, pos: Sequence[float], vel: Sequence[float]) -> bytes:
+def odometry(stamp_ns: int, pos: Sequence[float] | np.ndarray, vel: Sequence[float] | np.ndarray) -> bytes:
     """A ball state on the plate (frame plate, child ball; position m, twist.linear m/s)."""
     return cdr.encode_odometry(stamp_ns, itf.PLATE_FRAME, itf.BALL_FRAME,
                                (float(pos[0]), float(pos[1]), 0.0), (0.0, 0.0, 0.0, 1.0),

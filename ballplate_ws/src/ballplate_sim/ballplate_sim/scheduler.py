@@ -30,7 +30,8 @@ would not reach it: seen with the recorder).
 from __future__ import annotations
 
 import math
-from typing import Callable, MutableMapping, Optional, Protocol, Sequence
+from collections.abc import Callable, MutableMapping, Sequence
+from typing import Protocol
 
 from ballplate_common.stale_policy import StaleCommandPolicy
 
@@ -51,7 +52,7 @@ def frame_steps(rate_hz: float, dt: float, after_step: int, last_step: int) -> l
     """
     steps_per_frame = 1.0 / (rate_hz * dt)
     j = max(0, int(math.floor(after_step / steps_per_frame)) - 1)
-    out = []
+    out: list[tuple[int, int]] = []
     while True:
         step = int(round(j * steps_per_frame))
         if step > last_step:
@@ -66,16 +67,17 @@ class StartGate:
 
     def __init__(self, settle_s: float, timeout_s: float, since: float) -> None:
         self.settle_s, self.timeout_s, self.since = settle_s, timeout_s, since
-        self.ready_since: Optional[float] = None
+        self.ready_since: float | None = None
 
     def poll(self, ready: bool, wall: float) -> str:
         """START, TIMEOUT or WAIT, given whether the graph is ready now."""
         if not ready:
             self.ready_since = None      # settling starts again: a reader came and went
-        elif self.ready_since is None:
-            self.ready_since = wall
-        if ready and wall - self.ready_since >= self.settle_s:
-            return START
+        else:
+            if self.ready_since is None:
+                self.ready_since = wall
+            if wall - self.ready_since >= self.settle_s:
+                return START
         if wall - self.since > self.timeout_s:
             return TIMEOUT
         return WAIT
@@ -130,7 +132,7 @@ class LockstepScheduler:
     def __init__(self, io: SimIO, clock: Callable[[], float], counts: MutableMapping[str, int], *,
                  joints: Sequence[str], period_ns: int, n_sub: int, dt: float, duration_s: float,
                  command_timeout_s: float, resend_period_s: float, on_missing: str,
-                 frame_rate_hz: Optional[float] = None, wait_estimates: bool = False,
+                 frame_rate_hz: float | None = None, wait_estimates: bool = False,
                  estimate_timeout_s: float = 0.5) -> None:
         if on_missing not in ('abort', 'zero'):
             raise ValueError(f"on_missing must be 'abort' or 'zero', got {on_missing!r}")
@@ -146,12 +148,12 @@ class LockstepScheduler:
         self.frame_rate_hz, self.wait_estimates = frame_rate_hz, wait_estimates
         self.estimate_timeout_s = estimate_timeout_s
         self.started = False
-        self.wall_start: Optional[float] = None   # wall time of t = 0
+        self.wall_start: float | None = None   # wall time of t = 0
         self.k = 0                                # the step whose samples are out
         self.commands: dict[str, float] = {}      # joint -> effort for step k
         self.step_started_wall = self.sample_sent_wall = 0.0
         self.missing_reported = False
-        self.awaiting_ns: Optional[int] = None    # the frame whose estimate releases the next sample
+        self.awaiting_ns: int | None = None    # the frame whose estimate releases the next sample
         self.awaiting_since = self.frame_sent_wall = 0.0
         self.answer_s: list[float] = []
         self.integrate_s: list[float] = []
@@ -291,8 +293,8 @@ class RealtimeScheduler:
         self.dt, self.n_sub, self.max_catchup_steps = float(dt), int(n_sub), int(max_catchup_steps)
         self.duration_s = duration_s
         self.started = False
-        self.last_wall: Optional[float] = None    # wall time the plant has been integrated to
-        self.wall_start: Optional[float] = None   # wall time of t = 0
+        self.last_wall: float | None = None    # wall time the plant has been integrated to
+        self.wall_start: float | None = None   # wall time of t = 0
         self.overrun_logged = -math.inf
 
     def start(self, wall: float) -> None:
@@ -354,7 +356,7 @@ class RealtimeScheduler:
         if not first and not self.io.plant_ok():
             return
         self.io.publish_samples(self.io.ros_now_ns(), True)
-        if self.duration_s and wall - self.wall_start >= self.duration_s:
+        if self.duration_s and self.wall_start is not None and wall - self.wall_start >= self.duration_s:
             self.io.end_run()
 
     def camera_tick(self, wall: float) -> None:

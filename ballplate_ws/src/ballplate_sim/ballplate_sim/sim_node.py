@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from functools import partial
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -48,8 +49,15 @@ from ballplate_common.stale_policy import StaleCommandPolicy
 from ballplate_sim import readiness, samples
 from ballplate_sim.integrator import PlantSim, diverged
 from ballplate_sim.samples import JOINTS, FrameSource
-from ballplate_sim.scheduler import START, START_SETTLE_S, TIMEOUT, LockstepScheduler, RealtimeScheduler, StartGate
-from ballplate_sim.scheduler import frame_steps  # noqa: F401 - re-exported: tests/test_camera_loop.py imports it here
+from ballplate_sim.scheduler import (
+    START,
+    START_SETTLE_S,
+    TIMEOUT,
+    LockstepScheduler,
+    RealtimeScheduler,
+    StartGate,
+    frame_steps,  # noqa: F401 - re-exported: tests/test_camera_loop.py imports it here
+)
 from ballplate_sim.sensors import BallSensor
 from ballplate_sim.sim_params import declare_sim_params
 from ballplate_sim.sim_report import latency_report, timing_summary
@@ -75,8 +83,8 @@ class SimNode(Node):
         self.dt, self.params = cfg.dt, cfg.plant
         lockstep = cfg.lockstep
         try:
-            self.needs = (readiness.parse_needs(cfg.wait_readers, readiness.READERS, 'wait_for.readers', self._resolve)
-                          + readiness.parse_needs(cfg.wait_writers, readiness.WRITERS, 'wait_for.writers', self._resolve))
+            self.needs = readiness.parse_needs(cfg.wait_readers, readiness.READERS, 'wait_for.readers', self._resolve)
+            self.needs += readiness.parse_needs(cfg.wait_writers, readiness.WRITERS, 'wait_for.writers', self._resolve)
         except ValueError as exc:
             raise RefusedToStart(f'{self.get_name()}: error: {exc}') from None
 
@@ -114,16 +122,16 @@ class SimNode(Node):
             self.pub_image = self.create_publisher(Image, itf.TOPIC_IMAGE, IMAGE_QOS)
             self.pub_info = self.create_publisher(CameraInfo, itf.TOPIC_CAMERA_INFO, IMAGE_QOS)
             if cfg.publish_ball_state:
+                waits = (f' and waits for the estimates on {self.estimate_topic}' if self.wait_estimates
+                         else ' and does not wait for vision estimates')
                 self.get_logger().warning('camera.enable with publish_ball_state true: the simulator publishes '
-                                          'ball/state itself' + (f' and waits for the estimates on {self.estimate_topic}'
-                                                                 if self.wait_estimates else
-                                                                 ' and does not wait for vision estimates'))
+                                          'ball/state itself' + waits)
         if self.wait_estimates:
             self.create_subscription(Odometry, self.estimate_topic, self._on_estimate, SAMPLE_QOS, raw=True)
 
-        self.reject_logged = {}       # reason -> wall time of the last rejection logged
-        self.latencies_ns = []
-        self.render_s = []            # wall time to render and publish one frame
+        self.reject_logged: dict[str, float] = {}   # reason -> wall time of the last rejection logged
+        self.latencies_ns: list[int] = []
+        self.render_s: list[float] = []             # wall time to render and publish one frame
         self.done = False
         self.exit_code = 0
         self.counts = {'steps': 0, 'resends': 0, 'late_commands': 0, 'rejected_commands': 0,
@@ -206,7 +214,8 @@ class SimNode(Node):
             self.scheduler.start(wall)
             return True
         if verdict == TIMEOUT:
-            self.fail_run(f'graph not ready after {self.cfg.startup_timeout:.0f} s: {readiness.describe_unmet(missing)}')
+            missing_text = readiness.describe_unmet(missing)
+            self.fail_run(f'graph not ready after {self.cfg.startup_timeout:.0f} s: {missing_text}')
         return False
 
     # ------------------------------------------------------------------ timers
@@ -319,7 +328,7 @@ class SimNode(Node):
         stamp_ns = msg.stamp_ns
         lockstep = self.cfg.lockstep
         accepted = {}
-        for name, effort in zip(msg.name, msg.effort):
+        for name, effort in zip(msg.name, msg.effort, strict=True):  # equal lengths: checked above
             verdict = self.gate.judge(name, effort, stamp_ns)
             if not verdict:
                 if lockstep and verdict.reason in STAMP_REASONS:
@@ -327,8 +336,9 @@ class SimNode(Node):
                     self.counts['late_commands'] += 1
                 else:
                     # rejected, never stored: the last good command stays in force
+                    # the text is made only when it is logged (partial: the call, not its string)
                     self._reject('stamp' if verdict.reason in STAMP_REASONS else verdict.reason,
-                                 lambda: self.gate.describe(name, effort, stamp_ns, verdict))
+                                 partial(self.gate.describe, name, effort, stamp_ns, verdict))
                 continue
             if lockstep:
                 accepted[name] = float(effort)

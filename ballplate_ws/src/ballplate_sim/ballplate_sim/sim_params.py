@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
 from ballplate_common.params import PlantParams
 from ballplate_common.rosutil import declare, declare_plant_params
 from ballplate_sim.readiness import READERS, WRITERS
@@ -162,7 +163,7 @@ def declare_sim_params(node) -> SimConfig:
     max_catchup = declare(node, 'realtime_max_catchup', 0.05, 'Real time: the most wall time (s) one '
                           'tick integrates after a stall; beyond it simulated time lags the wall clock.',
                           (0.001, 10.0), read_only=True)
-    hidden = ()
+    hidden: tuple[tuple[float, float], ...] = ()
     if camera_enable:
         check_camera_rate(camera_rate, dt)
         hidden = tuple(parse_intervals(hide_ball, 'camera.hide_ball'))

@@ -2,7 +2,7 @@
 real-time latency report (``latency_report`` parameter)."""
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

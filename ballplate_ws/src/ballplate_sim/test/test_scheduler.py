@@ -6,8 +6,7 @@ so every expected call below is worked out by hand in the comments.
 import pytest
 
 from ballplate_common.stale_policy import StaleCommandPolicy
-from ballplate_sim.scheduler import (START, TIMEOUT, WAIT, LockstepScheduler, RealtimeScheduler,
-                                     StartGate, frame_steps)
+from ballplate_sim.scheduler import START, TIMEOUT, WAIT, LockstepScheduler, RealtimeScheduler, StartGate, frame_steps
 
 X, Y = 'plate_x', 'plate_y'
 MS = 1_000_000
