@@ -47,10 +47,10 @@ from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import PROFILES, SCENARIOS, get_scenario
 from ballplate_control.axis_controller import MODES
 
-#: Emit the simulator's start condition as ``wait_for.readers``/``wait_for.writers`` (True) or as
-#: ``wait_for_subscribers`` (False). The simulator refuses a parameter it does not declare (exit
-#: 2): on only where sim_node declares the lists.
-SIM_WAIT_LISTS = False
+#: Emit the simulator's start condition as ``wait_for.readers``/``wait_for.writers`` (True, the
+#: scripts' way) or as the older ``wait_for_subscribers`` count (False: what a hand-typed command
+#: line may still use; ``sim_graph(wait_lists=False)`` shows it).
+SIM_WAIT_LISTS = True
 
 CLOCK = '/clock'
 DIAGNOSTICS = '/diagnostics'

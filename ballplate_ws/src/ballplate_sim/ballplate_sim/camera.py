@@ -15,20 +15,22 @@ into a pre-drawn noise bank (Gaussian, ``noise_sigma`` DN), added with saturatin
 ``render(q, qd, rng)`` takes q = [x, y, theta_x, theta_y] and qd = its time derivative (the
 paper's generalized coordinates) at the middle of the exposure.
 """
+
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
 
-from ballplate_common.params import PlantParams
-from ballplate_common.camera_model import CameraConfig, CameraModel
 from ballplate_common.camera_geometry import PlatePlane, ball_centre_world, plate_rotation
+from ballplate_common.camera_model import CameraConfig, CameraModel
+from ballplate_common.params import PlantParams
 
-_SHIFT = 4                 # fixed-point bits for sub-pixel OpenCV drawing
+_SHIFT = 4  # fixed-point bits for sub-pixel OpenCV drawing
 _SCALE = float(1 << _SHIFT)
 
 
@@ -38,8 +40,8 @@ class Distractor:
 
     centre_px: tuple[float, float] = (30.0, 40.0)
     radius_px: float = 9.0
-    bgr: tuple[int, int, int] | None = None        # None: the ball's colour
-    aspect: float = 1.0                             # > 1: an elongated ellipse (wrong shape)
+    bgr: tuple[int, int, int] | None = None  # None: the ball's colour
+    aspect: float = 1.0  # > 1: an elongated ellipse (wrong shape)
 
 
 @dataclass(frozen=True)
@@ -47,33 +49,40 @@ class RenderConfig:
     """Scene appearance and sensor effects of the virtual camera."""
 
     ball_radius: float = PlantParams().r
-    ball_bgr: tuple[int, int, int] = (30, 110, 235)       # orange-painted ball
-    plate_bgr: tuple[int, int, int] = (70, 66, 62)        # dark grey plate
-    grid_bgr: tuple[int, int, int] = (96, 92, 88)         # plate texture: grid lines
-    grid_spacing: float = 0.05                            # m
-    edge_bgr: tuple[int, int, int] = (190, 190, 190)      # light plate border
-    edge_width: float = 0.006                             # m
+    ball_bgr: tuple[int, int, int] = (30, 110, 235)  # orange-painted ball
+    plate_bgr: tuple[int, int, int] = (70, 66, 62)  # dark grey plate
+    grid_bgr: tuple[int, int, int] = (96, 92, 88)  # plate texture: grid lines
+    grid_spacing: float = 0.05  # m
+    edge_bgr: tuple[int, int, int] = (190, 190, 190)  # light plate border
+    edge_width: float = 0.006  # m
     light_dir_world: tuple[float, float, float] = (0.35, 0.45, 1.0)
     ambient: float = 0.40
     diffuse: float = 0.60
     specular: float = 0.35
     shininess: float = 30.0
-    noise_sigma: float = 2.0           # DN, Gaussian read noise
-    exposure_s: float = 0.004          # exposure time, s (must be < 1/rate)
-    blur_substeps: int = 5             # sub-positions integrated over the exposure
-    clutter: bool = True               # random shapes outside the plate
+    noise_sigma: float = 2.0  # DN, Gaussian read noise
+    exposure_s: float = 0.004  # exposure time, s (must be < 1/rate)
+    blur_substeps: int = 5  # sub-positions integrated over the exposure
+    clutter: bool = True  # random shapes outside the plate
     clutter_count: int = 40
     distractors: tuple[Distractor, ...] = ()
-    background_tolerance_px: float = 0.25   # px of plate-corner motion before a redraw
-    seed: int = 0                      # clutter layout and noise bank
+    background_tolerance_px: float = 0.25  # px of plate-corner motion before a redraw
+    seed: int = 0  # clutter layout and noise bank
 
     def __post_init__(self) -> None:
         for name in ('ball_radius', 'grid_spacing', 'shininess'):
             value = float(getattr(self, name))
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f'render parameter {name!r} must be finite and > 0, got {value!r}')
-        for name in ('ambient', 'diffuse', 'specular', 'noise_sigma', 'exposure_s',
-                     'edge_width', 'background_tolerance_px'):
+        for name in (
+            'ambient',
+            'diffuse',
+            'specular',
+            'noise_sigma',
+            'exposure_s',
+            'edge_width',
+            'background_tolerance_px',
+        ):
             value = float(getattr(self, name))
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f'render parameter {name!r} must be finite and >= 0, got {value!r}')
@@ -88,10 +97,9 @@ class VirtualCamera:
         self.camera = camera if camera is not None else CameraConfig.looking_down()
         self.config = render if render is not None else RenderConfig()
         if self.config.exposure_s >= 1.0 / self.camera.rate_hz:
-            raise ValueError(f'exposure {self.config.exposure_s} s does not fit a frame at '
-                             f'{self.camera.rate_hz} Hz')
+            raise ValueError(f'exposure {self.config.exposure_s} s does not fit a frame at {self.camera.rate_hz} Hz')
         self.model = CameraModel(self.camera)
-        self._rays = self.model.pixel_rays_table()           # ideal normalized coords per pixel
+        self._rays = self.model.pixel_rays_table()  # ideal normalized coords per pixel
         light = np.asarray(self.config.light_dir_world, dtype=float)
         self._light_world = light / np.linalg.norm(light)
         self._light_cam = self.model.R_cw @ self._light_world
@@ -121,9 +129,14 @@ class VirtualCamera:
         depth = float((self.model.world_to_camera(c))[0, 2])
         return self._focal * self.config.ball_radius / depth
 
-    def render(self, q: Sequence[float], qd: Sequence[float] | None = None,
-               rng: np.random.Generator | int | None = None,
-               occluders: Sequence[np.ndarray] = (), ball_visible: bool = True) -> np.ndarray:
+    def render(
+        self,
+        q: Sequence[float],
+        qd: Sequence[float] | None = None,
+        rng: np.random.Generator | int | None = None,
+        occluders: Sequence[np.ndarray] = (),
+        ball_visible: bool = True,
+    ) -> np.ndarray:
         """One frame: plate and clutter, the ball blurred over the exposure, sensor noise.
 
         ``occluders``: pixel polygons (N, 2) drawn over everything (a hand, say).
@@ -144,14 +157,20 @@ class VirtualCamera:
             pad_x = self._noise_pos.shape[1] - w
             # one window of the bank per frame: positive and negative parts of the same field
             oy, ox = int(rng.integers(0, pad_y + 1)), int(rng.integers(0, pad_x + 1))
-            cv2.add(frame, self._noise_pos[oy:oy + h, ox:ox + w], dst=frame)
-            cv2.subtract(frame, self._noise_neg[oy:oy + h, ox:ox + w], dst=frame)
+            cv2.add(frame, self._noise_pos[oy : oy + h, ox : ox + w], dst=frame)
+            cv2.subtract(frame, self._noise_neg[oy : oy + h, ox : ox + w], dst=frame)
         return frame
 
     # ------------------------------------------------------------------ planar patterns (calibration)
-    def render_plane_pattern(self, R_plane: np.ndarray, origin: np.ndarray, pattern,
-                             backdrop: float = 110.0, supersample: int = 3,
-                             rng: np.random.Generator | int | None = None) -> np.ndarray:
+    def render_plane_pattern(
+        self,
+        R_plane: np.ndarray,
+        origin: np.ndarray,
+        pattern,
+        backdrop: float = 110.0,
+        supersample: int = 3,
+        rng: np.random.Generator | int | None = None,
+    ) -> np.ndarray:
         """Render a textured plane (slow, exact): world point = origin + R_plane @ [a, b, 0].
 
         ``pattern(a, b) -> intensity in [0, 255] or NaN`` (NaN: off the pattern, shows backdrop).
@@ -191,8 +210,9 @@ class VirtualCamera:
             cache[(dx, dy)] = self.model.rays_world(self.model.undistort_normalized(px))
         return cache[(dx, dy)]
 
-    def render_checkerboard(self, R_plane: np.ndarray, origin: np.ndarray, inner_corners: tuple[int, int],
-                            square: float, **kwargs: Any) -> np.ndarray:
+    def render_checkerboard(
+        self, R_plane: np.ndarray, origin: np.ndarray, inner_corners: tuple[int, int], square: float, **kwargs: Any
+    ) -> np.ndarray:
         """A checkerboard with ``inner_corners`` = (cols, rows), its first inner corner at ``origin``
         and its axes along R_plane's columns, a one-square white margin around it."""
         cols, rows = inner_corners
@@ -202,7 +222,7 @@ class VirtualCamera:
             j = np.floor(b / square)
             inside = (i >= -1) & (i <= cols - 1) & (j >= -1) & (j <= rows - 1)
             margin = (i >= -2) & (i <= cols) & (j >= -2) & (j <= rows)
-            dark = ((i + j) % 2 == 0)
+            dark = (i + j) % 2 == 0
             return np.where(inside, np.where(dark, 25.0, 225.0), np.where(margin, 225.0, np.nan))
 
         return self.render_plane_pattern(R_plane, origin, pattern, **kwargs)
@@ -232,8 +252,14 @@ class VirtualCamera:
                     dx, dy = int(rng.integers(5, 40)), int(rng.integers(5, 40))
                     cv2.rectangle(img, (cx - dx, cy - dy), (cx + dx, cy + dy), colour, -1, cv2.LINE_AA)
                 else:
-                    cv2.line(img, (cx, cy), (int(rng.integers(0, w)), int(rng.integers(0, h))), colour,
-                             int(rng.integers(1, 4)), cv2.LINE_AA)
+                    cv2.line(
+                        img,
+                        (cx, cy),
+                        (int(rng.integers(0, w)), int(rng.integers(0, h))),
+                        colour,
+                        int(rng.integers(1, 4)),
+                        cv2.LINE_AA,
+                    )
         for d in self.config.distractors:
             colour = tuple(int(v) for v in (d.bgr if d.bgr is not None else self.config.ball_bgr))
             centre = (int(round(d.centre_px[0] * _SCALE)), int(round(d.centre_px[1] * _SCALE)))
@@ -272,15 +298,18 @@ class VirtualCamera:
             self._plate_pts, self._plate_splits = self._plate_geometry()
         # the plate outline decides whether the cached background still fits (all of the plate's
         # lines are projected only for a redraw)
-        key = self.model.project(self._plate_pts[:self._plate_splits[0]] @ R.T)
-        if (self._bg is not None and key.shape == self._bg_key.shape
-                and np.max(np.abs(key - self._bg_key)) <= self.config.background_tolerance_px):
+        key = self.model.project(self._plate_pts[: self._plate_splits[0]] @ R.T)
+        if (
+            self._bg is not None
+            and key.shape == self._bg_key.shape
+            and np.max(np.abs(key - self._bg_key)) <= self.config.background_tolerance_px
+        ):
             return self._bg
         projected = self.model.project(self._plate_pts @ R.T)
         self.background_renders += 1
         img = self._clutter.copy()
         fixed = np.round(projected * _SCALE).astype(np.int32)
-        polys = [fixed[a:b] for a, b in zip([0] + self._plate_splits, self._plate_splits + [len(fixed)])]
+        polys = [fixed[a:b] for a, b in zip([0] + self._plate_splits, self._plate_splits + [len(fixed)], strict=True)]
         # plate shading: Lambert of the plate normal under the scene light
         lambert = max(0.0, float(R[:, 2] @ self._light_world))
         gain = self.config.ambient + self.config.diffuse * lambert
@@ -308,14 +337,15 @@ class VirtualCamera:
         x, y, tx, ty = q
         vx, vy, wx, wy = qd
         model = self.model
-        cam = np.empty((n + 1, 3))            # sub-positions, then mid-exposure (for shading)
+        cam = np.empty((n + 1, 3))  # sub-positions, then mid-exposure (for shading)
         u_lo = v_lo = math.inf
         u_hi = v_hi = -math.inf
         depth_min = math.inf
         for k in range(n + 1):
             s = ((k + 0.5) / n - 0.5) * cfg.exposure_s if k < n else 0.0
-            plane = PlatePlane(model.centre_floats, model.R_cw_rows, tx + wx * s, ty + wy * s,
-                               self.camera.plate_surface_offset, r)
+            plane = PlatePlane(
+                model.centre_floats, model.R_cw_rows, tx + wx * s, ty + wy * s, self.camera.plate_surface_offset, r
+            )
             X, Y, Z = model.camera_point(*plane.centre_world(x + vx * s, y + vy * s))
             if Z <= 2 * r:
                 return
@@ -332,8 +362,19 @@ class VirtualCamera:
         if u0 >= u1 or v0 >= v1:
             return
         roi = frame[v0:v1, u0:u1]
-        args = (roi, self._rays[v0:v1, u0:u1], cam, r, self._focal, self._light_cam, self._ball_bgr,
-                cfg.ambient, cfg.diffuse, 255.0 * cfg.specular, cfg.shininess)
+        args = (
+            roi,
+            self._rays[v0:v1, u0:u1],
+            cam,
+            r,
+            self._focal,
+            self._light_cam,
+            self._ball_bgr,
+            cfg.ambient,
+            cfg.diffuse,
+            255.0 * cfg.specular,
+            cfg.shininess,
+        )
         if self.use_numba and _ball_kernel_numba is not None:
             _ball_kernel_numba(*args)
         else:
@@ -349,13 +390,13 @@ def _ball_kernel(roi, rays, cam, r, focal, light, bgr, ambient, diffuse, specula
     d = np.empty((m, 3))
     d[:, :2] = rays
     d[:, 2] = 1.0
-    dd = np.einsum('ij,ij->i', d, d)                               # (m,)
-    cd = cam @ d.T                                                 # (n+1, m)
-    cc = np.einsum('ij,ij->i', cam, cam)[:, None]                  # (n+1, 1)
-    dist = np.sqrt(np.maximum(cc - cd * cd / dd, 0.0))             # ray-to-centre distance
+    dd = np.einsum('ij,ij->i', d, d)  # (m,)
+    cd = cam @ d.T  # (n+1, m)
+    cc = np.einsum('ij,ij->i', cam, cam)[:, None]  # (n+1, 1)
+    dist = np.sqrt(np.maximum(cc - cd * cd / dd, 0.0))  # ray-to-centre distance
     # analytic anti-aliasing: signed distance to the limb in pixels
     coverage = np.clip(0.5 + (r - dist) * (focal / np.sqrt(cc)), 0.0, 1.0)
-    alpha = coverage[:n].mean(axis=0)                              # (m,)
+    alpha = coverage[:n].mean(axis=0)  # (m,)
     # shading at mid-exposure: first hit of the ray with the sphere
     c0, cd0, cc0 = cam[n], cd[n], float(cc[n, 0])
     t_hit = (cd0 - np.sqrt(np.maximum(cd0 * cd0 - dd * (cc0 - r * r), 0.0))) / dd
@@ -386,7 +427,7 @@ def _ball_kernel_loops(roi, rays, cam, r, focal, light, bgr, ambient, diffuse, s
             dx = float(rays[i, j, 0])
             dy = float(rays[i, j, 1])
             dd = dx * dx + dy * dy + 1.0
-            inv_dd = 1.0 / dd                 # one division per pixel, not one per sub-position
+            inv_dd = 1.0 / dd  # one division per pixel, not one per sub-position
             alpha = 0.0
             for k in range(n):
                 cd = cam[k, 0] * dx + cam[k, 1] * dy + cam[k, 2]
@@ -412,6 +453,7 @@ def _ball_kernel_loops(roi, rays, cam, r, focal, light, bgr, ambient, diffuse, s
 
 try:  # numba is in the project environment; the numpy kernel is the fallback and the reference
     import numba as _numba
+
     _ball_kernel_numba = _numba.njit(cache=True, nogil=True)(_ball_kernel_loops)
 except Exception:  # pragma: no cover - numba missing or broken
     _ball_kernel_numba = None

@@ -13,6 +13,7 @@ T_ball (eqs. 9, 11, 13); V = m_b g [0 0 1] R p_b^1 (eqs. 12, 14); Q = [0, 0, tau
 Because T is quadratic in q', the Euler-Lagrange equations are M(q) q'' + C(q, q') q' + G(q) = Q
 with M the Hessian of T in q', C q' from the Christoffel symbols of M and G = dV/dq.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,17 +43,13 @@ class Symbols:
         self.qd = sp.symbols(RATES, real=True)
         self.qdd = sp.symbols(('ddx', 'ddy', 'ddtheta_x', 'ddtheta_y'), real=True)
         self.tau = sp.symbols(('tau_x', 'tau_y'), real=True)
-        self.p = dict(zip(PARAMS, sp.symbols(PARAMS, positive=True)))
+        self.p = dict(zip(PARAMS, sp.symbols(PARAMS, positive=True), strict=True))
 
 
 def rotation(theta_x: sp.Expr, theta_y: sp.Expr) -> sp.Matrix:
     """Eq. 2: R_1^0 = Rx(theta_x) Ry(theta_y)."""
-    rx = sp.Matrix([[1, 0, 0],
-                    [0, sp.cos(theta_x), -sp.sin(theta_x)],
-                    [0, sp.sin(theta_x), sp.cos(theta_x)]])
-    ry = sp.Matrix([[sp.cos(theta_y), 0, sp.sin(theta_y)],
-                    [0, 1, 0],
-                    [-sp.sin(theta_y), 0, sp.cos(theta_y)]])
+    rx = sp.Matrix([[1, 0, 0], [0, sp.cos(theta_x), -sp.sin(theta_x)], [0, sp.sin(theta_x), sp.cos(theta_x)]])
+    ry = sp.Matrix([[sp.cos(theta_y), 0, sp.sin(theta_y)], [0, 1, 0], [-sp.sin(theta_y), 0, sp.cos(theta_y)]])
     return rx * ry
 
 
@@ -66,17 +63,17 @@ def energies(s: Symbols) -> tuple[sp.Expr, sp.Expr]:
     R = rotation(tx, ty)
     # Eqs. 3-5: S(w_p^0) = R' R^T; w_p^1 = R^T w_p^0. Written out (eq. 4): w_p^0 = [tx', ty' cx, ty' sx].
     omega_p0 = sp.Matrix([dtx, dty * sp.cos(tx), dty * sp.sin(tx)])
-    omega_p1 = (R.T * omega_p0).applyfunc(sp.trigsimp)       # = [tx' cy, ty', tx' sy]
+    omega_p1 = (R.T * omega_p0).applyfunc(sp.trigsimp)  # = [tx' cy, ty', tx' sy]
     # Eqs. 6-7: ball centre in the plate frame and its global velocity d(R p_b^1)/dt.
     p_b1 = sp.Matrix([x, y, r])
     p_b0 = R * p_b1
     v_b0 = p_b0.jacobian(list(s.q)) * sp.Matrix(s.qd)
     # Eq. 8: no-slip relative rolling [-y'/r, x'/r, 0] plus the plate's own rate.
     omega_b1 = sp.Matrix([-dy / r, dx / r, 0]) + omega_p1
-    I_p = sp.diag(I_px, I_py, I_pz)                            # eq. 15
-    T_plate = (omega_p1.T * I_p * omega_p1)[0] / 2             # eq. 11
-    T_ball = m_b * (v_b0.T * v_b0)[0] / 2 + I_b * (omega_b1.T * omega_b1)[0] / 2   # eq. 13
-    V_ball = m_b * g * p_b0[2]                                 # eq. 14 (V_plate = 0, eq. 12)
+    I_p = sp.diag(I_px, I_py, I_pz)  # eq. 15
+    T_plate = (omega_p1.T * I_p * omega_p1)[0] / 2  # eq. 11
+    T_ball = m_b * (v_b0.T * v_b0)[0] / 2 + I_b * (omega_b1.T * omega_b1)[0] / 2  # eq. 13
+    V_ball = m_b * g * p_b0[2]  # eq. 14 (V_plate = 0, eq. 12)
     return T_plate + T_ball, V_ball
 
 
@@ -88,8 +85,7 @@ def derive() -> dict:
     # Reduce with sin^2 = 1 - cos^2 per angle (exact, and cheap, unlike simplify()): |v_b^0|^2
     # otherwise carries sin^2(theta_x) + cos^2(theta_x) factors into every entry of M.
     tx, ty = s.q[2], s.q[3]
-    T = sp.expand(sp.expand(T).subs({sp.sin(tx) ** 2: 1 - sp.cos(tx) ** 2,
-                                     sp.sin(ty) ** 2: 1 - sp.cos(ty) ** 2}))
+    T = sp.expand(sp.expand(T).subs({sp.sin(tx) ** 2: 1 - sp.cos(tx) ** 2, sp.sin(ty) ** 2: 1 - sp.cos(ty) ** 2}))
     qd = list(s.qd)
     # M_ij = d^2 T / dq'_i dq'_j (T is a quadratic form in q').
     M = sp.Matrix(4, 4, lambda i, j: sp.expand(sp.diff(T, qd[i], qd[j])))
@@ -119,8 +115,7 @@ def equations_of_motion(d: dict | None = None) -> list[sp.Expr]:
 
 # --------------------------------------------------------------------------- code generation
 def _function(name: str, args: list[str], doc: str, outputs: list[sp.Expr]) -> str:
-    printer = PythonCodePrinter({'fully_qualified_modules': True,
-                                                    'standard': 'python3'})
+    printer = PythonCodePrinter({'fully_qualified_modules': True, 'standard': 'python3'})
     replacements, reduced = sp.cse(outputs, symbols=sp.numbered_symbols('c'), optimizations=None)
     lines = [f'def {name}({", ".join(args)}):', f'    """{doc}"""']
     for sym, expr in replacements:
@@ -144,17 +139,19 @@ def generate_source() -> str:
     mass_entries = [M[i, j] for i, j in MASS_INDEX]
     parts = [
         HEADER,
-        '"""Full ball-on-plate model, eq. 16: M(q) q\'\' + C(q, q\') q\' + G(q) = Q.\n\n'
+        "\"\"\"Full ball-on-plate model, eq. 16: M(q) q'' + C(q, q') q' + G(q) = Q.\n\n"
         'Derived symbolically by ballplate_sim/derive.py (Sect. 2.1, eqs. 1-15) and printed after\n'
         'sympy.cse. Plain scalar math so numba can compile it; see ballplate_sim.plant for the API.\n'
         f'Mass-matrix entries are the upper triangle, row-major: {MASS_INDEX}.\n"""\n',
         'import math  # noqa: F401  (used by the generated expressions)\n',
         f'COORDS = {COORDS!r}\nRATES = {RATES!r}\nPARAMS = {PARAMS!r}\nMASS_INDEX = {MASS_INDEX!r}\n',
-        _function('mass_matrix_entries', pos_args,
-                  'Upper triangle of M(q), row-major (10 values).', mass_entries),
-        _function('mass_and_bias', state_args,
-                  "M(q) upper triangle (10 values) then h = C(q, q') q' + G(q) (4 values).",
-                  mass_entries + list(h)),
+        _function('mass_matrix_entries', pos_args, 'Upper triangle of M(q), row-major (10 values).', mass_entries),
+        _function(
+            'mass_and_bias',
+            state_args,
+            "M(q) upper triangle (10 values) then h = C(q, q') q' + G(q) (4 values).",
+            mass_entries + list(h),
+        ),
         _function('total_energy', state_args, 'T + V of eqs. 9-14, J.', [d['T'] + d['V']]),
     ]
     return '\n\n'.join(parts)
@@ -162,8 +159,11 @@ def generate_source() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='python -m ballplate_sim.derive', description=__doc__.split('\n')[0])
-    parser.add_argument('--check', action='store_true',
-                        help='do not write; exit 1 if the committed file differs from a fresh generation')
+    parser.add_argument(
+        '--check',
+        action='store_true',
+        help='do not write; exit 1 if the committed file differs from a fresh generation',
+    )
     args = parser.parse_args(argv)
     text = generate_source()
     current = GENERATED_PATH.read_text(encoding='utf-8') if GENERATED_PATH.exists() else None

@@ -24,6 +24,7 @@ zeroes an outward rate (counter 'angle_limit', one per axis and step in contact)
 The motor chain depends on the plate angles, so with it on ``run`` loops in Python (one chain
 evaluation per step, kernel per step); otherwise ``run`` is one compiled loop.
 """
+
 from __future__ import annotations
 
 import math
@@ -104,8 +105,15 @@ def _advance(s, lag, n_steps, target_x, target_y, lag_end, lag_avg, dt, method, 
 class PlantSim:
     """The plant plus actuator chain, stepped at a fixed dt (default 1 ms, RK4)."""
 
-    def __init__(self, params: PlantParams, dt: float = 1e-3, method: str = 'rk4',
-                 q0: Any = None, qd0: Any = None, seed: int | None = None) -> None:
+    def __init__(
+        self,
+        params: PlantParams,
+        dt: float = 1e-3,
+        method: str = 'rk4',
+        q0: Any = None,
+        qd0: Any = None,
+        seed: int | None = None,
+    ) -> None:
         if not isinstance(params, PlantParams):
             raise TypeError(f'params must be a PlantParams, got {type(params).__name__}')
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (math.isfinite(dt) and 0.0 < dt <= 0.1):
@@ -181,9 +189,20 @@ class PlantSim:
     def _integrate(self, target_x: float, target_y: float, n: int) -> None:
         if n == 0:
             return
-        stops = _advance(self._s, self._lag, n, float(target_x), float(target_y), self._lag_end,
-                         self._lag_avg, self.dt, self._method_code, self.params.angle_limit,
-                         self._P, self._applied)
+        stops = _advance(
+            self._s,
+            self._lag,
+            n,
+            float(target_x),
+            float(target_y),
+            self._lag_end,
+            self._lag_avg,
+            self.dt,
+            self._method_code,
+            self.params.angle_limit,
+            self._P,
+            self._applied,
+        )
         self._events['angle_limit'] += int(stops)
         self._steps += n
         self.t = self._steps * self.dt
@@ -208,4 +227,5 @@ class PlantSim:
     def energy(self) -> float:
         """T + V of the present state (plant.energy)."""
         from ballplate_sim.plant import energy
+
         return energy(self._s[:4], self._s[4:], self.params)

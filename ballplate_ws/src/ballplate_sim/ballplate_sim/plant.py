@@ -19,6 +19,7 @@ Non-ideal effects of ``params`` that act inside the dynamics (all zero in ``Plan
 
 The actuator chain (lag, saturation, motor current, angle stops) belongs to the integrator.
 """
+
 from __future__ import annotations
 
 import math
@@ -37,6 +38,7 @@ NUMBA_ENABLED = False
 if os.environ.get('BALLPLATE_NO_NUMBA', '') not in ('1', 'true', 'yes'):
     try:
         import numba as _numba
+
         NUMBA_ENABLED = True
     except ImportError:  # pragma: no cover - numba is in the venv
         _numba = None
@@ -63,11 +65,25 @@ def param_vector(params: PlantParams) -> np.ndarray:
     """The float64 parameter vector of the kernels (layout P_*)."""
     if not isinstance(params, PlantParams):
         raise TypeError(f'params must be a PlantParams, got {type(params).__name__}')
-    return np.array([params.m_b, params.r, params.I_b, params.I_px, params.I_py, params.I_pz, params.g,
-                     params.rolling_resistance, params.rolling_resistance_speed,
-                     params.joint_viscous_friction, params.joint_coulomb_friction,
-                     params.joint_friction_speed, params.level_offset_x, params.level_offset_y],
-                    dtype=np.float64)
+    return np.array(
+        [
+            params.m_b,
+            params.r,
+            params.I_b,
+            params.I_px,
+            params.I_py,
+            params.I_pz,
+            params.g,
+            params.rolling_resistance,
+            params.rolling_resistance_speed,
+            params.joint_viscous_friction,
+            params.joint_coulomb_friction,
+            params.joint_friction_speed,
+            params.level_offset_x,
+            params.level_offset_y,
+        ],
+        dtype=np.float64,
+    )
 
 
 # ----------------------------------------------------------------------------- kernels
@@ -123,10 +139,10 @@ def accel_kernel(x, y, tx, ty, dx, dy, dtx, dty, tau_x, tau_y, P):
     txt = tx + P[P_OFF_X]
     tyt = ty + P[P_OFF_Y]
     (m00, m01, m02, m03, m11, m12, m13, m22, m23, m33, h0, h1, h2, h3) = _mass_and_bias(
-        x, y, txt, tyt, dx, dy, dtx, dty, P[0], P[1], P[2], P[3], P[4], P[5], P[6])
+        x, y, txt, tyt, dx, dy, dtx, dty, P[0], P[1], P[2], P[3], P[4], P[5], P[6]
+    )
     f0, f1, f2, f3 = _generalised_forces(txt, tyt, dx, dy, dtx, dty, tau_x, tau_y, P)
-    return _solve_spd4(m00, m01, m02, m03, m11, m12, m13, m22, m23, m33,
-                       f0 - h0, f1 - h1, f2 - h2, f3 - h3)
+    return _solve_spd4(m00, m01, m02, m03, m11, m12, m13, m22, m23, m33, f0 - h0, f1 - h1, f2 - h2, f3 - h3)
 
 
 def accelerations_numpy(q, qd, tau, P) -> np.ndarray:
@@ -141,7 +157,7 @@ def accelerations_numpy(q, qd, tau, P) -> np.ndarray:
 
 def _full_matrix(entries) -> np.ndarray:
     M = np.empty((4, 4))
-    for value, (i, j) in zip(entries, _gen.MASS_INDEX):
+    for value, (i, j) in zip(entries, _gen.MASS_INDEX, strict=True):
         M[i, j] = M[j, i] = value
     return M
 
@@ -159,8 +175,7 @@ def accelerations(q: Any, qd: Any, tau: Any, params: PlantParams) -> np.ndarray:
     tau = _vector(tau, 2, 'tau')
     P = _cached_vector(params)
     if NUMBA_ENABLED:
-        return np.array(accel_kernel(q[0], q[1], q[2], q[3], qd[0], qd[1], qd[2], qd[3],
-                                     tau[0], tau[1], P))
+        return np.array(accel_kernel(q[0], q[1], q[2], q[3], qd[0], qd[1], qd[2], qd[3], tau[0], tau[1], P))
     return accelerations_numpy(q, qd, tau, P)
 
 
@@ -168,8 +183,9 @@ def mass_matrix(q: Any, params: PlantParams) -> np.ndarray:
     """M(q) of eq. 16 (4x4, symmetric), at the true plate angles q + level offset."""
     q = _vector(q, 4, 'q')
     P = _cached_vector(params)
-    return _full_matrix(_mass_entries(q[0], q[1], q[2] + P[P_OFF_X], q[3] + P[P_OFF_Y],
-                                      P[0], P[1], P[2], P[3], P[4], P[5], P[6]))
+    return _full_matrix(
+        _mass_entries(q[0], q[1], q[2] + P[P_OFF_X], q[3] + P[P_OFF_Y], P[0], P[1], P[2], P[3], P[4], P[5], P[6])
+    )
 
 
 def energy(q: Any, qd: Any, params: PlantParams) -> float:
@@ -177,8 +193,25 @@ def energy(q: Any, qd: Any, params: PlantParams) -> float:
     q = _vector(q, 4, 'q')
     qd = _vector(qd, 4, 'qd')
     P = _cached_vector(params)
-    return float(_total_energy(q[0], q[1], q[2] + P[P_OFF_X], q[3] + P[P_OFF_Y],
-                               qd[0], qd[1], qd[2], qd[3], P[0], P[1], P[2], P[3], P[4], P[5], P[6]))
+    return float(
+        _total_energy(
+            q[0],
+            q[1],
+            q[2] + P[P_OFF_X],
+            q[3] + P[P_OFF_Y],
+            qd[0],
+            qd[1],
+            qd[2],
+            qd[3],
+            P[0],
+            P[1],
+            P[2],
+            P[3],
+            P[4],
+            P[5],
+            P[6],
+        )
+    )
 
 
 # ----------------------------------------------------------------------------- validation

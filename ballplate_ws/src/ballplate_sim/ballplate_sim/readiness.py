@@ -14,6 +14,7 @@ still starts the same graph.
 
 Pure Python, no rclpy: the node counts endpoints and asks ``unmet``.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
@@ -28,6 +29,7 @@ WRITERS = 'writers'
 @dataclass(frozen=True)
 class Need:
     """``topic`` must have at least ``count`` ``kind`` (READERS or WRITERS)."""
+
     kind: str
     topic: str
     count: int
@@ -36,8 +38,9 @@ class Need:
         return f'{self.topic}:{self.count} {self.kind}'
 
 
-def parse_needs(entries: Iterable[str], kind: str, parameter: str,
-                resolve: Callable[[str], str] = lambda topic: topic) -> list[Need]:
+def parse_needs(
+    entries: Iterable[str], kind: str, parameter: str, resolve: Callable[[str], str] = lambda topic: topic
+) -> list[Need]:
     """``"TOPIC:COUNT"`` entries -> Needs of ``kind``, topics through ``resolve``.
 
     An empty entry is skipped (rclpy types an empty string array by a ``['']`` default, as the
@@ -70,8 +73,16 @@ def parse_needs(entries: Iterable[str], kind: str, parameter: str,
     return needs
 
 
-def legacy_needs(readers: int, writers: int, *, lockstep: bool, publishes_ball_state: bool,
-                 truth_differs: bool, estimate_topic: str | None, vision_beside: bool) -> list[Need]:
+def legacy_needs(
+    readers: int,
+    writers: int,
+    *,
+    lockstep: bool,
+    publishes_ball_state: bool,
+    truth_differs: bool,
+    estimate_topic: str | None,
+    vision_beside: bool,
+) -> list[Need]:
     """The rule of ``wait_for_subscribers`` (readers) and ``wait_for_command_publishers``
     (writers), for a graph that gives no wait lists; topics unresolved (itf names).
 

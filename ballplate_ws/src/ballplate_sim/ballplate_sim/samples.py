@@ -3,6 +3,7 @@
 rclpy's message conversion cost ~35 µs a step in the simulator (an Odometry ~26 µs), a third of
 the step's integration: the node publishes these bytes as they are (``raw``).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -19,13 +20,26 @@ CLOCK, BALL, TRUTH, JOINT_STATES = 'clock', 'ball', 'truth', 'joint_states'
 
 def odometry(stamp_ns: int, pos: Sequence[float] | np.ndarray, vel: Sequence[float] | np.ndarray) -> bytes:
     """A ball state on the plate (frame plate, child ball; position m, twist.linear m/s)."""
-    return cdr.encode_odometry(stamp_ns, itf.PLATE_FRAME, itf.BALL_FRAME,
-                               (float(pos[0]), float(pos[1]), 0.0), (0.0, 0.0, 0.0, 1.0),
-                               (float(vel[0]), float(vel[1]), 0.0))
+    return cdr.encode_odometry(
+        stamp_ns,
+        itf.PLATE_FRAME,
+        itf.BALL_FRAME,
+        (float(pos[0]), float(pos[1]), 0.0),
+        (0.0, 0.0, 0.0, 1.0),
+        (float(vel[0]), float(vel[1]), 0.0),
+    )
 
 
-def make_samples(stamp_ns: int, q: np.ndarray, qd: np.ndarray, tau_applied: Sequence[float], *,
-                 clock: bool, sensor: BallSensor | None, truth: bool) -> list[tuple[str, bytes]]:
+def make_samples(
+    stamp_ns: int,
+    q: np.ndarray,
+    qd: np.ndarray,
+    tau_applied: Sequence[float],
+    *,
+    clock: bool,
+    sensor: BallSensor | None,
+    truth: bool,
+) -> list[tuple[str, bytes]]:
     """The samples of one step, in publishing order, as (stream, CDR) pairs.
 
     ``clock``: /clock (lockstep); ``sensor``: ball/state as the sensor measures it now (None: a
@@ -41,9 +55,19 @@ def make_samples(stamp_ns: int, q: np.ndarray, qd: np.ndarray, tau_applied: Sequ
         out.append((BALL, odometry(int(round(t_meas * 1e9)), pos, vel)))
     if truth:
         out.append((TRUTH, odometry(stamp_ns, q[:2], qd[:2])))
-    out.append((JOINT_STATES, cdr.encode_joint_state(
-        stamp_ns, itf.PLATE_FRAME, JOINTS, (float(q[2]), float(q[3])), (float(qd[2]), float(qd[3])),
-        [float(v) for v in tau_applied])))
+    out.append(
+        (
+            JOINT_STATES,
+            cdr.encode_joint_state(
+                stamp_ns,
+                itf.PLATE_FRAME,
+                JOINTS,
+                (float(q[2]), float(q[3])),
+                (float(qd[2]), float(qd[3])),
+                [float(v) for v in tau_applied],
+            ),
+        )
+    )
     return out
 
 
@@ -59,5 +83,6 @@ class FrameSource:
         t = stamp_ns * 1e-9
         visible = not any(start <= t < end for start, end in self.hidden)
         img = self.camera.render(q, qd, self.rng, ball_visible=visible)
-        return cdr.encode_image(stamp_ns, self.frame_id, int(img.shape[0]), int(img.shape[1]), 'bgr8',
-                                int(img.shape[1] * 3), img.tobytes())
+        return cdr.encode_image(
+            stamp_ns, self.frame_id, int(img.shape[0]), int(img.shape[1]), 'bgr8', int(img.shape[1] * 3), img.tobytes()
+        )

@@ -27,6 +27,7 @@ Both start through a ``StartGate``: the graph must have been ready ``START_SETTL
 seconds (a reader counted by discovery may still be matching its writer, and the first samples
 would not reach it: seen with the recorder).
 """
+
 from __future__ import annotations
 
 import math
@@ -72,7 +73,7 @@ class StartGate:
     def poll(self, ready: bool, wall: float) -> str:
         """START, TIMEOUT or WAIT, given whether the graph is ready now."""
         if not ready:
-            self.ready_since = None      # settling starts again: a reader came and went
+            self.ready_since = None  # settling starts again: a reader came and went
         else:
             if self.ready_since is None:
                 self.ready_since = wall
@@ -129,11 +130,24 @@ class LockstepScheduler:
     frames rendered included), ``estimate_wait_s`` (a period's last frame to its estimate).
     """
 
-    def __init__(self, io: SimIO, clock: Callable[[], float], counts: MutableMapping[str, int], *,
-                 joints: Sequence[str], period_ns: int, n_sub: int, dt: float, duration_s: float,
-                 command_timeout_s: float, resend_period_s: float, on_missing: str,
-                 frame_rate_hz: float | None = None, wait_estimates: bool = False,
-                 estimate_timeout_s: float = 0.5) -> None:
+    def __init__(
+        self,
+        io: SimIO,
+        clock: Callable[[], float],
+        counts: MutableMapping[str, int],
+        *,
+        joints: Sequence[str],
+        period_ns: int,
+        n_sub: int,
+        dt: float,
+        duration_s: float,
+        command_timeout_s: float,
+        resend_period_s: float,
+        on_missing: str,
+        frame_rate_hz: float | None = None,
+        wait_estimates: bool = False,
+        estimate_timeout_s: float = 0.5,
+    ) -> None:
         if on_missing not in ('abort', 'zero'):
             raise ValueError(f"on_missing must be 'abort' or 'zero', got {on_missing!r}")
         if wait_estimates and frame_rate_hz is None:
@@ -148,12 +162,12 @@ class LockstepScheduler:
         self.frame_rate_hz, self.wait_estimates = frame_rate_hz, wait_estimates
         self.estimate_timeout_s = estimate_timeout_s
         self.started = False
-        self.wall_start: float | None = None   # wall time of t = 0
-        self.k = 0                                # the step whose samples are out
-        self.commands: dict[str, float] = {}      # joint -> effort for step k
+        self.wall_start: float | None = None  # wall time of t = 0
+        self.k = 0  # the step whose samples are out
+        self.commands: dict[str, float] = {}  # joint -> effort for step k
         self.step_started_wall = self.sample_sent_wall = 0.0
         self.missing_reported = False
-        self.awaiting_ns: int | None = None    # the frame whose estimate releases the next sample
+        self.awaiting_ns: int | None = None  # the frame whose estimate releases the next sample
         self.awaiting_since = self.frame_sent_wall = 0.0
         self.answer_s: list[float] = []
         self.integrate_s: list[float] = []
@@ -196,9 +210,12 @@ class LockstepScheduler:
             if wall - self.awaiting_since > self.estimate_timeout_s:
                 self.counts['estimates_missed'] += 1
                 if self.counts['estimates_missed'] == 1:
-                    self.io.log('warning', f'no vision estimate for the frame at {self.awaiting_ns * 1e-9:.3f} s '
-                                f'after {self.estimate_timeout_s} s (ball lost?): going on without it '
-                                '(counted in estimates_missed)')
+                    self.io.log(
+                        'warning',
+                        f'no vision estimate for the frame at {self.awaiting_ns * 1e-9:.3f} s '
+                        f'after {self.estimate_timeout_s} s (ball lost?): going on without it '
+                        '(counted in estimates_missed)',
+                    )
                 self.awaiting_ns = None
                 self._after_period()
             elif wall - self.frame_sent_wall > self.resend_period_s:
@@ -209,8 +226,10 @@ class LockstepScheduler:
         waited = wall - self.step_started_wall
         if waited > self.command_timeout_s:
             missing = sorted(set(self.joints) - set(self.commands))
-            text = (f'no command for {", ".join(missing)} at t={self.k * self.period_ns * 1e-9:.3f}s '
-                    f'after {waited:.1f} s (a controller stopped?)')
+            text = (
+                f'no command for {", ".join(missing)} at t={self.k * self.period_ns * 1e-9:.3f}s '
+                f'after {waited:.1f} s (a controller stopped?)'
+            )
             if self.on_missing == 'abort':
                 self.io.fail_run(text)
                 return
@@ -287,14 +306,23 @@ class RealtimeScheduler:
     command stale) and max_command_age_ms (the oldest command held, from the start on).
     """
 
-    def __init__(self, io: SimIO, counts: MutableMapping[str, int], *, stale: StaleCommandPolicy,
-                 dt: float, n_sub: int, max_catchup_steps: int, duration_s: float) -> None:
+    def __init__(
+        self,
+        io: SimIO,
+        counts: MutableMapping[str, int],
+        *,
+        stale: StaleCommandPolicy,
+        dt: float,
+        n_sub: int,
+        max_catchup_steps: int,
+        duration_s: float,
+    ) -> None:
         self.io, self.counts, self.stale = io, counts, stale
         self.dt, self.n_sub, self.max_catchup_steps = float(dt), int(n_sub), int(max_catchup_steps)
         self.duration_s = duration_s
         self.started = False
-        self.last_wall: float | None = None    # wall time the plant has been integrated to
-        self.wall_start: float | None = None   # wall time of t = 0
+        self.last_wall: float | None = None  # wall time the plant has been integrated to
+        self.wall_start: float | None = None  # wall time of t = 0
         self.overrun_logged = -math.inf
 
     def start(self, wall: float) -> None:
@@ -319,8 +347,11 @@ class RealtimeScheduler:
             self.counts['max_overrun_ms'] = max(self.counts['max_overrun_ms'], int(late_ms))
             if wall - self.overrun_logged >= OVERRUN_LOG_PERIOD_S:
                 self.overrun_logged = wall
-                self.io.log('warning', f'real-time step overran by {late_ms:.0f} ms; simulated time drops '
-                            f'{(n - self.max_catchup_steps) * self.dt * 1e3:.0f} ms')
+                self.io.log(
+                    'warning',
+                    f'real-time step overran by {late_ms:.0f} ms; simulated time drops '
+                    f'{(n - self.max_catchup_steps) * self.dt * 1e3:.0f} ms',
+                )
             n = self.max_catchup_steps
         self.io.run_plant(self.held_torques(wall, *self.io.joint_state()), n)
         return n

@@ -4,22 +4,30 @@ Shared by the headless runner and the simulator node so a lockstep graph run and
 see the same measurements for the same seed. The delay is a whole number of samples (rounded
 from seconds at the sampling period): the simulator only measures once per control period.
 """
+
 from __future__ import annotations
 
 from collections import deque
-from typing import Optional, Tuple
 
 import numpy as np
 
 
 class BallSensor:
-    def __init__(self, period_s: float, position_noise_std: float = 0.0,
-                 velocity_noise_std: float = 0.0, delay_s: float = 0.0,
-                 rng: Optional[np.random.Generator] = None) -> None:
+    def __init__(
+        self,
+        period_s: float,
+        position_noise_std: float = 0.0,
+        velocity_noise_std: float = 0.0,
+        delay_s: float = 0.0,
+        rng: np.random.Generator | None = None,
+    ) -> None:
         if not period_s > 0:
             raise ValueError(f'sampling period must be > 0, got {period_s!r}')
-        for name, value in (('position_noise_std', position_noise_std),
-                            ('velocity_noise_std', velocity_noise_std), ('delay_s', delay_s)):
+        for name, value in (
+            ('position_noise_std', position_noise_std),
+            ('velocity_noise_std', velocity_noise_std),
+            ('delay_s', delay_s),
+        ):
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f'{name} must be finite and >= 0, got {value!r}')
         self.position_noise_std = float(position_noise_std)
@@ -29,13 +37,16 @@ class BallSensor:
         self._history: deque = deque(maxlen=self.delay_samples + 1)
 
     @classmethod
-    def from_params(cls, params, period_s: float, rng=None) -> 'BallSensor':
-        return cls(period_s,
-                   getattr(params, 'ball_position_noise_std', 0.0),
-                   getattr(params, 'ball_velocity_noise_std', 0.0),
-                   getattr(params, 'measurement_delay', 0.0), rng)
+    def from_params(cls, params, period_s: float, rng=None) -> BallSensor:
+        return cls(
+            period_s,
+            getattr(params, 'ball_position_noise_std', 0.0),
+            getattr(params, 'ball_velocity_noise_std', 0.0),
+            getattr(params, 'measurement_delay', 0.0),
+            rng,
+        )
 
-    def measure(self, t: float, position, velocity) -> Tuple[float, np.ndarray, np.ndarray]:
+    def measure(self, t: float, position, velocity) -> tuple[float, np.ndarray, np.ndarray]:
         """Record the true state at ``t``; return (stamp, position, velocity) as measured now."""
         self._history.append((t, np.array(position, float), np.array(velocity, float)))
         t_meas, pos, vel = self._history[0]

@@ -25,6 +25,7 @@ waits for the vision estimate of the period's last frame (so the controllers ans
 have the estimate of the newest frame <= t_k); in real time a camera timer renders the plant
 state advanced to now.
 """
+
 from __future__ import annotations
 
 import json
@@ -99,44 +100,65 @@ class SimNode(Node):
             self._setup_camera()
 
         self.pub_joints = self.create_publisher(JointState, itf.TOPIC_JOINT_STATES, SAMPLE_QOS)
-        self.pub_ball = (self.create_publisher(Odometry, itf.TOPIC_BALL_STATE, SAMPLE_QOS)
-                         if cfg.publish_ball_state else None)
+        self.pub_ball = (
+            self.create_publisher(Odometry, itf.TOPIC_BALL_STATE, SAMPLE_QOS) if cfg.publish_ball_state else None
+        )
         # Ground truth is published only where ball/state is not already the truth (a noisy or
         # delayed sensor, or a vision node providing ball/state): one message less per step.
-        self.truth_differs = not cfg.publish_ball_state or self.sensor.delay_samples > 0 or bool(
-            self.sensor.position_noise_std or self.sensor.velocity_noise_std)
+        self.truth_differs = (
+            not cfg.publish_ball_state
+            or self.sensor.delay_samples > 0
+            or bool(self.sensor.position_noise_std or self.sensor.velocity_noise_std)
+        )
         self.pub_truth = self.create_publisher(Odometry, itf.TOPIC_GROUND_TRUTH, SAMPLE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_clock = self.create_publisher(Clock, '/clock', CLOCK_QOS) if lockstep else None
-        self.publisher_of = {samples.CLOCK: self.pub_clock, samples.BALL: self.pub_ball,
-                             samples.TRUTH: self.pub_truth, samples.JOINT_STATES: self.pub_joints}
+        self.publisher_of = {
+            samples.CLOCK: self.pub_clock,
+            samples.BALL: self.pub_ball,
+            samples.TRUTH: self.pub_truth,
+            samples.JOINT_STATES: self.pub_joints,
+        }
         self.create_subscription(JointState, itf.TOPIC_EFFORT_COMMAND, self._on_command, COMMAND_QOS, raw=True)
         # Lockstep with a vision node providing ball/state: its estimates release the next sample.
         # In a camera open loop (the simulator's ball/state steers) they may pace the run too: a
         # vision node left to lag behind 230 frames/s overflowed its transport, and the joint
         # states its eq. 2 needs came late (docs/vision.md, "Camera in the loop").
-        self.wait_estimates = self.camera is not None and lockstep and (
-            not cfg.publish_ball_state or cfg.pace_with_vision)
+        self.wait_estimates = (
+            self.camera is not None and lockstep and (not cfg.publish_ball_state or cfg.pace_with_vision)
+        )
         self.estimate_topic = itf.TOPIC_BALL_STATE if not cfg.publish_ball_state else itf.TOPIC_VISION_ESTIMATE
         if self.camera is not None:
             self.pub_image = self.create_publisher(Image, itf.TOPIC_IMAGE, IMAGE_QOS)
             self.pub_info = self.create_publisher(CameraInfo, itf.TOPIC_CAMERA_INFO, IMAGE_QOS)
             if cfg.publish_ball_state:
-                waits = (f' and waits for the estimates on {self.estimate_topic}' if self.wait_estimates
-                         else ' and does not wait for vision estimates')
-                self.get_logger().warning('camera.enable with publish_ball_state true: the simulator publishes '
-                                          'ball/state itself' + waits)
+                waits = (
+                    f' and waits for the estimates on {self.estimate_topic}'
+                    if self.wait_estimates
+                    else ' and does not wait for vision estimates'
+                )
+                self.get_logger().warning(
+                    'camera.enable with publish_ball_state true: the simulator publishes ball/state itself' + waits
+                )
         if self.wait_estimates:
             self.create_subscription(Odometry, self.estimate_topic, self._on_estimate, SAMPLE_QOS, raw=True)
 
-        self.reject_logged: dict[str, float] = {}   # reason -> wall time of the last rejection logged
+        self.reject_logged: dict[str, float] = {}  # reason -> wall time of the last rejection logged
         self.latencies_ns: list[int] = []
-        self.render_s: list[float] = []             # wall time to render and publish one frame
+        self.render_s: list[float] = []  # wall time to render and publish one frame
         self.done = False
         self.exit_code = 0
-        self.counts = {'steps': 0, 'resends': 0, 'late_commands': 0, 'rejected_commands': 0,
-                       'rejected_non_finite': 0, 'rejected_stamp': 0, 'rejected_unknown_joint': 0,
-                       'rejected_malformed': 0, 'overruns': 0}
+        self.counts = {
+            'steps': 0,
+            'resends': 0,
+            'late_commands': 0,
+            'rejected_commands': 0,
+            'rejected_non_finite': 0,
+            'rejected_stamp': 0,
+            'rejected_unknown_joint': 0,
+            'rejected_malformed': 0,
+            'overruns': 0,
+        }
         if not lockstep:
             # ticks with at least one joint's command stale, and the oldest command held (ms)
             self.counts.update(stale_ticks=0, max_command_age_ms=0, max_overrun_ms=0)
@@ -150,25 +172,49 @@ class SimNode(Node):
         steady = steady_clock()
         if lockstep:
             self.scheduler = LockstepScheduler(
-                self, time.monotonic, self.counts, joints=JOINTS, period_ns=cfg.period_ns, n_sub=cfg.n_sub,
-                dt=self.dt, duration_s=cfg.duration, command_timeout_s=cfg.command_timeout,
-                resend_period_s=cfg.resend_period, on_missing=cfg.on_missing,
+                self,
+                time.monotonic,
+                self.counts,
+                joints=JOINTS,
+                period_ns=cfg.period_ns,
+                n_sub=cfg.n_sub,
+                dt=self.dt,
+                duration_s=cfg.duration,
+                command_timeout_s=cfg.command_timeout,
+                resend_period_s=cfg.resend_period,
+                on_missing=cfg.on_missing,
                 frame_rate_hz=cfg.camera_rate if self.camera is not None else None,
-                wait_estimates=self.wait_estimates, estimate_timeout_s=cfg.estimate_timeout)
+                wait_estimates=self.wait_estimates,
+                estimate_timeout_s=cfg.estimate_timeout,
+            )
             self.create_timer(0.01, self._lockstep_tick, clock=steady)
         else:
             # the levelling PD about each joint's plate inertia (theta_x about x: I_px; theta_y: I_py)
-            stale = StaleCommandPolicy(JOINTS, cfg.realtime_timeout, cfg.stale_policy,
-                                       (self.params.I_px, self.params.I_py), cfg.level_bandwidth,
-                                       cfg.load_time_constant)
-            self.scheduler = RealtimeScheduler(self, self.counts, stale=stale, dt=self.dt, n_sub=cfg.n_sub,
-                                               max_catchup_steps=cfg.max_catchup_steps, duration_s=cfg.duration)
+            stale = StaleCommandPolicy(
+                JOINTS,
+                cfg.realtime_timeout,
+                cfg.stale_policy,
+                (self.params.I_px, self.params.I_py),
+                cfg.level_bandwidth,
+                cfg.load_time_constant,
+            )
+            self.scheduler = RealtimeScheduler(
+                self,
+                self.counts,
+                stale=stale,
+                dt=self.dt,
+                n_sub=cfg.n_sub,
+                max_catchup_steps=cfg.max_catchup_steps,
+                duration_s=cfg.duration,
+            )
             self.create_timer(cfg.period, self._realtime_tick, clock=steady)
             if self.camera is not None:
                 self.create_timer(1.0 / cfg.camera_rate, self._realtime_camera_tick, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        self.get_logger().info(f'sim ready: {cfg.time_mode}, dt={cfg.dt}s, period={cfg.period}s, '
-                               f'duration={cfg.duration}s; waiting for {self._describe_needs()}')
+        self.get_logger().info(
+            f'sim ready: {cfg.time_mode}, dt={cfg.dt}s, period={cfg.period}s, '
+            f'duration={cfg.duration}s; waiting for {self._describe_needs()}'
+        )
 
     # ------------------------------------------------------------------ graph readiness
     def _resolve(self, topic: str) -> str:
@@ -184,9 +230,14 @@ class SimNode(Node):
         # no wait lists: today's rule from the counts (a command line written before the lists)
         vision_beside = self.camera is not None and self.count_subscribers(itf.TOPIC_IMAGE) > 0
         legacy = readiness.legacy_needs(
-            self.cfg.wait_subscribers, self.cfg.wait_publishers, lockstep=self.cfg.lockstep,
-            publishes_ball_state=self.pub_ball is not None, truth_differs=self.truth_differs,
-            estimate_topic=self.estimate_topic if self.wait_estimates else None, vision_beside=vision_beside)
+            self.cfg.wait_subscribers,
+            self.cfg.wait_publishers,
+            lockstep=self.cfg.lockstep,
+            publishes_ball_state=self.pub_ball is not None,
+            truth_differs=self.truth_differs,
+            estimate_topic=self.estimate_topic if self.wait_estimates else None,
+            vision_beside=vision_beside,
+        )
         return [readiness.Need(n.kind, self._resolve(n.topic), n.count) for n in legacy]
 
     def _describe_needs(self) -> str:
@@ -209,8 +260,9 @@ class SimNode(Node):
         verdict = self.start_gate.poll(not missing, wall)
         if verdict == START:
             self.status = (DiagnosticStatus.OK, f'running ({"lockstep" if self.cfg.lockstep else "real time"})')
-            self.get_logger().info('graph ready: starting ' + ('lockstep at t=0' if self.cfg.lockstep
-                                                               else 'in real time'))
+            self.get_logger().info(
+                'graph ready: starting ' + ('lockstep at t=0' if self.cfg.lockstep else 'in real time')
+            )
             self.scheduler.start(wall)
             return True
         if verdict == TIMEOUT:
@@ -248,20 +300,28 @@ class SimNode(Node):
 
         cfg = self.cfg
         config = CameraConfig.from_yaml(cfg.camera_config) if cfg.camera_config else CameraConfig.looking_down()
-        self.camera = VirtualCamera(config.replace(rate_hz=float(cfg.camera_rate)),
-                                    RenderConfig(ball_radius=self.params.r, seed=cfg.seed))
+        self.camera = VirtualCamera(
+            config.replace(rate_hz=float(cfg.camera_rate)), RenderConfig(ball_radius=self.params.r, seed=cfg.seed)
+        )
         # noise windows: a stream of their own
         self.frames = FrameSource(self.camera, np.random.default_rng([cfg.seed, 1]), cfg.hidden)
         info = self.camera.camera_info()
-        info_msg = CameraInfo(width=int(info['width']), height=int(info['height']),
-                              distortion_model=info['distortion_model'], d=[float(v) for v in info['D']],
-                              k=[float(v) for v in info['K']], r=[float(v) for v in info['R']],
-                              p=[float(v) for v in info['P']])
+        info_msg = CameraInfo(
+            width=int(info['width']),
+            height=int(info['height']),
+            distortion_model=info['distortion_model'],
+            d=[float(v) for v in info['D']],
+            k=[float(v) for v in info['K']],
+            r=[float(v) for v in info['R']],
+            p=[float(v) for v in info['P']],
+        )
         info_msg.header.frame_id = info['frame_id']
-        self.info_cdr = serialize_message(info_msg)     # re-stamped per frame (cdr.with_stamp)
-        self.last_frame = None                          # (image, camera_info), serialised, for re-sends
-        self.get_logger().info(f'virtual camera: {info["width"]}x{info["height"]} at {cfg.camera_rate:g} Hz, '
-                               f'{cfg.camera_config or "nominal camera"}, frames on the {self.dt * 1e3:g} ms step grid')
+        self.info_cdr = serialize_message(info_msg)  # re-stamped per frame (cdr.with_stamp)
+        self.last_frame = None  # (image, camera_info), serialised, for re-sends
+        self.get_logger().info(
+            f'virtual camera: {info["width"]}x{info["height"]} at {cfg.camera_rate:g} Hz, '
+            f'{cfg.camera_config or "nominal camera"}, frames on the {self.dt * 1e3:g} ms step grid'
+        )
 
     def publish_frame(self, stamp_ns: int) -> None:
         """Render the plant's present state as the frame stamped stamp_ns and publish it."""
@@ -302,10 +362,15 @@ class SimNode(Node):
     def publish_samples(self, stamp_ns: int, fresh: bool = True) -> None:
         """The samples of stamp_ns: measured now (fresh), or the last ones again (a re-send)."""
         if fresh:
-            self.samples = samples.make_samples(stamp_ns, self.sim.q, self.sim.qd, self.sim.tau_applied,
-                                                clock=self.pub_clock is not None,
-                                                sensor=self.sensor if self.pub_ball is not None else None,
-                                                truth=self.truth_differs)
+            self.samples = samples.make_samples(
+                stamp_ns,
+                self.sim.q,
+                self.sim.qd,
+                self.sim.tau_applied,
+                clock=self.pub_clock is not None,
+                sensor=self.sensor if self.pub_ball is not None else None,
+                truth=self.truth_differs,
+            )
             self.gate.sample_published(stamp_ns)
         for stream, msg in self.samples:
             # a re-send is for the readers that must answer; ground truth (for the recorder,
@@ -337,8 +402,10 @@ class SimNode(Node):
                 else:
                     # rejected, never stored: the last good command stays in force
                     # the text is made only when it is logged (partial: the call, not its string)
-                    self._reject('stamp' if verdict.reason in STAMP_REASONS else verdict.reason,
-                                 partial(self.gate.describe, name, effort, stamp_ns, verdict))
+                    self._reject(
+                        'stamp' if verdict.reason in STAMP_REASONS else verdict.reason,
+                        partial(self.gate.describe, name, effort, stamp_ns, verdict),
+                    )
                 continue
             if lockstep:
                 accepted[name] = float(effort)
@@ -384,11 +451,14 @@ class SimNode(Node):
         elapsed = time.monotonic() - self.scheduler.wall_start
         simulated = self.sim.t
         sched = self.scheduler
-        answer, integrate, wait = ((sched.answer_s, sched.integrate_s, sched.estimate_wait_s)
-                                   if self.cfg.lockstep else ((), (), ()))
+        answer, integrate, wait = (
+            (sched.answer_s, sched.integrate_s, sched.estimate_wait_s) if self.cfg.lockstep else ((), (), ())
+        )
         timing = timing_summary(answer, integrate, self.render_s, wait)
-        self.get_logger().info(f'finished: {simulated:.2f} s simulated in {elapsed:.2f} s wall '
-                               f'({simulated / max(elapsed, 1e-9):.1f}x real time), {self.counts}{timing}')
+        self.get_logger().info(
+            f'finished: {simulated:.2f} s simulated in {elapsed:.2f} s wall '
+            f'({simulated / max(elapsed, 1e-9):.1f}x real time), {self.counts}{timing}'
+        )
         self.status = (DiagnosticStatus.OK, 'finished')
         self._publish_diagnostics()
         self._wait_for_acks()
@@ -399,6 +469,7 @@ class SimNode(Node):
         acknowledge the last samples, which a loaded machine may not have delivered yet (in a
         camera open-loop run in CI the recorder was 0.8 s behind at the end: 1 s was too short)."""
         from rclpy.duration import Duration
+
         deadline = time.monotonic() + timeout_s
         for publisher in self.publishers:
             left = deadline - time.monotonic()

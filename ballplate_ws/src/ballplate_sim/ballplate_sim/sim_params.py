@@ -6,6 +6,7 @@ generated from them) and returns a ``SimConfig``; what a range cannot say is che
 hidden-ball intervals). The wait lists are parsed by the node (readiness.parse_needs), whose
 resolver their topics need (its own names and remappings).
 """
+
 from __future__ import annotations
 
 import math
@@ -24,7 +25,7 @@ class SimConfig:
     time_mode: str
     dt: float
     period: float
-    n_sub: int                   # plant steps per control period
+    n_sub: int  # plant steps per control period
     duration: float
     command_timeout: float
     on_missing: str
@@ -35,7 +36,7 @@ class SimConfig:
     load_time_constant: float
     wait_subscribers: int
     wait_publishers: int
-    wait_readers: tuple          # "TOPIC:COUNT" entries, unparsed
+    wait_readers: tuple  # "TOPIC:COUNT" entries, unparsed
     wait_writers: tuple
     startup_timeout: float
     publish_ball_state: bool
@@ -46,8 +47,8 @@ class SimConfig:
     camera_config: str
     estimate_timeout: float
     pace_with_vision: bool
-    hidden: tuple                # ((start, end), ...) s: the ball hidden from the camera
-    initial: tuple               # INITIAL_STATE values
+    hidden: tuple  # ((start, end), ...) s: the ball hidden from the camera
+    initial: tuple  # INITIAL_STATE values
     max_catchup_steps: int
 
     @property
@@ -90,90 +91,212 @@ def check_camera_rate(rate_hz: float, dt: float) -> None:
 def declare_sim_params(node) -> SimConfig:
     """Declare the ``sim`` node's parameters on node; the checked values."""
     plant = declare_plant_params(node)
-    time_mode = declare(node, 'time_mode', 'lockstep', 'lockstep (publishes /clock, waits for '
-                        'commands) or realtime (wall timer, zero-order hold).',
-                        choices=('lockstep', 'realtime'), read_only=True)
+    time_mode = declare(
+        node,
+        'time_mode',
+        'lockstep',
+        'lockstep (publishes /clock, waits for commands) or realtime (wall timer, zero-order hold).',
+        choices=('lockstep', 'realtime'),
+        read_only=True,
+    )
     dt = declare(node, 'dt', 1e-3, 'Plant integration step, s.', (1e-5, 0.01), read_only=True)
     period = declare(node, 'control_period', 0.01, 'Sampling/control period, s.', (1e-3, 0.1), read_only=True)
     duration = declare(node, 'duration', 0.0, 'Simulated seconds to run; 0 runs until stopped.', (0.0, 1e6))
-    command_timeout = declare(node, 'command_timeout', 3.0, 'Wall seconds a lockstep sample may '
-                              'wait for its commands before it is reported.', (0.01, 600.0))
-    on_missing = declare(node, 'on_missing_command', 'abort', 'After command_timeout in lockstep: '
-                         'abort (exit 2), or zero (step with zero torque for the missing joint).',
-                         choices=('abort', 'zero'))
-    resend_period = declare(node, 'resend_period', 0.2, 'Wall seconds between re-sends of an '
-                            'unanswered lockstep sample.', (0.005, 10.0))
+    command_timeout = declare(
+        node,
+        'command_timeout',
+        3.0,
+        'Wall seconds a lockstep sample may wait for its commands before it is reported.',
+        (0.01, 600.0),
+    )
+    on_missing = declare(
+        node,
+        'on_missing_command',
+        'abort',
+        'After command_timeout in lockstep: abort (exit 2), or zero (step with zero torque for the missing joint).',
+        choices=('abort', 'zero'),
+    )
+    resend_period = declare(
+        node, 'resend_period', 0.2, 'Wall seconds between re-sends of an unanswered lockstep sample.', (0.005, 10.0)
+    )
     # 0.3 s hold, then level: the best of bench/bench_stall.py (docs/graph.md, "Stalls"): holding
     # a ball at rest is exact and the circle's plate swings on small torques, which levelling
     # stops (ball lost); beyond the hold the levelled plate lets a resting ball stay ~1 s
-    realtime_timeout = declare(node, 'realtime_command_timeout', 0.3, 'Realtime: the last command '
-                               'is held this long (s); an older one is stale and '
-                               'realtime_stale_policy applies.', (0.001, 10.0))
-    stale_policy = declare(node, 'realtime_stale_policy', 'level', 'Realtime, a joint whose command '
-                           'is stale: zero (no torque: the plate falls with the ball) or level (a PD '
-                           'on the joint state levels the plate, as a driver could; the ball coasts). '
-                           'docs/graph.md, "Stalls".', choices=('zero', 'level'))
-    level_bandwidth = declare(node, 'level.bandwidth', 30.0, 'Realtime, stale policy level: natural '
-                              'frequency (rad/s, critically damped) of the levelling PD; its gains come '
-                              'from the plate inertias, kp = I w^2, kd = 2 I w.', (1.0, 200.0))
-    load_tc = declare(node, 'level.load_time_constant', 1.0, 'Realtime, stale policy level: time '
-                      'constant (s) of the running mean of each joint\'s accepted commands, held as '
-                      'the levelling PD\'s feed-forward (the static load: the ball\'s weight '
-                      'where it rests); 0: none.', (0.0, 60.0))
-    wait_subscribers = declare(node, 'wait_for_subscribers', 2, 'With wait_for.readers and '
-                               'wait_for.writers empty: start once this many readers subscribe to '
-                               'plate/joint_states (and the streams the run is judged by, docs/graph.md).',
-                               (0, 64))
-    wait_publishers = declare(node, 'wait_for_command_publishers', 2, 'With wait_for.readers and '
-                              'wait_for.writers empty: start once this many writers publish '
-                              'plate/effort_command.', (0, 64))
-    lists = 'Start once every listed topic has at least COUNT {}: entries "TOPIC:COUNT" (names ' \
-            'resolve as the node\'s own topics). With wait_for.readers and wait_for.writers both ' \
-            'empty, wait_for_subscribers and wait_for_command_publishers give the rule (docs/graph.md, "Time").'
+    realtime_timeout = declare(
+        node,
+        'realtime_command_timeout',
+        0.3,
+        'Realtime: the last command is held this long (s); an older one is stale and realtime_stale_policy applies.',
+        (0.001, 10.0),
+    )
+    stale_policy = declare(
+        node,
+        'realtime_stale_policy',
+        'level',
+        'Realtime, a joint whose command '
+        'is stale: zero (no torque: the plate falls with the ball) or level (a PD '
+        'on the joint state levels the plate, as a driver could; the ball coasts). '
+        'docs/graph.md, "Stalls".',
+        choices=('zero', 'level'),
+    )
+    level_bandwidth = declare(
+        node,
+        'level.bandwidth',
+        30.0,
+        'Realtime, stale policy level: natural '
+        'frequency (rad/s, critically damped) of the levelling PD; its gains come '
+        'from the plate inertias, kp = I w^2, kd = 2 I w.',
+        (1.0, 200.0),
+    )
+    load_tc = declare(
+        node,
+        'level.load_time_constant',
+        1.0,
+        'Realtime, stale policy level: time '
+        "constant (s) of the running mean of each joint's accepted commands, held as "
+        "the levelling PD's feed-forward (the static load: the ball's weight "
+        'where it rests); 0: none.',
+        (0.0, 60.0),
+    )
+    wait_subscribers = declare(
+        node,
+        'wait_for_subscribers',
+        2,
+        'With wait_for.readers and '
+        'wait_for.writers empty: start once this many readers subscribe to '
+        'plate/joint_states (and the streams the run is judged by, docs/graph.md).',
+        (0, 64),
+    )
+    wait_publishers = declare(
+        node,
+        'wait_for_command_publishers',
+        2,
+        'With wait_for.readers and wait_for.writers empty: start once this many writers publish plate/effort_command.',
+        (0, 64),
+    )
+    lists = (
+        'Start once every listed topic has at least COUNT {}: entries "TOPIC:COUNT" (names '
+        "resolve as the node's own topics). With wait_for.readers and wait_for.writers both "
+        'empty, wait_for_subscribers and wait_for_command_publishers give the rule (docs/graph.md, "Time").'
+    )
     # `-p name:=[]` gives None (an empty YAML list has no type): no entries, like ['']
-    wait_readers = [e for e in declare(node, 'wait_for.readers', [''], lists.format(READERS) + ' E.g. '
-                                       '"plate/joint_states:3".', read_only=True) or () if e]
-    wait_writers = [e for e in declare(node, 'wait_for.writers', [''], lists.format(WRITERS) + ' E.g. '
-                                       '"plate/effort_command:2".', read_only=True) or () if e]
-    startup_timeout = declare(node, 'startup_timeout', 60.0, 'Wall seconds to wait for the graph '
-                              'before giving up.', (0.1, 3600.0))
-    publish_ball_state = declare(node, 'publish_ball_state', True, 'Publish the measured ball state '
-                                 'on ball/state (false when a vision node provides it).')
+    wait_readers = [
+        e
+        for e in declare(
+            node, 'wait_for.readers', [''], lists.format(READERS) + ' E.g. "plate/joint_states:3".', read_only=True
+        )
+        or ()
+        if e
+    ]
+    wait_writers = [
+        e
+        for e in declare(
+            node, 'wait_for.writers', [''], lists.format(WRITERS) + ' E.g. "plate/effort_command:2".', read_only=True
+        )
+        or ()
+        if e
+    ]
+    startup_timeout = declare(
+        node, 'startup_timeout', 60.0, 'Wall seconds to wait for the graph before giving up.', (0.1, 3600.0)
+    )
+    publish_ball_state = declare(
+        node,
+        'publish_ball_state',
+        True,
+        'Publish the measured ball state on ball/state (false when a vision node provides it).',
+    )
     seed = declare(node, 'seed', 0, 'Seed of the sensor noise.', (0, 2**31 - 1))
-    latency_report = declare(node, 'latency_report', '', 'Realtime: write command latency '
-                             'percentiles (JSON) to this file on exit.')
-    camera_enable = declare(node, 'camera.enable', False, 'Render the virtual camera and publish '
-                            'camera/image_raw and camera/camera_info.', read_only=True)
-    camera_rate = declare(node, 'camera.rate', 120.0, 'Frame rate, Hz of simulated time.', (1.0, 1000.0),
-                          read_only=True)
-    camera_config = declare(node, 'camera.config', '', 'Camera YAML (the schema calibrate writes); '
-                            'empty: the nominal camera 0.48 m above the plate.', read_only=True)
-    estimate_timeout = declare(node, 'camera.estimate_timeout', 0.5, 'Lockstep: wall seconds to wait '
-                               'for the vision estimate of a period\'s last frame before the next '
-                               'sample goes out anyway (the ball may be lost).', (0.0, 600.0))
-    pace_with_vision = declare(node, 'camera.pace_with_vision', False, 'Lockstep with publish_ball_state '
-                               '(camera open loop): wait for each period\'s vision estimate on '
-                               'vision/ball/state as if it were the loop\'s, so the vision node '
-                               'keeps up (it steers nothing).', read_only=True)
-    hide_ball = declare(node, 'camera.hide_ball', '', "Simulated intervals 'start:end,...' (s) in which "
-                        'the ball is hidden from the camera (a hand over it).', read_only=True)
-    initial = tuple(declare(node, f'initial.{n}', 0.0, f'Initial {n} (m, rad, m/s, rad/s).', (-1.0, 1.0))
-                    for n in INITIAL_STATE)
+    latency_report = declare(
+        node, 'latency_report', '', 'Realtime: write command latency percentiles (JSON) to this file on exit.'
+    )
+    camera_enable = declare(
+        node,
+        'camera.enable',
+        False,
+        'Render the virtual camera and publish camera/image_raw and camera/camera_info.',
+        read_only=True,
+    )
+    camera_rate = declare(
+        node, 'camera.rate', 120.0, 'Frame rate, Hz of simulated time.', (1.0, 1000.0), read_only=True
+    )
+    camera_config = declare(
+        node,
+        'camera.config',
+        '',
+        'Camera YAML (the schema calibrate writes); empty: the nominal camera 0.48 m above the plate.',
+        read_only=True,
+    )
+    estimate_timeout = declare(
+        node,
+        'camera.estimate_timeout',
+        0.5,
+        'Lockstep: wall seconds to wait '
+        "for the vision estimate of a period's last frame before the next "
+        'sample goes out anyway (the ball may be lost).',
+        (0.0, 600.0),
+    )
+    pace_with_vision = declare(
+        node,
+        'camera.pace_with_vision',
+        False,
+        'Lockstep with publish_ball_state '
+        "(camera open loop): wait for each period's vision estimate on "
+        "vision/ball/state as if it were the loop's, so the vision node "
+        'keeps up (it steers nothing).',
+        read_only=True,
+    )
+    hide_ball = declare(
+        node,
+        'camera.hide_ball',
+        '',
+        "Simulated intervals 'start:end,...' (s) in which the ball is hidden from the camera (a hand over it).",
+        read_only=True,
+    )
+    initial = tuple(
+        declare(node, f'initial.{n}', 0.0, f'Initial {n} (m, rad, m/s, rad/s).', (-1.0, 1.0)) for n in INITIAL_STATE
+    )
     n_sub = steps_per_period(period, dt)
-    max_catchup = declare(node, 'realtime_max_catchup', 0.05, 'Real time: the most wall time (s) one '
-                          'tick integrates after a stall; beyond it simulated time lags the wall clock.',
-                          (0.001, 10.0), read_only=True)
+    max_catchup = declare(
+        node,
+        'realtime_max_catchup',
+        0.05,
+        'Real time: the most wall time (s) one '
+        'tick integrates after a stall; beyond it simulated time lags the wall clock.',
+        (0.001, 10.0),
+        read_only=True,
+    )
     hidden: tuple[tuple[float, float], ...] = ()
     if camera_enable:
         check_camera_rate(camera_rate, dt)
         hidden = tuple(parse_intervals(hide_ball, 'camera.hide_ball'))
     return SimConfig(
-        plant=plant, time_mode=time_mode, dt=dt, period=period, n_sub=n_sub, duration=duration,
-        command_timeout=command_timeout, on_missing=on_missing, resend_period=resend_period,
-        realtime_timeout=realtime_timeout, stale_policy=stale_policy, level_bandwidth=level_bandwidth,
-        load_time_constant=load_tc, wait_subscribers=wait_subscribers, wait_publishers=wait_publishers,
-        wait_readers=tuple(wait_readers), wait_writers=tuple(wait_writers), startup_timeout=startup_timeout,
-        publish_ball_state=publish_ball_state, seed=seed, latency_report=latency_report,
-        camera_enable=camera_enable, camera_rate=camera_rate, camera_config=camera_config,
-        estimate_timeout=estimate_timeout, pace_with_vision=pace_with_vision, hidden=hidden,
-        initial=initial, max_catchup_steps=int(round(max_catchup / dt)))
+        plant=plant,
+        time_mode=time_mode,
+        dt=dt,
+        period=period,
+        n_sub=n_sub,
+        duration=duration,
+        command_timeout=command_timeout,
+        on_missing=on_missing,
+        resend_period=resend_period,
+        realtime_timeout=realtime_timeout,
+        stale_policy=stale_policy,
+        level_bandwidth=level_bandwidth,
+        load_time_constant=load_tc,
+        wait_subscribers=wait_subscribers,
+        wait_publishers=wait_publishers,
+        wait_readers=tuple(wait_readers),
+        wait_writers=tuple(wait_writers),
+        startup_timeout=startup_timeout,
+        publish_ball_state=publish_ball_state,
+        seed=seed,
+        latency_report=latency_report,
+        camera_enable=camera_enable,
+        camera_rate=camera_rate,
+        camera_config=camera_config,
+        estimate_timeout=estimate_timeout,
+        pace_with_vision=pace_with_vision,
+        hidden=hidden,
+        initial=initial,
+        max_catchup_steps=int(round(max_catchup / dt)),
+    )

@@ -1,13 +1,14 @@
 """Virtual camera against hand-computed projections, the exact sphere silhouette and blur extents."""
+
 import math
 
 import cv2
 import numpy as np
 import pytest
 
-from ballplate_sim.camera import Distractor, RenderConfig, VirtualCamera, _ball_kernel_numba
-from ballplate_common.camera_model import CameraConfig
 from ballplate_common.camera_geometry import ball_centre_world, sphere_silhouette_offset
+from ballplate_common.camera_model import CameraConfig
+from ballplate_sim.camera import Distractor, RenderConfig, VirtualCamera, _ball_kernel_numba
 
 R_BALL = 0.013
 FLAT = dict(ambient=1.0, diffuse=0.0, specular=0.0, noise_sigma=0.0, clutter=False)
@@ -24,7 +25,7 @@ def alpha_map(cam, q, qd=None):
 
 
 def centroid(alpha):
-    v, u = np.mgrid[0:alpha.shape[0], 0:alpha.shape[1]]
+    v, u = np.mgrid[0 : alpha.shape[0], 0 : alpha.shape[1]]
     return np.array([(alpha * u).sum(), (alpha * v).sum()]) / alpha.sum()
 
 
@@ -69,7 +70,7 @@ def test_sphere_silhouette_centroid_is_the_ellipse_centre_not_the_projected_cent
     ellipse_centre = xn / rho * sphere_silhouette_offset(math.atan(rho), beta)
     expected = 320 * ellipse_centre + [159.5, 119.5]
     projected = cam.ball_centre_pixel(q)
-    assert np.linalg.norm(expected - projected) > 0.08      # the effect is there (~0.1 px here)
+    assert np.linalg.norm(expected - projected) > 0.08  # the effect is there (~0.1 px here)
     assert np.linalg.norm(centroid(a) - expected) < 0.02
     # area: the ellipse's pi a b with a = (tan(al+be) - tan(al-be))/2, b = tan(be) / cos(al) (in f units)
     al = math.atan(rho)
@@ -81,15 +82,20 @@ def test_sphere_silhouette_centroid_is_the_ellipse_centre_not_the_projected_cent
 def test_exposure_blur_spreads_the_ball_along_its_motion_symmetrically():
     cfg = RenderConfig(exposure_s=0.008, blur_substeps=9, **FLAT)
     cam = VirtualCamera(render=cfg)
-    q, qd = [0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]       # 1 m/s along x: 8 mm in the exposure
+    q, qd = [0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]  # 1 m/s along x: 8 mm in the exposure
     a_still = alpha_map(cam, q)
     a_blur = alpha_map(cam, q, qd)
-    smear_px = 1.0 * 0.008 * 320 / (0.48 - R_BALL)              # ~5.5 px
-    width = lambda a: (a.sum(axis=0) > 0.5).sum()               # columns the ball touches
-    height = lambda a: (a.sum(axis=1) > 0.5).sum()
+    smear_px = 1.0 * 0.008 * 320 / (0.48 - R_BALL)  # ~5.5 px
+
+    def width(a):  # columns the ball touches
+        return (a.sum(axis=0) > 0.5).sum()
+
+    def height(a):
+        return (a.sum(axis=1) > 0.5).sum()
+
     assert width(a_blur) - width(a_still) == pytest.approx(smear_px, abs=1.5)
     assert height(a_blur) == pytest.approx(height(a_still), abs=1)
-    assert a_blur.sum() == pytest.approx(a_still.sum(), rel=0.01)      # coverage is conserved
+    assert a_blur.sum() == pytest.approx(a_still.sum(), rel=0.01)  # coverage is conserved
     assert np.linalg.norm(centroid(a_blur) - centroid(a_still)) < 0.03  # mid-exposure position
 
 
@@ -124,7 +130,7 @@ def test_lens_distortion_uses_the_opencv_model():
     expected, _ = cv2.projectPoints(c.reshape(1, 1, 3), np.zeros(3), np.zeros(3), config.K, config.D)
     assert np.allclose(cam.ball_centre_pixel(q), expected.reshape(2), atol=1e-6)
     undistorted = VirtualCamera(render=RenderConfig(**FLAT)).ball_centre_pixel(q)
-    assert np.linalg.norm(expected.reshape(2) - undistorted) > 1.5        # distortion matters here
+    assert np.linalg.norm(expected.reshape(2) - undistorted) > 1.5  # distortion matters here
     assert np.linalg.norm(centroid(alpha_map(cam, q)) - expected.reshape(2)) < 0.3
 
 
@@ -150,8 +156,9 @@ def test_numba_and_numpy_ball_kernels_agree():
 
 
 def test_distractor_and_occluder_are_drawn():
-    cam = VirtualCamera(render=RenderConfig(distractors=(Distractor(centre_px=(20, 20), radius_px=8),),
-                                            noise_sigma=0.0))
+    cam = VirtualCamera(
+        render=RenderConfig(distractors=(Distractor(centre_px=(20, 20), radius_px=8),), noise_sigma=0.0)
+    )
     img = cam.render([0, 0, 0, 0])
     assert np.abs(img[20, 20].astype(int) - cam.config.ball_bgr).max() < 3
     u, v = cam.ball_centre_pixel([0, 0, 0, 0])

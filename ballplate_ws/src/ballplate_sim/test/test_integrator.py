@@ -1,4 +1,5 @@
 """PlantSim: convergence order, energy, the actuator chain against hand values, events, bad input."""
+
 import math
 
 import numpy as np
@@ -24,7 +25,7 @@ def final_state(method, dt, duration=0.5, tau=(0.01, -0.02)):
 def test_convergence_order(method):
     reference = final_state('rk4', 0.5 / 1600)
     coarse, fine = 0.01, 0.005
-    if method == 'euler':   # Euler needs smaller steps to be in its asymptotic range
+    if method == 'euler':  # Euler needs smaller steps to be in its asymptotic range
         coarse, fine = 0.002, 0.001
     err_coarse = np.abs(final_state(method, coarse) - reference).max()
     err_fine = np.abs(final_state(method, fine) - reference).max()
@@ -46,7 +47,7 @@ def test_zero_torque_no_friction_conserves_energy_over_10_s():
         rest = energy(sim.q, np.zeros(4), PAPER)
         largest_kinetic = max(largest_kinetic, sim.energy() - rest)
     assert sim.t == pytest.approx(10.0)
-    assert largest_kinetic > 100 * abs(e0)       # the test is not trivial: energy moved around
+    assert largest_kinetic > 100 * abs(e0)  # the test is not trivial: energy moved around
     assert worst < 1e-10 * largest_kinetic
 
 
@@ -68,7 +69,7 @@ def test_step_equals_run_of_one_and_state_is_copied():
     q = a.q
     q[0] = 99.0
     assert a.q[0] != 99.0
-    np.testing.assert_array_equal(a.tau_applied, [0.01, 0.02])   # ideal chain: applied = commanded
+    np.testing.assert_array_equal(a.tau_applied, [0.01, 0.02])  # ideal chain: applied = commanded
 
 
 def test_reset_restores_initial_state_time_and_events():
@@ -100,7 +101,7 @@ def test_hardware_profile_has_every_effect_on():
     assert 0.5 <= abs(math.degrees(hw.level_offset_y)) <= 1.5
     assert hw.motor_chain and hw.actuator_time_constant > 0
     assert math.isfinite(hw.torque_limit) and math.isfinite(hw.angle_limit)
-    PlantSim(hw).run([0.05, -0.05], 200)   # runs
+    PlantSim(hw).run([0.05, -0.05], 200)  # runs
 
 
 def test_rolling_resistance_stops_a_slowly_rolling_ball_after_the_hand_computed_distance():
@@ -111,7 +112,7 @@ def test_rolling_resistance_stops_a_slowly_rolling_ball_after_the_hand_computed_
     sim.run([0, 0], 3000)
     deceleration = mu * p.g * p.m_b * p.A_x
     assert abs(sim.qd[0]) < 1e-3 * v0
-    assert sim.q[0] == pytest.approx(v0 ** 2 / (2 * deceleration), rel=0.02)
+    assert sim.q[0] == pytest.approx(v0**2 / (2 * deceleration), rel=0.02)
     free = PlantSim(p.replace(rolling_resistance=0.0), qd0=[v0, 0, 0, 0])
     free.run([0, 0], 3000)
     assert free.qd[0] == pytest.approx(v0, rel=1e-3)
@@ -123,8 +124,8 @@ def test_level_offset_makes_a_ball_at_rest_roll_on_the_read_level_plate():
     sim = PlantSim(p)
     sim.run([0, 0], 200)
     a = p.A_x * p.m_b * p.g * math.sin(offset)
-    assert sim.q[0] == pytest.approx(0.5 * a * 0.2 ** 2, rel=1e-3)
-    assert abs(sim.q[3]) < 1e-6   # reading stays ~0
+    assert sim.q[0] == pytest.approx(0.5 * a * 0.2**2, rel=1e-3)
+    assert abs(sim.q[3]) < 1e-6  # reading stays ~0
 
 
 def test_joint_coulomb_friction_stops_a_rotating_plate_at_the_hand_computed_angle():
@@ -134,7 +135,7 @@ def test_joint_coulomb_friction_stops_a_rotating_plate_at_the_hand_computed_angl
     sim = PlantSim(p, qd0=[0, 0, w0, 0])
     sim.run([0, 0], 400)
     assert abs(sim.qd[2]) < 1e-3 * w0
-    assert sim.q[2] == pytest.approx(p.I_px * w0 ** 2 / (2 * tc), rel=0.01)
+    assert sim.q[2] == pytest.approx(p.I_px * w0**2 / (2 * tc), rel=0.01)
 
 
 def test_joint_viscous_friction_decays_the_plate_rate_exponentially():
@@ -174,7 +175,7 @@ def test_motor_chain_round_trip_equals_hand_values_and_actuation():
     assert sim.tau_applied[0] == 0.0
     act = Actuation()
     q = sim.q
-    sim.step([0.0, 0.3])   # now at a non-zero angle: the linkage's cosines enter
+    sim.step([0.0, 0.3])  # now at a non-zero angle: the linkage's cosines enter
     units = act.units_for_plate_torque(0.3, act.motor_angle(q[3]), q[2])
     assert sim.tau_applied[1] == act.delivered_plate_torque(units, act.motor_angle(q[3]), q[2])
 
@@ -183,7 +184,7 @@ def test_motor_chain_clamps_current_at_the_limit():
     limit = 0.5
     sim = PlantSim(PAPER.replace(motor_chain=True, current_limit=limit))
     sim.step([-2.0, 0.0])
-    units = int(limit / CURRENT_UNIT_A)   # 185
+    units = int(limit / CURRENT_UNIT_A)  # 185
     assert sim.tau_applied[0] == pytest.approx(-(1.3 * units * CURRENT_UNIT_A - 0.32) / 0.4, rel=1e-12)
     assert sim.events['current_clamped'] == 1
 
@@ -195,7 +196,7 @@ def test_angle_limit_holds_under_a_large_torque():
     assert sim.q[2] == limit and sim.q[3] == -limit
     assert sim.qd[2] == 0.0 and sim.qd[3] == 0.0
     assert sim.events['angle_limit'] > 0
-    sim.run([-0.5, 0.5], 50)            # leaves the stop freely
+    sim.run([-0.5, 0.5], 50)  # leaves the stop freely
     assert abs(sim.q[2]) < limit and abs(sim.q[3]) < limit
 
 
@@ -208,8 +209,17 @@ def test_bad_command_is_rejected(tau):
     assert sim.t == 0.0
 
 
-@pytest.mark.parametrize('kwargs', [dict(dt=0.0), dict(dt=-1e-3), dict(dt=math.nan), dict(method='rk45'),
-                                    dict(q0=[0, 0, 0]), dict(qd0=[0, 0, math.nan, 0])])
+@pytest.mark.parametrize(
+    'kwargs',
+    [
+        dict(dt=0.0),
+        dict(dt=-1e-3),
+        dict(dt=math.nan),
+        dict(method='rk45'),
+        dict(q0=[0, 0, 0]),
+        dict(qd0=[0, 0, math.nan, 0]),
+    ],
+)
 def test_bad_construction_is_rejected(kwargs):
     with pytest.raises(ValueError):
         PlantSim(PAPER, **kwargs)
@@ -224,16 +234,19 @@ def test_bad_params_and_step_count_are_rejected():
         PlantSim(PAPER.replace(angle_limit=0.1), q0=[0, 0, 0.2, 0])
 
 
-@pytest.mark.parametrize('q, expected', [
-    ([0.0, 0.0, 0.0, 0.0], False),
-    ([0.15, -0.15, 0.2, -0.2], False),            # on the plate's corner, tilted
-    ([1.0, -1.0, 0.0, 0.0], False),               # at the limit: still on (strictly beyond ends)
-    ([1.0 + 1e-9, 0.0, 0.0, 0.0], True),
-    ([0.0, -1.5, 0.0, 0.0], True),
-    ([0.0, 0.0, 5.0, 0.0], False),                # the plate angle is the hard stop's job, not this test's
-    ([math.nan, 0.0, 0.0, 0.0], True),
-    ([0.0, 0.0, 0.0, math.inf], True),            # a non-finite angle too
-])
+@pytest.mark.parametrize(
+    'q, expected',
+    [
+        ([0.0, 0.0, 0.0, 0.0], False),
+        ([0.15, -0.15, 0.2, -0.2], False),  # on the plate's corner, tilted
+        ([1.0, -1.0, 0.0, 0.0], False),  # at the limit: still on (strictly beyond ends)
+        ([1.0 + 1e-9, 0.0, 0.0, 0.0], True),
+        ([0.0, -1.5, 0.0, 0.0], True),
+        ([0.0, 0.0, 5.0, 0.0], False),  # the plate angle is the hard stop's job, not this test's
+        ([math.nan, 0.0, 0.0, 0.0], True),
+        ([0.0, 0.0, 0.0, math.inf], True),  # a non-finite angle too
+    ],
+)
 def test_diverged_is_off_the_plate_by_a_metre_or_not_finite(q, expected):
     assert OFF_PLATE_M == 1.0
     assert diverged(q) is expected

@@ -1,4 +1,5 @@
 """PlantParams: named sets, the hardware profile's fields, validation."""
+
 import dataclasses
 import math
 
@@ -23,13 +24,13 @@ def test_paper_is_the_default_ideal_model_with_corrected_table2():
     assert paper.ideal
     assert paper.I_b == 4.077e-6 and paper.I_px == 4.315e-3 and paper.I_pz == 8.630e-3
     # corrected reading: I_b is close to a solid sphere's 2/5 m r^2
-    assert paper.I_b == pytest.approx(0.4 * paper.m_b * paper.r ** 2, rel=0.15)
+    assert paper.I_b == pytest.approx(0.4 * paper.m_b * paper.r**2, rel=0.15)
 
 
 def test_printed_set_keeps_the_printed_exponents():
     printed = PlantParams.printed()
     assert printed.I_b == 4.077e-3 and printed.I_px == 4.315e-6
-    assert printed.A_x == pytest.approx(1 / (0.067 + 4.077e-3 / 0.013 ** 2))
+    assert printed.A_x == pytest.approx(1 / (0.067 + 4.077e-3 / 0.013**2))
 
 
 def test_every_named_set_loads_and_hardware_differs_only_in_effects():
@@ -50,12 +51,19 @@ def test_hardware_yaml_lists_every_field_in_ros_params_format():
 
 def test_ideal_flag_turns_off_with_each_effect():
     paper = PlantParams.paper()
-    for change in (dict(rolling_resistance=1e-3), dict(joint_viscous_friction=1e-3),
-                   dict(joint_coulomb_friction=1e-3), dict(level_offset_x=1e-3), dict(level_offset_y=-1e-3),
-                   dict(actuator_time_constant=1e-3), dict(torque_limit=1.0), dict(motor_chain=True),
-                   dict(angle_limit=0.3)):
+    for change in (
+        dict(rolling_resistance=1e-3),
+        dict(joint_viscous_friction=1e-3),
+        dict(joint_coulomb_friction=1e-3),
+        dict(level_offset_x=1e-3),
+        dict(level_offset_y=-1e-3),
+        dict(actuator_time_constant=1e-3),
+        dict(torque_limit=1.0),
+        dict(motor_chain=True),
+        dict(angle_limit=0.3),
+    ):
         assert not paper.replace(**change).ideal, change
-    assert paper.replace(measurement_delay=0.01).ideal   # sensor fields are not plant effects
+    assert paper.replace(measurement_delay=0.01).ideal  # sensor fields are not plant effects
 
 
 def test_actuation_uses_the_current_limit_field():
@@ -63,22 +71,25 @@ def test_actuation_uses_the_current_limit_field():
     assert PlantParams.paper().replace(current_limit=1.0).actuation().current_limit == 1.0
 
 
-@pytest.mark.parametrize('change, error', [
-    (dict(m_b=-0.067), ValueError),
-    (dict(I_b=0.0), ValueError),
-    (dict(g=math.nan), ValueError),
-    (dict(rolling_resistance=-0.001), ValueError),
-    (dict(joint_coulomb_friction=math.inf), ValueError),
-    (dict(actuator_time_constant=-0.001), ValueError),
-    (dict(torque_limit=0.0), ValueError),
-    (dict(angle_limit=-1.0), ValueError),
-    (dict(rolling_resistance_speed=0.0), ValueError),
-    (dict(level_offset_x=0.5), ValueError),
-    (dict(measurement_delay=-0.01), ValueError),
-    (dict(motor_chain=1.0), TypeError),
-    (dict(m_b=True), TypeError),
-    (dict(r='0.013'), TypeError),
-])
+@pytest.mark.parametrize(
+    'change, error',
+    [
+        (dict(m_b=-0.067), ValueError),
+        (dict(I_b=0.0), ValueError),
+        (dict(g=math.nan), ValueError),
+        (dict(rolling_resistance=-0.001), ValueError),
+        (dict(joint_coulomb_friction=math.inf), ValueError),
+        (dict(actuator_time_constant=-0.001), ValueError),
+        (dict(torque_limit=0.0), ValueError),
+        (dict(angle_limit=-1.0), ValueError),
+        (dict(rolling_resistance_speed=0.0), ValueError),
+        (dict(level_offset_x=0.5), ValueError),
+        (dict(measurement_delay=-0.01), ValueError),
+        (dict(motor_chain=1.0), TypeError),
+        (dict(m_b=True), TypeError),
+        (dict(r='0.013'), TypeError),
+    ],
+)
 def test_bad_values_are_rejected(change, error):
     with pytest.raises(error):
         PlantParams.paper().replace(**change)
@@ -94,6 +105,5 @@ def test_unknown_names_are_rejected():
 def test_yaml_round_trip(tmp_path):
     hardware = PlantParams.named('hardware')
     path = tmp_path / 'plant.yaml'
-    path.write_text(yaml.safe_dump({'sim': {'ros__parameters': {'plant': hardware.to_mapping()}}}),
-                    encoding='utf-8')
+    path.write_text(yaml.safe_dump({'sim': {'ros__parameters': {'plant': hardware.to_mapping()}}}), encoding='utf-8')
     assert PlantParams.from_yaml(path) == hardware

@@ -1,4 +1,5 @@
 """The full plant against an independent Lagrangian, energy, symmetry, signs, effects and bad input."""
+
 import json
 import math
 import os
@@ -65,10 +66,12 @@ def grad_complex_step(f, z, h=1e-30):
 
 def euler_lagrange_residual(q, qd, qdd, tau, p, h=1e-4):
     """d/dt(dL/dq') - dL/dq - Q along q(t) = q + t q' + t^2/2 q'' (4th-order central difference in t)."""
+
     def momentum(t):
         qt = q + t * qd + 0.5 * t * t * qdd
         qdt = qd + t * qdd
         return grad_complex_step(lambda v: lagrangian(qt, v, p), qdt)
+
     dp_dt = (-momentum(2 * h) + 8 * momentum(h) - 8 * momentum(-h) + momentum(-2 * h)) / (12 * h)
     dL_dq = grad_complex_step(lambda v: lagrangian(v, qd, p), q)
     Q = np.array([0.0, 0.0, tau[0], tau[1]])
@@ -78,12 +81,16 @@ def euler_lagrange_residual(q, qd, qdd, tau, p, h=1e-4):
     return dp_dt - dL_dq - Q, scale
 
 
-@pytest.mark.parametrize('params, tolerance', [
-    (PAPER, 1e-11),
-    (PAPER.replace(I_px=3e-3, I_py=5e-3, I_pz=7e-3), 1e-11),
-    # the printed Table 2 makes M ill-conditioned (cond ~ 1e6) and q'' huge: looser, relative to M q''
-    (PlantParams.printed(), 1e-8),
-], ids=['paper', 'unequal-inertia', 'printed'])
+@pytest.mark.parametrize(
+    'params, tolerance',
+    [
+        (PAPER, 1e-11),
+        (PAPER.replace(I_px=3e-3, I_py=5e-3, I_pz=7e-3), 1e-11),
+        # the printed Table 2 makes M ill-conditioned (cond ~ 1e6) and q'' huge: looser, relative to M q''
+        (PlantParams.printed(), 1e-8),
+    ],
+    ids=['paper', 'unequal-inertia', 'printed'],
+)
 def test_derived_model_satisfies_an_independent_euler_lagrange_residual(params, tolerance):
     for q, qd, tau in random_states(8):
         qdd = accelerations(q, qd, tau, params)
@@ -101,13 +108,17 @@ def test_euler_lagrange_residual_detects_a_small_error():
 def test_mass_matrix_is_the_hessian_of_the_independent_kinetic_energy():
     for q, qd, _ in random_states(4):
         M = mass_matrix(q, PAPER)
-        h = 1e-3   # L is quadratic in q': the central second difference is exact up to rounding
+        h = 1e-3  # L is quadratic in q': the central second difference is exact up to rounding
         H = np.empty((4, 4))
         for i in range(4):
             for j in range(4):
                 ei, ej = np.eye(4)[i] * h, np.eye(4)[j] * h
-                H[i, j] = (lagrangian(q, qd + ei + ej, PAPER) - lagrangian(q, qd + ei - ej, PAPER)
-                           - lagrangian(q, qd - ei + ej, PAPER) + lagrangian(q, qd - ei - ej, PAPER)) / (4 * h * h)
+                H[i, j] = (
+                    lagrangian(q, qd + ei + ej, PAPER)
+                    - lagrangian(q, qd + ei - ej, PAPER)
+                    - lagrangian(q, qd - ei + ej, PAPER)
+                    + lagrangian(q, qd - ei - ej, PAPER)
+                ) / (4 * h * h)
         np.testing.assert_allclose(M, H, rtol=1e-6, atol=1e-9)
         assert np.all(np.linalg.eigvalsh(M) > 0)
 
@@ -115,7 +126,7 @@ def test_mass_matrix_is_the_hessian_of_the_independent_kinetic_energy():
 def test_energy_is_t_plus_v_of_the_independent_lagrangian():
     for q, qd, _ in random_states(4):
         L = lagrangian(q, qd, PAPER)
-        L_rest = lagrangian(q, np.zeros(4), PAPER)          # = -V
+        L_rest = lagrangian(q, np.zeros(4), PAPER)  # = -V
         T = L - L_rest
         assert energy(q, qd, PAPER) == pytest.approx(T - L_rest, rel=1e-12, abs=1e-15)
 
@@ -138,9 +149,11 @@ def test_numba_kernel_agrees_with_numpy_solve():
 
 def test_fallback_without_numba_gives_the_same_accelerations():
     q, qd, tau = next(random_states(1))
-    code = ('import json, numpy as np; from ballplate_sim import plant; '
-            f'a = plant.accelerations({q.tolist()}, {qd.tolist()}, {tau.tolist()}, plant.PlantParams.paper()); '
-            'print(json.dumps([plant.NUMBA_ENABLED, a.tolist()]))')
+    code = (
+        'import json, numpy as np; from ballplate_sim import plant; '
+        f'a = plant.accelerations({q.tolist()}, {qd.tolist()}, {tau.tolist()}, plant.PlantParams.paper()); '
+        'print(json.dumps([plant.NUMBA_ENABLED, a.tolist()]))'
+    )
     env = dict(os.environ, BALLPLATE_NO_NUMBA='1')
     out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True, check=True)
     enabled, a = json.loads(out.stdout)
@@ -153,7 +166,7 @@ def test_theta_y_positive_rolls_ball_to_plus_x_at_five_sevenths_g():
     theta = 0.02
     a = accelerations([0, 0, 0, theta], np.zeros(4), [0, 0], PAPER)
     assert a[0] == pytest.approx(PAPER.A_x * PAPER.m_b * PAPER.g * math.sin(theta), rel=1e-12)
-    solid = PAPER.replace(I_b=0.4 * PAPER.m_b * PAPER.r ** 2)
+    solid = PAPER.replace(I_b=0.4 * PAPER.m_b * PAPER.r**2)
     a_solid = accelerations([0, 0, 0, theta], np.zeros(4), [0, 0], solid)
     assert a_solid[0] == pytest.approx(5 / 7 * 9.81 * math.sin(theta), rel=1e-12)
     assert a[1] == 0.0
@@ -199,9 +212,10 @@ def test_simplified_model_matches_eq17_by_hand():
     m, r, I_b, I_p, g = PAPER.m_b, PAPER.r, PAPER.I_b, PAPER.I_py, PAPER.g
     x, dx, th, dth, tau = 0.05, 0.1, 0.03, -0.4, 0.02
     a = simplified_accelerations([x, 0, 0, th], [dx, 0, 0, dth], [0, tau], PAPER)
-    assert a[0] == pytest.approx((m * x * dth ** 2 + m * g * math.sin(th)) / (m + I_b / r ** 2))
-    assert a[3] == pytest.approx((tau - 2 * m * x * dx * dth + m * g * x * math.cos(th)
-                                  + m * g * r * math.sin(th)) / (m * x ** 2 + I_b + I_p))
+    assert a[0] == pytest.approx((m * x * dth**2 + m * g * math.sin(th)) / (m + I_b / r**2))
+    assert a[3] == pytest.approx(
+        (tau - 2 * m * x * dx * dth + m * g * x * math.cos(th) + m * g * r * math.sin(th)) / (m * x**2 + I_b + I_p)
+    )
 
 
 def test_simplified_model_with_corrected_y_sign_agrees_with_full_model_to_first_order():
@@ -220,22 +234,32 @@ def test_simplified_model_and_full_model_differ_by_the_dropped_coupling():
     simple = simplified_accelerations(np.zeros(4), np.zeros(4), tau, PAPER)
     assert simple[0] == 0.0
     coupling = PAPER.I_b / PAPER.r + PAPER.m_b * PAPER.r
-    assert full[0] == pytest.approx(-coupling * full[3] / (PAPER.m_b + PAPER.I_b / PAPER.r ** 2), rel=1e-12)
+    assert full[0] == pytest.approx(-coupling * full[3] / (PAPER.m_b + PAPER.I_b / PAPER.r**2), rel=1e-12)
 
 
 # ---------------------------------------------------------------- non-ideal effects in the dynamics
 def test_dissipative_forces_are_the_hand_computed_generalised_forces():
-    p = PAPER.replace(rolling_resistance=0.003, rolling_resistance_speed=2e-4,
-                      joint_viscous_friction=0.002, joint_coulomb_friction=0.005, joint_friction_speed=2e-3)
+    p = PAPER.replace(
+        rolling_resistance=0.003,
+        rolling_resistance_speed=2e-4,
+        joint_viscous_friction=0.002,
+        joint_coulomb_friction=0.005,
+        joint_friction_speed=2e-3,
+    )
     q = np.array([0.05, -0.02, 0.03, -0.04])
     qd = np.array([0.03, -0.04, 0.5, -0.2])
     tau = np.array([0.01, 0.02])
     delta = accelerations(q, qd, tau, p) - accelerations(q, qd, tau, PAPER)
     normal = p.m_b * p.g * math.cos(q[2]) * math.cos(q[3])
-    speed = math.sqrt(qd[0] ** 2 + qd[1] ** 2 + 2e-4 ** 2)
-    expected = np.array([-0.003 * normal * qd[0] / speed, -0.003 * normal * qd[1] / speed,
-                         -0.002 * qd[2] - 0.005 * qd[2] / math.hypot(qd[2], 2e-3),
-                         -0.002 * qd[3] - 0.005 * qd[3] / math.hypot(qd[3], 2e-3)])
+    speed = math.sqrt(qd[0] ** 2 + qd[1] ** 2 + 2e-4**2)
+    expected = np.array(
+        [
+            -0.003 * normal * qd[0] / speed,
+            -0.003 * normal * qd[1] / speed,
+            -0.002 * qd[2] - 0.005 * qd[2] / math.hypot(qd[2], 2e-3),
+            -0.002 * qd[3] - 0.005 * qd[3] / math.hypot(qd[3], 2e-3),
+        ]
+    )
     np.testing.assert_allclose(mass_matrix(q, p) @ delta, expected, rtol=1e-9, atol=1e-14)
 
 
@@ -262,15 +286,18 @@ def test_level_offset_makes_a_ball_at_rest_on_the_read_level_plate_accelerate():
 
 
 # ---------------------------------------------------------------- bad input
-@pytest.mark.parametrize('q, qd, tau, error', [
-    ([0, 0, 0], np.zeros(4), [0, 0], ValueError),
-    (np.zeros(4), np.zeros((2, 2)), [0, 0], ValueError),
-    (np.zeros(4), np.zeros(4), [0, 0, 0], ValueError),
-    ([0, 0, math.nan, 0], np.zeros(4), [0, 0], ValueError),
-    (np.zeros(4), [0, math.inf, 0, 0], [0, 0], ValueError),
-    (np.zeros(4), np.zeros(4), [0, 'a'], TypeError),
-    (np.zeros(4), np.zeros(4), None, ValueError),
-])
+@pytest.mark.parametrize(
+    'q, qd, tau, error',
+    [
+        ([0, 0, 0], np.zeros(4), [0, 0], ValueError),
+        (np.zeros(4), np.zeros((2, 2)), [0, 0], ValueError),
+        (np.zeros(4), np.zeros(4), [0, 0, 0], ValueError),
+        ([0, 0, math.nan, 0], np.zeros(4), [0, 0], ValueError),
+        (np.zeros(4), [0, math.inf, 0, 0], [0, 0], ValueError),
+        (np.zeros(4), np.zeros(4), [0, 'a'], TypeError),
+        (np.zeros(4), np.zeros(4), None, ValueError),
+    ],
+)
 def test_bad_state_or_torque_is_rejected(q, qd, tau, error):
     with pytest.raises(error):
         accelerations(q, qd, tau, PAPER)

@@ -1,4 +1,5 @@
 """The simulator's serialised samples and frames, read back with the CDR decoders."""
+
 import numpy as np
 
 from ballplate_common import cdr
@@ -9,12 +10,12 @@ MS = 1_000_000
 
 
 def test_samples_in_order_with_the_ball_measured_one_sample_late():
-    sensor = BallSensor(0.01, delay_s=0.01)            # one sample of delay
+    sensor = BallSensor(0.01, delay_s=0.01)  # one sample of delay
     q1, qd1 = np.array([0.01, -0.02, 0.003, -0.004]), np.array([0.1, -0.2, 0.03, -0.04])
     q2, qd2 = np.array([0.02, -0.03, 0.005, -0.006]), np.array([0.2, -0.3, 0.05, -0.06])
     make_samples(10 * MS, q1, qd1, (0.0, 0.0), clock=True, sensor=sensor, truth=True)
     out = make_samples(20 * MS, q2, qd2, (0.25, -0.5), clock=True, sensor=sensor, truth=True)
-    assert [stream for stream, _ in out] == [CLOCK, BALL, TRUTH, JOINT_STATES]   # joint states last
+    assert [stream for stream, _ in out] == [CLOCK, BALL, TRUTH, JOINT_STATES]  # joint states last
     data = dict(out)
     # /clock: a builtin_interfaces/Time after the 4-byte CDR header
     assert int.from_bytes(data[CLOCK][4:8], 'little') == 0 and int.from_bytes(data[CLOCK][8:12], 'little') == 20 * MS
@@ -53,6 +54,12 @@ def test_frames_hide_the_ball_in_the_given_intervals_start_inclusive():
     for stamp_ns in (499 * MS, 500 * MS, 999 * MS, 1000 * MS):
         image = cdr.decode_image(frames.frame(stamp_ns, q, np.zeros(4)))
         assert (image.stamp_ns, image.frame_id, image.height, image.width, image.encoding, image.step) == (
-            stamp_ns, 'camera', 2, 3, 'bgr8', 9)
+            stamp_ns,
+            'camera',
+            2,
+            3,
+            'bgr8',
+            9,
+        )
     assert [visible for _, visible in camera.calls] == [True, False, False, True]
     assert camera.calls[0][0] == [0.1, 0.0, 0.0, 0.0]

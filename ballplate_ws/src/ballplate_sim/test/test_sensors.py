@@ -1,4 +1,5 @@
 """The simulated ball measurement: delay in whole samples, seeded noise."""
+
 import numpy as np
 import pytest
 
@@ -12,7 +13,7 @@ def test_no_noise_no_delay_is_truth():
 
 
 def test_delay_rounds_to_samples():
-    s = BallSensor(0.01, delay_s=0.021)                # 2 samples
+    s = BallSensor(0.01, delay_s=0.021)  # 2 samples
     out = [s.measure(k * 0.01, [k, 0], [0, 0]) for k in range(5)]
     assert [o[0] for o in out] == pytest.approx([0.0, 0.0, 0.0, 0.01, 0.02])
     assert out[4][1][0] == 2

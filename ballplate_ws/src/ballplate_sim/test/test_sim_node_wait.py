@@ -1,5 +1,6 @@
 """The simulator node's wait lists (wait_for.readers / wait_for.writers), as real processes on DDS
 over loopback in a domain of the test's own."""
+
 from __future__ import annotations
 
 import subprocess
@@ -13,7 +14,7 @@ pytestmark = pytest.mark.integration
 
 SIM = [sys.executable, '-m', 'ballplate_sim.sim_node', '--ros-args']
 
-READER = r'''
+READER = r"""
 import sys, time
 import rclpy
 from sensor_msgs.msg import JointState
@@ -25,31 +26,51 @@ deadline = time.monotonic() + 60
 while rclpy.ok() and len(got) < int(sys.argv[1]) and time.monotonic() < deadline:
     rclpy.spin_once(node, timeout_sec=0.1)
 print('received', len(got), flush=True)
-'''
+"""
 
 
-@pytest.mark.parametrize('param, entry, message', [
-    ('wait_for.readers', 'plate/joint_states', "'plate/joint_states' is not TOPIC:COUNT"),
-    ('wait_for.writers', 'plate/effort_command:-2', "'plate/effort_command:-2': COUNT must be >= 0"),
-    ('wait_for.readers', 'plate joint:1', "'plate joint:1': 'plate joint' is not a valid topic name"),
-])
+@pytest.mark.parametrize(
+    'param, entry, message',
+    [
+        ('wait_for.readers', 'plate/joint_states', "'plate/joint_states' is not TOPIC:COUNT"),
+        ('wait_for.writers', 'plate/effort_command:-2', "'plate/effort_command:-2': COUNT must be >= 0"),
+        ('wait_for.readers', 'plate joint:1', "'plate joint:1': 'plate joint' is not a valid topic name"),
+    ],
+)
 def test_a_bad_entry_exits_2_naming_it(param, entry, message):
-    proc = subprocess.run(SIM + ['-p', f'{param}:=["/clock:1", "{entry}"]'], env=graph_env(),
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        SIM + ['-p', f'{param}:=["/clock:1", "{entry}"]'], env=graph_env(), capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert f'sim: error: {param}: {message}' in proc.stderr, proc.stderr[-2000:]
 
 
-@pytest.mark.parametrize('ros_args, topic', [
-    ([], '/plate/joint_states'),
-    (['-r', '__ns:=/rig'], '/rig/plate/joint_states'),                 # relative: in the node's namespace
-    (['-r', 'plate/joint_states:=/elsewhere/joints'], '/elsewhere/joints'),   # the node's own remapping
-], ids=['root', 'namespace', 'remapped'])
+@pytest.mark.parametrize(
+    'ros_args, topic',
+    [
+        ([], '/plate/joint_states'),
+        (['-r', '__ns:=/rig'], '/rig/plate/joint_states'),  # relative: in the node's namespace
+        (['-r', 'plate/joint_states:=/elsewhere/joints'], '/elsewhere/joints'),  # the node's own remapping
+    ],
+    ids=['root', 'namespace', 'remapped'],
+)
 def test_an_unmet_list_times_out_naming_what_is_missing(ros_args, topic):
-    proc = subprocess.run(SIM + ros_args + ['-p', 'wait_for.readers:=["plate/joint_states:1", "/clock:0"]',
-                                            '-p', 'wait_for.writers:=["plate/effort_command:0"]',
-                                            '-p', 'startup_timeout:=1.0'],
-                          env=graph_env(), capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        SIM
+        + ros_args
+        + [
+            '-p',
+            'wait_for.readers:=["plate/joint_states:1", "/clock:0"]',
+            '-p',
+            'wait_for.writers:=["plate/effort_command:0"]',
+            '-p',
+            'startup_timeout:=1.0',
+        ],
+        env=graph_env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert f'graph not ready after 1 s: {topic} has 0 of 1 readers\n' in proc.stderr, proc.stderr[-2000:]
     assert f'waiting for {topic}:1 readers, /clock:0 readers, ' in proc.stderr, proc.stderr[-2000:]
@@ -62,14 +83,28 @@ def test_the_lists_replace_the_reader_counts():
     env = graph_env()
     reader = subprocess.Popen([sys.executable, '-c', READER, '6'], env=env, stdout=subprocess.PIPE, text=True)
     try:
-        sim = subprocess.run(SIM + ['-p', 'wait_for.readers:=["plate/joint_states:1"]', '-p', 'duration:=0.05',
-                                    '-p', 'on_missing_command:=zero', '-p', 'command_timeout:=0.01'],
-                             env=env, capture_output=True, text=True, timeout=120)
+        sim = subprocess.run(
+            SIM
+            + [
+                '-p',
+                'wait_for.readers:=["plate/joint_states:1"]',
+                '-p',
+                'duration:=0.05',
+                '-p',
+                'on_missing_command:=zero',
+                '-p',
+                'command_timeout:=0.01',
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         out = reader.communicate(timeout=60)[0]
     finally:
         if reader.poll() is None:
             reader.kill()
     assert sim.returncode == 0, sim.stderr[-2000:]
     assert 'waiting for /plate/joint_states:1 readers\n' in sim.stderr, sim.stderr[-2000:]
-    assert "finished: 0.05 s simulated" in sim.stderr and "'steps': 5," in sim.stderr, sim.stderr[-2000:]
+    assert 'finished: 0.05 s simulated' in sim.stderr and "'steps': 5," in sim.stderr, sim.stderr[-2000:]
     assert out.strip() == 'received 6'

@@ -1,4 +1,5 @@
 """What the simulator checks of its parameters beyond their ranges, and its end-of-run figures."""
+
 import pytest
 
 from ballplate_sim.sim_params import check_camera_rate, parse_intervals, steps_per_period
@@ -8,8 +9,12 @@ from ballplate_sim.sim_report import latency_report, timing_summary
 def test_hidden_ball_intervals():
     assert parse_intervals('', 'camera.hide_ball') == []
     assert parse_intervals(' 1:2.5, 3:4 ,', 'camera.hide_ball') == [(1.0, 2.5), (3.0, 4.0)]
-    for bad, message in (('1-2', "'1-2' is not start:end"), ('2:1', "'2:1' needs 0 <= start < end"),
-                         ('-1:1', 'needs 0 <= start'), ('1:inf', 'needs 0 <= start')):
+    for bad, message in (
+        ('1-2', "'1-2' is not start:end"),
+        ('2:1', "'2:1' needs 0 <= start < end"),
+        ('-1:1', 'needs 0 <= start'),
+        ('1:inf', 'needs 0 <= start'),
+    ):
         with pytest.raises(ValueError, match=message):
             parse_intervals(bad, 'camera.hide_ball')
 
@@ -22,7 +27,7 @@ def test_the_control_period_is_a_whole_number_of_plant_steps():
 
 
 def test_the_frame_rate_stays_within_the_plant_step_rate():
-    check_camera_rate(1000.0, 1e-3)                  # one frame per step: still each on its own
+    check_camera_rate(1000.0, 1e-3)  # one frame per step: still each on its own
     with pytest.raises(ValueError, match='camera.rate 1001.0 Hz exceeds the plant step rate 1/dt = 1000 Hz'):
         check_camera_rate(1001.0, 1e-3)
 
@@ -33,11 +38,17 @@ def test_timing_summary_in_ms():
     text = timing_summary([0.001, 0.002, 0.003], [0.0001, 0.0002, 0.0003], [], [])
     assert text == '; graph answer p50 2.00 ms, p99 2.98 ms; integration p50 0.200 ms'
     assert timing_summary([], [], [0.004], [0.005]) == (
-        '; frame render+publish p50 4.000 ms, p99 4.000 ms; frame-to-estimate p50 5.00 ms, p99 5.00 ms')
+        '; frame render+publish p50 4.000 ms, p99 4.000 ms; frame-to-estimate p50 5.00 ms, p99 5.00 ms'
+    )
 
 
 def test_latency_report_in_ms():
     report = latency_report([1_000_000, 2_000_000, 3_000_000, 4_000_000, 10_000_000])
     # sorted 1, 2, 3, 4, 10 ms: p50 the middle one; p90 at rank 3.6 = 4 + 0.6 * 6 = 7.6
-    assert report == {'samples': 5, 'p50_ms': 3.0, 'p90_ms': pytest.approx(7.6), 'p99_ms': pytest.approx(9.76),
-                      'max_ms': 10.0}
+    assert report == {
+        'samples': 5,
+        'p50_ms': 3.0,
+        'p90_ms': pytest.approx(7.6),
+        'p99_ms': pytest.approx(9.76),
+        'max_ms': 10.0,
+    }
