@@ -213,6 +213,7 @@ class _LevelWriter(Writer):
     def __init__(self, *args, level: int | None = None, **kwargs):
         super().__init__(*args, **kwargs)
         self._compression_type = kwargs.get('compression', CompressionType.ZSTD)
+        self._compress: Callable[[bytes], bytes] | None = None  #: None: chunks stored uncompressed
         self.set_level(level)
         self.compress_s = 0.0  #: CPU seconds spent compressing chunks (this thread)
 
@@ -276,9 +277,10 @@ class _LevelWriter(Writer):
 def _check_level(compression: str, level: int | None) -> None:
     if level is None:
         return
-    low, high = {'zstd': ZSTD_LEVELS, 'lz4': LZ4_LEVELS}.get(compression, (None, None))
-    if low is None:
+    levels = {'zstd': ZSTD_LEVELS, 'lz4': LZ4_LEVELS}.get(compression)
+    if levels is None:
         raise ValueError(f'compression {compression!r} has no level')
+    low, high = levels
     if isinstance(level, bool) or not isinstance(level, int) or not low <= level <= high:
         raise ValueError(f'{compression} level must be an integer in [{low}, {high}], got {level!r}')
 
