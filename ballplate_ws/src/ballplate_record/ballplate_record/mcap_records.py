@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import io
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +27,7 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
+    McapRecord,
     Message,
     MessageIndex,
     Metadata,
@@ -84,15 +85,17 @@ class LostChunk:
     length: int = 0  #: bytes skipped
 
     def describe(self, channels: dict[int, Channel] | None = None) -> str:
-        span = (
-            'times unknown'
-            if self.start_ns is None
-            else f'log time {self.start_ns * 1e-9:.3f}-{self.end_ns * 1e-9:.3f} s'
-        )
-        counts = ', '.join(
-            f'{(channels or {}).get(c).topic if (channels or {}).get(c) else f"channel {c}"}: {n}'
-            for c, n in sorted(self.messages.items())
-        )
+        # the end can be unknown while the start is not: a lost chunk closed by the next chunk
+        # (not by a message) spans from the last message read to an unknown time
+        end = '?' if self.end_ns is None else f'{self.end_ns * 1e-9:.3f}'
+        span = 'times unknown' if self.start_ns is None else f'log time {self.start_ns * 1e-9:.3f}-{end} s'
+        known = channels or {}
+
+        def name(c: int) -> str:
+            channel = known.get(c)
+            return channel.topic if channel else f'channel {c}'
+
+        counts = ', '.join(f'{name(c)}: {n}' for c, n in sorted(self.messages.items()))
         return (
             f'unreadable chunk at byte {self.offset} ({span}; '
             + (f'{sum(self.messages.values())} messages: {counts}' if self.messages else 'message count unknown')
@@ -114,29 +117,29 @@ class RawBag:
 
 _FOOTER_BODY = 8 + 8 + 4  # summary_start, summary_offset_start, summary_crc
 _FOOTER_RECORD = 1 + 8 + _FOOTER_BODY
-_RECORD_TYPES = {
-    Opcode.HEADER: Header,
-    Opcode.SCHEMA: Schema,
-    Opcode.CHANNEL: Channel,
-    Opcode.MESSAGE: Message,
-    Opcode.CHUNK: Chunk,
-    Opcode.MESSAGE_INDEX: MessageIndex,
-    Opcode.CHUNK_INDEX: ChunkIndex,
-    Opcode.METADATA: Metadata,
-    Opcode.METADATA_INDEX: MetadataIndex,
-    Opcode.STATISTICS: Statistics,
-    Opcode.ATTACHMENT: Attachment,
-    Opcode.ATTACHMENT_INDEX: AttachmentIndex,
-    Opcode.SUMMARY_OFFSET: SummaryOffset,
-    Opcode.DATA_END: DataEnd,
-    Opcode.FOOTER: Footer,
+# Each record type's reader, from its body: a Message's data runs to the end of the body, so its
+# reader needs the length; the other types' readers take the stream only.
+_RECORD_READERS: dict[int, Callable[[ReadDataStream, int], McapRecord]] = {
+    Opcode.HEADER: lambda s, _: Header.read(s),
+    Opcode.SCHEMA: lambda s, _: Schema.read(s),
+    Opcode.CHANNEL: lambda s, _: Channel.read(s),
+    Opcode.MESSAGE: Message.read,
+    Opcode.CHUNK: lambda s, _: Chunk.read(s),
+    Opcode.MESSAGE_INDEX: lambda s, _: MessageIndex.read(s),
+    Opcode.CHUNK_INDEX: lambda s, _: ChunkIndex.read(s),
+    Opcode.METADATA: lambda s, _: Metadata.read(s),
+    Opcode.METADATA_INDEX: lambda s, _: MetadataIndex.read(s),
+    Opcode.STATISTICS: lambda s, _: Statistics.read(s),
+    Opcode.ATTACHMENT: lambda s, _: Attachment.read(s),
+    Opcode.ATTACHMENT_INDEX: lambda s, _: AttachmentIndex.read(s),
+    Opcode.SUMMARY_OFFSET: lambda s, _: SummaryOffset.read(s),
+    Opcode.DATA_END: lambda s, _: DataEnd.read(s),
+    Opcode.FOOTER: lambda s, _: Footer.read(s),
 }
 
 
 def _parse(opcode: int, body: bytes):
-    stream = ReadDataStream(io.BytesIO(body))
-    cls = _RECORD_TYPES[opcode]
-    return cls.read(stream, len(body)) if cls is Message else cls.read(stream)
+    return _RECORD_READERS[opcode](ReadDataStream(io.BytesIO(body)), len(body))
 
 
 def _footer(f, size: int) -> tuple[int, int] | None:
@@ -231,12 +234,12 @@ def read_records(
         if summary_start:
             raw.schemas, raw.channels, chunk_offsets, raw.statistics = _summary(f, summary_start, footer_at)
 
-    def iterate():
+    def iterate() -> Iterator[tuple[Channel, Message]]:
         offset = len(MAGIC)
         lost: LostChunk | None = None  # the lost chunk whose message indexes may follow
-        last_ns = None  # log time of the last message read
+        last_ns: int | None = None  # log time of the last message read
 
-        def take(record):
+        def take(record: McapRecord) -> Channel | None:
             """A Channel or Schema goes into raw; a Message -> its channel when it is to be yielded
             (None for an unknown channel, counted, or an unwanted topic)."""
             nonlocal last_ns
@@ -254,7 +257,7 @@ def read_records(
                     return channel
             return None
 
-        def close_lost(next_ns):
+        def close_lost(next_ns: int | None) -> None:
             nonlocal lost
             if lost is not None and lost.start_ns is None:
                 lost.start_ns, lost.end_ns = last_ns, next_ns
@@ -265,7 +268,7 @@ def read_records(
                 f.seek(offset)
                 opcode, length = struct.unpack('<BQ', f.read(9))
                 end = offset + 9 + length
-                if opcode not in _RECORD_TYPES or end > data_end:
+                if opcode not in _RECORD_READERS or end > data_end:
                     resume = next((o for o in chunk_offsets if o > offset), None)
                     if footer is None and resume is None:
                         break  # a cut: truncated, as before
@@ -333,10 +336,11 @@ def read_records(
                     continue
                 if isinstance(record, Message):
                     close_lost(record.log_time)
-                if isinstance(record, (Message, Channel, Schema)):
                     channel = take(record)
                     if channel is not None:
                         yield channel, record
+                elif isinstance(record, (Channel, Schema)):
+                    take(record)
                 elif isinstance(record, Metadata):
                     raw.metadata[record.name] = dict(record.metadata)
                 elif isinstance(record, Statistics):

@@ -195,3 +195,33 @@ def test_writer_rejects_bad_options(tmp_path):
         BagWriter(tmp_path / 'a.mcap', compression='gzip')
     with pytest.raises(ValueError, match='chunk_interval_s'):
         BagWriter(tmp_path / 'b.mcap', chunk_interval_s=0.0)
+
+
+def test_damaged_framing_before_a_readable_chunk_is_described_with_an_open_end(tmp_path):
+    # 99 messages 1/64 s apart (exact in binary), chunks closing every 33 (0.5 s old)
+    path = tmp_path / 'framing.mcap'
+    clock = FakeClock()
+    bag = BagWriter(path, chunk_interval_s=0.5, clock=clock)
+    ch = bag.add_topic('/js', 'sensor_msgs/msg/JointState', full_message_definition('sensor_msgs/msg/JointState'))
+    for k in range(99):
+        clock.now = k / 64
+        bag.write(ch, serialize_message(JointState()), log_time_ns=k * 15_625_000, sequence=k)
+    bag.finish()
+    chunks = make_reader(open(path, 'rb')).get_summary().chunk_indexes
+    assert len(chunks) == 3
+    data = bytearray(path.read_bytes())
+    damaged = chunks[1].chunk_start_offset
+    data[damaged] = 0xFF  # no such opcode: the reader resumes at the next chunk of the summary
+    path.write_bytes(bytes(data))
+    raw, messages = read_records(path)
+    assert [m.sequence for _, m in messages] == list(range(33)) + list(range(66, 99))
+    (lost,) = raw.lost_chunks
+    # the lost range starts at the last message read, 32/64 s; the next chunk closes it, not a
+    # message, so its end is unknown
+    assert (lost.offset, lost.start_ns, lost.end_ns) == (damaged, 500_000_000, None)
+    assert lost.length == chunks[2].chunk_start_offset - damaged
+    length = int.from_bytes(data[damaged + 1 : damaged + 9], 'little')
+    assert lost.describe(raw.channels) == (
+        f'unreadable chunk at byte {damaged} (log time 0.500-? s; message count unknown): '
+        f'damaged record framing (opcode 0xff, length {length})'
+    )
