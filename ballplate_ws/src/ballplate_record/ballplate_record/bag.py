@@ -22,9 +22,10 @@ Topic layouts read here (the contract; see docs/recording.md):
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from mcap_ros2.decoder import DecoderFactory
@@ -142,7 +143,7 @@ def load_run(path: str | Path) -> RunData:
         raise BagError(f'{path}: no such file')
     raw, messages = read_records(path)
     factory = DecoderFactory()
-    decoders: dict[int, object] = {}
+    decoders: dict[int, Callable[[bytes], Any]] = {}  #: channel id -> CDR bytes to a message
     rows: dict[str, dict[str, list]] = {}
     counts: dict[str, int] = {}
 
@@ -245,7 +246,7 @@ def load_run(path: str | Path) -> RunData:
 FRAME_TOPICS = (itf.TOPIC_IMAGE, itf.TOPIC_CAMERA_INFO)
 
 
-def frame_check(stamps_ns: np.ndarray, rate_hz: float | None = None) -> dict:
+def frame_check(stamps_ns: np.ndarray, rate_hz: float | None = None) -> dict[str, Any]:
     """Frames expected from the stamps of a fixed-rate stream against those recorded, and the
     gaps: ``{'recorded', 'expected', 'missing', 'period_s', 'gaps': [[after_s, before_s, n]]}``
     (times in s of the stamps, absolute; the caller shifts them).
@@ -259,7 +260,7 @@ def frame_check(stamps_ns: np.ndarray, rate_hz: float | None = None) -> dict:
     less than a quarter period).
     """
     t = np.unique(np.asarray(stamps_ns, dtype=np.int64))
-    out = {'recorded': int(t.size), 'expected': int(t.size), 'missing': 0, 'period_s': None, 'gaps': []}
+    out: dict[str, Any] = {'recorded': int(t.size), 'expected': int(t.size), 'missing': 0, 'period_s': None, 'gaps': []}
     if t.size < 3:
         return out
     dt = np.diff(t).astype(float)
