@@ -47,8 +47,8 @@ def scenario_kind(scenario: str) -> str:
 
 def reference_at(run: RunData, t: np.ndarray) -> np.ndarray | None:
     """(N, 2) reference position at absolute times t (linear interpolation), NaN outside."""
-    refs = [run.get(TOPIC_REFERENCE[a]) for a in ('x', 'y')]
-    if any(r is None or len(r) == 0 for r in refs):
+    refs = [r for r in (run.get(TOPIC_REFERENCE[a]) for a in ('x', 'y')) if r is not None and len(r) > 0]
+    if len(refs) != 2:
         return None
     cols = []
     for ref in refs:
@@ -116,12 +116,13 @@ def analyse(
     # to ball/state in an ideal simulation, not behind a camera or a noisy sensor), else on
     # ball/state; the other one goes under 'measured' / 'ground_truth'.
     gt = run.get(TOPIC_GROUND_TRUTH)
-    primary_is_truth = gt is not None and len(gt) >= 2
-    t, p, p_d = aligned(gt if primary_is_truth else ball)
+    primary = gt if gt is not None and len(gt) >= 2 else ball
+    primary_is_truth = primary is not ball
+    t, p, p_d = aligned(primary)
     if t.size < 2:
         raise BagError(f'{run.path}: ball state and the reference do not overlap in time')
     t0 = float(t[0])
-    context = {k: meta[k] for k in METADATA_KEYS if k in meta}
+    context: dict[str, Any] = {k: meta[k] for k in METADATA_KEYS if k in meta}  # compute_metrics' **context
     context['scenario'] = scenario
     if steady_from_s is None and scenario in SCENARIO_DEFS:
         # the scenario's window, scaled like the headless runner's when the run was shortened
@@ -130,13 +131,12 @@ def analyse(
         if run_s < sc.duration_s - 1e-6:
             sc = sc.with_overrides(duration_s=round(run_s, 6))
         steady_from_s = sc.steady_state_from_s
-    kwargs = dict(radius_m=radius_m) if radius_m is not None else {}
-    result = M.compute_metrics(t - t0, p, p_d, kind, steady_from_s, **kwargs, **context)
+    result = M.compute_metrics(t - t0, p, p_d, kind, steady_from_s, radius_m=radius_m, **context)
     result['metrics_from'] = TOPIC_GROUND_TRUTH if primary_is_truth else TOPIC_BALL_STATE
     if primary_is_truth:
         tb, pb, pdb = aligned(ball)
         if tb.size >= 2:
-            result['measured'] = M.compute_metrics(tb - t0, pb, pdb, kind, steady_from_s, **kwargs)
+            result['measured'] = M.compute_metrics(tb - t0, pb, pdb, kind, steady_from_s, radius_m=radius_m)
     start_ns = run.origin_ns + round(t0 * 1e9)
     result.update(bag=str(run.path), truncated=run.truncated, missing_topics=run.missing, start_time_ns=start_ns)
     result.update(integrity(run, start_ns))
@@ -260,12 +260,13 @@ def run_series(run: RunData, aligned: dict[str, Any]) -> dict[str, np.ndarray]:
     if joints is not None and len(joints) >= 2:
         series['plate_angle'] = on_t(joints, 'theta')
     internals = [run.get(TOPIC_INTERNALS[a]) for a in 'xy']
-    present = [s is not None and len(s) >= 2 for s in internals]
-    if any(present):
+    present = [s if s is not None and len(s) >= 2 else None for s in internals]
+    if any(s is not None for s in present):
         nan = np.full(t_abs.shape, np.nan)
 
         def column(i: int, key: str) -> np.ndarray:  # an axis without internals plots as a gap
-            return on_t(internals[i], key) if present[i] else nan
+            s = present[i]
+            return on_t(s, key) if s is not None else nan
 
         series['tau_afl'] = np.column_stack([column(i, 'tau_afl') for i in range(2)])
         series['tau_nn'] = np.column_stack([column(i, 'tau_nn') for i in range(2)])
