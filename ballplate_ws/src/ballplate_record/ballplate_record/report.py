@@ -77,15 +77,16 @@ def _slug(text: str) -> str:
     return re.sub(r'[^A-Za-z0-9_.-]+', '_', text).strip('_') or 'run'
 
 
-def default_labels(bags: list[Path], metadata: list[dict]) -> list[str]:
+def default_labels(bags: list[Path], metadata: list[dict[str, str]]) -> list[str]:
     """controller[/profile] from the bag's metadata, else the bag's directory or file name;
     made unique by suffixes."""
     labels = []
     for bag, meta in zip(bags, metadata, strict=True):
-        parts = [meta.get(k) for k in ('controller', 'profile') if meta.get(k)]
+        parts = [meta[k] for k in ('controller', 'profile') if meta.get(k)]
         name = '-'.join(parts) if parts else (bag.parent.name if bag.stem == 'run' else bag.stem)
         labels.append(_slug(name))
-    out, seen = [], {}
+    out: list[str] = []
+    seen: dict[str, int] = {}  #: label -> how many of its runs are numbered so far
     for label in labels:
         if labels.count(label) > 1:
             seen[label] = seen.get(label, 0) + 1
@@ -279,23 +280,25 @@ def _cell(value: Any, scale: float | None) -> str:
 
 
 def markdown(runs: list[RunReport], figures: list[str], notes: list[str], out: Path) -> str:
-    good = [r for r in runs if r.metrics is not None]
+    analysed = [(r, r.metrics) for r in runs if r.metrics is not None]
+    good = [r for r, _ in analysed]
+    table = [m for _, m in analysed]  #: the metrics of the good runs, in their order
     lines = ['# Run report', '']
     if good:
         lines += ['| | ' + ' | '.join(r.label for r in good) + ' |', '|---|' + '---|' * len(good)]
         for key, label in CONTEXT_ROWS:
-            lines.append(f'| {label} | ' + ' | '.join(_cell(r.metrics.get(key), None) for r in good) + ' |')
+            lines.append(f'| {label} | ' + ' | '.join(_cell(m.get(key), None) for m in table) + ' |')
         for key, label, scale in TABLE_ROWS:
-            if all(r.metrics.get(key) is None for r in good):
+            if all(m.get(key) is None for m in table):
                 continue
-            lines.append(f'| {label} | ' + ' | '.join(_cell(r.metrics.get(key), scale) for r in good) + ' |')
-        lines.append('| truncated | ' + ' | '.join(str(r.metrics['truncated']).lower() for r in good) + ' |')
+            lines.append(f'| {label} | ' + ' | '.join(_cell(m.get(key), scale) for m in table) + ' |')
+        lines.append('| truncated | ' + ' | '.join(str(m['truncated']).lower() for m in table) + ' |')
         lines += ['', 'Bags:', '']
         lines += [f'- **{r.label}**: `{r.bag}` (metrics: `{r.label}/metrics.json`)' for r in good]
-    failed = [r for r in runs if r.error]
+    failed = [(r.bag, r.error) for r in runs if r.error]
     if failed:
         lines += ['', '## Not analysed', '']
-        lines += [f'- `{r.bag}`: {r.error.removeprefix(f"{r.bag}: ")}' for r in failed]
+        lines += [f'- `{bag}`: {error.removeprefix(f"{bag}: ")}' for bag, error in failed]
     run_notes = [f'{r.label}: {n}' for r in good for n in r.notes]
     if run_notes or notes:
         lines += ['', '## Notes', '']
@@ -328,7 +331,7 @@ def build_report(
     return runs
 
 
-def load_metadata(bag: Path) -> dict:
+def load_metadata(bag: Path) -> dict[str, str]:
     """The 'ballplate' metadata record (labels), without decoding messages."""
     from .bag import read_records
 
