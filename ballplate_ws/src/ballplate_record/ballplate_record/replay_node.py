@@ -8,6 +8,7 @@ bag and checks the options first.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -35,7 +36,7 @@ WATCHDOG_S = 0.005
 
 
 def qos_profile(q: ReplayQos) -> QoSProfile:
-    kwargs = dict(
+    kwargs: dict[str, Any] = dict(  # QoSProfile's keyword arguments
         history=HistoryPolicy.KEEP_LAST,
         depth=q.depth,
         reliability=(ReliabilityPolicy.RELIABLE if q.reliability == 'reliable' else ReliabilityPolicy.BEST_EFFORT),
@@ -156,7 +157,7 @@ class ReplayNode(Node):
         for pub in self.pubs.values():
             pub.wait_for_all_acked(timeout=_duration(1.0))
         self.get_logger().info(
-            f'replay finished: {self.published} messages in {time.monotonic() - self.gate.started_at:.2f} s'
+            f'replay finished: {self.published} messages in {self.gate.elapsed(time.monotonic()):.2f} s'
         )
         self.done = True
 
@@ -168,7 +169,7 @@ class ReplayNode(Node):
     def _tick(self) -> None:
         if self.done or not self._started():
             return
-        for msg in self.timed.due(time.monotonic() - self.gate.started_at):
+        for msg in self.timed.due(self.gate.elapsed(time.monotonic())):
             self._publish(msg)
         if self.timed.done:
             self._finish()
@@ -200,7 +201,7 @@ class ReplayNode(Node):
             return
         now = time.monotonic()
         waiting = self.lockstep.waiting
-        if self.lockstep.timed_out(now):
+        if waiting is not None and self.lockstep.timed_out(now):
             got = sorted(waiting.got)
             self._fail(
                 f'step t={waiting.step.time_ns * 1e-9:.3f} s: {len(got)} of {self.opts.answers} '

@@ -139,6 +139,12 @@ class StartGate:
     def started(self) -> bool:
         return self.started_at is not None
 
+    def elapsed(self, now: float) -> float:
+        """Wall seconds from the start to `now`; only once started."""
+        if self.started_at is None:
+            raise RuntimeError('the replay has not started: no time since its start')
+        return now - self.started_at
+
     def update(self, now: float, ready: bool) -> str:
         """START the first time the graph has been ready for settle_s (and on every call after);
         TIMEOUT once past the start-up timeout without starting; else WAIT."""
@@ -188,7 +194,7 @@ class Waiting:
     step: ReplayMessage
     sent: float  #: wall time it was last (re-)sent
     first: float  #: wall time it was first sent
-    got: set  #: distinct joint names answered so far
+    got: set[str]  #: distinct joint names answered so far
 
 
 class LockstepSchedule:
