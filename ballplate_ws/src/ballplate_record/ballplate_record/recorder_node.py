@@ -124,7 +124,7 @@ def parse_run_metadata(items) -> dict[str, str]:
 
 
 class Recorder(Node):
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__('recorder')
         output = declare(self, 'output', '', 'The .mcap file to write (required).', read_only=True)
         if not output:
@@ -325,20 +325,20 @@ class Recorder(Node):
             return topic in self._topics or topic.lstrip('/') in self._topics
         return self._include_hidden or topic not in HIDDEN_TOPICS
 
-    def _take_census(self) -> None:
-        new = self._census.observe(self.get_node_names_and_namespaces())
+    def _take_census(self, census: census_mod.GraphCensus) -> None:
+        new = census.observe(self.get_node_names_and_namespaces())
         for node, reason in new:
             self.get_logger().error(
                 f'foreign node in the recorded graph: {node} ({reason}); '
-                f'expected only {", ".join(sorted(self._census.expected))}'
+                f'expected only {", ".join(sorted(census.expected))}'
             )
         if new:  # on record at once: a recorder killed later still leaves the evidence
-            self.bag.add_metadata(census_mod.METADATA_NAME, self._census.metadata())
+            self.bag.add_metadata(census_mod.METADATA_NAME, census.metadata())
 
     def _discover(self) -> None:
         self._check_gate()
         if self._census is not None:
-            self._take_census()
+            self._take_census(self._census)
         for topic, types in self.get_topic_names_and_types():
             if topic in self._skipped or not self._wanted(topic):
                 continue
