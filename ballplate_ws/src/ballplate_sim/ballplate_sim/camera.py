@@ -301,6 +301,7 @@ class VirtualCamera:
         key = self.model.project(self._plate_pts[: self._plate_splits[0]] @ R.T)
         if (
             self._bg is not None
+            and self._bg_key is not None
             and key.shape == self._bg_key.shape
             and np.max(np.abs(key - self._bg_key)) <= self.config.background_tolerance_px
         ):
@@ -451,7 +452,9 @@ def _ball_kernel_loops(roi, rays, cam, r, focal, light, bgr, ambient, diffuse, s
                 roi[i, j, ch] = min(max(value + 0.5, 0.0), 255.0)
 
 
-try:  # numba is in the project environment; the numpy kernel is the fallback and the reference
+_ball_kernel_numba: Any  # the compiled kernel, or None: numba is in the project environment; the
+# numpy kernel is the fallback and the reference
+try:
     import numba as _numba
 
     _ball_kernel_numba = _numba.njit(cache=True, nogil=True)(_ball_kernel_loops)
@@ -460,14 +463,14 @@ except Exception:  # pragma: no cover - numba missing or broken
 
 
 def _state(values: Sequence[float] | None, name: str) -> tuple[float, float, float, float]:
+    state: tuple[float, ...] | None = None
     try:
-        if isinstance(values, np.ndarray) and values.shape != (4,):
-            raise TypeError
-        state = tuple(float(v) for v in values)
+        if values is not None and not (isinstance(values, np.ndarray) and values.shape != (4,)):
+            state = tuple(float(v) for v in values)
     except TypeError:
         state = None
     if state is None or len(state) != 4:
         raise ValueError(f'{name} must be [x, y, theta_x, theta_y] (4 values), got {values!r}')
     if not all(math.isfinite(v) for v in state):
         raise ValueError(f'{name} must be finite, got {list(state)}')
-    return state
+    return state[0], state[1], state[2], state[3]

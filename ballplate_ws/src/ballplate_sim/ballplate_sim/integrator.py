@@ -212,6 +212,8 @@ class PlantSim:
     def _motor_chain(self, tau: np.ndarray) -> tuple[float, float]:
         """Delivered plate torques for commanded (tau_x, tau_y) at the present plate angles."""
         act = self._actuation
+        if act is None:
+            raise RuntimeError('the motor chain needs the actuation parameters (params.motor_chain)')
         theta_x, theta_y = self._s[2], self._s[3]
         limit_units = int(act.current_limit / CURRENT_UNIT_A + 1e-9)
         delivered = []

@@ -35,13 +35,14 @@ __all__ = ['PlantParams', 'accelerations', 'energy', 'mass_matrix', 'NUMBA_ENABL
 
 # ----------------------------------------------------------------------------- numba or not
 NUMBA_ENABLED = False
+_numba: Any = None  # the numba module when enabled
 if os.environ.get('BALLPLATE_NO_NUMBA', '') not in ('1', 'true', 'yes'):
     try:
         import numba as _numba
 
         NUMBA_ENABLED = True
     except ImportError:  # pragma: no cover - numba is in the venv
-        _numba = None
+        pass
 
 
 def jit(func):

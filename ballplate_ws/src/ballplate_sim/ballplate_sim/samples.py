@@ -34,7 +34,7 @@ def make_samples(
     stamp_ns: int,
     q: np.ndarray,
     qd: np.ndarray,
-    tau_applied: Sequence[float],
+    tau_applied: Sequence[float] | np.ndarray,
     *,
     clock: bool,
     sensor: BallSensor | None,

@@ -32,6 +32,7 @@ import json
 import math
 import time
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -62,6 +63,11 @@ from ballplate_sim.scheduler import (
 from ballplate_sim.sensors import BallSensor
 from ballplate_sim.sim_params import declare_sim_params
 from ballplate_sim.sim_report import latency_report, timing_summary
+
+if TYPE_CHECKING:
+    from rclpy.publisher import Publisher
+
+    from ballplate_sim.camera import VirtualCamera
 
 COMMAND_QOS = stream_qos()
 #: rejections for a stamp that answers no current sample (lockstep: a late answer, not an error)
@@ -95,7 +101,10 @@ class SimNode(Node):
         self.sensor = BallSensor.from_params(self.params, cfg.period, np.random.default_rng(cfg.seed))
         # real time: the current sample or the one before; lockstep: exactly the step's stamp
         self.gate = CommandGate(JOINTS, window=1 if lockstep else 2)
-        self.camera = None
+        self.camera: VirtualCamera | None = None
+        self.pub_image: Publisher | None = None
+        self.pub_info: Publisher | None = None
+        self.last_frame: tuple[bytes, bytes] | None = None  # (image, camera_info), serialised, for re-sends
         if cfg.camera_enable:
             self._setup_camera()
 
@@ -170,6 +179,7 @@ class SimNode(Node):
         # The simulator is the clock source: its own timers run on the steady clock, never on
         # /clock (which would not advance while it waits).
         steady = steady_clock()
+        self.scheduler: LockstepScheduler | RealtimeScheduler
         if lockstep:
             self.scheduler = LockstepScheduler(
                 self,
@@ -290,7 +300,7 @@ class SimNode(Node):
             self.scheduler.tick(wall)
 
     def _realtime_camera_tick(self) -> None:
-        if not self.done:
+        if not self.done and isinstance(self.scheduler, RealtimeScheduler):
             self.scheduler.camera_tick(time.monotonic())
 
     # ------------------------------------------------------------------ camera
@@ -317,7 +327,6 @@ class SimNode(Node):
         )
         info_msg.header.frame_id = info['frame_id']
         self.info_cdr = serialize_message(info_msg)  # re-stamped per frame (cdr.with_stamp)
-        self.last_frame = None  # (image, camera_info), serialised, for re-sends
         self.get_logger().info(
             f'virtual camera: {info["width"]}x{info["height"]} at {cfg.camera_rate:g} Hz, '
             f'{cfg.camera_config or "nominal camera"}, frames on the {self.dt * 1e3:g} ms step grid'
@@ -326,6 +335,8 @@ class SimNode(Node):
     def publish_frame(self, stamp_ns: int) -> None:
         """Render the plant's present state as the frame stamped stamp_ns and publish it."""
         t0 = time.monotonic()
+        if self.pub_image is None or self.pub_info is None:
+            raise RuntimeError('publish_frame without the virtual camera (camera.enable is false)')
         frame = self.frames.frame(stamp_ns, self.sim.q, self.sim.qd)
         info = cdr.with_stamp(self.info_cdr, stamp_ns)
         self.pub_image.publish(frame)
@@ -335,6 +346,8 @@ class SimNode(Node):
         self.render_s.append(time.monotonic() - t0)
 
     def resend_frame(self) -> None:
+        if self.last_frame is None or self.pub_image is None or self.pub_info is None:
+            return  # no frame sent yet: nothing to repeat
         self.pub_image.publish(self.last_frame[0])
         self.pub_info.publish(self.last_frame[1])
 
@@ -344,7 +357,8 @@ class SimNode(Node):
         except ValueError as exc:
             self.get_logger().error(f'vision estimate not readable: {exc}', throttle_duration_sec=2.0)
             return
-        self.scheduler.on_estimate(stamp_ns)
+        if isinstance(self.scheduler, LockstepScheduler):  # real time waits for no estimate
+            self.scheduler.on_estimate(stamp_ns)
 
     # ------------------------------------------------------------------ plant and samples
     def run_plant(self, tau: tuple, n_steps: int) -> None:
@@ -357,7 +371,9 @@ class SimNode(Node):
         return self.get_clock().now().nanoseconds
 
     def _now_ns(self) -> int:
-        return self.scheduler.now_ns() if self.cfg.lockstep else self.ros_now_ns()
+        if isinstance(self.scheduler, LockstepScheduler):
+            return self.scheduler.now_ns()
+        return self.ros_now_ns()
 
     def publish_samples(self, stamp_ns: int, fresh: bool = True) -> None:
         """The samples of stamp_ns: measured now (fresh), or the last ones again (a re-send)."""
@@ -375,8 +391,9 @@ class SimNode(Node):
         for stream, msg in self.samples:
             # a re-send is for the readers that must answer; ground truth (for the recorder,
             # over a reliable link) goes out once per sample
-            if fresh or stream != samples.TRUTH:
-                self.publisher_of[stream].publish(msg)
+            publisher = self.publisher_of[stream]
+            if publisher is not None and (fresh or stream != samples.TRUTH):
+                publisher.publish(msg)
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, data: bytes) -> None:
@@ -407,12 +424,12 @@ class SimNode(Node):
                         partial(self.gate.describe, name, effort, stamp_ns, verdict),
                     )
                 continue
-            if lockstep:
+            if isinstance(self.scheduler, LockstepScheduler):
                 accepted[name] = float(effort)
             else:
                 self.scheduler.on_command(name, float(effort), time.monotonic())
                 self.latencies_ns.append(self.ros_now_ns() - stamp_ns)
-        if lockstep:
+        if isinstance(self.scheduler, LockstepScheduler):
             self.scheduler.on_commands(accepted)
 
     def _reject(self, reason: str, text) -> None:
@@ -448,11 +465,14 @@ class SimNode(Node):
         self.done = True
 
     def end_run(self) -> None:
-        elapsed = time.monotonic() - self.scheduler.wall_start
+        start = self.scheduler.wall_start
+        elapsed = 0.0 if start is None else time.monotonic() - start  # None: ended before t = 0
         simulated = self.sim.t
         sched = self.scheduler
         answer, integrate, wait = (
-            (sched.answer_s, sched.integrate_s, sched.estimate_wait_s) if self.cfg.lockstep else ((), (), ())
+            (sched.answer_s, sched.integrate_s, sched.estimate_wait_s)
+            if isinstance(sched, LockstepScheduler)
+            else ((), (), ())
         )
         timing = timing_summary(answer, integrate, self.render_s, wait)
         self.get_logger().info(
