@@ -124,7 +124,7 @@ class CameraConfig:
         if height_above_plate <= 0 or fov_margin <= 0:
             raise ValueError('height_above_plate and fov_margin must be > 0')
         focal = (min(width, image_height) / 2.0) * height_above_plate / (plate_size * fov_margin / 2.0)
-        values = dict(
+        values: dict[str, Any] = dict(
             width=width,
             height=image_height,
             fx=focal,
@@ -142,7 +142,7 @@ class CameraConfig:
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> CameraConfig:
         check_fields(cls, values, 'camera')
-        clean = {}
+        clean: dict[str, Any] = {}  # __post_init__ checks each value
         for key, value in values.items():
             clean[key] = tuple(value) if isinstance(value, (list, tuple)) else value
         return cls(**clean)

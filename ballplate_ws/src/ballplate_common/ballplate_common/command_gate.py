@@ -107,7 +107,10 @@ class CommandGate:
             return f'rejected {what}: unknown joint (known: {", ".join(sorted(self.joints))})'
         if verdict.reason == NO_SAMPLE:
             return f'rejected {what}: no sample published yet'
-        lo, hi = self.bounds()
+        bounds = self.bounds()
+        if bounds is None:  # a stamp verdict (stale/future/unmatched) needs a sample to compare with
+            raise ValueError(f'verdict {verdict.reason!r} for {what} but no sample published yet')
+        lo, hi = bounds
         return (
             f'rejected {what}: {verdict.reason.replace("_", " ")}, not the stamp of one of the last '
             f'{self.window} samples [{_seconds(lo)}, {_seconds(hi)}] s'

@@ -135,9 +135,11 @@ class PlantParams:
     def from_mapping(cls, values: Mapping[str, Any]) -> PlantParams:
         """Build from a mapping of field names; unknown names are an error, missing ones default."""
         check_fields(cls, values, 'plant')
-        return cls(
-            **{k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v) for k, v in values.items()}
-        )
+        # values as read from YAML; __post_init__ checks each one's type and range
+        clean: dict[str, Any] = {
+            k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v) for k, v in values.items()
+        }
+        return cls(**clean)
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> PlantParams:

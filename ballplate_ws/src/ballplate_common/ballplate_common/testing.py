@@ -35,7 +35,8 @@ class DomainClaim:
     collection): no other claim, from Python or from the scripts, gets it meanwhile."""
 
     def __init__(self, domain: int, fd: int):
-        self.domain, self._fd = domain, fd
+        self.domain = domain
+        self._fd: int | None = fd  # None once released
 
     def release(self) -> None:
         if self._fd is not None:
