@@ -38,6 +38,8 @@ OPERATING_MODE_POSITION = 3  # factory default
 #: Bus Watchdog(98) reads -1 once it expired; 0 disables it and clears the error.
 WATCHDOG_ERROR = -1
 WATCHDOG_MAX_UNITS = 127
+#: Current Limit(38) maximum of an XM430-W210 (e-Manual), in 2.69 mA units.
+CURRENT_LIMIT_MAX_UNITS = 1193
 
 #: Baud Rate(8) register value -> bit/s (X series; factory default value 1 = 57600).
 BAUD_RATE_CODES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000, 6: 4_000_000, 7: 4_500_000}
@@ -77,9 +79,20 @@ class Register:
     maximum: int | None = None
     unit: str = '-'
 
+    def __post_init__(self) -> None:
+        if (self.minimum is None) != (self.maximum is None):
+            raise ValueError(f'register {self.name}: give both minimum and maximum, or neither')
+
     @property
     def writable(self) -> bool:
         return self.access == 'RW'
+
+    @property
+    def write_range(self) -> tuple[int, int] | None:
+        """(minimum, maximum) a written value must fall in, or None when unchecked."""
+        if self.minimum is None or self.maximum is None:
+            return None
+        return self.minimum, self.maximum
 
 
 def _r(*args, **kwargs) -> Register:
@@ -118,7 +131,9 @@ REGISTERS: dict[str, Register] = {
         _r('max_voltage_limit', 32, 2, 'RW', True, initial=160, minimum=95, maximum=160, unit='0.1 V'),
         _r('min_voltage_limit', 34, 2, 'RW', True, initial=95, minimum=95, maximum=160, unit='0.1 V'),
         _r('pwm_limit', 36, 2, 'RW', True, initial=885, minimum=0, maximum=885, unit='0.113 %'),
-        _r('current_limit', 38, 2, 'RW', True, initial=1193, minimum=0, maximum=1193, unit='2.69 mA'),
+        _r(
+            'current_limit', 38, 2, 'RW', True, initial=1193, minimum=0, maximum=CURRENT_LIMIT_MAX_UNITS, unit='2.69 mA'
+        ),
         _r('velocity_limit', 44, 4, 'RW', True, initial=330, minimum=0, maximum=1023, unit='0.229 rpm'),
         _r('max_position_limit', 48, 4, 'RW', True, initial=4095, minimum=0, maximum=4095, unit='pulse'),
         _r('min_position_limit', 52, 4, 'RW', True, initial=0, minimum=0, maximum=4095, unit='pulse'),

@@ -112,10 +112,10 @@ class DriverConfig:
             raise ValueError(f'return_delay_us must be in 0..508, got {self.return_delay_us!r}')
         if self.max_consecutive_errors < 1:
             raise ValueError('max_consecutive_errors must be >= 1')
-        if self.actuation.current_limit > ct.REGISTERS['current_limit'].maximum * ct.CURRENT_UNIT_A + 1e-12:
+        if self.actuation.current_limit > ct.CURRENT_LIMIT_MAX_UNITS * ct.CURRENT_UNIT_A + 1e-12:
             raise ValueError(
                 f'current limit {self.actuation.current_limit} A exceeds the XM430-W210 maximum '
-                f'{ct.REGISTERS["current_limit"].maximum * ct.CURRENT_UNIT_A:.3f} A'
+                f'{ct.CURRENT_LIMIT_MAX_UNITS * ct.CURRENT_UNIT_A:.3f} A'
             )
 
     @property
@@ -307,21 +307,25 @@ class Conversions:
 
     def motor_angles(self, positions: Sequence[int]) -> tuple[float, float]:
         c = self.config
-        return tuple(ct.ticks_to_rad(positions[j], c.zero_offsets[j], c.mounting_signs[j]) for j in range(2))
+
+        def angle(j: int) -> float:
+            return ct.ticks_to_rad(positions[j], c.zero_offsets[j], c.mounting_signs[j])
+
+        return angle(0), angle(1)
 
     def joint_sample(self, feedback: Sequence[Feedback]) -> JointSample:
         c = self.config
         theta_m = self.motor_angles([fb.position for fb in feedback])
-        plate = tuple(self.act.plate_angle(t) for t in theta_m)
-        velocity = tuple(
-            self.act.plate_angle(c.mounting_signs[j] * ct.velocity_units_to_rad_s(feedback[j].velocity))
-            for j in range(2)
-        )
-        effort = []
-        for j in range(2):
+        plate = (self.act.plate_angle(theta_m[0]), self.act.plate_angle(theta_m[1]))
+
+        def velocity(j: int) -> float:
+            return self.act.plate_angle(c.mounting_signs[j] * ct.velocity_units_to_rad_s(feedback[j].velocity))
+
+        def effort(j: int) -> float:
             tau_m = self.act.torque_for_current(c.mounting_signs[j] * ct.units_to_amps(feedback[j].current))
-            effort.append(self.act.plate_torque(tau_m, theta_m[j], plate[1 - j]))
-        return JointSample(JOINTS, plate, velocity, tuple(effort))
+            return self.act.plate_torque(tau_m, theta_m[j], plate[1 - j])
+
+        return JointSample(JOINTS, plate, (velocity(0), velocity(1)), (effort(0), effort(1)))
 
     def goal_units(self, plate_torque: float, joint: int, theta_m: Sequence[float]) -> int:
         """Register value (with the mounting sign) for a plate torque on ``joint`` (0: x, 1: y)."""
@@ -454,11 +458,12 @@ class DriverCore:
             )
         self._commands[joint] = _Command(float(effort), now, int(stamp_ns))
 
-    def _safe_torque(self, joint_index: int, now: float) -> float:
-        """The command to apply to one joint now, or 0 with the reason recorded."""
+    def _safe_torque(self, joint_index: int, now: float, theta_m: Sequence[float]) -> float:
+        """The command to apply to one joint now (motor angles ``theta_m``), or 0 with the reason
+        recorded."""
         joint = JOINTS[joint_index]
         command = self._commands.get(joint)
-        plate_angle = self.config.actuation.plate_angle(self._theta_m[joint_index])
+        plate_angle = self.config.actuation.plate_angle(theta_m[joint_index])
         if abs(plate_angle) > self.config.angle_limits[joint_index]:
             self.counts['limit_cycles'] += 1
             self.joint_flags[joint] = (
@@ -480,9 +485,10 @@ class DriverCore:
     def goal_units(self, now: float) -> dict[int, int]:
         """Goal Current per motor ID for the latest commands (zero where unsafe)."""
         ids = self.config.motor_ids
-        if self.state != RUNNING or self._theta_m is None:
+        theta_m = self._theta_m
+        if self.state != RUNNING or theta_m is None:
             return {i: 0 for i in ids}
-        return {ids[j]: self.conv.goal_units(self._safe_torque(j, now), j, self._theta_m) for j in range(2)}
+        return {ids[j]: self.conv.goal_units(self._safe_torque(j, now, theta_m), j, theta_m) for j in range(2)}
 
     # ------------------------------------------------------------------ connection
     def connect(self, now: float) -> bool:

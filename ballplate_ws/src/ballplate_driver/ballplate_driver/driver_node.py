@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.exceptions import ParameterException
@@ -43,6 +45,15 @@ from .core import ERROR, EXIT_BAD_CONFIG, STOPPED, WARN, CommandRejected, Driver
 #: reading with qos_profile_sensor_data, and a recorder asking for reliable); commands are read
 #: best effort: only the latest matters and a best-effort reader matches either kind of writer.
 SAMPLE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+T = TypeVar('T')
+
+
+def _pair(name: str, values: Sequence[Any], kind: Callable[[Any], T]) -> tuple[T, T]:
+    """[plate_x, plate_y] of an array parameter (a ROS array has no fixed length)."""
+    if len(values) != 2:
+        raise ValueError(f'{name} must be two values [plate_x, plate_y], got {list(values)!r}')
+    return kind(values[0]), kind(values[1])
 
 
 class DriverNode(Node):
@@ -81,9 +92,8 @@ class DriverNode(Node):
         (arrays carry no range in ROS)."""
         d = DriverConfig()
         act = d.actuation
-        ro = dict(read_only=True)
         v = dict(
-            port=declare(self, 'port', d.port, 'serial device of the U2D2 (or the emulator pty)', **ro),
+            port=declare(self, 'port', d.port, 'serial device of the U2D2 (or the emulator pty)', read_only=True),
             baud_rate=declare(
                 self,
                 'baud_rate',
@@ -91,53 +101,60 @@ class DriverNode(Node):
                 'bit/s; the motors must be set to the same '
                 '(Baud Rate(8) = 3 for 1 Mbps; factory default is 57600, too slow for 100 Hz)',
                 (9600, 4_500_000, 1),
-                **ro,
+                read_only=True,
             ),
             motor_ids=declare(
                 self,
                 'motor_ids',
                 list(d.motor_ids),
                 '[ID of the motor turning plate_x, ID of the motor turning plate_y]',
-                **ro,
+                read_only=True,
             ),
             mounting_signs=declare(
                 self,
                 'mounting_signs',
                 list(d.mounting_signs),
                 '+1/-1 per motor: sign from motor ticks to the plate angle (REP 103)',
-                **ro,
+                read_only=True,
             ),
             zero_offsets=declare(
                 self,
                 'zero_offsets',
                 list(d.zero_offsets),
                 'Present Position (ticks) of each motor with the plate level',
-                **ro,
+                read_only=True,
             ),
-            link_d=declare(self, 'link_d', act.link_d, 'lower link on the motor shaft, m (Table 2)', (1e-3, 1.0), **ro),
+            link_d=declare(
+                self, 'link_d', act.link_d, 'lower link on the motor shaft, m (Table 2)', (1e-3, 1.0), read_only=True
+            ),
             link_l=declare(
-                self, 'link_l', act.link_l, 'plate centre to the upper link joint, m (Table 2)', (1e-3, 1.0), **ro
+                self,
+                'link_l',
+                act.link_l,
+                'plate centre to the upper link joint, m (Table 2)',
+                (1e-3, 1.0),
+                read_only=True,
             ),
             torque_per_amp=declare(
-                self, 'torque_per_amp', act.torque_per_amp, 'eq. 53 slope, N m/A', (0.01, 10.0), **ro
+                self, 'torque_per_amp', act.torque_per_amp, 'eq. 53 slope, N m/A', (0.01, 10.0), read_only=True
             ),
             torque_offset=declare(
-                self, 'torque_offset', act.torque_offset, 'eq. 53 offset (dead band), N m', (0.0, 5.0), **ro
+                self, 'torque_offset', act.torque_offset, 'eq. 53 offset (dead band), N m', (0.0, 5.0), read_only=True
             ),
             current_limit=declare(
                 self,
                 'current_limit',
                 act.current_limit,
                 'A; written to Current Limit(38), clamps Goal Current',
-                (ct.CURRENT_UNIT_A, 1193 * ct.CURRENT_UNIT_A),
-                **ro,
+                (ct.CURRENT_UNIT_A, ct.CURRENT_LIMIT_MAX_UNITS * ct.CURRENT_UNIT_A),
+                read_only=True,
             ),
             angle_limits=declare(
                 self,
                 'angle_limits',
                 list(d.angle_limits),
                 '|plate angle| limit per joint [plate_x, plate_y], rad: beyond it the joint gets zero current',
-                **ro,
+                read_only=True,
             ),
             command_timeout=declare(
                 self,
@@ -145,19 +162,24 @@ class DriverNode(Node):
                 d.command_timeout,
                 's without a fresh command -> zero current',
                 (0.01, 0.5),
-                **ro,
+                read_only=True,
             ),
-            rate=declare(self, 'rate', d.rate, 'bus cycle rate, Hz', (1.0, 330.0), **ro),
+            rate=declare(self, 'rate', d.rate, 'bus cycle rate, Hz', (1.0, 330.0), read_only=True),
             bus_watchdog=declare(
                 self,
                 'bus_watchdog',
                 d.bus_watchdog,
                 's; Bus Watchdog(98) on the motors (20 ms units)',
                 (0.02, 2.54),
-                **ro,
+                read_only=True,
             ),
             return_delay_us=declare(
-                self, 'return_delay_us', d.return_delay_us, 'Return Delay Time(9), us (2 us units)', (0.0, 508.0), **ro
+                self,
+                'return_delay_us',
+                d.return_delay_us,
+                'Return Delay Time(9), us (2 us units)',
+                (0.0, 508.0),
+                read_only=True,
             ),
             max_consecutive_errors=declare(
                 self,
@@ -165,10 +187,15 @@ class DriverNode(Node):
                 d.max_consecutive_errors,
                 'failed cycles before comm fault',
                 (1, 100, 1),
-                **ro,
+                read_only=True,
             ),
             reconnect_period=declare(
-                self, 'reconnect_period', d.reconnect_period, 's between reconnection attempts', (0.05, 60.0), **ro
+                self,
+                'reconnect_period',
+                d.reconnect_period,
+                's between reconnection attempts',
+                (0.05, 60.0),
+                read_only=True,
             ),
             usb_latency_ms=declare(
                 self,
@@ -176,11 +203,11 @@ class DriverNode(Node):
                 d.usb_latency_ms,
                 'USB latency allowed in the reply timeout, ms',
                 (0.0, 32.0),
-                **ro,
+                read_only=True,
             ),
         )
         self.diagnostics_period = declare(
-            self, 'diagnostics_period', 1.0, 's between /diagnostics messages', (0.05, 60.0), **ro
+            self, 'diagnostics_period', 1.0, 's between /diagnostics messages', (0.05, 60.0), read_only=True
         )
         actuation = Actuation(
             link_d=v['link_d'],
@@ -192,11 +219,11 @@ class DriverNode(Node):
         return DriverConfig(
             port=v['port'],
             baud_rate=int(v['baud_rate']),
-            motor_ids=tuple(int(i) for i in v['motor_ids']),
-            mounting_signs=tuple(int(s) for s in v['mounting_signs']),
-            zero_offsets=tuple(int(z) for z in v['zero_offsets']),
+            motor_ids=_pair('motor_ids', v['motor_ids'], int),
+            mounting_signs=_pair('mounting_signs', v['mounting_signs'], int),
+            zero_offsets=_pair('zero_offsets', v['zero_offsets'], int),
             actuation=actuation,
-            angle_limits=tuple(float(a) for a in v['angle_limits']),
+            angle_limits=_pair('angle_limits', v['angle_limits'], float),
             command_timeout=v['command_timeout'],
             rate=v['rate'],
             bus_watchdog=v['bus_watchdog'],
@@ -206,11 +233,18 @@ class DriverNode(Node):
             usb_latency_ms=v['usb_latency_ms'],
         )
 
+    def _live_core(self) -> DriverCore:
+        """The core; the callbacks that use it are created only after it was built."""
+        if self.core is None:
+            raise RuntimeError(f'driver callback without a core (bad configuration: {self.config_error})')
+        return self.core
+
     # ------------------------------------------------------------------ callbacks
     def _on_command(self, msg: JointState) -> None:
+        core = self._live_core()
         now = time.monotonic()
         if len(msg.name) != len(msg.effort) or not msg.name:
-            self.core.counts['rejected_commands'] += 1
+            core.counts['rejected_commands'] += 1
             self.get_logger().warn(
                 f'effort command with {len(msg.name)} names and {len(msg.effort)} efforts ignored',
                 throttle_duration_sec=1.0,
@@ -219,7 +253,7 @@ class DriverNode(Node):
         stamp_ns = stamp_to_ns(msg.header.stamp)
         for name, effort in zip(msg.name, msg.effort, strict=True):
             try:
-                self.core.set_command(name, effort, now, stamp_ns)
+                core.set_command(name, effort, now, stamp_ns)
             except CommandRejected as exc:
                 # a throttled call site hides only its own kind: stamps apart from the rest
                 if exc.kind in ('stale_stamp', 'future_stamp', 'no_sample'):
@@ -228,9 +262,10 @@ class DriverNode(Node):
                     self.get_logger().warning(str(exc), throttle_duration_sec=1.0)
 
     def _on_timer(self) -> None:
+        core = self._live_core()
         t0 = time.perf_counter()
         stamp = self.get_clock().now().to_msg()
-        sample = self.core.cycle(time.monotonic())
+        sample = core.cycle(time.monotonic())
         if sample is not None:
             msg = JointState()
             msg.header.stamp = stamp
@@ -241,13 +276,14 @@ class DriverNode(Node):
             msg.effort = [float(x) for x in sample.effort]
             if self.context.ok():  # a signal may shut the context down mid-callback
                 self.pub_joints.publish(msg)
-                self.core.note_published(stamp_to_ns(stamp))
-        self.core.cycle_cost.add(time.perf_counter() - t0)
+                core.note_published(stamp_to_ns(stamp))
+        core.cycle_cost.add(time.perf_counter() - t0)
         self._flush_log()
 
     def _flush_log(self) -> None:
+        core = self._live_core()
         log = self.get_logger()
-        for level, text in self.core.drain_log():
+        for level, text in core.drain_log():
             # one call site per severity: rclpy refuses a severity change at one site
             if level == ERROR:
                 log.error(text)
@@ -257,9 +293,10 @@ class DriverNode(Node):
                 log.info(text)
 
     def _on_diagnostics(self) -> None:
+        core = self._live_core()
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        for entry in self.core.diagnostics(time.monotonic()):
+        for entry in core.diagnostics(time.monotonic()):
             array.status.append(
                 DiagnosticStatus(
                     level=bytes([entry.level]),
@@ -273,7 +310,8 @@ class DriverNode(Node):
             self.pub_diag.publish(array)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        response.success, response.message = self.core.reset(time.monotonic())
+        core = self._live_core()
+        response.success, response.message = core.reset(time.monotonic())
         self._flush_log()
         return response
 

@@ -226,7 +226,7 @@ class EmulatedMotor:
             return 0
 
     def _check(self, reg: ct.Register, value: int) -> int:
-        if reg.minimum is not None and not reg.minimum <= value <= reg.maximum:
+        if reg.write_range is not None and not reg.write_range[0] <= value <= reg.write_range[1]:
             return p2.ERR_DATA_RANGE
         if reg.name.startswith('goal_') and self.watchdog_tripped:
             return p2.ERR_DATA_RANGE  # Goal values are read-only after a watchdog error
