@@ -143,7 +143,7 @@ class AxisController:
                 f'non-finite controller input: t={t}, pos={pos}, vel={vel}, '
                 f'joint_angle={joint_angle}, joint_rate={joint_rate}, ref={r}'
             )
-        if self._t_prev is None:
+        if self._t_start is None or self._t_prev is None:  # both None until the first step
             self._t_start = self._t_prev = t
         elif t < self._t_prev:
             raise ValueError(f'time went backwards: {t} < {self._t_prev}')
@@ -268,11 +268,18 @@ class AxisController:
             # through the gain clamp: no gradient that would push a clamped output further out
             if (phi[k] > hi[k] and seeds[k] < 0.0) or (phi[k] < lo[k] and seeds[k] > 0.0):
                 seeds[k] = 0.0
-        grads = self.network.backprop(seeds)
-        momentum_step(self.network.params, grads, self._memory, nn.eta, nn.momentum, nn.momentum_rule)
+        net = self._require_network()
+        grads = net.backprop(seeds)
+        momentum_step(net.params, grads, self._memory, nn.eta, nn.momentum, nn.momentum_rule)
+
+    def _require_network(self) -> PidNetwork:
+        # the NN paths run only when a network was built (cfg.nn enabled)
+        if self.network is None:
+            raise RuntimeError('NN step on an axis controller built without a PID network')
+        return self.network
 
     def _check_weights(self) -> None:
-        norm = self.network.weight_norm()
+        norm = self._require_network().weight_norm()
         if not math.isfinite(norm):
             self._diverge('non-finite NN weights')
         elif norm > self.config.divergence.max_weight_norm:

@@ -44,7 +44,7 @@ class ReferenceGenerator:
     """Samples the active trajectory; ``retarget`` starts a blend to another one."""
 
     def __init__(self, trajectory, t0: float = 0.0) -> None:
-        self._old = None
+        self._old: _Shifted | _Frozen | None = None  # the reference blended from, None when not blending
         self._active = trajectory
         self._t_switch = t0
         self._blend_s = 0.0
@@ -79,6 +79,8 @@ class _Frozen:
     """A snapshot of a generator mid-blend, so a second retarget blends from what it followed."""
 
     def __init__(self, generator: ReferenceGenerator, t_now: float) -> None:
+        if generator._old is None:
+            raise ValueError('_Frozen snapshots a generator mid-blend; this one is not blending')
         self.old, self.active = generator._old, _Shifted(generator._active, generator._t_switch)
         self.t_switch, self.blend_s = generator._t_switch, generator._blend_s
 

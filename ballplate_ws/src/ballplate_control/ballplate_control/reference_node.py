@@ -115,14 +115,12 @@ class ReferenceNode(Node):
         self.create_timer(1.0 / rate, self._publish)
         if self.get_parameter('use_sim_time').value:
             # the time itself, not the node clock: this callback may run before the time source's
-            self.create_subscription(
-                Clock,
-                '/clock',
-                lambda msg: self._publish(msg.clock.sec * 1_000_000_000 + msg.clock.nanosec),
-                stream_qos(),
-            )
+            self.create_subscription(Clock, '/clock', self._on_clock, stream_qos())
         self._publish()  # the first sample (t = 0 in simulation) has its reference
         self.get_logger().info(f'reference: scenario {scenario_name}, {self.values}')
+
+    def _on_clock(self, msg: Clock) -> None:
+        self._publish(msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
