@@ -228,7 +228,8 @@ class CameraModel:
         # OpenCV call (~5-20 us of overhead) costs more than the arithmetic
         self.R_cw_rows = tuple(tuple(float(v) for v in row) for row in self.R_cw)
         self.t_cw_floats = tuple(float(v) for v in self.t_cw)
-        self.centre_floats = tuple(float(v) for v in self.centre)
+        cx, cy, cz = (float(v) for v in self.centre)
+        self.centre_floats = (cx, cy, cz)
         self._intrinsics = (c.fx, c.fy, c.cx, c.cy)
         self._distortion = c.distortion if c.has_distortion else None
 

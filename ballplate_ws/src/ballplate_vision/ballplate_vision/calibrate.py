@@ -89,7 +89,7 @@ def calibrate_intrinsics(
         if corners is not None:
             object_points.append(board_points(board, square).astype(np.float32))
             image_points.append(corners.astype(np.float32))
-    if len(image_points) < 3:
+    if size is None or len(image_points) < 3:  # size is None: no images at all
         raise ValueError(f'the board was found in {len(image_points)} image(s); need at least 3')
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     rms, K, D, _, _ = cv2.calibrateCamera(object_points, image_points, size, None, None, flags=flags)

@@ -86,19 +86,19 @@ class BallDetector:
             else None
         )
         if c.hue_low <= c.hue_high:
-            self._ranges = [((c.hue_low, c.saturation_min, c.value_min), (c.hue_high, 255, 255))]
+            hsv_ranges = [((c.hue_low, c.saturation_min, c.value_min), (c.hue_high, 255, 255))]
         else:
-            self._ranges = [
+            hsv_ranges = [
                 ((c.hue_low, c.saturation_min, c.value_min), (179, 255, 255)),
                 ((0, c.saturation_min, c.value_min), (c.hue_high, 255, 255)),
             ]
-        self._ranges = [(np.array(lo, np.uint8), np.array(hi, np.uint8)) for lo, hi in self._ranges]
+        self._ranges = [(np.array(lo, np.uint8), np.array(hi, np.uint8)) for lo, hi in hsv_ranges]
 
     def mask(self, bgr: np.ndarray) -> np.ndarray:
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
         mask = cv2.inRange(hsv, *self._ranges[0])
         for lo, hi in self._ranges[1:]:
-            mask |= cv2.inRange(hsv, lo, hi)
+            mask = cv2.bitwise_or(mask, cv2.inRange(hsv, lo, hi))
         if self._kernel is not None:
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
         return mask

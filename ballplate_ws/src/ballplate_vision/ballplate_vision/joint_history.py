@@ -63,7 +63,7 @@ class AngleHistory:
             self._states.clear()
         k = bisect.bisect_right(self._stamps, stamp)  # in order, re-sent states included
         self._stamps.insert(k, stamp)
-        self._states.insert(k, (tuple(angles), tuple(rates)))
+        self._states.insert(k, ((angles[0], angles[1]), (rates[0], rates[1])))
         drop = bisect.bisect_left(self._stamps, self._stamps[-1] - self.span_s)
         if drop:
             del self._stamps[:drop]
@@ -122,7 +122,7 @@ class FrameAngleSync:
             self.waited += 1
         return ready
 
-    def add_joint(self, stamp: float, angles, rates, now: float) -> list:
+    def add_joint(self, stamp: float, angles: tuple[float, float], rates: tuple[float, float], now: float) -> list:
         self.history.add(stamp, angles, rates)
         return self._release(now)
 

@@ -145,9 +145,9 @@ class BallTracker:
                 raise ValueError(f'{name} must be finite, got {value!r}')
         cfg = self.config
         f = self.filter
-        if f.initialised and stamp - f.t > cfg.filter.max_dt:
+        if f.t is not None and stamp - f.t > cfg.filter.max_dt:  # f.t is None until initialised
             self.reset()
-        if f.initialised and stamp < f.t:
+        if f.t is not None and stamp < f.t:
             raise ValueError(f'frame stamp {stamp} is older than the last one ({f.t})')
         plane = self.plane(theta_x, theta_y)
         roi = None

@@ -349,6 +349,10 @@ class VisionNode(Node):
                 self._tracked += 1
         if result.position is None:
             return
+        # the tracker sets the velocity and both covariances together with the position
+        velocity, position_cov, velocity_cov = result.velocity, result.position_covariance, result.velocity_covariance
+        if velocity is None or position_cov is None or velocity_cov is None:
+            raise RuntimeError('track result with a position but without its velocity and covariances')
         msg = cdr.encode_odometry(
             stamp_ns,
             PLATE_FRAME,
@@ -359,9 +363,9 @@ class VisionNode(Node):
                 self.camera.plate_surface_offset + self.tracker.config.ball_radius,
             ),
             (0.0, 0.0, 0.0, 1.0),
-            (float(result.velocity[0]), float(result.velocity[1]), 0.0),
-            pose_covariance=_covariance6(result.position_covariance),
-            twist_covariance=_covariance6(result.velocity_covariance),
+            (float(velocity[0]), float(velocity[1]), 0.0),
+            pose_covariance=_covariance6(position_cov),
+            twist_covariance=_covariance6(velocity_cov),
         )
         self._last_msg = msg
         self.pub_state.publish(msg)
