@@ -282,7 +282,8 @@ def main(argv=None) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / 'metrics.json').write_text(json.dumps(m, indent=2) + '\n')
-        np.savez_compressed(out / 'series.npz', **result.series)
+        # allow_pickle: numpy's default, spelt out so that no series may take its name
+        np.savez_compressed(out / 'series.npz', allow_pickle=True, **result.series)
         from ballplate_record.figures import plot_run
 
         for path in plot_run(result.series, m, out):

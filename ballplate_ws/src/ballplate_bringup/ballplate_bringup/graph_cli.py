@@ -30,7 +30,7 @@ import shlex
 import stat
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from ballplate_bringup import graphs
@@ -136,15 +136,16 @@ def _driver_config() -> str:
     return str(path) if os.environ.get('BALLPLATE_WS') and path.is_file() else ''
 
 
-def build(family: str, argv: Sequence[str], env: dict[str, str] | None = None):
-    """(graph, facts, notes) of a script's options; UsageError/GraphError for bad ones."""
-    env = os.environ if env is None else env
+def build(family: str, argv: Sequence[str], env: Mapping[str, str] | None = None):
+    """(graph, facts, notes) of a script's options (``env``: the environment, default os.environ);
+    UsageError/GraphError for bad ones."""
+    environ = os.environ if env is None else env
     opts, unknown = _parser(family).parse_known_args(argv)
     if unknown:
         raise UsageError(f"unknown option '{unknown[0]}' ({PROGS[family]} --help lists them)")
     if not re.fullmatch(r'[0-9]+', opts.seed):
         raise UsageError('--seed must be a non-negative integer')
-    census = env.get('BALLPLATE_EXPECTED_NODES', '1') == '1'
+    census = environ.get('BALLPLATE_EXPECTED_NODES', '1') == '1'
     params = _file(opts.params, 'parameter file')
     notes: list[str] = []
     common = dict(

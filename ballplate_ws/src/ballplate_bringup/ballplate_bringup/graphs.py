@@ -429,6 +429,7 @@ def sim_graph(
         duration=duration,
     )
     readers, writers = sim_wait_lists(graph)
+    wait: tuple[Arg, ...]
     if wait_lists:
         wait = (p('wait_for.readers', ros_list(readers, True)), p('wait_for.writers', ros_list(writers, True)))
     else:  # the older rule: the number of joint_states readers
