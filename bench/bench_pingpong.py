@@ -28,8 +28,17 @@ import random
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 
 from ballplate_common.testing import loopback_env
+
+
+@dataclass
+class _PingState:
+    seq: int = 0  #: the ping in flight (its stamp's seconds)
+    answers: set[str] = field(default_factory=set)  #: the pongs that answered it
+    sent: float = 0.0  #: perf_counter() when it was sent
+    waiting: bool = False  #: not every pong answered yet
 
 
 def executor():
@@ -74,7 +83,11 @@ def pong(index: int, image: bool) -> None:
 
         node.create_subscription(Image, 'ping', on_image, 100, raw=True)
     else:
-        node.create_subscription(JointState, 'ping', lambda msg: answer_stamp(msg.header.stamp), 100)
+
+        def on_joint_state(msg: JointState) -> None:
+            answer_stamp(msg.header.stamp)
+
+        node.create_subscription(JointState, 'ping', on_joint_state, 100)
     ex = executor()
     ex.add_node(node)
     try:
@@ -97,18 +110,18 @@ def ping(count: int, pongs: int, period: float, image: tuple[int, int] | None) -
     rclpy.init()
     node = rclpy.create_node('ping')
     pub = node.create_publisher(Image if image else JointState, 'ping', 100)
-    state = {'seq': 0, 'answers': set(), 'sent': 0.0}
+    state = _PingState()
     rtts = []
 
     def on_pong(msg):
-        if msg.header.stamp.sec != state['seq']:
+        if msg.header.stamp.sec != state.seq:
             return
-        state['answers'].add(msg.name[0])
-        if len(state['answers']) == pongs:
-            rtts.append(time.perf_counter() - state['sent'])
-            state['answers'] = set()
-            state['seq'] += 1
-            state['waiting'] = False
+        state.answers.add(msg.name[0])
+        if len(state.answers) == pongs:
+            rtts.append(time.perf_counter() - state.sent)
+            state.answers = set()
+            state.seq += 1
+            state.waiting = False
 
     node.create_subscription(JointState, 'pong', on_pong, 100)
     ex = executor()
@@ -127,26 +140,26 @@ def ping(count: int, pongs: int, period: float, image: tuple[int, int] | None) -
     pixels = bytes(range(256)) * (3 * image[0] * image[1] // 256 + 1) if image else b''
     next_send = time.monotonic()
     warmup = 100
-    while state['seq'] < count + warmup:
+    while state.seq < count + warmup:
         now = time.monotonic()
         if period > 0 and now < next_send:
             ex.spin_once(timeout_sec=next_send - now)
             continue
-        msg.header.stamp = Time(sec=state['seq'])
+        msg.header.stamp = Time(sec=state.seq)
         if image:  # serialised like the simulator's frames (ballplate_common.cdr)
             w, h = image
             data = cdr.encode_image(
-                state['seq'] * 1_000_000_000, 'camera', h, w, 'bgr8', 3 * w, memoryview(pixels)[: 3 * w * h]
+                state.seq * 1_000_000_000, 'camera', h, w, 'bgr8', 3 * w, memoryview(pixels)[: 3 * w * h]
             )
-        state['waiting'] = True
-        state['sent'] = time.perf_counter()
+        state.waiting = True
+        state.sent = time.perf_counter()
         pub.publish(data if image else msg)
         next_send += period
         give_up = time.monotonic() + 5
-        while state.get('waiting') and time.monotonic() < give_up:
+        while state.waiting and time.monotonic() < give_up:
             ex.spin_once(timeout_sec=0.1)
-        if state.get('waiting'):
-            raise SystemExit(f'no answer to ping {state["seq"]} within 5 s')
+        if state.waiting:
+            raise SystemExit(f'no answer to ping {state.seq} within 5 s')
     rtts = sorted(rtts[warmup:])
 
     def pick(q):
@@ -170,7 +183,12 @@ def main(argv=None) -> int:
     ap.add_argument('--role', choices=('main', 'ping', 'pong'), default='main', help=argparse.SUPPRESS)
     ap.add_argument('--index', type=int, default=0, help=argparse.SUPPRESS)
     opts = ap.parse_args(argv)
-    image = tuple(int(v) for v in opts.image.lower().split('x')) if opts.image else None
+    image: tuple[int, int] | None = None
+    if opts.image:
+        size = [int(v) for v in opts.image.lower().split('x')]
+        if len(size) != 2:
+            ap.error(f'--image must be WxH, got {opts.image!r}')
+        image = (size[0], size[1])
     if opts.role == 'pong':
         pong(opts.index, image is not None)
         return 0

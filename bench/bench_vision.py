@@ -42,8 +42,9 @@ def main() -> None:
     for k in range(args.frames):
         t = k / 120.0
         q, qd = circle_state(t)
+        q_in, qd_in = q.tolist(), qd.tolist()  # render takes sequences of floats
         t0 = time.perf_counter()
-        img = cam.render(q, qd, rng)
+        img = cam.render(q_in, qd_in, rng)
         render_ms.append(1e3 * (time.perf_counter() - t0))
         if args.pace:
             time.sleep(args.pace)
@@ -56,7 +57,7 @@ def main() -> None:
             times.append(t)
         if k == 30:
             frame = img.copy()
-    still = np.array([0.05, -0.03, 0.0, 0.0])
+    still = [0.05, -0.03, 0.0, 0.0]
     for _ in range(args.frames // 4):
         t0 = time.perf_counter()
         cam.render(still, None, rng)

@@ -81,13 +81,11 @@ def main() -> None:
         pub_image = feeder.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
         pub_joints = feeder.create_publisher(JointState, 'plate/joint_states', 10)  # reliable, as the driver's
         received: dict[int, int] = {}  # frame stamp ns -> receive time ns
-        feeder.create_subscription(
-            Odometry,
-            'ball/state',
-            lambda data: received.setdefault(cdr.decode_odometry(data).stamp_ns, time.time_ns()),
-            10,
-            raw=True,
-        )
+
+        def on_state(data: bytes) -> None:  # raw=True: the serialised message
+            received.setdefault(cdr.decode_odometry(data).stamp_ns, time.time_ns())
+
+        feeder.create_subscription(Odometry, 'ball/state', on_state, 10, raw=True)
         deadline = time.monotonic() + 30.0
         while (
             pub_image.get_subscription_count() == 0

@@ -29,6 +29,7 @@ import random
 import sys
 import tempfile
 from pathlib import Path
+from unittest import mock
 
 REPO = Path(__file__).resolve().parents[1]
 DOC = REPO / 'docs' / 'parameters.md'
@@ -111,38 +112,38 @@ def collect_node(executable: str, tmp: str, port: str) -> dict:
     for name, value in overrides.items():
         args += ['-p', f'{name}:={value.format(tmp=tmp, port=port)}']
     rclpy.init(args=args)
-    Node.declare_parameters = capture
     try:
-        node = cls()
-        try:
-            out = {}
-            for name in sorted(node._parameters):
-                if name in COMMON:
-                    continue
-                descriptor = node.describe_parameter(name)
-                value = defaults.get(name, node.get_parameter(name).value)
-                from rclpy.parameter import Parameter
+        # capture sees each default as declared (get_parameter gives the overridden value)
+        with mock.patch.object(Node, 'declare_parameters', capture):
+            node = cls()
+            try:
+                out = {}
+                for name in sorted(node._parameters):
+                    if name in COMMON:
+                        continue
+                    descriptor = node.describe_parameter(name)
+                    value = defaults.get(name, node.get_parameter(name).value)
+                    from rclpy.parameter import Parameter
 
-                param_type = (
-                    Parameter.Type.from_parameter_value(value).name.lower()
-                    if not isinstance(value, Parameter.Type)
-                    else value.name.lower()
-                )
-                out[name] = {
-                    'type': param_type,
-                    'default': value if not isinstance(value, Parameter.Type) else None,
-                    'range': _range(descriptor),
-                    'read_only': bool(descriptor.read_only),
-                    'description': ' '.join(descriptor.description.split()),
-                    'required': name in overrides,
-                }
-            return {'package': package, 'module': module, 'class': cls_name, 'parameters': out}
-        finally:
-            if hasattr(node, 'finish'):
-                node.finish()  # the emulated plant's bus thread
-            node.destroy_node()
+                    param_type = (
+                        Parameter.Type.from_parameter_value(value).name.lower()
+                        if not isinstance(value, Parameter.Type)
+                        else value.name.lower()
+                    )
+                    out[name] = {
+                        'type': param_type,
+                        'default': value if not isinstance(value, Parameter.Type) else None,
+                        'range': _range(descriptor),
+                        'read_only': bool(descriptor.read_only),
+                        'description': ' '.join(descriptor.description.split()),
+                        'required': name in overrides,
+                    }
+                return {'package': package, 'module': module, 'class': cls_name, 'parameters': out}
+            finally:
+                if hasattr(node, 'finish'):
+                    node.finish()  # the emulated plant's bus thread
+                node.destroy_node()
     finally:
-        Node.declare_parameters = original
         rclpy.try_shutdown()
 
 

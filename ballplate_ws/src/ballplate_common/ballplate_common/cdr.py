@@ -143,7 +143,14 @@ def encode_odometry(
 
 
 def encode_image(
-    stamp_ns: int, frame_id: str, height: int, width: int, encoding: str, step: int, data: bytes, is_bigendian: int = 0
+    stamp_ns: int,
+    frame_id: str,
+    height: int,
+    width: int,
+    encoding: str,
+    step: int,
+    data: bytes | bytearray | memoryview,
+    is_bigendian: int = 0,
 ) -> bytes:
     buf = bytearray(ENCAPSULATION)
     _put_stamp(buf, stamp_ns)
