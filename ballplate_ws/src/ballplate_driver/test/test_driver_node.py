@@ -74,6 +74,10 @@ class Harness:
             10.0,
         )
         wait_for(lambda: self.pub.get_subscription_count() > 0, 10.0)  # discovery done
+        # ... and the driver itself says so: the registers are set before the last write's reply
+        # is back, and a test that unplugged the port in between (seen in CI) failed the first
+        # start-up, which the driver retries as a first start-up, not a fault of a running rig
+        wait_for(lambda: self.bus_status().get('state') == 'running', 10.0, spin=self.spin)
 
     def spin(self):
         self.executor.spin_once(timeout_sec=0.01)
