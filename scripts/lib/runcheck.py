@@ -1,9 +1,10 @@
 """The Python half of scripts/lib/supervise.sh: checks and summaries a run script needs.
 
     runcheck.py domain-empty DOMAIN              exit 1 (naming them) when this host has participants on it
-    runcheck.py conclude SCRIPT METRICS [--bag BAG] [--interrupted SIG] [--cause TEXT ...]
-                                                 headline metrics in mm, the failures, one summary line;
-                                                 exit 0 / 1 / 130
+    runcheck.py conclude SCRIPT METRICS [--bag BAG] [--logs DIR] [--interrupted SIG] [--cause TEXT ...]
+                                                 headline metrics in mm, the controllers' zero-torque
+                                                 answers (their logs' exit counts), the failures, one
+                                                 summary line; exit 0 / 1 / 130
     runcheck.py registers REPORT                 the XM430 emulator's register report; exit 1 if not safe
     runcheck.py driver-diag BAG                  the driver's last bus diagnostics from the bag
 
@@ -13,9 +14,11 @@ Python 3.11 stdlib (+ mcap for driver-diag, in the workspace).
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import math
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -122,7 +125,40 @@ def unfinished(bag: Path) -> bool:
         return True
 
 
-def conclude(script: str, metrics_path: Path, interrupted: str, causes: list[str], bag: Path | None = None) -> int:
+#: a controller's exit line: ``controller_x: {'samples': 800, 'zero_torque': 1, ...}``
+CONTROLLER_COUNTS = re.compile(r'^(controller_\w+): (\{.*\})$', re.M)
+
+
+def zero_torque_answers(logs: Path) -> dict[str, tuple[int, int]]:
+    """{node: (zero-torque answers, samples)} from each controller log's exit counts. A zero answer
+    (stale or missing inputs, a wall-clock sync timeout, a limit) is the controllers' safe choice,
+    but in lockstep it makes the run differ from the reproducible one: it must not pass unseen."""
+    found = {}
+    for log in sorted(logs.glob('controller_*.log')):
+        for name, counts in CONTROLLER_COUNTS.findall(log.read_text(errors='replace')):
+            try:
+                values = ast.literal_eval(counts)
+                found[name] = (int(values['zero_torque']), int(values['samples']) + int(values['zero_torque']))
+            except (ValueError, SyntaxError, KeyError, TypeError):
+                continue
+    return found
+
+
+def conclude(
+    script: str,
+    metrics_path: Path,
+    interrupted: str,
+    causes: list[str],
+    bag: Path | None = None,
+    logs: Path | None = None,
+) -> int:
+    zero = {name: n for name, n in (zero_torque_answers(logs) if logs else {}).items() if n[0]}
+    for name, (n, total) in zero.items():
+        print(
+            f'{script}: note: {name} answered {n} of {total} samples with zero torque '
+            f'(logs/{name}.log says why; in lockstep the run is then not the reproducible one)',
+            file=sys.stderr,
+        )
     m = None
     if metrics_path.is_file():
         try:
@@ -139,6 +175,7 @@ def conclude(script: str, metrics_path: Path, interrupted: str, causes: list[str
         causes.insert(0, f'interrupted (SIG{interrupted})')
     if m is not None:  # the outcome goes with the metrics: a reader of metrics.json sees it too
         m.update(run_exit_code=code, interrupted=bool(interrupted), run_failures=causes)
+        m['zero_torque_answers'] = {name: n for name, (n, _) in zero.items()}
         metrics_path.write_text(json.dumps(m, indent=2, allow_nan=False) + '\n')
     if code:
         print(f'{script}: FAILED (exit {code}): ' + '; '.join(causes), file=sys.stderr)
@@ -208,6 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--interrupted', default='')
     p.add_argument('--cause', action='append', default=[])
     p.add_argument('--bag', type=Path)
+    p.add_argument('--logs', type=Path)
     p = sub.add_parser('registers')
     p.add_argument('report', type=Path)
     p = sub.add_parser('driver-diag')
@@ -216,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.cmd == 'domain-empty':
         return domain_empty(a.domain)
     if a.cmd == 'conclude':
-        return conclude(a.script, a.metrics, a.interrupted, list(a.cause), a.bag)
+        return conclude(a.script, a.metrics, a.interrupted, list(a.cause), a.bag, a.logs)
     if a.cmd == 'registers':
         return registers(a.report)
     return driver_diag(a.bag)

@@ -198,7 +198,7 @@ bp_conclude() {
     fi
   fi
   for cause in "${bp_causes[@]}"; do args+=(--cause "$cause"); done
-  bp_runcheck conclude "$bp_script" "$out/metrics.json" --bag "$out/run.mcap" --interrupted "$bp_interrupted" "${args[@]}" && status=0 || status=$?
+  bp_runcheck conclude "$bp_script" "$out/metrics.json" --bag "$out/run.mcap" --logs "$out/logs" --interrupted "$bp_interrupted" "${args[@]}" && status=0 || status=$?
   figures="$(find "$out" -maxdepth 1 -name '*.png' | sort | paste -sd ',' | sed 's/,/, /g')"
   [ ! -s "$out/run.mcap" ] || echo "bag:     $out/run.mcap"
   [ ! -f "$out/metrics.json" ] || echo "metrics: $out/metrics.json"

@@ -384,3 +384,24 @@ def test_the_summary_fails_a_run_whose_bag_is_not_its_own_or_incomplete(tmp_path
     assert proc.returncode == 1
     assert 'FAILED (exit 1): recorder exited during the run; the bag is truncated' in proc.stderr
     assert '19.7 s analysed' in proc.stderr
+
+
+def test_the_summary_names_a_controllers_zero_torque_answers(tmp_path):
+    """A zero-torque answer (here the lockstep sync timeout that once made a run differ from its
+    reproducible twin) is named, counted in metrics.json, and does not by itself fail the run
+    (a lost ball's zero answers are the controllers' designed behaviour)."""
+    logs = tmp_path / 'logs'
+    logs.mkdir()
+    (logs / 'controller_x.log').write_text(
+        '[ERROR] [1.0] [controller_x]: zero torque at t=2.460s: waiting for the reference of this sample for 2.0 s\n'
+        "controller_x: {'samples': 800, 'zero_torque': 1, 'rejected_inputs': 0, 'repeats': 0}\n"
+    )
+    (logs / 'controller_y.log').write_text("controller_y: {'samples': 801, 'zero_torque': 0, 'repeats': 0}\n")
+    (logs / 'sim.log').write_text("controller_z: {'samples': 1, 'zero_torque': 5}\n")  # not a controller's log
+    proc = conclude(tmp_path, {'rms_tracking_m': 0.01, 'duration_s': 8.0}, '--logs', str(logs))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.splitlines() == [
+        'sim.sh: note: controller_x answered 1 of 801 samples with zero torque (logs/controller_x.log says why; '
+        'in lockstep the run is then not the reproducible one)'
+    ]
+    assert json.loads((tmp_path / 'metrics.json').read_text())['zero_torque_answers'] == {'controller_x': 1}
