@@ -187,7 +187,16 @@ def test_ball_hidden_from_the_camera_is_lost_and_reacquired(tmp_path):
     assert 3 <= missed <= 6, missed
     stamps, err = _bench().vision_error(run, settle_s=0.2)
     assert np.sqrt(np.mean(err[stamps > 2.5] ** 2)) < 0.5e-3, 'the track is good again after re-acquisition'
-    assert not json.loads((tmp_path / 'metrics.json').read_text())['diverged']
+    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    assert not metrics['diverged']
+    # each period without an estimate is answered with zero torque after the 0.05 s sync timeout,
+    # and the summary counts them from the controllers' own exit lines (the real log format)
+    zero = metrics['zero_torque_answers']
+    assert set(zero) == {'controller_x', 'controller_y'} and all(1 <= n <= missed for n in zero.values()), (
+        zero,
+        missed,
+    )
+    assert 'answered' in proc.stderr and 'samples with zero torque' in proc.stderr
 
 
 @pytest.mark.integration

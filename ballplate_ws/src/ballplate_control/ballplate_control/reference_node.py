@@ -22,7 +22,7 @@ from sensor_msgs.msg import JointState
 
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
-from ballplate_common.rosutil import declare, run_node, stream_qos
+from ballplate_common.rosutil import declare, run_node, stamp_to_ns, stream_qos
 from ballplate_common.scenarios import SCENARIOS, get_scenario
 from ballplate_control.reference import ReferenceGenerator
 from ballplate_control.trajectories import make_trajectory
@@ -120,7 +120,7 @@ class ReferenceNode(Node):
         self.get_logger().info(f'reference: scenario {scenario_name}, {self.values}')
 
     def _on_clock(self, msg: Clock) -> None:
-        self._publish(msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
+        self._publish(stamp_to_ns(msg.clock))
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
