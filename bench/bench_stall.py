@@ -41,12 +41,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ballplate_common.metrics import DEFAULT_PLATE_HALF_SIZE_M
 from ballplate_common.testing import graph_env, node_process
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
 HW_SH = REPO / 'scripts' / 'hw.sh'
-PLATE_HALF = 0.15  # m, the plate's half side (emulated_plant's plate_half_size)
+PLATE_HALF = DEFAULT_PLATE_HALF_SIZE_M  # m, the plate's half side (emulated_plant's plate_half_size)
 AFTER_S = 3.0  # s of run after the stall, and the error window
 
 

@@ -34,6 +34,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ballplate_common import interfaces as itf
+from ballplate_common.metrics import DEFAULT_PLATE_HALF_SIZE_M
 from ballplate_common.rosutil import declare, declare_plant_params, ns_to_stamp, run_node, steady_clock
 from ballplate_driver import control_table as ct
 from ballplate_driver.emulator import EmulatedBus
@@ -99,7 +100,7 @@ class EmulatedPlantNode(Node):
         half = declare(
             self,
             'plate_half_size',
-            0.15,
+            DEFAULT_PLATE_HALF_SIZE_M,
             'Half the plate side, m: beyond it the ball is off.',
             (0.01, 1.0),
             read_only=True,

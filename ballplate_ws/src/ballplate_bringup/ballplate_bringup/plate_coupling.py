@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ballplate_common.actuation import Actuation
+from ballplate_common.metrics import DEFAULT_PLATE_HALF_SIZE_M
 from ballplate_common.params import PlantParams
 from ballplate_driver import control_table as ct
 from ballplate_driver.emulator import REPORTED_REGISTERS, EmulatedBus
@@ -68,7 +69,7 @@ class PlateCoupling:
         dt: float = 1e-3,
         q0=None,
         qd0=None,
-        plate_half_size: float = 0.15,
+        plate_half_size: float = DEFAULT_PLATE_HALF_SIZE_M,
         release_delay: float = 0.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:

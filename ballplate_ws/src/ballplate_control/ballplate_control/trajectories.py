@@ -27,10 +27,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ballplate_common.metrics import DEFAULT_PLATE_HALF_SIZE_M
+
 if TYPE_CHECKING:
     from ballplate_common.scenarios import Scenario
 
-PLATE_HALF_WIDTH = 0.15  #: m; default bound on |x_d|, |y_d|
+PLATE_HALF_WIDTH = DEFAULT_PLATE_HALF_SIZE_M  #: m; default bound on |x_d|, |y_d|
 KINDS = ('fixed', 'circle', 'figure8', 'square')
 
 
