@@ -211,18 +211,27 @@ def dry_run(script: Path, *args, out: Path) -> list:
     return proc.stdout.splitlines()
 
 
-def launcher(line: str, pkg: str, exe: str) -> str:
+def launcher(line: str, pkg: str, exe: str, dds_profile: str = '') -> str:
     """The executable part of a dry-run line, checked: `ros2 run PKG EXE` where the ROS CLI
-    exists, else the file it resolves (install/PKG/lib/PKG/EXE)."""
+    exists, else the file it resolves (install/PKG/lib/PKG/EXE); a real-time loop's node first
+    gets its DDS profile (`env FASTRTPS_DEFAULT_PROFILES_FILE=.../config/PROFILE`)."""
     head = line.split(' --ros-args ', 1)[0]
-    assert head == f'ros2 run {pkg} {exe}' or head.endswith(f'/install/{pkg}/lib/{pkg}/{exe}'), line
+    command = head
+    if dds_profile:
+        prefix = 'env FASTRTPS_DEFAULT_PROFILES_FILE='
+        assert head.startswith(prefix), line
+        profile, command = head[len(prefix) :].split(' ', 1)
+        assert Path(profile).name == dds_profile and Path(profile).is_file(), line
+    assert command == f'ros2 run {pkg} {exe}' or command.endswith(f'/install/{pkg}/lib/{pkg}/{exe}'), line
     return head
 
 
 def assert_dry_run_is_the_table(lines: list, graph):
+    from ballplate_bringup.graphs import dds_profile
+
     assert len(lines) == len(graph.nodes), lines
     for line, node in zip(lines, graph.nodes, strict=True):
-        head = launcher(line, node.package, node.executable)
+        head = launcher(line, node.package, node.executable, dds_profile(node))
         assert line == ' '.join([head] + graph.argv(node)), node.name
 
 

@@ -45,27 +45,33 @@ _bp_reaped() {       # _bp_reaped PID STATUS: record and forget a node that has 
 # facts as arrays run_KEY (run_out, run_scenario, run_duration, run_dry_run, run_title, run_lead;
 # hw.sh also run_emulated, run_port, run_registers, run_driver_files) and bp_out.
 bp_nodes=()
-declare -A bp_node_exe=() bp_node_args=()
+declare -A bp_node_exe=() bp_node_args=() bp_node_dds=()
 # shellcheck disable=SC2034  # the facts bp_graph sets, read by the scripts that source this file
 run_out="" run_scenario="" run_duration="" run_dry_run="" run_title="" run_lead="" run_emulated="" \
   run_port="" run_registers="" run_driver_files=()
 bp_graph() {
-  local table key rest pkg exe
+  local table key rest pkg exe dds
   table="$("$BALLPLATE_PYTHON" -m ballplate_bringup.graph_cli "$@")" || exit $?
   while IFS='|' read -r key rest; do
     if [[ "$key" == @* ]]; then
       eval "run_${key#@}=($rest)"     # words quoted by shlex.quote: eval only rebuilds them
     else
-      IFS='|' read -r pkg exe rest <<<"$rest"
-      bp_nodes+=("$key") bp_node_exe[$key]="$pkg $exe" bp_node_args[$key]="$rest"
+      IFS='|' read -r pkg exe dds rest <<<"$rest"
+      bp_nodes+=("$key") bp_node_exe[$key]="$pkg $exe" bp_node_dds[$key]="$dds" bp_node_args[$key]="$rest"
     fi
   done <<<"$table"
   bp_out="${run_out[0]}"
 }
-# bp_command NAME: bp_argv = the node's command line, its executable (bp_exe) and ROS arguments
+# bp_command NAME: bp_argv = the node's command line, its executable (bp_exe) and ROS arguments;
+# a real-time loop's node (the table's DDS profile column) gets its profile, unless the user opened
+# DDS (BALLPLATE_DDS_OPEN=1: their settings for every node)
 bp_command() {
+  bp_argv=()
+  if [ -n "${bp_node_dds[$1]}" ] && [ "${BALLPLATE_DDS_OPEN:-}" != 1 ]; then
+    bp_argv=(env "FASTRTPS_DEFAULT_PROFILES_FILE=$(dirname "$BALLPLATE_DDS_PROFILE")/${bp_node_dds[$1]}")
+  fi
   # shellcheck disable=SC2086,SC2207
-  bp_argv=($(bp_exe ${bp_node_exe[$1]}))
+  bp_argv+=($(bp_exe ${bp_node_exe[$1]}))
   eval "bp_argv+=(${bp_node_args[$1]})"
 }
 # bp_dry_run: the command lines, one per node, in start order

@@ -184,3 +184,61 @@ def test_frames_between_processes_go_over_shared_memory():
             proc.kill()
     assert received > 100, received
     assert after - before < received, (after - before, received)
+
+
+def test_the_loop_profile_is_the_default_without_shared_memory():
+    """config/fastdds_loopback_loop.xml (a real-time loop's process) differs from the default profile
+    only by the shared-memory transport (and its name): the same loopback rules hold for it."""
+    import xml.etree.ElementTree as ET
+
+    ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+
+    def shape(path: Path) -> tuple:
+        root = ET.parse(path).getroot()
+        transports = root.find('f:profiles/f:transport_descriptors', ns)
+        kinds = {d.findtext('f:transport_id', namespaces=ns): d.findtext('f:type', namespaces=ns) for d in transports}
+        participant = root.find('f:profiles/f:participant', ns)
+        used = [t.text for t in participant.find('f:rtps/f:userTransports', ns)]
+        for d in list(transports):
+            if d.findtext('f:type', namespaces=ns) == 'SHM':
+                transports.remove(d)
+        users = participant.find('f:rtps/f:userTransports', ns)
+        for t in list(users):
+            if kinds[t.text] == 'SHM':
+                users.remove(t)
+        participant.set('profile_name', '')
+        return ET.tostring(root), sorted(kinds[t] for t in used)
+
+    default, default_kinds = shape(netguard.PROFILE_PATH)
+    loop, loop_kinds = shape(netguard.LOOP_PROFILE_PATH)
+    assert default_kinds == ['SHM', 'UDPv4'] and loop_kinds == ['UDPv4']
+    assert loop == default
+
+
+def test_the_loop_profile_keeps_every_socket_on_loopback_and_talks_to_the_default():
+    """A talker on the loop profile and a listener on the default one (the simulator and a
+    controller): every socket on 127.0.0.1, and they exchange messages (over UDP)."""
+    env = env_of_the_scripts()
+    procs = []
+    try:
+        for role, profile in (('talker', netguard.LOOP_PROFILE_PATH), ('listener', netguard.PROFILE_PATH)):
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, '-c', PEER, role, '4.0'],
+                    env={**env, netguard.PROFILE_ENV: str(profile)},
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                )
+            )
+        for proc in procs:
+            assert proc.stdout.readline().strip() == 'up', proc.stderr.read()
+        time.sleep(2.0)
+        sockets = [netguard.process_sockets(proc.pid) for proc in procs]
+        outs = [proc.communicate(timeout=30)[0] for proc in procs]
+    finally:
+        for proc in procs:
+            proc.kill()
+    assert int(outs[1].split('received ')[-1]) >= 10
+    for held in sockets:
+        assert held and [s for s in held if not s.loopback] == []

@@ -43,6 +43,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 
 from ballplate_common import interfaces as itf
+from ballplate_common.netguard import LOOP_PROFILE_PATH
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import PROFILES, SCENARIOS, get_scenario
 from ballplate_control.axis_controller import MODES
@@ -129,6 +130,9 @@ class Node:
     writes: tuple[str, ...] = ()
     ros_name: str = ''  #: the ROS node name when it is neither a __node remap nor `name`
     common: bool = True  #: takes the graph's common arguments (use_sim_time, the user's --params)
+    #: a real-time loop (the plant or the motors' bus): its DDS participant uses UDP on loopback only,
+    #: never shared memory, where a stalled reader blocks a writer (config/fastdds_loopback_loop.xml)
+    loop: bool = False
 
     @property
     def params(self) -> dict[str, str]:
@@ -412,8 +416,18 @@ def sim_graph(
             vision_args.append(p('camera_config', camera_config))
         nodes.append(vision_node(vision_args, frames=True))
     tail += (p('time_mode', 'lockstep' if lockstep else 'realtime'),)
-    # the simulator last: its end is the run's end
-    sim = Node('sim', 'ballplate_sim', 'sim', head + tail, reads=tuple(reads), writes=tuple(writes))
+    # the simulator last: its end is the run's end. In real time it is the plant's loop and keeps off
+    # shared memory (Node.loop), except when it renders frames: 320x240 frames over UDP lost a third
+    # of them at the receive buffer (644 of 960 in 8 s, tracking 22 against 16 mm), docs/reliability.md
+    sim = Node(
+        'sim',
+        'ballplate_sim',
+        'sim',
+        head + tail,
+        reads=tuple(reads),
+        writes=tuple(writes),
+        loop=realtime and not camera,
+    )
     nodes.append(sim)
     name = {'': 'sim', 'loop': 'sim-camera', 'open-loop': 'camera-open-loop'}[camera]
     graph = _with_recorder(
@@ -476,6 +490,7 @@ def hw_graph(
                     p('seed', seed),
                 ),
                 writes=(itf.TOPIC_BALL_STATE,) + ((itf.TOPIC_GROUND_TRUTH,) if _truth_differs(plant) else ()),
+                loop=True,
             )
         )
     else:
@@ -503,6 +518,7 @@ def hw_graph(
             writes=(itf.TOPIC_JOINT_STATES, DIAGNOSTICS),
             ros_name=DRIVER_NODE_NAME,
             common=False,
+            loop=True,
         )
     )
     return _with_recorder(
@@ -520,10 +536,18 @@ def hw_graph(
 
 
 # ----------------------------------------------------------------------------- for bash
+def dds_profile(node: Node) -> str:
+    """The file name of the node's Fast DDS profile in ballplate_common/config ('' for the default)."""
+    return LOOP_PROFILE_PATH.name if node.loop else ''
+
+
 def table(graph: Graph, quote) -> list[str]:
-    """One line per node, ``name|package|executable|args``, args quoted by `quote` (shlex.quote)
-    so that bash rebuilds the very words: ``eval "argv=($args)"``."""
-    return [f'{n.name}|{n.package}|{n.executable}|' + ' '.join(quote(w) for w in graph.argv(n)) for n in graph.nodes]
+    """One line per node, ``name|package|executable|dds_profile|args``, args quoted by `quote`
+    (shlex.quote) so that bash rebuilds the very words: ``eval "argv=($args)"``."""
+    return [
+        f'{n.name}|{n.package}|{n.executable}|{dds_profile(n)}|' + ' '.join(quote(w) for w in graph.argv(n))
+        for n in graph.nodes
+    ]
 
 
 if __name__ == '__main__':  # python -m ballplate_bringup.graphs sim|hw OPTION...: the CLI

@@ -337,9 +337,9 @@ def test_the_table_survives_bash():
     out = "/tmp/it's a run [1]*"
     g = graphs.sim_graph(out, camera='loop', params=f'{out}/p.yaml')
     lines = graphs.table(g, shlex.quote)
-    assert [line.split('|', 3)[:3] for line in lines] == [[n.name, n.package, n.executable] for n in g.nodes]
+    assert [line.split('|', 4)[:4] for line in lines] == [[n.name, n.package, n.executable, ''] for n in g.nodes]
     script = (
-        'while IFS="|" read -r name pkg exe args; do eval "argv=($args)"; printf "%s\\0" "$name" "${argv[@]}"; '
+        'while IFS="|" read -r name pkg exe dds args; do eval "argv=($args)"; printf "%s\\0" "$name" "${argv[@]}"; '
         'printf "\\n\\0"; done'
     )
     done = subprocess.run(
@@ -427,3 +427,23 @@ def test_cli_prints_the_facts_and_the_table(capsys, tmp_path):
         'driver',
     ]
     assert (out / 'logs').is_dir() and 'ttyXM430' in (out / 'driver_port.yaml').read_text()
+
+
+@pytest.mark.parametrize(
+    'graph, loops',
+    [
+        (lambda out: graphs.sim_graph(out), []),  # lockstep: the loop waits for every node anyway
+        (lambda out: graphs.sim_graph(out, realtime=True), ['sim']),
+        (lambda out: graphs.sim_graph(out, realtime=True, camera='loop'), []),  # frames need shared memory
+        (lambda out: graphs.hw_graph(out, emulated=True), ['emulated_plant', 'driver']),
+        (lambda out: graphs.hw_graph(out, camera_device='/dev/video0'), ['driver']),
+    ],
+)
+def test_real_time_loops_take_the_profile_without_shared_memory(tmp_path, graph, loops):
+    """The plant of a real-time run and the motors' driver run on config/fastdds_loopback_loop.xml
+    (no shared memory: a stalled reader there blocks the writer's publish); the table says so."""
+    g = graph(str(tmp_path))
+    lines = [line for line in graphs.table(g, shlex.quote) if not line.startswith('@')]
+    chosen = {line.split('|')[0]: line.split('|')[3] for line in lines}
+    assert [name for name, dds in chosen.items() if dds] == loops
+    assert all(dds == 'fastdds_loopback_loop.xml' for dds in chosen.values() if dds)

@@ -23,6 +23,8 @@ PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 #: set to 1 by a user who opens the graph to other machines on purpose
 OPEN_ENV = 'BALLPLATE_DDS_OPEN'
 PROFILE_PATH = Path(__file__).resolve().parent / 'config' / 'fastdds_loopback.xml'
+#: the same without shared memory, for a real-time loop's process (the file says why)
+LOOP_PROFILE_PATH = PROFILE_PATH.with_name('fastdds_loopback_loop.xml')
 
 _TCP_STATES = {'01': 'established', '0A': 'listen'}
 
