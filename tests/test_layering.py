@@ -50,6 +50,9 @@ THIRD_PARTY = {
     'dynamixel_sdk': 'dynamixel_sdk',
     'numba': 'python3-numba-pip',
     'rosbags': 'python3-rosbags-pip',
+    'dask': 'python3-dask-pip',
+    'distributed': 'python3-distributed-pip',
+    'pyarrow': 'python3-pyarrow-pip',
 }
 #: ROS packages are their own keys (rclpy, rcl_interfaces, std_srvs, *_msgs).
 ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'std_srvs', 'builtin_interfaces', 'rosidl_runtime_py'}

@@ -3,7 +3,7 @@
 <package format="3">
   <name>ballplate_bringup</name>
   <version>0.1.0</version>
-  <description>What composes the other packages: the graph descriptions, the headless experiment runner, the emulated plant (XM430 emulator coupled to the simulated plate), and the tests of the tracker on rendered frames.</description>
+  <description>What composes the other packages: the graph descriptions, the headless experiment runner, the emulated plant (XM430 emulator coupled to the simulated plate), the sweep tool (studies on Dask), and the tests of the tracker on rendered frames.</description>
   <maintainer email="dev@ballplate.invalid">ballplate developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -15,6 +15,11 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-dask-pip</exec_depend>
+  <exec_depend>python3-distributed-pip</exec_depend>
+  <exec_depend>python3-pyarrow-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>ballplate_vision</test_depend>
   <test_depend>python3-opencv</test_depend>

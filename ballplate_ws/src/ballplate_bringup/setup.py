@@ -20,6 +20,7 @@ setup(
         'console_scripts': [
             'experiment = ballplate_bringup.experiment:main',
             'emulated_plant = ballplate_bringup.emulated_plant:main',
+            'sweep = ballplate_bringup.sweep:main',
         ],
     },
 )

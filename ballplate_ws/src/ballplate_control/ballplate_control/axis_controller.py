@@ -31,10 +31,15 @@ from .afl import AflLaw
 from .config import AxisConfig
 from .nnpid import PidNetwork, momentum_step
 
-__all__ = ['AxisController', 'AxisConfig', 'AxisOutput', 'AXES', 'MODES']
+__all__ = ['AxisController', 'AxisConfig', 'AxisOutput', 'AXES', 'MODES', 'SECTIONS_USED']
 
 AXES = ('x', 'y')
 MODES = ('afl', 'aflnn')
+#: the AxisConfig sections each mode's law reads (a study varies a key only where it acts)
+SECTIONS_USED = {
+    'afl': ('afl', 'limits'),
+    'aflnn': ('afl', 'limits', 'nn', 'jacobian', 'pretrain', 'divergence'),
+}
 
 #: (seed, network shape, pretrain settings) -> pretrained parameters. Pre-training is a pure
 #: function of these, and a sweep builds many controllers.
