@@ -184,6 +184,9 @@ def _cases(entries: Any) -> tuple[tuple[str, dict[str, Any]], ...]:
                     f'{key}.{param}: scenario {name} has no parameter {param!r}{_nearest(param, options)}; '
                     f'its parameters: {", ".join(options) or "none"}'
                 )
+            if param == 'target' and isinstance(value, (list, tuple)) and len(value) == 2:
+                if all(isinstance(v, (int, float)) for v in value):
+                    value = [value]  # one target (x, y), not an axis of two numbers
             axes[param] = _list(f'{key}.{param}', value)
         for combo in itertools.product(*axes.values()):
             params = dict(zip(axes, combo, strict=True))

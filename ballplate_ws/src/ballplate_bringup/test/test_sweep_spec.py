@@ -1,0 +1,125 @@
+"""The sweep spec: its grid counted by hand, its draws, and every kind of bad spec named before
+anything runs (ballplate_bringup.sweep_spec). No Dask here."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from ballplate_bringup import sweep
+from ballplate_bringup.sweep_spec import SpecError, applies, expand, parse_spec
+from ballplate_common.params import PlantParams
+
+#: the spec of issue 13, as written
+ISSUE_SPEC = """
+scenarios:
+  - {name: circle, radius: [0.04, 0.06], omega: 6.0}
+  - {name: stabilize}
+controllers: [afl, aflnn]
+profiles: [ideal]
+seeds: [0, 1]
+set: {nn.eta: [0.1, 0.3]}      # applies to the controllers that have the key
+plant: {draws: 4, seed: 7, factors: {m_b: {normal: [1.0, 0.1]}, I_px: {uniform: [0.8, 1.2]}}}
+"""
+
+
+def spec_of(text: str = ISSUE_SPEC, **changes):
+    doc = yaml.safe_load(text)
+    doc.update(changes)
+    doc = {k: v for k, v in doc.items() if v is not None}
+    return parse_spec(doc)
+
+
+def test_the_issue_spec_expands_to_the_grid_counted_by_hand():
+    rows = expand(spec_of())
+    # 3 scenario cases (two circles, one stabilise) x (afl: 1 + aflnn: 2 eta values) x 2 seeds x 4 draws
+    assert len(rows) == 3 * (1 + 2) * 2 * 4 == 72
+    afl = [r for r in rows if r['controller'] == 'afl']
+    assert len(afl) == 24 and all(r['set.nn.eta'] is None for r in afl)  # AFL has no nn section
+    assert {r['set.nn.eta'] for r in rows if r['controller'] == 'aflnn'} == {0.1, 0.3}
+    assert {r['scenario.radius'] for r in rows if r['scenario'] == 'circle'} == {0.04, 0.06}
+    assert [r['row'] for r in rows] == list(range(72))
+    assert len({r['run_id'] for r in rows}) == 72
+
+
+def test_plant_draws_are_seeded_and_paired_across_the_other_axes():
+    rows = expand(spec_of())
+    rng = np.random.default_rng(7)  # the spec's plant.seed; factors drawn in the spec's order per draw
+    expected = [(float(rng.normal(1.0, 0.1)), float(rng.uniform(0.8, 1.2))) for _ in range(4)]
+    for row in rows:
+        assert (row['factor.m_b'], row['factor.I_px']) == expected[row['plant_draw']]
+    again = expand(spec_of())
+    assert [r['run_id'] for r in again] == [r['run_id'] for r in rows]
+    other_seed = expand(spec_of(plant={'draws': 4, 'seed': 8, 'factors': {'m_b': {'normal': [1.0, 0.1]}}}))
+    assert other_seed[0]['factor.m_b'] != rows[0]['factor.m_b']
+
+
+def test_bounds_resample_a_normal_draw():
+    spec = spec_of(plant={'draws': 200, 'seed': 1, 'factors': {'r': {'normal': [1.0, 0.5], 'bounds': [0.9, 1.1]}}})
+    values = [d['r'] for d in spec.draws_table()]
+    assert min(values) >= 0.9 and max(values) <= 1.1 and len(set(values)) == 200
+
+
+def test_a_set_key_applies_only_where_the_law_reads_it():
+    assert applies('nn.eta', 'aflnn') and not applies('nn.eta', 'afl')
+    assert applies('afl.poles', 'afl') and applies('limits.tau_max', 'afl')
+
+
+def test_scaled_plant_multiplies_and_keeps_a_solid_ball():
+    base = PlantParams.paper()
+    plant = sweep.scaled_plant(base, {'measurement_delay': 0.01}, {'m_b': 1.2, 'r': 0.9})
+    assert plant.m_b == pytest.approx(base.m_b * 1.2) and plant.r == pytest.approx(base.r * 0.9)
+    assert plant.measurement_delay == 0.01
+    # I_b / (m r^2) unchanged: I_b scales by 1.2 * 0.81
+    assert plant.I_b == pytest.approx(base.I_b * 1.2 * 0.81)
+    assert sweep.scaled_plant(base, {}, {'I_px': 0.8}).I_b == base.I_b
+
+
+@pytest.mark.parametrize(
+    'changes, named',
+    [
+        ({'scenarioz': []}, 'scenarioz: unknown key (did you mean scenarios?)'),
+        ({'scenarios': [{'name': 'circel'}]}, "scenarios[0].name: unknown scenario 'circel' (did you mean circle?)"),
+        ({'scenarios': [{'name': 'circle', 'radius': []}]}, 'scenarios[0].radius: an empty list'),
+        ({'scenarios': [{'name': 'circle', 'radius': 0.2}]}, 'scenarios[0]'),  # off the plate
+        ({'scenarios': [{'name': 'circle', 'radiuss': 0.05}]}, 'radiuss'),
+        ({'controllers': ['afl', 'pid']}, "controllers: unknown 'pid'"),
+        ({'controllers': []}, 'controllers: an empty list'),
+        ({'profiles': ['real']}, "profiles: unknown 'real'"),
+        ({'seeds': [0, -1]}, 'seeds: a seed must be >= 0'),
+        ({'set': {'nn.etaa': [0.1]}}, 'set.nn.etaa: unknown controller parameter (did you mean nn.eta?)'),
+        ({'set': {'nn.eta': []}}, 'set.nn.eta: an empty list'),
+        ({'plant_set': {'mb': [1.0]}}, 'plant_set.mb: not a numeric plant parameter (did you mean m_b?)'),
+        (
+            {'plant': {'draws': 4, 'factors': {'m_b': {'normal': [1.0, -0.1]}}}},
+            'plant.factors.m_b.normal: negative spread',
+        ),
+        (
+            {'plant': {'draws': 4, 'factors': {'m_b': {'uniform': [1.2, 0.8]}}}},
+            'plant.factors.m_b.uniform: negative spread',
+        ),
+        ({'plant': {'draws': 4, 'factors': {'m_b': {'gauss': [1.0, 0.1]}}}}, 'plant.factors.m_b: one distribution'),
+        ({'plant': {'draws': 0, 'factors': {'m_b': {'normal': [1.0, 0.1]}}}}, 'plant.draws: must be >= 1'),
+        ({'plant': {'draws': 2, 'factors': {'motor_chain': {'normal': [1.0, 0.1]}}}}, 'plant.factors.motor_chain'),
+        ({'control_period': [0.0105]}, 'control_period: 0.0105 s is not a whole number'),
+        ({'metrics': ['rms_trackin_m']}, "metrics: unknown 'rms_trackin_m'"),
+    ],
+)
+def test_a_bad_spec_is_rejected_naming_the_key(changes, named):
+    with pytest.raises(SpecError) as caught:
+        spec_of(**changes)
+    assert named in str(caught.value), str(caught.value)
+
+
+def test_a_scenario_without_a_list_is_one_case_and_targets_are_pairs():
+    spec = spec_of(scenarios=[{'name': 'stabilize', 'target': [[0.05, 0.0], [0.0, -0.05]]}], plant=None)
+    rows = expand(spec)
+    assert sorted({tuple(r['scenario.target']) for r in rows}) == [(0.0, -0.05), (0.05, 0.0)]
+    with pytest.raises(SpecError, match='not a pair'):
+        spec_of(scenarios=[{'name': 'stabilize', 'target': [0.05, 0.0, 0.1]}])
+    assert math.isclose(spec.control_periods[0], 0.01)
+    one = expand(spec_of(scenarios=[{'name': 'stabilize', 'target': [0.05, 0.0]}], plant=None))
+    assert {tuple(r['scenario.target']) for r in one} == {(0.05, 0.0)}
