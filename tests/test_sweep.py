@@ -214,6 +214,39 @@ def test_resume_runs_only_what_is_missing_and_a_second_study_in_the_same_place_i
     assert stable(table(out)) == complete
 
 
+def test_an_interrupted_study_keeps_its_results_and_resumes_to_the_same_rows(tmp_path):
+    spec = write_spec(
+        tmp_path, SMALL.replace('seeds: [0]', 'seeds: [0, 1, 2]').replace('duration: 2.0', 'duration: 3.0')
+    )
+    out = tmp_path / 'interrupted'
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'ballplate_bringup.sweep', str(spec), '--workers', '2', '--out', str(out), '--quiet'],
+        env=loopback_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        rows_file = out / 'rows.jsonl'
+        while time.monotonic() < deadline:
+            if rows_file.exists() and len(rows_file.read_text().splitlines()) >= 3:
+                break
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)  # Ctrl-C
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    kept = len((out / 'rows.jsonl').read_text().splitlines())
+    assert proc.returncode == 130 and f'interrupted; {kept} of 36 runs kept' in stderr, stderr
+    assert 3 <= kept < 36 and not (out / 'results.parquet').exists()
+    resumed = sweep_cli(spec, '--workers', '2', '--out', out, '--resume')
+    assert f'sweep: 36 runs ({kept} reused)' in resumed.stdout, resumed.stdout
+    assert stable(table(out)) == serial_rows(spec)
+
+
 def test_a_bad_spec_runs_nothing_and_a_diverged_or_failing_run_is_a_row(tmp_path):
     bad = write_spec(tmp_path, SMALL.replace('controllers: [afl, aflnn]', 'controllers: [afl, pidd]'))
     proc = sweep_cli(bad, '--out', tmp_path / 'bad', check=False)

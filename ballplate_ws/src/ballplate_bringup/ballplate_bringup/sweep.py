@@ -135,7 +135,9 @@ def local_cluster(workers: int):
         threads_per_worker=1,
         processes=True,
         host='127.0.0.1',
-        dashboard_address='127.0.0.1:8787',
+        # Dask's usual dashboard port where bokeh can serve it; else only its small HTTP endpoint
+        # (health, metrics), on a free port. Either way on loopback.
+        dashboard_address='127.0.0.1:8787' if _has_dashboard() else '127.0.0.1:0',
         silence_logs=40,  # logging.ERROR: the progress line is the study's output
         env={'OMP_NUM_THREADS': '1', 'OPENBLAS_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'},
     )
@@ -430,6 +432,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SpecError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        kept = len(read_rows(out / ROWS_FILE))
+        print(
+            f'\nsweep: interrupted; {kept} of {len(rows)} runs kept in {out / ROWS_FILE}: '
+            f'--resume --out {out} continues the study',
+            file=sys.stderr,
+        )
+        return 130
     except (RuntimeError, OSError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 1
