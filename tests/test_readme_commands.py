@@ -26,10 +26,11 @@ REPO = Path(__file__).resolve().parents[1]
 WS = REPO / 'ballplate_ws'
 DOCUMENTS = [REPO / 'README.md', REPO / 'docker' / 'README.md', REPO / 'docs' / 'replay.md']
 #: scripts with a --dry-run that prints instead of running
-DRY_RUN_SCRIPTS = {'scripts/sim.sh', 'scripts/hw.sh', 'scripts/analyze.sh', 'docker/run.sh'}
+DRY_RUN_SCRIPTS = {'scripts/sim.sh', 'scripts/hw.sh', 'scripts/analyze.sh', 'scripts/sweep.sh', 'docker/run.sh'}
 #: command-line tools (argparse) among the console scripts and modules: --help is safe to run
 CLI_MODULES = {
     'ballplate_bringup.experiment',
+    'ballplate_bringup.sweep',
     'ballplate_record.analyze',
     'ballplate_record.report',
     'ballplate_record.replay',
@@ -37,7 +38,7 @@ CLI_MODULES = {
     'ballplate_driver.emulator',
     'ballplate_record.synthetic',
 }
-CLI_EXECUTABLES = {'experiment', 'analyze', 'report', 'replay', 'calibrate', 'xm430_emulator'}
+CLI_EXECUTABLES = {'experiment', 'sweep', 'analyze', 'report', 'replay', 'calibrate', 'xm430_emulator'}
 
 
 def bash_blocks(text: str) -> list[str]:

@@ -131,6 +131,11 @@ def _list(key: str, value: Any) -> list:
     values = list(value) if isinstance(value, (list, tuple)) else [value]
     if not values:
         raise SpecError(f'{key}: an empty list (an axis needs at least one value)')
+    seen = set()
+    for item in values:
+        if repr(item) in seen:
+            raise SpecError(f'{key}: {item!r} given twice (two identical runs)')
+        seen.add(repr(item))
     return values
 
 

@@ -106,6 +106,8 @@ def test_scaled_plant_multiplies_and_keeps_a_solid_ball():
         ({'plant': {'draws': 2, 'factors': {'motor_chain': {'normal': [1.0, 0.1]}}}}, 'plant.factors.motor_chain'),
         ({'control_period': [0.0105]}, 'control_period: 0.0105 s is not a whole number'),
         ({'metrics': ['rms_trackin_m']}, "metrics: unknown 'rms_trackin_m'"),
+        ({'seeds': [0, 1, 0]}, 'seeds: 0 given twice'),
+        ({'set': {'nn.eta': [0.1, 0.1]}}, 'set.nn.eta: 0.1 given twice'),
     ],
 )
 def test_a_bad_spec_is_rejected_naming_the_key(changes, named):
