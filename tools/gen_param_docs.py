@@ -64,6 +64,7 @@ NOT_NODES = {
     'replay',
 }  # a node, but configured by its command line (no ROS parameters)
 NOT_NODES |= {'torque_off'}  # ballplate_driver's one-shot torque-off tool, no ROS (docs/hardware.md)
+NOT_NODES |= {'sweep'}  # ballplate_bringup's study tool, configured by its spec (docs/sweeps.md)
 
 
 def _type_name(value) -> str:
