@@ -277,7 +277,7 @@ def test_no_census_on_request():
 @pytest.mark.parametrize(
     'kw, message',
     [
-        (dict(scenario='square'), "unknown scenario 'square' (stabilize, circle, circle-slow)"),
+        (dict(scenario='spiral'), "unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square)"),
         (dict(controller='pid'), "unknown controller 'pid' (afl, aflnn)"),
         (dict(profile='real'), "unknown profile 'real' (ideal, hardware)"),
         (dict(camera_config='/c.yaml'), '--camera-config needs --camera'),
@@ -359,7 +359,10 @@ def cli(capsys, *argv):
 
 def test_cli_errors_are_one_line_and_exit_2(capsys, tmp_path):
     for argv, message in [
-        (['sim', '--scenario', 'square'], "sim.sh: error: unknown scenario 'square' (stabilize, circle, circle-slow)"),
+        (
+            ['sim', '--scenario', 'spiral'],
+            "sim.sh: error: unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square)",
+        ),
         (['hw', '--emulated', '--controller', 'pid'], "hw.sh: error: unknown controller 'pid' (afl, aflnn)"),
         (['sim', '--seed', '-1'], 'sim.sh: error: --seed must be a non-negative integer'),
         (['sim', '--frobnicate'], "sim.sh: error: unknown option '--frobnicate' (sim.sh --help lists them)"),

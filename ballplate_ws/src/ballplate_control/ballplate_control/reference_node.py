@@ -23,30 +23,48 @@ from sensor_msgs.msg import JointState
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import declare, run_node, stamp_to_ns, stream_qos
-from ballplate_common.scenarios import SCENARIOS, get_scenario
+from ballplate_common.scenarios import SCENARIOS, TRAJECTORY_OPTIONS, Scenario, get_scenario
 from ballplate_control.reference import ReferenceGenerator
-from ballplate_control.trajectories import make_trajectory
+from ballplate_control.trajectories import KINDS, make_trajectory
 
 REFERENCE_QOS = stream_qos(transient=True)  # transient-local: a late controller still gets the t = 0 reference
-TRAJECTORY_KINDS = ('fixed', 'circle', 'figure8')
+TRAJECTORY_KINDS = KINDS
 #: At most this many grid stamps are published at once after a stall (real time).
 MAX_CATCH_UP = 100
 #: Parameters that shape the trajectory; changing any of them at run time retargets.
-SHAPE_PARAMS = ('trajectory', 'target_x', 'target_y', 'radius', 'omega', 'transition_s')
+SHAPE_PARAMS = ('trajectory', 'target_x', 'target_y', 'radius', 'omega', 'size', 'side', 'period', 'transition_s')
+#: The node parameters of each kind, as make_trajectory's keywords (target: target_x, target_y).
+KIND_PARAMS = {
+    'fixed': ('target', 'transition_s'),
+    'circle': ('radius', 'omega'),
+    'figure8': ('size', 'omega'),
+    'square': ('side', 'period'),
+}
 
 
 def trajectory_from_values(values: dict):
     """Build a trajectory from the node's shape parameters (raises ValueError on bad values)."""
     kind = values['trajectory']
-    if kind == 'fixed':
-        return make_trajectory(
-            'fixed', target=(values['target_x'], values['target_y']), transition_s=values['transition_s']
-        )
-    if kind == 'circle':
-        return make_trajectory('circle', radius=values['radius'], omega=values['omega'])
-    if kind == 'figure8':
-        return make_trajectory('figure8', radius=values['radius'], omega=values['omega'])
-    raise ValueError(f'unknown trajectory {kind!r}; known: {", ".join(TRAJECTORY_KINDS)}')
+    if kind not in KIND_PARAMS:
+        raise ValueError(f'unknown trajectory {kind!r}; known: {", ".join(TRAJECTORY_KINDS)}')
+    params = {
+        key: (values['target_x'], values['target_y']) if key == 'target' else values[key] for key in KIND_PARAMS[kind]
+    }
+    return make_trajectory(kind, **params)
+
+
+def default_values(scenario: Scenario) -> dict:
+    """The shape parameters' defaults: the scenario's own, else the first scenario's that has
+    the parameter (so that switching `trajectory` at run time starts from a scenario's path),
+    but the target: the plate's centre."""
+    out: dict = {'trajectory': scenario.trajectory}
+    for key in TRAJECTORY_OPTIONS:
+        if key == 'target':
+            out['target_x'], out['target_y'] = (float(v) for v in scenario.trajectory_params.get(key, (0.0, 0.0)))
+            continue
+        owner = next(sc for sc in (scenario, *SCENARIOS.values()) if key in sc.trajectory_params)
+        out[key] = float(owner.trajectory_params[key])
+    return out
 
 
 class ReferenceNode(Node):
@@ -60,26 +78,31 @@ class ReferenceNode(Node):
             choices=tuple(SCENARIOS),
             read_only=True,
         )
-        scenario = get_scenario(scenario_name)
-        tp = scenario.trajectory_params
-        target = tp.get('target', (0.0, 0.0))
-        self.values = {
-            'trajectory': declare(
-                self, 'trajectory', scenario.trajectory, 'Trajectory kind.', choices=TRAJECTORY_KINDS
+        defaults = default_values(get_scenario(scenario_name))
+        # the ranges are the runner's and the scripts' (ballplate_common.scenarios.TRAJECTORY_OPTIONS)
+        target = TRAJECTORY_OPTIONS['target']
+        described = {
+            'target_x': ('Fixed point x, m.', target),
+            'target_y': ('Fixed point y, m.', target),
+            'radius': ('Circle radius, m.', TRAJECTORY_OPTIONS['radius']),
+            'omega': ('Angular rate of the circle and the figure eight, rad/s.', TRAJECTORY_OPTIONS['omega']),
+            'size': (
+                'Figure eight: x half-extent, m (x = size sin wt, y = size/2 sin 2wt).',
+                TRAJECTORY_OPTIONS['size'],
             ),
-            'target_x': declare(self, 'target_x', float(target[0]), 'Fixed point x, m.', (-0.15, 0.15)),
-            'target_y': declare(self, 'target_y', float(target[1]), 'Fixed point y, m.', (-0.15, 0.15)),
-            'radius': declare(
-                self, 'radius', float(tp.get('radius', 0.06)), 'Circle/figure-eight radius, m.', (0.0, 0.15)
-            ),
-            'omega': declare(self, 'omega', float(tp.get('omega', 6.0)), 'Angular rate, rad/s.', (0.0, 50.0)),
-            'transition_s': declare(
-                self,
-                'transition_s',
-                float(tp.get('transition_s', 0.0)),
+            'side': ('Square: side, m.', TRAJECTORY_OPTIONS['side']),
+            'period': ('Square: time for all four sides, s (it rests at each corner).', TRAJECTORY_OPTIONS['period']),
+            'transition_s': (
                 'Fixed point: smooth transition time from the start, s (0: a step).',
-                (0.0, 60.0),
+                TRAJECTORY_OPTIONS['transition_s'],
             ),
+        }
+        self.values = {
+            'trajectory': declare(self, 'trajectory', defaults['trajectory'], 'Trajectory kind.', choices=KINDS),
+            **{
+                name: declare(self, name, defaults[name], text, (option.low, option.high))
+                for name, (text, option) in described.items()
+            },
         }
         self.blend_s = declare(self, 'blend_s', 1.0, 'Blend time when retargeting at run time, s.', (0.0, 60.0))
         rate = declare(self, 'rate', 100.0, 'Publishing rate, Hz (node clock).', (1.0, 2000.0), read_only=True)

@@ -11,12 +11,14 @@ x_d''''], row 1 the y axis. ``make_trajectory(kind, **params)`` builds one of:
 * ``'circle'`` -- x = cx + R sin(w t + phase), y = cy + R cos(w t + phase) (eqs. 54-55); with
   ``ramp_duration`` > 0 the radius grows from 0 to R along the same polynomial (smooth start).
 * ``'figure8'`` -- Lissajous x = cx + ax sin(w t), y = cy + ay sin(2 w t), optional radius ramp;
-  ``radius=R`` is short for ax = ay = R.
+  ``size=S`` is short for ax = S, ay = S/2 (x = S sin wt, y = (S/2) sin 2wt: the eight is twice
+  as wide as high, the ``figure8`` scenario's form), ``radius=R`` for ax = ay = R.
 * ``'square'`` -- the corners of a square of side ``side`` visited in turn, each side a
   rest-to-rest polynomial of ``period``/4 s (the ball stops at each corner).
 
 Every point must stay within ``half_width`` (default 0.15 m, the plate's half-width) of the centre
-on each axis; bad parameters raise ValueError.
+on each axis; bad parameters raise ValueError (off the plate: the message names the parameters
+and the bound).
 """
 
 from __future__ import annotations
@@ -115,13 +117,21 @@ class Trajectory:
         rx, ry = self._rows(_time(t))
         return np.array((rx, ry), dtype=float)
 
-    def _check_bound(self, extent_x: float, extent_y: float) -> None:
+    def _check_bound(self, extent_x: float, extent_y: float, given: dict) -> None:
+        """ValueError if the path reaches beyond half_width; `given`: the parameters that set
+        its extent, as the caller named them (the message repeats them)."""
         hw = self.half_width
         if extent_x > hw + 1e-12 or extent_y > hw + 1e-12:
+            named = ', '.join(f'{k}={v:g}' if isinstance(v, float) else f'{k}={v}' for k, v in given.items())
             raise ValueError(
-                f'{self.kind} trajectory reaches (|x|, |y|) = ({extent_x:.4g}, {extent_y:.4g}) m, '
+                f'{self.kind} trajectory with {named} reaches (|x|, |y|) = ({extent_x:.4g}, {extent_y:.4g}) m, '
                 f'beyond the plate half-width {hw:g} m'
             )
+
+    def _shape(self, *names: str) -> dict:
+        """The named parameters and any off-centre cx, cy: what sets the path's extent."""
+        keys = names + tuple(k for k in ('cx', 'cy') if self.params.get(k))
+        return {k: self.params[k] for k in keys}
 
     def __repr__(self) -> str:
         args = ', '.join(f'{k}={v!r}' for k, v in self.params.items())
@@ -169,7 +179,10 @@ class FixedPoint(Trajectory):
         super().__init__(vals, half_width)
         self.x, self.y, self.x0, self.y0 = vals['x'], vals['y'], vals['x0'], vals['y0']
         self.duration, self.t0 = vals['duration'], vals['t0']
-        self._check_bound(max(abs(self.x), abs(self.x0)), max(abs(self.y), abs(self.y0)))
+        given: dict = {'target': f'({self.x:g}, {self.y:g})'} if target is not None else {'x': self.x, 'y': self.y}
+        if self.x0 or self.y0:
+            given.update(x0=self.x0, y0=self.y0)
+        self._check_bound(max(abs(self.x), abs(self.x0)), max(abs(self.y), abs(self.y0)), given)
 
     def _rows(self, t: float) -> tuple:
         s = _ramp(t, self.t0, self.duration)
@@ -213,7 +226,7 @@ class Circle(Trajectory):
         super().__init__(vals, half_width)
         for k, v in vals.items():
             setattr(self, k, v)
-        self._check_bound(abs(self.cx) + self.radius, abs(self.cy) + self.radius)
+        self._check_bound(abs(self.cx) + self.radius, abs(self.cy) + self.radius, self._shape('radius'))
 
     def _rows(self, t: float) -> tuple:
         tr = t - self.t0
@@ -246,12 +259,20 @@ class FigureEight(Trajectory):
         t0: float = 0.0,
         half_width: float = PLATE_HALF_WIDTH,
         radius: float | None = None,
+        size: float | None = None,
     ) -> None:
-        # alias: radius=R means ax = ay = R (the eight fills the square a circle of radius R fits)
+        # aliases: size=S means ax = S, ay = S/2; radius=R means ax = ay = R (the eight fills the
+        # square a circle of radius R fits)
+        if sum(v is not None for v in (radius, size, ax if ax is not None else ay)) > 1:
+            raise ValueError('give the figure-eight size as one of size=, radius= or ax=, ay=')
+        given: dict = {'ax': ax, 'ay': ay}
         if radius is not None:
-            if ax is not None or ay is not None:
-                raise ValueError('give the figure-eight size as radius= or as ax=, ay=, not both')
-            ax = ay = radius
+            ax = ay = _num('radius', radius, nonneg=True)
+            given = {'radius': ax}
+        if size is not None:
+            ax = _num('size', size, nonneg=True)
+            ay = ax / 2.0
+            given = {'size': ax}
         ax = 0.08 if ax is None else ax
         ay = 0.05 if ay is None else ay
         vals = {
@@ -266,7 +287,9 @@ class FigureEight(Trajectory):
         super().__init__(vals, half_width)
         for k, v in vals.items():
             setattr(self, k, v)
-        self._check_bound(abs(self.cx) + self.ax, abs(self.cy) + self.ay)
+        given = {k: v for k, v in given.items() if v is not None} or {'ax': self.ax, 'ay': self.ay}
+        given.update(self._shape())
+        self._check_bound(abs(self.cx) + self.ax, abs(self.cy) + self.ay, given)
 
     def _rows(self, t: float) -> tuple:
         tr = t - self.t0
@@ -306,7 +329,7 @@ class SmoothSquare(Trajectory):
         for k, v in vals.items():
             setattr(self, k, v)
         h = self.side / 2
-        self._check_bound(abs(self.cx) + h, abs(self.cy) + h)
+        self._check_bound(abs(self.cx) + h, abs(self.cy) + h, self._shape('side'))
         # counter-clockwise from the (+,+) corner; the reference rests there before t0
         self._corners = ((h, h), (-h, h), (-h, -h), (h, -h))
 

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from ballplate_control.trajectories import make_trajectory, smoothstep7
+from ballplate_common.scenarios import SCENARIOS, TRAJECTORY_OPTIONS, get_scenario
+from ballplate_control.trajectories import make_trajectory, scenario_trajectory, smoothstep7
 
 CASES = [
     ('fixed', dict(x=0.1, y=-0.1, duration=2.0, t0=0.5), (0.6, 1.2, 2.3)),
@@ -13,6 +14,7 @@ CASES = [
     ('circle', dict(radius=0.08, omega=2.0, phase=0.4, cx=0.01, ramp_duration=3.0), (0.4, 1.7, 2.9)),
     ('figure8', dict(ax=0.08, ay=0.05, omega=1.5), (0.2, 1.1, 4.0)),
     ('figure8', dict(ax=0.08, ay=0.05, omega=1.5, ramp_duration=2.0), (0.3, 1.9)),
+    ('figure8', dict(size=0.08, omega=2.0), (0.1, 0.9, 2.6)),
     ('square', dict(side=0.1, period=8.0), (0.5, 1.3, 2.7, 5.1)),
 ]
 
@@ -106,3 +108,71 @@ def test_bad_parameters_raise_value_error(kind, params):
 def test_non_finite_time_is_rejected():
     with pytest.raises(ValueError):
         make_trajectory('circle').sample(float('nan'))
+
+
+# ----------------------------------------------------------------------------- the scenarios' paths
+def test_figure8_size_is_the_x_half_extent_and_y_runs_at_twice_the_rate():
+    w, size = 2.0, 0.08
+    eight = scenario_trajectory(get_scenario('figure8'))
+    # x = S sin wt peaks at wt = pi/2, y = (S/2) sin 2wt at wt = pi/4
+    assert eight.sample(math.pi / (2 * w))[0, 0] == pytest.approx(size)
+    assert eight.sample(math.pi / (4 * w))[1, 0] == pytest.approx(size / 2)
+    # a sinusoid of rate r has x'' = -r^2 x; the accelerations by central differences of the
+    # sampled velocities, so the rates come from the samples, not from the formula
+    h = 1e-5
+    for t in (0.3, 1.1, 2.0):
+        now = eight.sample(t)
+        acc = (eight.sample(t + h)[:, 1] - eight.sample(t - h)[:, 1]) / (2 * h)
+        rate_x, rate_y = (math.sqrt(-acc[i] / now[i, 0]) for i in (0, 1))
+        assert rate_x == pytest.approx(w, rel=1e-6)
+        assert rate_y == pytest.approx(2 * w, rel=1e-6)
+
+
+def test_the_square_scenario_rests_at_each_corner_and_crosses_each_side_in_a_quarter_period():
+    sq = scenario_trajectory(get_scenario('square'))
+    h, leg = 0.06, 2.0  # side 0.12 m, period 8 s
+    for k, corner in enumerate(([h, h], [-h, h], [-h, -h], [h, -h], [h, h])):
+        at = sq.sample(k * leg)
+        assert at[:, 0] == pytest.approx(corner, abs=1e-12)
+        assert np.abs(at[:, 1:4]).max() == pytest.approx(0.0, abs=1e-9)  # at rest: v, a, jerk zero
+    # halfway along the first side (x from +h to -h): s'(1/2) = 140/8 - 420/16 + 420/32 - 140/64
+    # = 2.1875, so x' = -2h s'(1/2) / leg
+    mid = sq.sample(leg / 2)
+    assert mid[:, 0] == pytest.approx([0.0, h], abs=1e-12)
+    assert mid[0, 1] == pytest.approx(-2 * h * 2.1875 / leg)
+
+
+@pytest.mark.parametrize(
+    'name, overrides, named',
+    [
+        ('figure8', dict(size=0.2), 'size=0.2'),
+        ('square', dict(side=0.32), 'side=0.32'),
+        ('circle', dict(radius=0.16), 'radius=0.16'),
+        ('stabilize', dict(target=(0.1, -0.2)), 'target=(0.1, -0.2)'),
+    ],
+)
+def test_a_path_off_the_plate_names_its_parameter_and_the_bound(name, overrides, named):
+    with pytest.raises(ValueError) as err:
+        scenario_trajectory(get_scenario(name).with_overrides(**overrides))
+    assert named in str(err.value) and 'beyond the plate half-width 0.15 m' in str(err.value)
+
+
+def test_the_largest_figure8_and_square_still_fit():
+    # x half-extent = size, half side = side / 2: both at the 0.15 m half-width
+    for name, key, value in (('figure8', 'size', 0.15), ('square', 'side', 0.3)):
+        scenario_trajectory(get_scenario(name).with_overrides(**{key: value}))
+
+
+@pytest.mark.parametrize('name', sorted(SCENARIOS))
+def test_every_option_of_a_scenario_shapes_its_path(name):
+    """An option the trajectory ignored would be a command-line flag without effect."""
+    scenario = get_scenario(name)
+    assert set(scenario.options) <= set(TRAJECTORY_OPTIONS)
+    base = scenario_trajectory(scenario)
+    times = np.linspace(0.05, 3.0, 7)
+    for key in scenario.options:
+        value = scenario.trajectory_params[key]
+        changed = tuple(0.5 * v for v in value) if key == 'target' else (0.5 * value if value else 1.0)
+        scenario.check_options({key: changed})
+        other = scenario_trajectory(scenario.with_overrides(**{key: changed}))
+        assert any(not np.allclose(base.sample(t), other.sample(t)) for t in times), key
