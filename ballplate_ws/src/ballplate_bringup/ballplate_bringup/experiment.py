@@ -1,8 +1,13 @@
 """Headless closed-loop runner: the paper's simulations (Sect. 5) without ROS.
 
     python -m ballplate_bringup.experiment SCENARIO --controller {afl,aflnn} [--profile {ideal,hardware}]
-        [--duration S] [--seed N] [--json] [--out DIR] [--target X Y] [--radius R] [--omega W]
-        [--control-period T] [--set controller.KEY=VALUE ...]
+        [--duration S] [--seed N] [--json] [--out DIR] [--control-period T]
+        [--set controller.KEY=VALUE ...] [TRAJECTORY OPTIONS]
+
+The trajectory options a scenario takes (ballplate_common.scenarios, Scenario.options):
+stabilize --target X Y --transition S; circle, circle-slow --radius R --omega W; figure8 --size S
+--omega W; square --side L --period T. Another scenario's option, or a path that leaves the plate,
+is an error (exit 2) before anything runs.
 
 The loop is the one the lockstep node graph runs: at t_k = k T the ball is measured
 (ballplate_sim.sensors), each axis's AxisController answers with the reference of t_k, and the
@@ -26,7 +31,7 @@ import numpy as np
 from ballplate_common import interfaces as itf
 from ballplate_common.metrics import METRIC_KEYS, compute_metrics
 from ballplate_common.params import PlantParams
-from ballplate_common.scenarios import PROFILES, SCENARIOS, Scenario, axis_seed, get_scenario
+from ballplate_common.scenarios import PROFILES, SCENARIOS, TRAJECTORY_OPTIONS, Scenario, axis_seed, get_scenario
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.trajectories import scenario_trajectory
 from ballplate_sim.integrator import PlantSim, diverged
@@ -215,6 +220,29 @@ def seed(text: str) -> int:
     return value
 
 
+def add_trajectory_options(parser: argparse.ArgumentParser) -> None:
+    """--target X Y, --radius R, ...: every TRAJECTORY_OPTIONS entry, stored under its key (None:
+    not given). The scripts' parser (graph_cli) takes the same."""
+    for option in TRAJECTORY_OPTIONS.values():
+        parser.add_argument(
+            option.flag,
+            dest=option.key,
+            type=float,
+            nargs=option.count if option.count > 1 else None,
+            metavar=('X', 'Y') if option.count == 2 else option.flag.lstrip('-').upper(),
+            help=option.help,
+        )
+
+
+def trajectory_overrides(args: argparse.Namespace, scenario: Scenario) -> dict[str, Any]:
+    """The trajectory options given on the command line, checked against the scenario's
+    (ValueError naming them): the keyword arguments of Scenario.with_overrides."""
+    given = {key: getattr(args, key) for key in TRAJECTORY_OPTIONS if getattr(args, key, None) is not None}
+    given = {key: tuple(v) if isinstance(v, list) else v for key, v in given.items()}
+    scenario.check_options(given)
+    return given
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='experiment', description=__doc__.split('\n\n')[0])
     p.add_argument('scenario', choices=sorted(SCENARIOS))
@@ -222,9 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--profile', choices=sorted(PROFILES), default='ideal')
     p.add_argument('--duration', type=positive_seconds, help='simulated seconds (scenario default otherwise)')
     p.add_argument('--seed', type=seed, default=0)
-    p.add_argument('--target', type=float, nargs=2, metavar=('X', 'Y'), help='stabilize target, m')
-    p.add_argument('--radius', type=float, help='circle radius, m')
-    p.add_argument('--omega', type=float, help='circle angular rate, rad/s')
+    add_trajectory_options(p)
     p.add_argument('--control-period', type=control_period, default=0.01, help='s (zero-order hold)')
     p.add_argument('--steady-state-from', type=non_negative_seconds, help='start of the steady-state window, s')
     p.add_argument('--plant-params', help='YAML plant parameter file (overrides --profile)')
@@ -246,12 +272,11 @@ def main(argv=None) -> int:
             f'({2 * args.control_period:g} s)'
         )
     try:
-        scenario = get_scenario(args.scenario).with_overrides(
+        base = get_scenario(args.scenario)
+        scenario = base.with_overrides(
             duration_s=args.duration,
             steady_state_from_s=args.steady_state_from,
-            target=tuple(args.target) if args.target else None,
-            radius=args.radius,
-            omega=args.omega,
+            **trajectory_overrides(args, base),
         )
         scenario_trajectory(scenario)  # validate trajectory parameters before running
         plant = PlantParams.from_yaml(args.plant_params) if args.plant_params else None

@@ -7,8 +7,10 @@ import sys
 import numpy as np
 import pytest
 
+from ballplate_bringup import experiment
 from ballplate_bringup.experiment import main, run
 from ballplate_common.scenarios import get_scenario
+from ballplate_control.trajectories import scenario_trajectory
 
 REQUIRED_KEYS = {
     'scenario',
@@ -103,3 +105,68 @@ def test_bad_numbers_are_argparse_errors_naming_the_option(args, option):
     lines = proc.stderr.strip().splitlines()
     assert lines[-1].startswith(f'experiment: error: argument {option}'), lines[-1]
     assert proc.stdout == ''
+
+
+@pytest.mark.parametrize(
+    'name, bound_m',
+    [
+        # measured (this change, ideal profile, seed 0): figure8 0.80 mm, square 0.22 mm RMS
+        # tracking over the scenario's steady window; the bounds are those plus half
+        ('figure8', 1.2e-3),
+        ('square', 0.35e-3),
+    ],
+)
+def test_afl_tracks_the_new_paths(name, bound_m):
+    m = run(get_scenario(name), 'afl').metrics
+    assert m['diverged'] is False and m['kind'] == 'trajectory'
+    assert m['rms_tracking_m'] < bound_m, m
+    assert m['rms_radial_m'] is None  # a generic path: no radial metrics
+
+
+def test_trajectory_options_reach_the_run(capsys, monkeypatch):
+    seen = []
+
+    def fake_run(scenario, *args, **kwargs):
+        seen.append(scenario)
+        return run(scenario, *args, **kwargs)
+
+    monkeypatch.setattr(experiment, 'run', fake_run)
+    argv = ['figure8', '--controller', 'afl', '--size', '0.1', '--omega', '1', '--duration', '1', '--quiet']
+    assert main(argv) == 0
+    (scenario,) = seen
+    assert scenario.trajectory_params == {'size': 0.1, 'omega': 1.0}
+    # the run's reference is that path: x = 0.1 sin t, y = 0.05 sin 2t at t = 1 s
+    assert scenario_trajectory(scenario).sample(1.0)[:, 0] == pytest.approx([0.1 * np.sin(1.0), 0.05 * np.sin(2.0)])
+
+
+@pytest.mark.parametrize(
+    'argv, message',
+    [
+        (
+            ['figure8', '--radius', '0.05'],
+            'scenario figure8 has no trajectory parameter --radius; its parameters: --size, --omega',
+        ),
+        (
+            ['square', '--omega', '2'],
+            'scenario square has no trajectory parameter --omega; its parameters: --side, --period',
+        ),
+        (
+            ['stabilize', '--size', '0.05'],
+            'scenario stabilize has no trajectory parameter --size; its parameters: --target, --transition',
+        ),
+        (
+            ['figure8', '--size', '0.2'],
+            'figure8 trajectory with size=0.2 reaches (|x|, |y|) = (0.2, 0.1) m, beyond the plate half-width 0.15 m',
+        ),
+        (
+            ['square', '--side', '0.4'],
+            'square trajectory with side=0.4 reaches (|x|, |y|) = (0.2, 0.2) m, beyond the plate half-width 0.15 m',
+        ),
+        (['square', '--period', '0'], 'trajectory parameter period must be > 0, got 0.0'),
+        (['circle', '--omega', '60'], '--omega 60 is outside [0, 50]'),
+    ],
+)
+def test_trajectory_option_errors_exit_2_before_running(capsys, argv, message):
+    assert main([*argv, '--quiet']) == 2
+    captured = capsys.readouterr()
+    assert captured.err == f'error: {message}\n' and captured.out == ''
