@@ -4,10 +4,16 @@
 # DIR/metrics.json and figures from the bag alone. A node that ends early, a truncated bag or
 # one with another graph's nodes fails the run (exit 1, the cause named; docs/graph.md).
 #
-#   scripts/sim.sh [--scenario stabilize|circle|circle-slow] [--controller afl|aflnn]
+#   scripts/sim.sh [--scenario stabilize|circle|circle-slow|figure8|square] [--controller afl|aflnn]
 #                  [--duration S] [--realtime] [--profile ideal|hardware] [--seed N]
 #                  [--params FILE] [--out DIR] [--dry-run]
 #                  [--camera|--camera-open-loop [--camera-config FILE] [--record-images]]
+#                  [trajectory options of the scenario: stabilize --target X Y --transition S;
+#                   circle, circle-slow --radius M --omega RAD_S; figure8 --size M --omega RAD_S;
+#                   square --side M --period S]
+#
+# The trajectory options go to the reference node as its parameters; another scenario's option or
+# a path that leaves the plate is an error before anything starts (exit 2; docs/graph.md).
 #
 # --camera: the simulator renders the virtual camera (camera/image_raw, camera_info at 120 Hz) and
 # the vision node provides ball/state; the simulator's truth goes to ground_truth/ball/state.
@@ -19,7 +25,7 @@
 # the vision node keeps up; in real time nothing waits for it).
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-for arg; do case "$arg" in -h|--help) sed -n '2,18p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0;; esac; done
+for arg; do case "$arg" in -h|--help) sed -n '2,25p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0;; esac; done
 
 "$repo/scripts/setup.sh"
 # shellcheck disable=SC1091

@@ -3,12 +3,15 @@ choose (ballplate_bringup.graphs), printed for bash.
 
     python -m ballplate_bringup.graph_cli sim [--scenario S] [--controller C] [--duration S]
         [--realtime] [--profile P] [--seed N] [--params FILE] [--out DIR] [--dry-run]
-        [--camera|--camera-open-loop [--camera-config FILE] [--record-images]]
+        [--camera|--camera-open-loop [--camera-config FILE] [--record-images]] [TRAJECTORY OPTIONS]
     python -m ballplate_bringup.graph_cli hw [--scenario S] [--controller C] [--duration S]
         [--seed N] [--params FILE] [--out DIR] [--dry-run] [--port DEV] [--camera-device DEV]
-        [--emulated [--profile P]]
+        [--emulated [--profile P]] [TRAJECTORY OPTIONS]
 
-Bad options, names (scenario, controller, profile), files or devices: one line
+The trajectory options are the headless runner's (ballplate_bringup.experiment: --target X Y,
+--transition, --radius, --omega, --size, --side, --period, those the scenario takes), passed to
+the reference node as its parameters. Bad options, names (scenario, controller, profile), files
+or devices, another scenario's trajectory option or a path that leaves the plate: one line
 ``sim.sh: error: ...`` on stderr, exit 2, nothing created. Otherwise it creates DIR/logs, writes
 the files the graph's nodes read (hw: DIR/driver_port.yaml) and prints, one per line:
 
@@ -34,6 +37,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from ballplate_bringup import graphs
+from ballplate_bringup.experiment import add_trajectory_options, trajectory_overrides
+from ballplate_common.scenarios import SCENARIOS, get_scenario
+from ballplate_control.trajectories import scenario_trajectory
 
 PROGS = {'sim': 'sim.sh', 'hw': 'hw.sh'}
 
@@ -67,7 +73,21 @@ def _parser(family: str) -> argparse.ArgumentParser:
         ap.add_argument('--port', default=None)
         ap.add_argument('--camera-device', default=None)
         ap.add_argument('--emulated', action='store_true')
+    add_trajectory_options(ap)
     return ap
+
+
+def trajectory_options(opts: argparse.Namespace) -> dict:
+    """The scenario's trajectory options given, checked as the runner checks them: the path is
+    built here, so that one off the plate is an error before anything starts."""
+    graphs.choose('scenario', opts.scenario, tuple(SCENARIOS))
+    scenario = get_scenario(opts.scenario)
+    try:
+        given = trajectory_overrides(opts, scenario)
+        scenario_trajectory(scenario.with_overrides(**given))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return given
 
 
 def _file(path: str, what: str) -> str:
@@ -155,6 +175,7 @@ def build(family: str, argv: Sequence[str], env: Mapping[str, str] | None = None
         duration=opts.duration,
         params=params,
         census=census,
+        trajectory=trajectory_options(opts),
     )
     if family == 'sim':
         camera_config = _file(opts.camera_config, 'camera config') if opts.camera else opts.camera_config

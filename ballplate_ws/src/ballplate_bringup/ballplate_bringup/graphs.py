@@ -39,8 +39,11 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
 
 from ballplate_common import interfaces as itf
 from ballplate_common.netguard import LOOP_PROFILE_PATH
@@ -278,12 +281,39 @@ def _truth_differs(profile_set: str) -> bool:
 
 
 # ----------------------------------------------------------------------------- the nodes
-def reference_node(scenario: str) -> Node:
+def ros_double(value: float) -> str:
+    """A number as a ROS double parameter value: always a decimal point and no exponent (ROS
+    reads 3 as an integer, which a double parameter refuses, and YAML may read 1e-05 as text)."""
+    return np.format_float_positional(float(value), trim='0')
+
+
+def trajectory_params(trajectory: Mapping[str, Any]) -> tuple[Arg, ...]:
+    """The reference node's parameters for a scenario's trajectory options (Scenario.options
+    keys, as graph_cli checked them): target=(x, y) is target_x, target_y; the rest keep their name."""
+    args: list[Arg] = []
+    for key, value in trajectory.items():
+        if key == 'target':
+            args += [p('target_x', ros_double(value[0])), p('target_y', ros_double(value[1]))]
+        else:
+            args.append(p(key, ros_double(value)))
+    return tuple(args)
+
+
+def trajectory_metadata(trajectory: Mapping[str, Any]) -> list[str]:
+    """run_metadata items of the trajectory options (target as 'x y', which analyze reads)."""
+    return [
+        f'{key}=' + (' '.join(ros_double(v) for v in value) if key == 'target' else ros_double(value))
+        for key, value in trajectory.items()
+    ]
+
+
+def reference_node(scenario: str, trajectory: Mapping[str, Any] | None = None) -> Node:
+    """The reference node of `scenario`; `trajectory`: its options set on the command line."""
     return Node(
         'reference',
         'ballplate_control',
         'reference',
-        (p('scenario', scenario),),
+        (p('scenario', scenario),) + trajectory_params(trajectory or {}),
         reads=(itf.TOPIC_REFERENCE_GOAL,),
         writes=REFERENCES,
     )
@@ -313,12 +343,20 @@ def vision_node(args: Sequence[Arg], frames: bool) -> Node:
     )
 
 
-def _metadata(scenario: str, controller: str, profile: str, seed: int, extra: str = '') -> Arg:
+def _metadata(
+    scenario: str,
+    controller: str,
+    profile: str,
+    seed: int,
+    extra: str = '',
+    trajectory: Mapping[str, Any] | None = None,
+) -> Arg:
     return p(
         'run_metadata',
         ros_list(
             [f'scenario={scenario}', f'controller={controller}', f'profile={profile}', f'seed={seed}']
             + ([extra] if extra else [])
+            + trajectory_metadata(trajectory or {})
         ),
     )
 
@@ -367,8 +405,10 @@ def sim_graph(
     params: str = '',
     census: bool = True,
     wait_lists: bool | None = None,
+    trajectory: Mapping[str, Any] | None = None,
 ) -> Graph:
-    """The simulated graph of sim.sh: `camera` '' (sim), 'loop' (sim-camera) or 'open-loop'."""
+    """The simulated graph of sim.sh: `camera` '' (sim), 'loop' (sim-camera) or 'open-loop';
+    `trajectory`: the scenario's trajectory options for the reference node (checked by graph_cli)."""
     choose('scenario', scenario, tuple(SCENARIOS))
     choose('controller', controller, CONTROLLERS)
     plant = plant_set(profile)
@@ -382,7 +422,7 @@ def sim_graph(
     wait_lists = SIM_WAIT_LISTS if wait_lists is None else wait_lists
     common = (p('use_sim_time', 'true' if lockstep else 'false'),) + ((('--params-file', params),) if params else ())
 
-    nodes = [reference_node(scenario)] + [controller_node(axis, controller, seed) for axis in itf.AXES]
+    nodes = [reference_node(scenario, trajectory)] + [controller_node(axis, controller, seed) for axis in itf.AXES]
     # the simulator: its own wall clock; the truth on ground_truth/ball/state (published only where
     # ball/state is not the truth, but its writer is always there)
     head = (p('use_sim_time', 'false'), p('profile', plant), p('duration', duration), p('seed', seed))
@@ -435,7 +475,7 @@ def sim_graph(
         nodes,
         common,
         out,
-        _metadata(scenario, controller, profile, seed, metadata_extra),
+        _metadata(scenario, controller, profile, seed, metadata_extra, trajectory),
         record_images,
         gate=True,
         census=census,
@@ -465,6 +505,7 @@ def hw_graph(
     params: str = '',
     driver_config: str = '',
     census: bool = True,
+    trajectory: Mapping[str, Any] | None = None,
 ) -> Graph:
     """The hardware graph of hw.sh (`emulated`: the XM430 emulator and a simulated plate on a pty
     instead of the motors and the camera). The driver starts last and stops first."""
@@ -472,7 +513,7 @@ def hw_graph(
     choose('controller', controller, CONTROLLERS)
     duration = _duration(scenario, duration)
     common = (p('use_sim_time', 'false'),) + ((('--params-file', params),) if params else ())
-    nodes = [reference_node(scenario)] + [controller_node(axis, controller, seed) for axis in itf.AXES]
+    nodes = [reference_node(scenario, trajectory)] + [controller_node(axis, controller, seed) for axis in itf.AXES]
     if emulated:
         plant = plant_set(profile or 'ideal')
         run_profile = f'emulated-{profile or "ideal"}'
@@ -526,7 +567,7 @@ def hw_graph(
         nodes,
         common,
         out,
-        _metadata(scenario, controller, run_profile, seed),
+        _metadata(scenario, controller, run_profile, seed, trajectory=trajectory),
         record_images=True,
         gate=False,
         census=census,

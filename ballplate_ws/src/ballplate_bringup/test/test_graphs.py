@@ -298,6 +298,14 @@ def test_durations_are_ros_doubles():
     assert graphs.sim_graph(OUT, duration='2.50').duration == '2.50'
 
 
+#: every trajectory option of every scenario, as graph_cli passes them
+TRAJECTORIES = [
+    ('stabilize', {'target': (0.05, -0.02), 'transition_s': 1.5}),
+    ('circle', {'radius': 0.04, 'omega': 3.0}),
+    ('figure8', {'size': 0.05, 'omega': 1.5}),
+    ('square', {'side': 0.1, 'period': 6.0}),
+]
+
 SHAPES = [
     dict(),
     dict(realtime=True),
@@ -319,6 +327,8 @@ def test_every_parameter_a_graph_sets_is_declared_by_its_node(wait_lists):
         graphs.hw_graph(OUT, emulated=True, profile='hardware'),
         graphs.hw_graph(OUT),
     ]
+    built += [graphs.sim_graph(OUT, scenario=name, trajectory=t) for name, t in TRAJECTORIES]
+    built += [graphs.hw_graph(OUT, scenario=name, trajectory=t) for name, t in TRAJECTORIES]
     for g in built:
         for node in g.nodes:
             names = {value.split(':=')[0] for flag, value in g.arguments(node) if flag == '-p'}
@@ -450,3 +460,58 @@ def test_real_time_loops_take_the_profile_without_shared_memory(tmp_path, graph,
     chosen = {line.split('|')[0]: line.split('|')[3] for line in lines}
     assert [name for name, dds in chosen.items() if dds] == loops
     assert all(dds == 'fastdds_loopback_loop.xml' for dds in chosen.values() if dds)
+
+
+# ----------------------------------------------------------------------------- trajectory options
+def test_trajectory_options_are_the_reference_nodes_parameters_and_the_runs_metadata():
+    g = graphs.sim_graph(OUT, scenario='stabilize', trajectory={'target': (0.05, -0.02), 'transition_s': 2})
+    assert g.node('reference').params == {
+        'scenario': 'stabilize',
+        'target_x': '0.05',
+        'target_y': '-0.02',
+        'transition_s': '2.0',  # a ROS double: "2" would be an integer, which the node refuses
+    }
+    # the target as analyze reads it ("x y"), the other options by name
+    meta = g.node('recorder').params['run_metadata']
+    assert meta == '[scenario=stabilize,controller=aflnn,profile=ideal,seed=0,target=0.05 -0.02,transition_s=2.0]'
+    h = graphs.hw_graph(OUT, emulated=True, scenario='figure8', trajectory={'size': 0.00001, 'omega': 2})
+    assert (h.node('reference').params['size'], h.node('reference').params['omega']) == ('0.00001', '2.0')
+    assert graphs.sim_graph(OUT).node('reference').params == {'scenario': 'circle'}
+
+
+def test_cli_passes_the_trajectory_options_to_the_reference_node(capsys, tmp_path):
+    code, text, err = cli(
+        capsys, 'sim', '--scenario', 'square', '--side', '0.1', '--period', '6', '--out', str(tmp_path)
+    )
+    assert (code, err) == (0, '')
+    (line,) = [line for line in text.splitlines() if line.startswith('reference|')]
+    assert line.endswith('-p scenario:=square -p side:=0.1 -p period:=6.0')
+
+
+def test_cli_trajectory_errors_are_one_line_exit_2_and_start_nothing(capsys, tmp_path):
+    for argv, message in [
+        (
+            ['sim', '--scenario', 'figure8', '--radius', '0.05'],
+            'sim.sh: error: scenario figure8 has no trajectory parameter --radius; its parameters: --size, --omega',
+        ),
+        (
+            ['hw', '--emulated', '--scenario', 'square', '--side', '0.4'],
+            'hw.sh: error: square trajectory with side=0.4 reaches (|x|, |y|) = (0.2, 0.2) m, '
+            'beyond the plate half-width 0.15 m',
+        ),
+        (
+            ['sim', '--scenario', 'stabilize', '--target', '0.1', '-0.2'],
+            'sim.sh: error: fixed trajectory with target=(0.1, -0.2) reaches (|x|, |y|) = (0.1, 0.2) m, '
+            'beyond the plate half-width 0.15 m',
+        ),
+        (['sim', '--omega', '60'], 'sim.sh: error: --omega 60 is outside [0, 50]'),
+        (['sim', '--scenario', 'square', '--period', '0'], 'sim.sh: error: trajectory parameter period must be > 0'),
+        (['sim', '--radius', 'abc'], "sim.sh: error: argument --radius: invalid float value: 'abc'"),
+        (['sim', '--target', '0.1'], 'sim.sh: error: argument --target: expected 2 arguments'),
+        # the scenario's name first, as before
+        (['sim', '--scenario', 'spiral', '--size', '0.05'], "sim.sh: error: unknown scenario 'spiral'"),
+    ]:
+        code, out, err = cli(capsys, *argv, '--out', str(tmp_path / 'run'))
+        assert (code, out) == (2, ''), argv
+        assert err.startswith(message) and err.count('\n') == 1, (argv, err)
+    assert not (tmp_path / 'run').exists()
