@@ -109,6 +109,27 @@ def test_lockstep_metrics_equal_the_headless_runner(lockstep_run):
         assert a == pytest.approx(b, rel=0.01, abs=1e-5)
 
 
+def test_a_square_of_the_options_is_what_the_graph_follows(tmp_path):
+    """--side/--period reach the reference node: the recorded reference is that square, and the
+    run is judged as a generic path."""
+    from ballplate_record.bag import TOPIC_REFERENCE
+
+    argv = ['--scenario', 'square', '--side', '0.1', '--period', '4', '--controller', 'afl', '--duration', '2']
+    proc = subprocess.run(
+        [str(SIM_SH), *argv, '--out', str(tmp_path)],
+        env=graph_env(),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    assert (metrics['scenario'], metrics['kind'], metrics['rms_radial_m']) == ('square', 'trajectory', None)
+    x_d = read_bag(tmp_path / 'run.mcap').get(TOPIC_REFERENCE['x'])['derivatives'][:, 0]
+    # a 0.1 m side: x from +0.05 m (t = 0) to -0.05 m (t = 1 s, a quarter of the 4 s round)
+    assert (x_d.max(), x_d.min()) == pytest.approx((0.05, -0.05), abs=1e-12)
+
+
 def test_killed_controller_is_reported_and_the_script_cleans_up(tmp_path):
     params = tmp_path / 'fast_timeout.yaml'
     params.write_text('sim:\n  ros__parameters:\n    command_timeout: 1.0\n')
@@ -247,6 +268,10 @@ def assert_dry_run_is_the_table(lines: list, graph):
             dict(realtime=True, controller='afl', profile='hardware'),
         ),
         (['--camera'], dict(camera='loop')),
+        (
+            ['--scenario', 'figure8', '--size', '0.05', '--omega', '1.5'],
+            dict(scenario='figure8', trajectory={'size': 0.05, 'omega': 1.5}),
+        ),
         (['--camera-open-loop', '--realtime'], dict(camera='open-loop', realtime=True)),
         (['--camera-open-loop', '--record-images'], dict(camera='open-loop', record_images=True)),
     ],
@@ -295,7 +320,19 @@ def test_dry_run_of_the_lockstep_graph_is_what_sim_sh_always_started(tmp_path):
 @pytest.mark.parametrize(
     'args, message',
     [
-        (['--scenario', 'square'], "sim.sh: error: unknown scenario 'square' (stabilize, circle, circle-slow)"),
+        (
+            ['--scenario', 'spiral'],
+            "sim.sh: error: unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square)",
+        ),
+        (
+            ['--scenario', 'figure8', '--radius', '0.05'],
+            'sim.sh: error: scenario figure8 has no trajectory parameter --radius; its parameters: --size, --omega',
+        ),
+        (
+            ['--scenario', 'square', '--side', '0.4'],
+            'sim.sh: error: square trajectory with side=0.4 reaches (|x|, |y|) = (0.2, 0.2) m, '
+            'beyond the plate half-width 0.15 m',
+        ),
         (['--controller', 'pid'], "sim.sh: error: unknown controller 'pid' (afl, aflnn)"),
         (['--profile', 'real'], "sim.sh: error: unknown profile 'real' (ideal, hardware)"),
         (['--record-images'], 'sim.sh: error: --record-images needs --camera'),

@@ -176,7 +176,11 @@ def test_ctrl_c_stops_the_driver_first_and_leaves_no_process(tmp_path):
         ),
         (['--port', '/dev/null', '--camera-device', '7'], "camera device '/dev/video7' not found"),
         (['--profile', 'hardware'], '--profile chooses the simulated plate of --emulated'),
-        (['--emulated', '--scenario', 'square'], "unknown scenario 'square'"),
+        (['--emulated', '--scenario', 'spiral'], "unknown scenario 'spiral'"),
+        (
+            ['--emulated', '--scenario', 'figure8', '--size', '0.2'],
+            'figure8 trajectory with size=0.2 reaches (|x|, |y|) = (0.2, 0.1) m, beyond the plate half-width 0.15 m',
+        ),
     ],
 )
 def test_missing_devices_and_bad_options_are_clear_errors(tmp_path, args, message):

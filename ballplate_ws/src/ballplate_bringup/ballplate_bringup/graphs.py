@@ -48,7 +48,7 @@ import numpy as np
 from ballplate_common import interfaces as itf
 from ballplate_common.netguard import LOOP_PROFILE_PATH
 from ballplate_common.params import PlantParams
-from ballplate_common.scenarios import PROFILES, SCENARIOS, get_scenario
+from ballplate_common.scenarios import PROFILES, SCENARIOS, TRAJECTORY_OPTIONS, get_scenario
 from ballplate_control.axis_controller import MODES
 
 #: Emit the simulator's start condition as ``wait_for.readers``/``wait_for.writers`` (True, the
@@ -287,11 +287,19 @@ def ros_double(value: float) -> str:
     return np.format_float_positional(float(value), trim='0')
 
 
+def _options(trajectory: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    """The trajectory options in TRAJECTORY_OPTIONS' order (one command line however given)."""
+    unknown = set(trajectory) - set(TRAJECTORY_OPTIONS)
+    if unknown:
+        raise GraphError(f"unknown trajectory option '{sorted(unknown)[0]}' ({', '.join(TRAJECTORY_OPTIONS)})")
+    return [(key, trajectory[key]) for key in TRAJECTORY_OPTIONS if key in trajectory]
+
+
 def trajectory_params(trajectory: Mapping[str, Any]) -> tuple[Arg, ...]:
     """The reference node's parameters for a scenario's trajectory options (Scenario.options
     keys, as graph_cli checked them): target=(x, y) is target_x, target_y; the rest keep their name."""
     args: list[Arg] = []
-    for key, value in trajectory.items():
+    for key, value in _options(trajectory):
         if key == 'target':
             args += [p('target_x', ros_double(value[0])), p('target_y', ros_double(value[1]))]
         else:
@@ -303,7 +311,7 @@ def trajectory_metadata(trajectory: Mapping[str, Any]) -> list[str]:
     """run_metadata items of the trajectory options (target as 'x y', which analyze reads)."""
     return [
         f'{key}=' + (' '.join(ros_double(v) for v in value) if key == 'target' else ros_double(value))
-        for key, value in trajectory.items()
+        for key, value in _options(trajectory)
     ]
 
 

@@ -477,6 +477,11 @@ def test_trajectory_options_are_the_reference_nodes_parameters_and_the_runs_meta
     h = graphs.hw_graph(OUT, emulated=True, scenario='figure8', trajectory={'size': 0.00001, 'omega': 2})
     assert (h.node('reference').params['size'], h.node('reference').params['omega']) == ('0.00001', '2.0')
     assert graphs.sim_graph(OUT).node('reference').params == {'scenario': 'circle'}
+    # one order however given: TRAJECTORY_OPTIONS'
+    swapped = graphs.sim_graph(OUT, scenario='figure8', trajectory={'size': 0.05, 'omega': 2.0})
+    assert list(swapped.node('reference').params) == ['scenario', 'omega', 'size']
+    with pytest.raises(graphs.GraphError, match="unknown trajectory option 'speed'"):
+        graphs.sim_graph(OUT, trajectory={'speed': 1.0})
 
 
 def test_cli_passes_the_trajectory_options_to_the_reference_node(capsys, tmp_path):
