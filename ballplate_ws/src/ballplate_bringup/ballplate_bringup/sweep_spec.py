@@ -181,10 +181,10 @@ def _cases(entries: Any) -> tuple[tuple[str, dict[str, Any]], ...]:
                 f'{key}.name: unknown scenario {name!r}{_nearest(str(name), list(SCENARIOS))}; '
                 f'known: {", ".join(SCENARIOS)}'
             )
-        options = getattr(get_scenario(name), 'options', None)
+        options = get_scenario(name).options
         axes = {}
         for param, value in entry.items():
-            if options is not None and param not in options:
+            if param not in options:
                 raise SpecError(
                     f'{key}.{param}: scenario {name} has no parameter {param!r}{_nearest(param, options)}; '
                     f'its parameters: {", ".join(options) or "none"}'
@@ -205,6 +205,7 @@ def _cases(entries: Any) -> tuple[tuple[str, dict[str, Any]], ...]:
                 else:
                     params[param] = _number(f'{key}.{param}', value)
             try:
+                get_scenario(name).check_options(params)  # the ranges of the runner and the node
                 scenario_trajectory(get_scenario(name).with_overrides(**params))
             except ValueError as exc:
                 raise SpecError(f'{key} {params}: {exc}') from None

@@ -85,7 +85,16 @@ def test_scaled_plant_multiplies_and_keeps_a_solid_ball():
         ({'scenarios': [{'name': 'circel'}]}, "scenarios[0].name: unknown scenario 'circel' (did you mean circle?)"),
         ({'scenarios': [{'name': 'circle', 'radius': []}]}, 'scenarios[0].radius: an empty list'),
         ({'scenarios': [{'name': 'circle', 'radius': 0.2}]}, 'scenarios[0]'),  # off the plate
-        ({'scenarios': [{'name': 'circle', 'radiuss': 0.05}]}, 'radiuss'),
+        (
+            {'scenarios': [{'name': 'circle', 'radiuss': 0.05}]},
+            "scenario circle has no parameter 'radiuss' (did you mean radius?)",
+        ),
+        (
+            {'scenarios': [{'name': 'circle', 'size': 0.05}]},
+            "scenarios[0].size: scenario circle has no parameter 'size'",
+        ),
+        ({'scenarios': [{'name': 'circle', 'omega': 60.0}]}, '--omega 60 is outside'),
+        ({'scenarios': [{'name': 'square', 'side': 0.4}]}, 'beyond the plate half-width 0.15 m'),
         ({'controllers': ['afl', 'pid']}, "controllers: unknown 'pid'"),
         ({'controllers': []}, 'controllers: an empty list'),
         ({'profiles': ['real']}, "profiles: unknown 'real'"),
@@ -114,6 +123,25 @@ def test_a_bad_spec_is_rejected_naming_the_key(changes, named):
     with pytest.raises(SpecError) as caught:
         spec_of(**changes)
     assert named in str(caught.value), str(caught.value)
+
+
+def test_the_new_scenarios_take_their_own_parameters():
+    rows = expand(
+        spec_of(
+            scenarios=[
+                {'name': 'figure8', 'size': [0.05, 0.06], 'omega': 2.0},
+                {'name': 'square', 'side': 0.1, 'period': 8.0},
+            ],
+            plant=None,
+            set=None,
+        )
+    )
+    assert len(rows) == 3 * 2 * 2  # (2 eights + 1 square) x 2 controllers x 2 seeds
+    assert {(r['scenario'], r['scenario.size'], r['scenario.side']) for r in rows} == {
+        ('figure8', 0.05, None),
+        ('figure8', 0.06, None),
+        ('square', None, 0.1),
+    }
 
 
 def test_a_scenario_without_a_list_is_one_case_and_targets_are_pairs():
