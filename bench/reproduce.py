@@ -495,6 +495,7 @@ def _model_accel(model, P, m_b, r):
 def run_model(model, scenario, controller, overrides=None, period=0.01, dt=1e-3, seed=0):
     """The runner's loop (ideal sensing, the paper's plant) on a plant variant; the metrics dict
     (a task: its arguments are plain values, the controller's --set keys as `overrides`)."""
+    started = time.monotonic()
     params = PlantParams.paper()
     P = plant_mod.param_vector(params)
     accel = _model_accel(model, P, params.m_b, params.r)
@@ -534,7 +535,7 @@ def run_model(model, scenario, controller, overrides=None, period=0.01, dt=1e-3,
     m = compute_metrics(
         t_s, pos, ref_s, sc.metric_kind, sc.steady_state_from_s, radius_m=sc.trajectory_params.get('radius')
     )
-    return {**m, 'status': 'ok'}
+    return {**m, 'status': 'ok', 'wall_time_s': round(time.monotonic() - started, 3)}
 
 
 def _eq17_check() -> float:
@@ -770,7 +771,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.monotonic()
     study = Study()
     names = args.section or list(SECTIONS)
-    renders = [SECTIONS[name](args.quick, study) for name in names]
+    renders = []
+    for name in names:
+        before = study.requested
+        renders.append((name, SECTIONS[name](args.quick, study), study.requested - before))
     client, cluster, engine = connect(args.scheduler, args.workers or os.cpu_count() or 1)
     if not args.quiet:
         print(f'reproduce: {len(study.tasks)} runs ({study.requested} named), {engine}', file=sys.stderr, flush=True)
@@ -789,10 +793,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         + ' '.join(f'--set {k}={v!r}'.replace("'", '') for k, v in BEST.items())
         + '\n'
     )
-    for render in renders:
+    for name, render, count in renders:
         render()
-    print(f'_({len(study.tasks)} runs on {engine.split(", dashboard")[0]}: {ran:.0f} s)_\n', flush=True)
-    print(f'_(total {time.monotonic() - started:.0f} s)_', file=sys.stderr)
+        print(f'_(section {name}: {count} runs)_\n')
+    where = engine.split(', dashboard')[0]
+    print(f'_({len(study.tasks)} distinct runs of the {study.requested} named, on {where}: {ran:.0f} s)_\n', flush=True)
+    busy = sum(r.get('wall_time_s') or 0.0 for r in study.results.values())
+    total = time.monotonic() - started
+    print(f"_(total {total:.0f} s; the runs' own wall times add up to {busy:.0f} s)_", file=sys.stderr)
     return 1 if failed else 0
 
 

@@ -65,7 +65,7 @@ def test_quick_study_on_two_workers_gives_the_serial_runs_and_the_doc_rows():
         stdin=subprocess.DEVNULL,
     )
     assert done.returncode == 0, done.stderr
-    assert re.search(r'runs on local cluster on 127\.0\.0\.1, 2 workers', done.stdout), done.stdout
+    assert re.search(r'named, on local cluster on 127\.0\.0\.1, 2 workers', done.stdout), done.stdout
     found = tables(done.stdout)
     paper = found['Paper vs this project (seed 0)']
     ideal = {row[0]: row[1:] for row in paper[1:4]}
