@@ -18,7 +18,7 @@ import pytest
 
 from ballplate_bringup.experiment import run
 from ballplate_bringup.sweep import run_row
-from ballplate_bringup.sweep_spec import expand, parse_spec
+from ballplate_bringup.sweep_spec import expand, load_spec, parse_spec
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import get_scenario
 from ballplate_control.config import AxisConfig
@@ -129,3 +129,14 @@ def test_a_run_several_sections_name_runs_once():
     assert plain.keys == default_eta.keys and afl.keys == afl_with_nn_key.keys
     assert other_eta.keys != plain.keys
     assert (study.requested, len(study.tasks)) == (5, 3)
+
+
+def test_the_paper_spec_files_name_the_paper_sections_runs():
+    reproduce = load_reproduce()
+    study = reproduce.Study()
+    reproduce.section_paper(False, study)
+    files = sorted((REPO / 'studies').glob('reproduce_paper_*.yaml'))
+    assert [f.name for f in files] == ['reproduce_paper_hardware.yaml', 'reproduce_paper_ideal.yaml']
+    keys = [reproduce.run_key(row) for f in files for row in expand(load_spec(str(f)))]
+    assert len(keys) == len(set(keys)) == 12  # 2 profiles x 2 scenarios x (AFL + 2 AFLNN variants)
+    assert set(keys) == set(study.tasks)
