@@ -21,6 +21,9 @@ import numpy as np
 from ballplate_bringup.sweep_spec import Spec, case_label
 
 VARIANT_PREFIXES = ('set.',)
+#: AFL's median below this (1 um: AFL on the ideal plant holds a point to ~1e-8 m) makes a ratio
+#: to it noise, not a comparison: none is given
+RATIO_FLOOR_M = 1e-6
 NOT_CASE = ('row', 'run_id', 'controller', 'seed', 'plant_draw')
 NOT_CASE_PREFIXES = ('set.', 'factor.')
 
@@ -96,8 +99,11 @@ def summarise(spec: Spec, rows: Sequence[Mapping[str, Any]]) -> list[dict[str, A
                 if entry['not_ok']:
                     stats['worst'] = math.inf  # a run that left the plate is worse than any number
                 base = [r[metric] for r in (afl or []) if r['status'] == 'ok' and r.get(metric) is not None]
+                floor = RATIO_FLOOR_M if metric.endswith('_m') else 0.0
                 stats['ratio_to_afl'] = (
-                    float(np.median(values)) / float(np.median(base)) if base and float(np.median(base)) > 0 else None
+                    float(np.median(values)) / float(np.median(base))
+                    if base and float(np.median(base)) > floor
+                    else None
                 )
                 entry[metric] = stats
             out.append(entry)

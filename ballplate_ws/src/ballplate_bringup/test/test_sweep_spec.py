@@ -153,3 +153,33 @@ def test_a_scenario_without_a_list_is_one_case_and_targets_are_pairs():
     assert math.isclose(spec.control_periods[0], 0.01)
     one = expand(spec_of(scenarios=[{'name': 'stabilize', 'target': [0.05, 0.0]}], plant=None))
     assert {tuple(r['scenario.target']) for r in one} == {(0.05, 0.0)}
+
+
+def test_the_summary_counts_and_compares_with_afl():
+    from ballplate_bringup.sweep_report import summarise
+
+    spec = spec_of(plant=None, set=None, seeds=[0, 1, 2])
+    rows = []
+    for row in expand(spec):
+        # hand-made results: AFL 10 mm on circles (1e-9 m on stabilise), AFLNN half of that, one AFLNN run lost
+        afl = 0.010 if row['scenario'] == 'circle' else 1e-9
+        value = afl if row['controller'] == 'afl' else afl / 2
+        lost = row['controller'] == 'aflnn' and row['seed'] == 2 and row['scenario.radius'] == 0.06
+        rows.append(
+            {
+                **row,
+                'status': 'diverged' if lost else 'ok',
+                'rms_tracking_m': None if lost else value + (row['seed'] * 1e-4 if afl > 1e-6 else 0.0),
+            }
+        )
+    entries = {(e['case'], e['variant']): e for e in summarise(spec, rows)}
+    afl = entries[('circle omega=6 radius=0.06', 'afl')]['rms_tracking_m']
+    assert (
+        afl['median'] == pytest.approx(0.0101) and afl['worst'] == pytest.approx(0.0102) and afl['ratio_to_afl'] == 1.0
+    )
+    nn = entries[('circle omega=6 radius=0.06', 'aflnn')]
+    assert nn['not_ok'] == 1 and nn['rms_tracking_m']['worst'] == math.inf  # a lost ball is the worst
+    assert nn['rms_tracking_m']['median'] == pytest.approx(0.00505)  # seeds 0 and 1
+    assert nn['rms_tracking_m']['ratio_to_afl'] == pytest.approx(0.00505 / 0.0101)
+    # AFL at ~1e-9 m: no ratio (noise over noise)
+    assert entries[('stabilize', 'aflnn')]['rms_tracking_m']['ratio_to_afl'] is None
