@@ -6,14 +6,15 @@
 # driver then speaks Protocol 2.0 to it as to a U2D2. Any node ending early, or Ctrl-C, ends the run:
 # the driver first (torque off, read back), then the rest; the bag is still analysed (docs/graph.md).
 #
-#   scripts/hw.sh [--scenario stabilize|circle|circle-slow|figure8|square] [--controller afl|aflnn]
+#   scripts/hw.sh [--scenario stabilize|circle|circle-slow|figure8|square|wander] [--controller afl|aflnn]
 #                 [--duration S] [--seed N] [--params FILE] [--out DIR] [--dry-run]
 #                 [--port DEV] [--camera-device DEV] [--emulated [--profile ideal|hardware]]
 #                 [trajectory options of the scenario, as sim.sh's: --target X Y --transition S,
-#                  --radius M --omega RAD_S, --size M --omega RAD_S, --side M --period S]
+#                  --radius M --omega RAD_S, --size M --omega RAD_S, --side M --period S,
+#                  --path-seed N --amplitude M --bandwidth HZ]
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-for arg; do case "$arg" in -h|--help) sed -n '2,13p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0;; esac; done
+for arg; do case "$arg" in -h|--help) sed -n '2,14p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0;; esac; done
 loop_nice="${BALLPLATE_LOOP_NICE:--10}"
 
 "$repo/scripts/setup.sh"

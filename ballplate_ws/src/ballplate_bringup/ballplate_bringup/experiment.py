@@ -6,8 +6,8 @@
 
 The trajectory options a scenario takes (ballplate_common.scenarios, Scenario.options):
 stabilize --target X Y --transition S; circle, circle-slow --radius R --omega W; figure8 --size S
---omega W; square --side L --period T. Another scenario's option, or a path that leaves the plate,
-is an error (exit 2) before anything runs.
+--omega W; square --side L --period T; wander --path-seed N --amplitude A --bandwidth B. Another
+scenario's option, or a path that leaves the plate, is an error (exit 2) before anything runs.
 
 The loop is the one the lockstep node graph runs: at t_k = k T the ball is measured
 (ballplate_sim.sensors), each axis's AxisController answers with the reference of t_k, and the

@@ -114,6 +114,8 @@ def test_bad_numbers_are_argparse_errors_naming_the_option(args, option):
         # tracking over the scenario's steady window; the bounds are those plus half
         ('figure8', 1.2e-3),
         ('square', 0.35e-3),
+        # issue 14's wander, seed 0 (0.06 m, 0.5 Hz): 0.094 mm measured (seeds 1-4: 0.06-0.10 mm)
+        ('wander', 0.14e-3),
     ],
 )
 def test_afl_tracks_the_new_paths(name, bound_m):

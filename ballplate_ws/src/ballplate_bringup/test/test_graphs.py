@@ -277,7 +277,10 @@ def test_no_census_on_request():
 @pytest.mark.parametrize(
     'kw, message',
     [
-        (dict(scenario='spiral'), "unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square)"),
+        (
+            dict(scenario='spiral'),
+            "unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square, wander)",
+        ),
         (dict(controller='pid'), "unknown controller 'pid' (afl, aflnn)"),
         (dict(profile='real'), "unknown profile 'real' (ideal, hardware)"),
         (dict(camera_config='/c.yaml'), '--camera-config needs --camera'),
@@ -371,7 +374,7 @@ def test_cli_errors_are_one_line_and_exit_2(capsys, tmp_path):
     for argv, message in [
         (
             ['sim', '--scenario', 'spiral'],
-            "sim.sh: error: unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square)",
+            "sim.sh: error: unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square, wander)",
         ),
         (['hw', '--emulated', '--controller', 'pid'], "hw.sh: error: unknown controller 'pid' (afl, aflnn)"),
         (['sim', '--seed', '-1'], 'sim.sh: error: --seed must be a non-negative integer'),

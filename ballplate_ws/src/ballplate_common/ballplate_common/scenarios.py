@@ -44,6 +44,18 @@ TRAJECTORY_OPTIONS: dict[str, TrajectoryOption] = {
         TrajectoryOption('size', '--size', 'figure-eight half-extent in x, m (y: size/2)', 0.0, _HALF, extent=True),
         TrajectoryOption('side', '--side', 'square side, m', 0.0, 2 * _HALF, extent=True),
         TrajectoryOption('period', '--period', 'square period (all four sides), s', 0.0, 600.0),
+        TrajectoryOption(
+            'path_seed', '--path-seed', 'wander: seed of the random path (a whole number)', 0.0, 2.0**32 - 1
+        ),
+        TrajectoryOption(
+            'amplitude',
+            '--amplitude',
+            'wander: bound on |x| and |y|, m (the components sum to it)',
+            0.0,
+            _HALF,
+            extent=True,
+        ),
+        TrajectoryOption('bandwidth', '--bandwidth', 'wander: highest component frequency, Hz', 0.0, 10.0),
     )
 }
 
@@ -150,6 +162,18 @@ SCENARIOS: dict[str, Scenario] = {
         metric_kind='trajectory',
         description='square of side 0.12 m, 8 s round, resting at each corner (smooth in time)',
         options=('side', 'period'),
+    ),
+    # Issue 14's non-periodic path: a path that never repeats, so a purely periodic learning
+    # scheme cannot be enough. Path seeds 0-4 are its tuning set, 100-104 its test set.
+    'wander': Scenario(
+        name='wander',
+        trajectory='wander',
+        trajectory_params={'path_seed': 0, 'amplitude': 0.06, 'bandwidth': 0.5},
+        duration_s=30.0,
+        steady_state_from_s=10.0,
+        metric_kind='trajectory',
+        description='band-limited random path, components up to 0.5 Hz summing to 0.06 m per axis, seed 0',
+        options=('path_seed', 'amplitude', 'bandwidth'),
     ),
 }
 

@@ -8,7 +8,7 @@ NO = '<scenario> has no trajectory parameter'
 
 
 def test_the_new_scenarios_and_their_options():
-    assert list(SCENARIOS) == ['stabilize', 'circle', 'circle-slow', 'figure8', 'square']
+    assert list(SCENARIOS) == ['stabilize', 'circle', 'circle-slow', 'figure8', 'square', 'wander']
     assert get_scenario('figure8').options == ('size', 'omega')
     assert get_scenario('square').options == ('side', 'period')
     # a generic path: no radial metrics
@@ -58,7 +58,7 @@ def test_check_options_names_the_offender(name, values, message):
 def test_extents_are_left_to_the_trajectorys_plate_check():
     # size 0.2 leaves the plate: make_trajectory says so, naming the bound (test_trajectories)
     get_scenario('figure8').check_options({'size': 0.2, 'omega': 2})
-    assert {k for k, o in TRAJECTORY_OPTIONS.items() if o.extent} == {'target', 'radius', 'size', 'side'}
+    assert {k for k, o in TRAJECTORY_OPTIONS.items() if o.extent} == {'target', 'radius', 'size', 'side', 'amplitude'}
 
 
 def test_with_overrides_still_takes_any_trajectory_parameter():

@@ -32,13 +32,27 @@ TRAJECTORY_KINDS = KINDS
 #: At most this many grid stamps are published at once after a stall (real time).
 MAX_CATCH_UP = 100
 #: Parameters that shape the trajectory; changing any of them at run time retargets.
-SHAPE_PARAMS = ('trajectory', 'target_x', 'target_y', 'radius', 'omega', 'size', 'side', 'period', 'transition_s')
+SHAPE_PARAMS = (
+    'trajectory',
+    'target_x',
+    'target_y',
+    'radius',
+    'omega',
+    'size',
+    'side',
+    'period',
+    'transition_s',
+    'path_seed',
+    'amplitude',
+    'bandwidth',
+)
 #: The node parameters of each kind, as make_trajectory's keywords (target: target_x, target_y).
 KIND_PARAMS = {
     'fixed': ('target', 'transition_s'),
     'circle': ('radius', 'omega'),
     'figure8': ('size', 'omega'),
     'square': ('side', 'period'),
+    'wander': ('path_seed', 'amplitude', 'bandwidth'),
 }
 
 
@@ -96,6 +110,12 @@ class ReferenceNode(Node):
                 'Fixed point: smooth transition time from the start, s (0: a step).',
                 TRAJECTORY_OPTIONS['transition_s'],
             ),
+            'path_seed': ('Wander: seed of the random path (a whole number).', TRAJECTORY_OPTIONS['path_seed']),
+            'amplitude': (
+                'Wander: bound on |x| and |y|, m (the amplitudes of its components sum to it).',
+                TRAJECTORY_OPTIONS['amplitude'],
+            ),
+            'bandwidth': ('Wander: highest component frequency, Hz.', TRAJECTORY_OPTIONS['bandwidth']),
         }
         self.values = {
             'trajectory': declare(self, 'trajectory', defaults['trajectory'], 'Trajectory kind.', choices=KINDS),

@@ -15,6 +15,11 @@ x_d''''], row 1 the y axis. ``make_trajectory(kind, **params)`` builds one of:
   as wide as high, the ``figure8`` scenario's form), ``radius=R`` for ax = ay = R.
 * ``'square'`` -- the corners of a square of side ``side`` visited in turn, each side a
   rest-to-rest polynomial of ``period``/4 s (the ball stops at each corner).
+* ``'wander'`` -- a band-limited random path that never repeats: per axis a sum of
+  ``components`` sinusoids, frequencies drawn in (0, ``bandwidth``] Hz, random phases and weights
+  from ``numpy.random.default_rng(path_seed)``, the amplitudes summing to ``amplitude`` (so
+  |x|, |y| <= amplitude), times the radius ramp over ``ramp_duration`` s (it starts at rest at
+  the centre).
 
 Every point must stay within ``half_width`` (default 0.15 m, the plate's half-width) of the centre
 on each axis; bad parameters raise ValueError (off the plate: the message names the parameters
@@ -35,7 +40,7 @@ if TYPE_CHECKING:
     from ballplate_common.scenarios import Scenario
 
 PLATE_HALF_WIDTH = DEFAULT_PLATE_HALF_SIZE_M  #: m; default bound on |x_d|, |y_d|
-KINDS = ('fixed', 'circle', 'figure8', 'square')
+KINDS = ('fixed', 'circle', 'figure8', 'square', 'wander')
 
 
 def _num(name: str, value, *, positive: bool = False, nonneg: bool = False) -> float:
@@ -347,16 +352,82 @@ class SmoothSquare(Trajectory):
         )
 
 
+class Wander(Trajectory):
+    kind = 'wander'
+    path_seed: int  # the parameters, set from the validated values in __init__
+    amplitude: float
+    bandwidth: float
+    components: int
+    ramp_duration: float
+    t0: float
+
+    def __init__(
+        self,
+        path_seed: int = 0,
+        amplitude: float = 0.06,
+        bandwidth: float = 0.5,
+        components: int = 6,
+        ramp_duration: float = 2.0,
+        t0: float = 0.0,
+        half_width: float = PLATE_HALF_WIDTH,
+    ) -> None:
+        vals = {
+            'path_seed': _count('path_seed', path_seed),
+            'amplitude': _num('amplitude', amplitude, nonneg=True),
+            'bandwidth': _num('bandwidth', bandwidth, positive=True),
+            'components': _count('components', components, minimum=1),
+            'ramp_duration': _num('ramp_duration', ramp_duration, nonneg=True),
+            't0': _num('t0', t0),
+        }
+        super().__init__(vals, half_width)
+        for k, v in vals.items():
+            setattr(self, k, v)
+        # the sum of the amplitudes bounds |x| (the ramp is within [0, 1]): the bound the check sees
+        self._check_bound(self.amplitude, self.amplitude, self._shape('amplitude'))
+        rng = np.random.default_rng(self.path_seed)
+        axes = []
+        for _ in range(2):  # x, then y
+            freq = self.bandwidth * (1.0 - rng.random(self.components))  # in (0, bandwidth]
+            phase = rng.uniform(0.0, 2.0 * math.pi, self.components)
+            weight = rng.uniform(0.5, 1.0, self.components)
+            amp = self.amplitude * weight / weight.sum()
+            axes.append(tuple(zip(amp.tolist(), (2.0 * math.pi * freq).tolist(), phase.tolist(), strict=True)))
+        #: per axis, (amplitude m, angular frequency rad/s, phase rad) of each component
+        self.components_xy = tuple(axes)
+
+    def _rows(self, t: float) -> tuple:
+        tr = t - self.t0
+        rows = []
+        for comps in self.components_xy:
+            acc = [0.0] * 5
+            for amp, omega, phase in comps:
+                for k, v in enumerate(_sin_derivs(amp, omega, phase, tr)):
+                    acc[k] += v
+            if self.ramp_duration > 0.0:
+                acc = _product(_ramp(t, self.t0, self.ramp_duration), tuple(acc))
+            rows.append(tuple(acc))
+        return tuple(rows)
+
+
+def _count(name: str, value, *, minimum: int = 0) -> int:
+    """A whole number >= minimum; an integral float (a ROS double, argparse's float) is one."""
+    number = _num(name, value)
+    if number != int(number) or number < minimum:
+        raise ValueError(f'trajectory parameter {name} must be a whole number >= {minimum}, got {value!r}')
+    return int(number)
+
+
 _FACTORIES: dict[str, Callable[..., Trajectory]] = {
     'fixed': FixedPoint,
     'circle': Circle,
     'figure8': FigureEight,
     'square': SmoothSquare,
+    'wander': Wander,
 }
 
 
 def make_trajectory(kind: str, **params) -> Trajectory:
-    """A trajectory by name ('fixed', 'circle', 'figure8', 'square'); unknown names/params -> ValueError."""
+    """A trajectory by name (one of KINDS); unknown names/params -> ValueError."""
     factory = _FACTORIES.get(kind)
     if factory is None:
         raise ValueError(f'unknown trajectory kind {kind!r}; known: {", ".join(KINDS)}')

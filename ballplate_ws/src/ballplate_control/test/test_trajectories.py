@@ -16,6 +16,8 @@ CASES = [
     ('figure8', dict(ax=0.08, ay=0.05, omega=1.5, ramp_duration=2.0), (0.3, 1.9)),
     ('figure8', dict(size=0.08, omega=2.0), (0.1, 0.9, 2.6)),
     ('square', dict(side=0.1, period=8.0), (0.5, 1.3, 2.7, 5.1)),
+    ('wander', dict(path_seed=3, amplitude=0.06, bandwidth=0.5), (0.4, 1.3, 2.5, 17.9)),  # in and after the ramp
+    ('wander', dict(path_seed=101, amplitude=0.1, bandwidth=2.0, ramp_duration=0.0), (0.3, 6.1)),
 ]
 
 
@@ -176,3 +178,51 @@ def test_every_option_of_a_scenario_shapes_its_path(name):
         scenario.check_options({key: changed})
         other = scenario_trajectory(scenario.with_overrides(**{key: changed}))
         assert any(not np.allclose(base.sample(t), other.sample(t)) for t in times), key
+
+
+def _wander_extent(seed, amplitude=0.06, bandwidth=0.5, duration=60.0):
+    traj = make_trajectory('wander', path_seed=seed, amplitude=amplitude, bandwidth=bandwidth)
+    t = np.arange(0.0, duration, 0.01)
+    return np.array([traj.sample(v)[:, 0] for v in t])
+
+
+def test_wander_stays_within_its_amplitude_for_the_worst_of_51_seeds():
+    peaks = np.array([np.max(np.abs(_wander_extent(seed, duration=40.0)), axis=0) for seed in range(51)])
+    # the bound is the sum of the components' amplitudes: never beyond it, and not loose either
+    # (measured: the worst of seeds 0..50, seed 12, reaches 0.0557 m of 0.06 over 40 s)
+    assert peaks.max() <= 0.06
+    assert peaks.max() > 0.045
+    with pytest.raises(ValueError, match=r'wander trajectory with amplitude=0.2 .* beyond the plate half-width'):
+        make_trajectory('wander', amplitude=0.2)
+
+
+def test_wander_starts_at_rest_at_the_centre_and_a_seed_is_one_path():
+    traj = make_trajectory('wander', path_seed=7)
+    assert traj.sample(0.0) == pytest.approx(np.zeros((2, 5)), abs=1e-15)
+    again = make_trajectory('wander', path_seed=7.0)  # a ROS double or argparse float: the same seed
+    for t in (0.5, 3.0, 21.7):
+        assert np.array_equal(traj.sample(t), again.sample(t))
+
+
+def test_wander_seeds_of_the_tuning_and_the_test_set_are_distinct_paths():
+    paths = {seed: _wander_extent(seed, duration=30.0) for seed in (0, 1, 2, 3, 4, 100, 101, 102, 103, 104)}
+    seeds = list(paths)
+    for i, a in enumerate(seeds):
+        for b in seeds[i + 1 :]:
+            # RMS distance between two paths over 30 s (measured: >= 0.021 m; a path's own RMS ~0.018 m)
+            assert np.sqrt(np.mean((paths[a] - paths[b]) ** 2)) > 5e-3, (a, b)
+
+
+def test_wander_bandwidth_bounds_its_frequencies():
+    traj = make_trajectory('wander', path_seed=0, bandwidth=0.5)
+    for comps in traj.components_xy:
+        assert len(comps) == 6
+        assert sum(a for a, _, _ in comps) == pytest.approx(0.06)
+        assert all(0.0 < w <= 2 * math.pi * 0.5 for _, w, _ in comps)
+    for bad, match in (
+        (dict(path_seed=1.5), 'path_seed must be a whole number'),
+        (dict(path_seed=-1), 'path_seed must be a whole number'),
+        (dict(bandwidth=0.0), 'bandwidth must be > 0'),
+    ):
+        with pytest.raises(ValueError, match=match):
+            make_trajectory('wander', **bad)
