@@ -1,6 +1,6 @@
 """Headless closed-loop runner: the paper's simulations (Sect. 5) without ROS.
 
-    python -m ballplate_bringup.experiment SCENARIO --controller {afl,aflnn} [--profile {ideal,hardware}]
+    python -m ballplate_bringup.experiment SCENARIO --controller {afl,aflnn,bound} [--profile {ideal,hardware}]
         [--duration S] [--seed N] [--json] [--out DIR] [--control-period T]
         [--set controller.KEY=VALUE ...] [TRAJECTORY OPTIONS]
 
@@ -32,9 +32,11 @@ from ballplate_common import interfaces as itf
 from ballplate_common.metrics import METRIC_KEYS, compute_metrics
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import PROFILES, SCENARIOS, TRAJECTORY_OPTIONS, Scenario, axis_seed, get_scenario
-from ballplate_control.axis_controller import AxisConfig, AxisController
+from ballplate_control import inverse_dynamics
+from ballplate_control.axis_controller import MODES, AxisConfig, AxisController
 from ballplate_control.trajectories import scenario_trajectory
 from ballplate_sim.integrator import PlantSim, diverged
+from ballplate_sim.plant import accel_kernel, jit, param_vector
 from ballplate_sim.sensors import BallSensor
 
 
@@ -49,6 +51,40 @@ class RunResult:
 
 #: Where each plate joint's angle is in the plant state q = (x, y, theta_x, theta_y).
 Q_INDEX = {itf.JOINT_X: 2, itf.JOINT_Y: 3}
+
+
+@jit
+def _batched_accelerations(q, qd, tau, P):
+    n = q.shape[0]
+    out = np.empty((n, 4))
+    for i in range(n):
+        a0, a1, a2, a3 = accel_kernel(
+            q[i, 0], q[i, 1], q[i, 2], q[i, 3], qd[i, 0], qd[i, 1], qd[i, 2], qd[i, 3], tau[i, 0], tau[i, 1], P
+        )
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = a0, a1, a2, a3
+    return out
+
+
+def plant_accelerations(plant: PlantParams) -> inverse_dynamics.Accelerations:
+    """The simulator's eq. 16 (ballplate_sim.plant.accel_kernel: friction and levelling offset
+    included) on N states at once: the model the bound controller inverts."""
+    P = param_vector(plant)
+
+    def accelerations(q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        c = np.ascontiguousarray
+        return _batched_accelerations(c(q, dtype=float), c(qd, dtype=float), c(tau, dtype=float), P)
+
+    return accelerations
+
+
+def bound_feedforward(
+    trajectory, plant: PlantParams, control_period: float, n_samples: int, hold: str = 'mean'
+) -> inverse_dynamics.HoldFeedforward:
+    """The bound controller's table: the true plant's inverse dynamics along `trajectory` at the
+    control instants k T, k < n_samples (on a grid of T/40, 0.25 ms at 10 ms)."""
+    step = control_period / max(1, math.ceil(control_period / 2.5e-4 - 1e-9))
+    inverse = inverse_dynamics.solve(trajectory, plant_accelerations(plant), n_samples * control_period, step=step)
+    return inverse_dynamics.HoldFeedforward.from_inverse(inverse, control_period, n_samples, hold)
 
 
 def plant_for_profile(profile: str) -> PlantParams:
@@ -69,7 +105,11 @@ def run(
     design: PlantParams | None = None,
     config: AxisConfig | None = None,
     progress: bool = False,
+    feedforward_hold: str = 'mean',
 ) -> RunResult:
+    """One closed-loop run. Controller 'bound' inverts `plant` (the true parameters, not
+    `design`) along the reference before the loop starts; ``feedforward_hold`` 'sample' takes
+    the inverse's torque at each hold's start instead of its mean over the hold."""
     plant = plant if plant is not None else plant_for_profile(profile)
     design = design if design is not None else PlantParams.paper()
     config = config if config is not None else AxisConfig()
@@ -79,11 +119,21 @@ def run(
     trajectory = scenario_trajectory(scenario)
     sim = PlantSim(plant, dt=dt)
     sensor = BallSensor.from_params(plant, control_period, np.random.default_rng(seed))
+    n = int(round(scenario.duration_s / control_period)) + 1
+    feedforward = (
+        bound_feedforward(trajectory, plant, control_period, n, feedforward_hold) if controller == 'bound' else None
+    )
     laws = {
-        axis: AxisController(axis=axis, mode=controller, config=config, design=design, seed=axis_seed(seed, axis))
+        axis: AxisController(
+            axis=axis,
+            mode=controller,
+            config=config,
+            design=design,
+            seed=axis_seed(seed, axis),
+            feedforward=feedforward,
+        )
         for axis in itf.AXES
     }
-    n = int(round(scenario.duration_s / control_period)) + 1
     s = {
         't': np.zeros(n),
         'position': np.full((n, 2), np.nan),
@@ -246,7 +296,7 @@ def trajectory_overrides(args: argparse.Namespace, scenario: Scenario) -> dict[s
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='experiment', description=__doc__.split('\n\n')[0])
     p.add_argument('scenario', choices=sorted(SCENARIOS))
-    p.add_argument('--controller', choices=('afl', 'aflnn'), default='aflnn')
+    p.add_argument('--controller', choices=MODES, default='aflnn')
     p.add_argument('--profile', choices=sorted(PROFILES), default='ideal')
     p.add_argument('--duration', type=positive_seconds, help='simulated seconds (scenario default otherwise)')
     p.add_argument('--seed', type=seed, default=0)

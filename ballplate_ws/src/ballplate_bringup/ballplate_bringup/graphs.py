@@ -49,7 +49,7 @@ from ballplate_common import interfaces as itf
 from ballplate_common.netguard import LOOP_PROFILE_PATH
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import PROFILES, SCENARIOS, TRAJECTORY_OPTIONS, get_scenario
-from ballplate_control.axis_controller import MODES
+from ballplate_control.axis_controller import NODE_MODES
 
 #: Emit the simulator's start condition as ``wait_for.readers``/``wait_for.writers`` (True, the
 #: scripts' way) or as the older ``wait_for_subscribers`` count (False: what a hand-typed command
@@ -96,7 +96,7 @@ GATE_TOPIC = itf.TOPIC_JOINT_STATES
 
 GRAPHS = ('sim', 'sim-camera', 'camera-open-loop', 'emulated', 'hardware')
 CAMERA_MODES = ('', 'loop', 'open-loop')  #: sim_graph(camera=...): none, --camera, --camera-open-loop
-CONTROLLERS = tuple(MODES)
+CONTROLLERS = tuple(NODE_MODES)  #: the node graph runs these (bound is headless only)
 #: files an emulated run writes in its directory
 EMULATOR_PTY = 'ttyXM430'
 EMULATOR_REGISTERS = 'emulator_registers.json'

@@ -15,6 +15,13 @@ increases the ball coordinate, for both axes; the NN's Jacobian (eq. 44) is take
 One ``update`` call = one control period: AFL torque, NN gains and tau_NN, the sum (eq. 33)
 clamped to the torque limit, then one NN learning step (forward, command, learn, in that order:
 eq. 44 uses x(n) and tau(n), both known once the command is formed).
+
+Mode ``bound`` (issue 14's yardstick, docs/controller.md): AFL plus the full model's inverse
+dynamics along the reference, a ``HoldFeedforward`` (ballplate_control.inverse_dynamics) built
+ahead of time with the true plant parameters. The command is tau_AFL(state) + tau_ff,k -
+tau_AFL(desired state): on the reference the AFL terms cancel and the inverse alone drives the
+plant; off it AFL's feedback corrects the residual. It needs the whole reference in advance, so
+it is headless only (the runner and the sweep); the controller node runs ``NODE_MODES``.
 """
 
 from __future__ import annotations
@@ -29,16 +36,20 @@ from ballplate_common.params import PlantParams
 
 from .afl import AflLaw
 from .config import AxisConfig
+from .inverse_dynamics import HoldFeedforward
 from .nnpid import PidNetwork, momentum_step
 
-__all__ = ['AxisController', 'AxisConfig', 'AxisOutput', 'AXES', 'MODES', 'SECTIONS_USED']
+__all__ = ['AxisController', 'AxisConfig', 'AxisOutput', 'AXES', 'MODES', 'NODE_MODES', 'SECTIONS_USED']
 
 AXES = ('x', 'y')
-MODES = ('afl', 'aflnn')
+MODES = ('afl', 'aflnn', 'bound')
+#: the modes the controller node runs: bound needs the reference ahead of time (headless only)
+NODE_MODES = ('afl', 'aflnn')
 #: the AxisConfig sections each mode's law reads (a study varies a key only where it acts)
 SECTIONS_USED = {
     'afl': ('afl', 'limits'),
     'aflnn': ('afl', 'limits', 'nn', 'jacobian', 'pretrain', 'divergence'),
+    'bound': ('afl', 'limits'),
 }
 
 #: (seed, network shape, pretrain settings) -> pretrained parameters. Pre-training is a pure
@@ -50,11 +61,12 @@ _PRETRAIN_CACHE: dict = {}
 class AxisOutput:
     tau: float  #: joint torque to command, N m, raw joint convention (= tau_afl + tau_nn, clamped)
     tau_afl: float  #: AFL share (eq. 26 solved for tau), raw joint convention, unclamped
-    tau_nn: float  #: NN-PID share (eq. 28), raw joint convention; 0 when the NN is off
+    tau_nn: float  #: NN-PID share (eq. 28), raw joint convention; 0 when the NN is off; in mode
+    #: bound the feedforward's share, tau_ff - tau_AFL(desired state)
     kp: float  #: gains of eq. 28 after the clamp (0 in mode 'afl' or after divergence)
     ki: float
     kd: float
-    nn_active: bool  #: the compensator contributed to this command
+    nn_active: bool  #: the compensator (NN, or bound's feedforward) contributed to this command
     saturated: bool  #: |tau_afl + tau_nn| exceeded limits.tau_max and was clamped
     beta_guarded: bool  #: |beta| was raised to its minimum this step
     diverged: bool  #: the NN has been shut off (latched until reset)
@@ -73,11 +85,22 @@ class AxisController:
         config: AxisConfig | None = None,
         design: PlantParams | None = None,
         seed: int = 0,
+        feedforward: HoldFeedforward | None = None,
     ) -> None:
         if axis not in AXES:
             raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
         if mode not in MODES:
-            raise ValueError(f"mode must be 'afl' or 'aflnn', got {mode!r}")
+            raise ValueError(f'mode must be one of {", ".join(MODES)}, got {mode!r}')
+        if (mode == 'bound') != (feedforward is not None):
+            raise ValueError(
+                'mode bound needs the inverse dynamics of its whole reference (feedforward=HoldFeedforward, '
+                'built by the headless runner): it runs headless only (experiment, sweep), not in the node'
+                if mode == 'bound'
+                else f'mode {mode} takes no feedforward'
+            )
+        self.feedforward = feedforward
+        # the joint this axis drives in the feedforward's (theta_x, theta_y) columns: x tilts theta_y
+        self._joint = 1 if axis == 'x' else 0
         if config is None:
             config = AxisConfig()
         elif not isinstance(config, AxisConfig):
@@ -204,6 +227,19 @@ class AxisController:
                         active = False
                         kp = ki = kd = 0.0
 
+        ff = self.feedforward
+        if ff is not None:
+            k = ff.index(t)
+            planned = ff.ball[k, AXES.index(self.axis)]
+            if abs(planned - r[0]) > 1e-9:
+                raise ValueError(
+                    f'the bound feedforward was built for another reference: x_d {planned!r} '
+                    f'at t = {t!r} s, the reference gives {r[0]!r}'
+                )
+            j = self._joint
+            desired = self.law.compute(r[0], r[1], sign * ff.state[k, j], sign * ff.state[k, 2 + j], r)
+            tau_nn = sign * ff.tau[k, j] - desired.tau
+
         tau_total = tau_afl + tau_nn  # eq. 33
         tmax = cfg.limits.tau_max
         saturated = abs(tau_total) > tmax
@@ -228,7 +264,7 @@ class AxisController:
             kp,
             ki,
             kd,
-            active,
+            active or ff is not None,
             saturated,
             afl.beta_guarded,
             self.diverged,

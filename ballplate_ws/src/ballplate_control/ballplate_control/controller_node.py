@@ -25,7 +25,7 @@ from ballplate_common import cdr
 from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import declare, declare_plant_params, run_node, steady_clock, stream_qos
 from ballplate_common.scenarios import axis_seed
-from ballplate_control.axis_controller import AxisConfig, AxisController
+from ballplate_control.axis_controller import NODE_MODES, AxisConfig, AxisController
 from ballplate_control.inputs import STALE, WAIT, InputBuffer
 
 COMMAND_QOS = stream_qos()
@@ -71,8 +71,9 @@ class ControllerNode(Node):
             self,
             'mode',
             'aflnn',
-            'afl (base controller alone) or aflnn (with the NN-PID compensator, eq. 33).',
-            choices=('afl', 'aflnn'),
+            'afl (base controller alone) or aflnn (with the NN-PID compensator, eq. 33); '
+            'bound (the inverse-dynamics yardstick) is headless only: python -m ballplate_bringup.experiment.',
+            choices=NODE_MODES,
             read_only=True,
         )
         seed = declare(

@@ -63,6 +63,13 @@ def _time(t) -> float:
     return t
 
 
+def _times(t) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or not np.all(np.isfinite(t)):
+        raise ValueError('trajectory times must be a finite 1-d array')
+    return t
+
+
 def smoothstep7(u: float) -> tuple:
     """s(u) = 35u^4 - 84u^5 + 70u^6 - 20u^7 and its derivatives d^k s/du^k, k = 0..4, u clipped to [0, 1]."""
     if u <= 0.0:
@@ -101,6 +108,37 @@ def _sin_derivs(amplitude: float, omega: float, phase: float, t: float) -> tuple
 _BINOM4 = ((1,), (1, 1), (1, 2, 1), (1, 3, 3, 1), (1, 4, 6, 4, 1))
 
 
+def _sin_derivs_many(amplitude: float, omega: float, phase: float, t: np.ndarray) -> np.ndarray:
+    """_sin_derivs on an array of times: (5, N)."""
+    a = omega * t + phase
+    s, c = np.sin(a), np.cos(a)
+    w = omega
+    return np.array(
+        (amplitude * s, amplitude * w * c, -amplitude * w**2 * s, -amplitude * w**3 * c, amplitude * w**4 * s)
+    )
+
+
+def _ramp_many(t: np.ndarray, t0: float, duration: float) -> np.ndarray:
+    """_ramp on an array of times: (5, N) (duration > 0)."""
+    u = np.clip((t - t0) / duration, 0.0, 1.0)
+    inside = (u > 0.0) & (u < 1.0)
+    u2 = u * u
+    u3 = u2 * u
+    u4 = u3 * u
+    out = np.array(
+        (
+            35 * u4 - 84 * u4 * u + 70 * u4 * u2 - 20 * u4 * u3,
+            140 * u3 - 420 * u4 + 420 * u4 * u - 140 * u4 * u2,
+            420 * u2 - 1680 * u3 + 2100 * u4 - 840 * u4 * u,
+            840 * u - 5040 * u2 + 8400 * u3 - 4200 * u4,
+            840 - 10080 * u + 25200 * u2 - 16800 * u3,
+        )
+    )
+    out[1:, ~inside] = 0.0  # at rest before the start and after the end, as _ramp
+    out[0] = np.where(u >= 1.0, 1.0, np.where(u <= 0.0, 0.0, out[0]))
+    return out * (1.0 / duration) ** np.arange(5)[:, None]
+
+
 def _product(f: tuple, g: tuple) -> tuple:
     """Leibniz: derivatives of f*g up to 4th order."""
     return tuple(sum(_BINOM4[n][k] * f[k] * g[n - k] for k in range(n + 1)) for n in range(5))
@@ -121,6 +159,26 @@ class Trajectory:
     def sample(self, t: float) -> np.ndarray:
         rx, ry = self._rows(_time(t))
         return np.array((rx, ry), dtype=float)
+
+    def sample_many(self, t) -> np.ndarray:
+        """``sample`` at each of N times: (N, 2, 5) (the inverse dynamics samples ~1e5 of them;
+        the sinusoidal kinds compute them as arrays, equal to ``sample``'s to rounding)."""
+        t = _times(t)
+        return np.array([self.sample(v) for v in t]).reshape(t.size, 2, 5)
+
+    def _sinusoids_many(self, t: np.ndarray, axes: tuple, centre: tuple, ramp_duration: float, t0: float):
+        """(N, 2, 5) of sum_i a_i sin(w_i (t - t0) + phi_i) per axis, times the ramp, plus the centre."""
+        out = np.zeros((t.size, 2, 5))
+        ramp = _ramp_many(t, t0, ramp_duration) if ramp_duration > 0.0 else None
+        for row, comps in enumerate(axes):
+            acc = np.zeros((5, t.size))
+            for amp, omega, phase in comps:
+                acc += _sin_derivs_many(amp, omega, phase, t - t0)
+            if ramp is not None:
+                acc = np.array([sum(_BINOM4[n][k] * ramp[k] * acc[n - k] for k in range(n + 1)) for n in range(5)])
+            acc[0] += centre[row]
+            out[:, row, :] = acc.T
+        return out
 
     def _check_bound(self, extent_x: float, extent_y: float, given: dict) -> None:
         """ValueError if the path reaches beyond half_width; `given`: the parameters that set
@@ -242,6 +300,11 @@ class Circle(Trajectory):
             sx, sy = _product(ramp, sx), _product(ramp, sy)
         return ((self.cx + sx[0],) + sx[1:], (self.cy + sy[0],) + sy[1:])
 
+    def sample_many(self, t) -> np.ndarray:
+        t = _times(t)
+        axes = (((self.radius, self.omega, self.phase),), ((self.radius, self.omega, self.phase + math.pi / 2),))
+        return self._sinusoids_many(t, axes, (self.cx, self.cy), self.ramp_duration, self.t0)
+
 
 class FigureEight(Trajectory):
     kind = 'figure8'
@@ -304,6 +367,11 @@ class FigureEight(Trajectory):
             ramp = _ramp(t, self.t0, self.ramp_duration)
             sx, sy = _product(ramp, sx), _product(ramp, sy)
         return ((self.cx + sx[0],) + sx[1:], (self.cy + sy[0],) + sy[1:])
+
+    def sample_many(self, t) -> np.ndarray:
+        t = _times(t)
+        axes = (((self.ax, self.omega, 0.0),), ((self.ay, 2.0 * self.omega, 0.0),))
+        return self._sinusoids_many(t, axes, (self.cx, self.cy), self.ramp_duration, self.t0)
 
 
 class SmoothSquare(Trajectory):
@@ -407,6 +475,10 @@ class Wander(Trajectory):
                 acc = _product(_ramp(t, self.t0, self.ramp_duration), tuple(acc))
             rows.append(tuple(acc))
         return tuple(rows)
+
+    def sample_many(self, t) -> np.ndarray:
+        t = _times(t)
+        return self._sinusoids_many(t, self.components_xy, (0.0, 0.0), self.ramp_duration, self.t0)
 
 
 def _count(name: str, value, *, minimum: int = 0) -> int:

@@ -226,3 +226,15 @@ def test_wander_bandwidth_bounds_its_frequencies():
     ):
         with pytest.raises(ValueError, match=match):
             make_trajectory('wander', **bad)
+
+
+@pytest.mark.parametrize('kind,params,times', CASES)
+def test_sample_many_is_sample_at_each_time(kind, params, times):
+    traj = make_trajectory(kind, **params)
+    t = np.concatenate((np.array(times), [-1.0, 0.0], np.linspace(-0.5, 12.0, 97)))
+    many = traj.sample_many(t)
+    assert many.shape == (t.size, 2, 5)
+    # the same values (measured: equal to the last bit for every kind)
+    assert np.max(np.abs(many - np.array([traj.sample(v) for v in t]))) <= 1e-12 * (np.max(np.abs(many)) + 1.0)
+    with pytest.raises(ValueError, match='finite 1-d array'):
+        traj.sample_many([0.0, math.nan])
