@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from ballplate_bringup import experiment
+from ballplate_bringup import experiment, graphs
 from ballplate_bringup.experiment import main, plant_accelerations, run
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import get_scenario
@@ -89,3 +89,10 @@ def test_bound_on_the_command_line(capsys):
     assert main(['circle', '--controller', 'bound', '--duration', '1', '--quiet', '--json']) == 0
     assert '"controller": "bound"' in capsys.readouterr().out.strip().splitlines()[-1]
     assert 'bound' in experiment.build_parser().format_help()
+
+
+def test_the_node_graphs_refuse_bound_naming_the_modes_they_run():
+    # bound needs the whole reference ahead of time: sim.sh and hw.sh take the node's modes only
+    for build in (graphs.sim_graph, graphs.hw_graph):
+        with pytest.raises(graphs.GraphError, match=r"unknown controller 'bound' \(afl, aflnn\)"):
+            build('/runs/one', scenario='circle', controller='bound')

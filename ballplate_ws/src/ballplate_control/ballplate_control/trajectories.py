@@ -471,9 +471,10 @@ class Wander(Trajectory):
             for amp, omega, phase in comps:
                 for k, v in enumerate(_sin_derivs(amp, omega, phase, tr)):
                     acc[k] += v
+            row = tuple(acc)
             if self.ramp_duration > 0.0:
-                acc = _product(_ramp(t, self.t0, self.ramp_duration), tuple(acc))
-            rows.append(tuple(acc))
+                row = _product(_ramp(t, self.t0, self.ramp_duration), row)
+            rows.append(row)
         return tuple(rows)
 
     def sample_many(self, t) -> np.ndarray:

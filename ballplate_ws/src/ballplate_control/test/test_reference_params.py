@@ -3,6 +3,7 @@ scenario gives them (no DDS: the node module's pure helpers)."""
 
 import math
 
+import numpy as np
 import pytest
 
 pytest.importorskip('rclpy')  # the node module imports it
@@ -67,3 +68,12 @@ def test_bad_values_raise_value_error_naming_them():
         trajectory_from_values(dict(values, period=0.0))
     with pytest.raises(ValueError, match='unknown trajectory'):
         trajectory_from_values(dict(values, trajectory='spiral'))
+
+
+def test_wander_from_its_seed_amplitude_and_bandwidth():
+    values = dict(default_values(get_scenario('circle')), trajectory='wander', path_seed=101.0, amplitude=0.05)
+    ref = trajectory_from_values(values)
+    # a ROS double 101.0 is seed 101; the bandwidth is the wander scenario's default (0.5 Hz)
+    assert (ref.path_seed, ref.amplitude, ref.bandwidth) == (101, 0.05, 0.5)
+    same = scenario_trajectory(get_scenario('wander').with_overrides(path_seed=101, amplitude=0.05))
+    assert np.array_equal(ref.sample(7.3), same.sample(7.3))
