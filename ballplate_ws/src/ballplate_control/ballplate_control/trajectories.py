@@ -15,6 +15,11 @@ x_d''''], row 1 the y axis. ``make_trajectory(kind, **params)`` builds one of:
   as wide as high, the ``figure8`` scenario's form), ``radius=R`` for ax = ay = R.
 * ``'square'`` -- the corners of a square of side ``side`` visited in turn, each side a
   rest-to-rest polynomial of ``period``/4 s (the ball stops at each corner).
+* ``'wander'`` -- a band-limited random path that never repeats: per axis a sum of
+  ``components`` sinusoids, frequencies drawn in (0, ``bandwidth``] Hz, random phases and weights
+  from ``numpy.random.default_rng(path_seed)``, the amplitudes summing to ``amplitude`` (so
+  |x|, |y| <= amplitude), times the radius ramp over ``ramp_duration`` s (it starts at rest at
+  the centre).
 
 Every point must stay within ``half_width`` (default 0.15 m, the plate's half-width) of the centre
 on each axis; bad parameters raise ValueError (off the plate: the message names the parameters
@@ -35,7 +40,7 @@ if TYPE_CHECKING:
     from ballplate_common.scenarios import Scenario
 
 PLATE_HALF_WIDTH = DEFAULT_PLATE_HALF_SIZE_M  #: m; default bound on |x_d|, |y_d|
-KINDS = ('fixed', 'circle', 'figure8', 'square')
+KINDS = ('fixed', 'circle', 'figure8', 'square', 'wander')
 
 
 def _num(name: str, value, *, positive: bool = False, nonneg: bool = False) -> float:
@@ -55,6 +60,13 @@ def _time(t) -> float:
     t = float(t)
     if not math.isfinite(t):
         raise ValueError(f'trajectory time must be finite, got {t!r}')
+    return t
+
+
+def _times(t) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or not np.all(np.isfinite(t)):
+        raise ValueError('trajectory times must be a finite 1-d array')
     return t
 
 
@@ -96,6 +108,37 @@ def _sin_derivs(amplitude: float, omega: float, phase: float, t: float) -> tuple
 _BINOM4 = ((1,), (1, 1), (1, 2, 1), (1, 3, 3, 1), (1, 4, 6, 4, 1))
 
 
+def _sin_derivs_many(amplitude: float, omega: float, phase: float, t: np.ndarray) -> np.ndarray:
+    """_sin_derivs on an array of times: (5, N)."""
+    a = omega * t + phase
+    s, c = np.sin(a), np.cos(a)
+    w = omega
+    return np.array(
+        (amplitude * s, amplitude * w * c, -amplitude * w**2 * s, -amplitude * w**3 * c, amplitude * w**4 * s)
+    )
+
+
+def _ramp_many(t: np.ndarray, t0: float, duration: float) -> np.ndarray:
+    """_ramp on an array of times: (5, N) (duration > 0)."""
+    u = np.clip((t - t0) / duration, 0.0, 1.0)
+    inside = (u > 0.0) & (u < 1.0)
+    u2 = u * u
+    u3 = u2 * u
+    u4 = u3 * u
+    out = np.array(
+        (
+            35 * u4 - 84 * u4 * u + 70 * u4 * u2 - 20 * u4 * u3,
+            140 * u3 - 420 * u4 + 420 * u4 * u - 140 * u4 * u2,
+            420 * u2 - 1680 * u3 + 2100 * u4 - 840 * u4 * u,
+            840 * u - 5040 * u2 + 8400 * u3 - 4200 * u4,
+            840 - 10080 * u + 25200 * u2 - 16800 * u3,
+        )
+    )
+    out[1:, ~inside] = 0.0  # at rest before the start and after the end, as _ramp
+    out[0] = np.where(u >= 1.0, 1.0, np.where(u <= 0.0, 0.0, out[0]))
+    return out * (1.0 / duration) ** np.arange(5)[:, None]
+
+
 def _product(f: tuple, g: tuple) -> tuple:
     """Leibniz: derivatives of f*g up to 4th order."""
     return tuple(sum(_BINOM4[n][k] * f[k] * g[n - k] for k in range(n + 1)) for n in range(5))
@@ -116,6 +159,26 @@ class Trajectory:
     def sample(self, t: float) -> np.ndarray:
         rx, ry = self._rows(_time(t))
         return np.array((rx, ry), dtype=float)
+
+    def sample_many(self, t) -> np.ndarray:
+        """``sample`` at each of N times: (N, 2, 5) (the inverse dynamics samples ~1e5 of them;
+        the sinusoidal kinds compute them as arrays, equal to ``sample``'s to rounding)."""
+        t = _times(t)
+        return np.array([self.sample(v) for v in t]).reshape(t.size, 2, 5)
+
+    def _sinusoids_many(self, t: np.ndarray, axes: tuple, centre: tuple, ramp_duration: float, t0: float):
+        """(N, 2, 5) of sum_i a_i sin(w_i (t - t0) + phi_i) per axis, times the ramp, plus the centre."""
+        out = np.zeros((t.size, 2, 5))
+        ramp = _ramp_many(t, t0, ramp_duration) if ramp_duration > 0.0 else None
+        for row, comps in enumerate(axes):
+            acc = np.zeros((5, t.size))
+            for amp, omega, phase in comps:
+                acc += _sin_derivs_many(amp, omega, phase, t - t0)
+            if ramp is not None:
+                acc = np.array([sum(_BINOM4[n][k] * ramp[k] * acc[n - k] for k in range(n + 1)) for n in range(5)])
+            acc[0] += centre[row]
+            out[:, row, :] = acc.T
+        return out
 
     def _check_bound(self, extent_x: float, extent_y: float, given: dict) -> None:
         """ValueError if the path reaches beyond half_width; `given`: the parameters that set
@@ -237,6 +300,11 @@ class Circle(Trajectory):
             sx, sy = _product(ramp, sx), _product(ramp, sy)
         return ((self.cx + sx[0],) + sx[1:], (self.cy + sy[0],) + sy[1:])
 
+    def sample_many(self, t) -> np.ndarray:
+        t = _times(t)
+        axes = (((self.radius, self.omega, self.phase),), ((self.radius, self.omega, self.phase + math.pi / 2),))
+        return self._sinusoids_many(t, axes, (self.cx, self.cy), self.ramp_duration, self.t0)
+
 
 class FigureEight(Trajectory):
     kind = 'figure8'
@@ -300,6 +368,11 @@ class FigureEight(Trajectory):
             sx, sy = _product(ramp, sx), _product(ramp, sy)
         return ((self.cx + sx[0],) + sx[1:], (self.cy + sy[0],) + sy[1:])
 
+    def sample_many(self, t) -> np.ndarray:
+        t = _times(t)
+        axes = (((self.ax, self.omega, 0.0),), ((self.ay, 2.0 * self.omega, 0.0),))
+        return self._sinusoids_many(t, axes, (self.cx, self.cy), self.ramp_duration, self.t0)
+
 
 class SmoothSquare(Trajectory):
     kind = 'square'
@@ -347,16 +420,87 @@ class SmoothSquare(Trajectory):
         )
 
 
+class Wander(Trajectory):
+    kind = 'wander'
+    path_seed: int  # the parameters, set from the validated values in __init__
+    amplitude: float
+    bandwidth: float
+    components: int
+    ramp_duration: float
+    t0: float
+
+    def __init__(
+        self,
+        path_seed: int = 0,
+        amplitude: float = 0.06,
+        bandwidth: float = 0.5,
+        components: int = 6,
+        ramp_duration: float = 2.0,
+        t0: float = 0.0,
+        half_width: float = PLATE_HALF_WIDTH,
+    ) -> None:
+        vals = {
+            'path_seed': _count('path_seed', path_seed),
+            'amplitude': _num('amplitude', amplitude, nonneg=True),
+            'bandwidth': _num('bandwidth', bandwidth, positive=True),
+            'components': _count('components', components, minimum=1),
+            'ramp_duration': _num('ramp_duration', ramp_duration, nonneg=True),
+            't0': _num('t0', t0),
+        }
+        super().__init__(vals, half_width)
+        for k, v in vals.items():
+            setattr(self, k, v)
+        # the sum of the amplitudes bounds |x| (the ramp is within [0, 1]): the bound the check sees
+        self._check_bound(self.amplitude, self.amplitude, self._shape('amplitude'))
+        rng = np.random.default_rng(self.path_seed)
+        axes = []
+        for _ in range(2):  # x, then y
+            freq = self.bandwidth * (1.0 - rng.random(self.components))  # in (0, bandwidth]
+            phase = rng.uniform(0.0, 2.0 * math.pi, self.components)
+            weight = rng.uniform(0.5, 1.0, self.components)
+            amp = self.amplitude * weight / weight.sum()
+            axes.append(tuple(zip(amp.tolist(), (2.0 * math.pi * freq).tolist(), phase.tolist(), strict=True)))
+        #: per axis, (amplitude m, angular frequency rad/s, phase rad) of each component
+        self.components_xy = tuple(axes)
+
+    def _rows(self, t: float) -> tuple:
+        tr = t - self.t0
+        rows = []
+        for comps in self.components_xy:
+            acc = [0.0] * 5
+            for amp, omega, phase in comps:
+                for k, v in enumerate(_sin_derivs(amp, omega, phase, tr)):
+                    acc[k] += v
+            row = tuple(acc)
+            if self.ramp_duration > 0.0:
+                row = _product(_ramp(t, self.t0, self.ramp_duration), row)
+            rows.append(row)
+        return tuple(rows)
+
+    def sample_many(self, t) -> np.ndarray:
+        t = _times(t)
+        return self._sinusoids_many(t, self.components_xy, (0.0, 0.0), self.ramp_duration, self.t0)
+
+
+def _count(name: str, value, *, minimum: int = 0) -> int:
+    """A whole number >= minimum; an integral float (a ROS double, argparse's float) is one."""
+    number = _num(name, value)
+    if number != int(number) or number < minimum:
+        raise ValueError(f'trajectory parameter {name} must be a whole number >= {minimum}, got {value!r}')
+    return int(number)
+
+
 _FACTORIES: dict[str, Callable[..., Trajectory]] = {
     'fixed': FixedPoint,
     'circle': Circle,
     'figure8': FigureEight,
     'square': SmoothSquare,
+    'wander': Wander,
 }
 
 
 def make_trajectory(kind: str, **params) -> Trajectory:
-    """A trajectory by name ('fixed', 'circle', 'figure8', 'square'); unknown names/params -> ValueError."""
+    """A trajectory by name (one of KINDS); unknown names/params -> ValueError."""
     factory = _FACTORIES.get(kind)
     if factory is None:
         raise ValueError(f'unknown trajectory kind {kind!r}; known: {", ".join(KINDS)}')
