@@ -115,7 +115,10 @@ def _mm(metric: str, value: float | None) -> str:
         return '–'
     if math.isinf(value):
         return 'diverged'
-    return f'{value * 1e3:.2f}' if metric.endswith('_m') else f'{value:.3g}'
+    if not metric.endswith('_m'):
+        return f'{value:.3g}'
+    mm = value * 1e3  # two decimals from 1 mm up, three significant digits below (the bound's microns)
+    return f'{mm:.2f}' if abs(mm) >= 1.0 else f'{mm:.3g}'
 
 
 def markdown(spec: Spec, rows: Sequence[Mapping[str, Any]]) -> str:
