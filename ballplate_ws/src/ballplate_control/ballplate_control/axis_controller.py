@@ -144,7 +144,7 @@ class AxisController:
         self._t_prev: float | None = None
         self._integral = 0.0
         self._x_prev: float | None = None
-        self._tau_hist: list = []  # law torques commanded, newest last (<= 3 kept)
+        self._tau_hist: list = []  # law torques of eq. 44 (jacobian.delta_tau), newest last (<= 3 kept)
         self._jac_prev = self.config.jacobian.initial_sign
         self._calls = 0
         self.diverged = False
@@ -247,7 +247,9 @@ class AxisController:
         if saturated:
             messages.append('torque saturated')
 
-        jac = self._jacobian(pos, tau_cmd)
+        # eq. 44's tau: the command as printed (eq. 33), or the NN's share, whose own effect on x
+        # is what dE/dphi needs (dtau/dtau_NN = 1 either way)
+        jac = self._jacobian(pos, tau_cmd if cfg.jacobian.delta_tau == 'total' else tau_nn)
         used_jac = 0.0
         if active:
             self._calls += 1

@@ -24,6 +24,8 @@ from ballplate_common.params import extract_section
 MOMENTUM_RULES = ('paper', 'classic')
 JACOBIAN_MODES = ('eq44', 'constant')
 ZERO_DTAU_RULES = ('keep', 'zero', 'constant')
+#: eq. 44's two readings of dtau: of the total command (eq. 33, as printed) or of tau_NN alone
+DELTA_TAU_READINGS = ('total', 'nn')
 INTEGRATOR_STARTS = ('activation', 'start')
 
 
@@ -131,6 +133,7 @@ class JacobianSection:
     dtau_eps: float = 1e-9  #: N m
     initial_sign: float = 1.0  #: the "previous sign" before any difference exists
     tau_lag: int = 0  #: 0: dtau = tau(n)-tau(n-1) as printed; 1: tau(n-1)-tau(n-2)
+    delta_tau: str = 'total'  #: 'total': tau = the clamped command (eq. 33, as printed); 'nn': tau_NN alone
 
     def validate(self) -> None:
         _choice('jacobian.mode', self.mode, JACOBIAN_MODES)
@@ -140,6 +143,7 @@ class JacobianSection:
         _sign('jacobian.initial_sign', self.initial_sign)
         if self.tau_lag not in (0, 1):
             raise ValueError(f'controller parameter jacobian.tau_lag must be 0 or 1, got {self.tau_lag!r}')
+        _choice('jacobian.delta_tau', self.delta_tau, DELTA_TAU_READINGS)
 
 
 @dataclass(frozen=True)

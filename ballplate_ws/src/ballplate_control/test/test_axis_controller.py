@@ -118,6 +118,31 @@ def test_eq44_sign_is_taken_in_law_coordinates(axis, lag):
             assert out.jacobian_sign == math.copysign(1.0, (positions[-1] - positions[-2]) / dtau)
 
 
+@pytest.mark.parametrize('reading,expected', [('total', -1.0), ('nn', 1.0)])
+def test_eq44_readings_of_dtau_differ_in_sign(reading, expected):
+    # Gains pinned by the clamp (gain_min = gain_max): tau_NN = Kp e exactly, Kp = -0.01.
+    # The command saturates at tau_max = 0.01 N m, so tau = +-0.01 whatever AFL's exact value.
+    # Step 0: x = 0, x_d = +0.1: e = 0.1, tau_NN = -0.001; AFL pushes towards +x, tau = +0.01.
+    # Step 1: x = 0.01, x_d = -0.1: e = -0.11, tau_NN = +0.0011; AFL pushes towards -x, tau = -0.01.
+    # dx = +0.01; total: dtau = -0.02 -> sgn -1; NN share: dtau = +0.0021 -> sgn +1.
+    cfg = AxisConfig.from_mapping(
+        {
+            'nn.activation_delay': 0.0,
+            'nn.eta': 0.0,
+            'nn.gain_min': [-0.01, 0.0, 0.0],
+            'nn.gain_max': [-0.01, 0.0, 0.0],
+            'limits.tau_max': 0.01,
+            'jacobian.delta_tau': reading,
+        }
+    )
+    ctrl = AxisController('x', 'aflnn', cfg, P)
+    o0 = ctrl.update(0.0, 0.0, 0.0, 0.0, 0.0, (0.1, 0, 0, 0, 0))
+    o1 = ctrl.update(DT, 0.01, 0.0, 0.0, 0.0, (-0.1, 0, 0, 0, 0))
+    assert (o0.tau_nn, o1.tau_nn) == pytest.approx((-0.001, 0.0011), rel=1e-12)
+    assert (o0.tau, o1.tau) == (0.01, -0.01)  # the premise: AFL dominates and saturates
+    assert o1.jacobian_sign == expected
+
+
 @pytest.mark.parametrize('rule,expected', [('keep', 1.0), ('zero', 0.0), ('constant', -1.0)])
 def test_zero_dtau_rule(rule, expected):
     cfg = AxisConfig.from_mapping(
@@ -326,6 +351,7 @@ def test_config_nested_and_flat_keys():
         {'limits.tau_max': -1.0},
         {'nn.eta': math.nan},
         {'jacobian.tau_lag': 2},
+        {'jacobian.delta_tau': 'afl'},
     ],
 )
 def test_config_rejects_bad_values(bad):

@@ -32,6 +32,7 @@
         dtau_eps: 1.0e-9                       # N m
         initial_sign: 1.0
         tau_lag: 0                             # 0: tau(n)-tau(n-1) as printed; 1: tau(n-1)-tau(n-2)
+        delta_tau: total                       # total (eq. 33, as printed) | nn (tau_NN alone)
       pretrain:                         # end of Sect. 3.2, gains of Sect. 5
         enabled: true
         gains: [1.0, 1.0, 0.1]
