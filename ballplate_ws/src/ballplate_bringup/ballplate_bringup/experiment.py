@@ -2,7 +2,10 @@
 
     python -m ballplate_bringup.experiment SCENARIO --controller {afl,aflnn,bound} [--profile {ideal,hardware}]
         [--duration S] [--seed N] [--json] [--out DIR] [--control-period T]
-        [--set controller.KEY=VALUE ...] [TRAJECTORY OPTIONS]
+        [--set KEY=VALUE ...] [--set-x KEY=VALUE ...] [--set-y KEY=VALUE ...] [TRAJECTORY OPTIONS]
+
+--set sets a controller parameter (AxisConfig key) of both axes; --set-x / --set-y one axis's,
+over --set (``--set nn.eta=0.1 --set-x nn.eta=0`` learns on y only).
 
 The trajectory options a scenario takes (ballplate_common.scenarios, Scenario.options):
 stabilize --target X Y --transition S; circle, circle-slow --radius R --omega W; figure8 --size S
@@ -106,13 +109,18 @@ def run(
     config: AxisConfig | None = None,
     progress: bool = False,
     feedforward_hold: str = 'mean',
+    config_x: AxisConfig | None = None,
+    config_y: AxisConfig | None = None,
 ) -> RunResult:
-    """One closed-loop run. Controller 'bound' inverts `plant` (the true parameters, not
-    `design`) along the reference before the loop starts; ``feedforward_hold`` 'sample' takes
-    the inverse's torque at each hold's start instead of its mean over the hold."""
+    """One closed-loop run. `config` is both axes' controller configuration, `config_x` /
+    `config_y` one axis's instead (default: `config`). Controller 'bound' inverts `plant` (the
+    true parameters, not `design`) along the reference before the loop starts;
+    ``feedforward_hold`` 'sample' takes the inverse's torque at each hold's start instead of its
+    mean over the hold."""
     plant = plant if plant is not None else plant_for_profile(profile)
     design = design if design is not None else PlantParams.paper()
     config = config if config is not None else AxisConfig()
+    configs = {'x': config if config_x is None else config_x, 'y': config if config_y is None else config_y}
     n_sub = int(round(control_period / dt))
     if n_sub < 1 or abs(n_sub * dt - control_period) > 1e-9:
         raise ValueError(f'control period {control_period} s must be a whole multiple of dt {dt} s')
@@ -127,7 +135,7 @@ def run(
         axis: AxisController(
             axis=axis,
             mode=controller,
-            config=config,
+            config=configs[axis],
             design=design,
             seed=axis_seed(seed, axis),
             feedforward=feedforward,
@@ -305,7 +313,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--steady-state-from', type=non_negative_seconds, help='start of the steady-state window, s')
     p.add_argument('--plant-params', help='YAML plant parameter file (overrides --profile)')
     p.add_argument('--design-params', help="YAML file of the controllers' design model (default: paper)")
-    p.add_argument('--set', action='append', metavar='KEY=VALUE', help='controller parameter (AxisConfig)')
+    p.add_argument('--set', action='append', metavar='KEY=VALUE', help='controller parameter (AxisConfig), both axes')
+    for axis in itf.AXES:
+        p.add_argument(
+            f'--set-{axis}',
+            action='append',
+            metavar='KEY=VALUE',
+            help=f'controller parameter of the {axis} axis only, over --set',
+        )
     p.add_argument('--json', action='store_true', help='print the metrics as JSON (last line)')
     p.add_argument('--out', help='directory for metrics.json and figures')
     p.add_argument('--quiet', action='store_true', help='no progress on stderr')
@@ -332,6 +347,8 @@ def main(argv=None) -> int:
         plant = PlantParams.from_yaml(args.plant_params) if args.plant_params else None
         design = PlantParams.from_yaml(args.design_params) if args.design_params else None
         config = AxisConfig.from_mapping(parse_set(args.set)) if args.set else None
+        own = {axis: parse_set(getattr(args, f'set_{axis}')) for axis in itf.AXES}
+        per_axis = {axis: (config or AxisConfig()).updated(values) if values else None for axis, values in own.items()}
     except (ValueError, OSError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
@@ -346,6 +363,8 @@ def main(argv=None) -> int:
         design=design,
         config=config,
         progress=not args.quiet,
+        config_x=per_axis['x'],
+        config_y=per_axis['y'],
     )
     result.metrics['wall_time_s'] = round(time.monotonic() - started, 3)
     m = result.metrics

@@ -37,7 +37,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ballplate_bringup.sweep_spec import Spec, SpecError, expand, load_spec, scenario_params
+from ballplate_bringup.sweep_spec import Spec, SpecError, expand, load_spec, row_configs, scenario_params
 
 REPO_STUDIES = 'studies/out'
 ROWS_FILE = 'rows.jsonl'
@@ -79,7 +79,6 @@ def run_row(row: Mapping[str, Any]) -> dict[str, Any]:
     """One run of a study: the row with its results. Never raises: an error is the row's status."""
     from ballplate_bringup.experiment import plant_for_profile, run
     from ballplate_common.scenarios import get_scenario
-    from ballplate_control.config import AxisConfig
 
     started = time.monotonic()
     out: dict[str, Any] = dict(row)
@@ -93,8 +92,7 @@ def run_row(row: Mapping[str, Any]) -> dict[str, Any]:
         absolute = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('plant_set.')}
         factors = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('factor.') and v is not None}
         plant = scaled_plant(plant_for_profile(row['profile']), absolute, factors)
-        sets = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('set.') and v is not None}
-        config = AxisConfig.from_mapping(sets)
+        configs = row_configs(row)
         result = run(
             scenario,
             row['controller'],
@@ -102,7 +100,8 @@ def run_row(row: Mapping[str, Any]) -> dict[str, Any]:
             int(row['seed']),
             float(row['control_period_s']),
             plant=plant,
-            config=config,
+            config_x=configs['x'],
+            config_y=configs['y'],
         )
         m = result.metrics
         final = m.get('final_position_m') or (None, None)

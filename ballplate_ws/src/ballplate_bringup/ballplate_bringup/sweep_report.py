@@ -20,12 +20,12 @@ import numpy as np
 
 from ballplate_bringup.sweep_spec import Spec, case_label
 
-VARIANT_PREFIXES = ('set.',)
+VARIANT_PREFIXES = ('set.', 'set_x.', 'set_y.')
 #: AFL's median below this (1 um: AFL on the ideal plant holds a point to ~1e-8 m) makes a ratio
 #: to it noise, not a comparison: none is given
 RATIO_FLOOR_M = 1e-6
 NOT_CASE = ('row', 'run_id', 'controller', 'seed', 'plant_draw')
-NOT_CASE_PREFIXES = ('set.', 'factor.')
+NOT_CASE_PREFIXES = VARIANT_PREFIXES + ('factor.',)
 
 
 def is_axis(column: str) -> bool:
@@ -43,10 +43,11 @@ def case_of(row: Mapping[str, Any]) -> tuple:
 
 
 def variant_of(row: Mapping[str, Any]) -> str:
+    # set.nn.eta=0.1 reads nn.eta=0.1; set_x.nn.eta=0 reads x:nn.eta=0
     sets = [
-        f'{k[4:]}={v:g}' if isinstance(v, float) else f'{k[4:]}={v}'
+        (k[4:] if k.startswith('set.') else k[4] + ':' + k[6:]) + (f'={v:g}' if isinstance(v, float) else f'={v}')
         for k, v in row.items()
-        if k.startswith('set.') and v is not None
+        if k.startswith(VARIANT_PREFIXES) and v is not None
     ]
     return ' '.join([row['controller']] + sets)
 

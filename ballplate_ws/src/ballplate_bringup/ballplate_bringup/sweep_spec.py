@@ -13,6 +13,8 @@ A spec is YAML (docs/sweeps.md has the reference and the examples)::
     duration: 10.0                    # s, optional: every scenario's length (its steady window scales)
     set: {nn.eta: [0.1, 0.3]}         # controller parameters (AxisConfig keys); each applies only
                                       # to the controllers whose law has the key's section
+    set_x: {pretrain.gains: [[0, 1, 0.5]]}   # one axis's controller parameters, over set's
+    set_y: {nn.eta: [0.0]}                   # (grid axes like set's; columns set_x.<key>, set_y.<key>)
     plant_set: {measurement_delay: [0.0, 0.01]}   # absolute plant values, grid axes
     plant:                            # Monte-Carlo draws: multiplicative factors
       draws: 4
@@ -25,7 +27,7 @@ A spec is YAML (docs/sweeps.md has the reference and the examples)::
 
 The grid is the product of every axis: scenario cases (each scenario with the product of its own
 parameter lists) x profiles x control periods x plant_set values x controllers x the controller's
-``set`` values x seeds x plant draws. A row is a pure description of one run: every value it
+``set``, ``set_x``, ``set_y`` values x seeds x plant draws. A row is a pure description of one run: every value it
 needs (the drawn factors too), so a run's result depends on its row alone, never on which worker
 ran it or in what order. A plant draw's factors are drawn here, once, from ``plant.seed``: draw d
 is the same plant for every scenario, controller and seed (paired comparisons).
@@ -41,7 +43,7 @@ import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -62,6 +64,8 @@ TOP_KEYS = (
     'control_period',
     'duration',
     'set',
+    'set_x',
+    'set_y',
     'plant_set',
     'plant',
     'metrics',
@@ -118,6 +122,8 @@ class Spec:
     draws: int  #: 0: no Monte-Carlo axis
     plant_seed: int
     metrics: tuple[str, ...]
+    sets_x: dict[str, tuple[Any, ...]] = field(default_factory=dict)  #: the x axis's own, over sets
+    sets_y: dict[str, tuple[Any, ...]] = field(default_factory=dict)
 
     def draws_table(self) -> list[dict[str, float]]:
         """The factors of every draw, drawn in a fixed order from plant.seed."""
@@ -237,18 +243,18 @@ def _seeds(value: Any) -> tuple[int, ...]:
     return seeds
 
 
-def _sets(value: Any) -> dict[str, tuple[Any, ...]]:
+def _sets(value: Any, name: str = 'set') -> dict[str, tuple[Any, ...]]:
     known = AxisConfig().to_flat()
     out = {}
-    for key, values in _mapping('set', value).items():
+    for key, values in _mapping(name, value).items():
         if key not in known:
-            raise SpecError(f'set.{key}: unknown controller parameter{_nearest(key, list(known))}')
-        axis = tuple(_list(f'set.{key}', values))
+            raise SpecError(f'{name}.{key}: unknown controller parameter{_nearest(key, list(known))}')
+        axis = tuple(_list(f'{name}.{key}', values))
         for item in axis:
             try:
                 AxisConfig.from_mapping({key: item})
             except ValueError as exc:
-                raise SpecError(f'set.{key}: {item!r}: {exc}') from None
+                raise SpecError(f'{name}.{key}: {item!r}: {exc}') from None
         out[key] = axis
     return out
 
@@ -333,6 +339,8 @@ def parse_spec(doc: Any) -> Spec:
         ),
         duration=None if duration is None else _number('duration', duration, positive=True),
         sets=_sets(doc.get('set', {})),
+        sets_x=_sets(doc.get('set_x', {}), 'set_x'),
+        sets_y=_sets(doc.get('set_y', {}), 'set_y'),
         plant_sets=_plant_sets(doc.get('plant_set', {})),
         factors=factors,
         draws=draws,
@@ -373,12 +381,15 @@ def run_id(row: Mapping[str, Any]) -> str:
 def expand(spec: Spec) -> list[dict[str, Any]]:
     """Every run of the study, in a fixed order; each row a flat dict of its axis values:
     scenario, scenario.<param>, profile, control_period_s, duration_s, plant_set.<name>,
-    controller, set.<key>, seed, plant_draw, factor.<name> (None where an axis does not apply)."""
+    controller, set.<key>, set_x.<key>, set_y.<key>, seed, plant_draw, factor.<name> (None where an
+    axis does not apply; set_x / set_y columns only when the spec has them)."""
     draws = spec.draws_table()
     draw_axis: list[tuple[int | None, dict[str, float]]] = list(enumerate(draws)) if draws else [(None, {})]
     case_params = sorted({p for _, params in spec.cases for p in params})
     rows = []
     plant_keys = list(spec.plant_sets)
+    # the controller-parameter axes: both axes' (set), then each axis's own (set_x, set_y)
+    groups = [('set', spec.sets)] + [(p, s) for p, s in (('set_x', spec.sets_x), ('set_y', spec.sets_y)) if s]
     for (scenario, params), profile, period, plant_combo in itertools.product(
         spec.cases,
         spec.profiles,
@@ -386,8 +397,8 @@ def expand(spec: Spec) -> list[dict[str, Any]]:
         itertools.product(*spec.plant_sets.values()),
     ):
         for controller in spec.controllers:
-            keys = [k for k in spec.sets if applies(k, controller)]
-            for set_combo in itertools.product(*(spec.sets[k] for k in keys)):
+            keys = [(prefix, k) for prefix, sets in groups for k in sets if applies(k, controller)]
+            for set_combo in itertools.product(*(dict(groups)[prefix][k] for prefix, k in keys)):
                 for seed, (draw, factors) in itertools.product(spec.seeds, draw_axis):
                     row: dict[str, Any] = {'scenario': scenario}
                     for p in case_params:
@@ -397,7 +408,8 @@ def expand(spec: Spec) -> list[dict[str, Any]]:
                     row.update({f'plant_set.{k}': v for k, v in zip(plant_keys, plant_combo, strict=True)})
                     row['controller'] = controller
                     chosen = dict(zip(keys, set_combo, strict=True))
-                    row.update({f'set.{k}': chosen.get(k) for k in spec.sets})
+                    for prefix, sets in groups:
+                        row.update({f'{prefix}.{k}': chosen.get((prefix, k)) for k in sets})
                     row.update(seed=seed, plant_draw=draw)
                     row.update({f'factor.{f.name}': factors.get(f.name) for f in spec.factors})
                     rows.append(row)
@@ -405,6 +417,19 @@ def expand(spec: Spec) -> list[dict[str, Any]]:
         row['row'] = i
         row['run_id'] = run_id(row)
     return rows
+
+
+def row_configs(row: Mapping[str, Any]) -> dict[str, AxisConfig]:
+    """Each axis's controller configuration a row names: its set.<key> values for both axes, then
+    set_x.<key> / set_y.<key> over them (run()'s config_x, config_y)."""
+    both = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('set.') and v is not None}
+    base = AxisConfig.from_mapping(both)
+    out = {}
+    for axis in ('x', 'y'):
+        prefix = f'set_{axis}.'
+        own = {k[len(prefix) :]: v for k, v in row.items() if k.startswith(prefix) and v is not None}
+        out[axis] = base.updated(own)
+    return out
 
 
 def scenario_params(row: Mapping[str, Any]) -> dict[str, Any]:

@@ -10,6 +10,7 @@ import pytest
 from ballplate_bringup import experiment
 from ballplate_bringup.experiment import main, run
 from ballplate_common.scenarios import get_scenario
+from ballplate_control.config import AxisConfig
 from ballplate_control.trajectories import scenario_trajectory
 
 REQUIRED_KEYS = {
@@ -172,3 +173,39 @@ def test_trajectory_option_errors_exit_2_before_running(capsys, argv, message):
     assert main([*argv, '--quiet']) == 2
     captured = capsys.readouterr()
     assert captured.err == f'error: {message}\n' and captured.out == ''
+
+
+def test_per_axis_configs_reach_their_axis_only(capsys, monkeypatch):
+    # Pre-training fits each axis's network to its start gains within 1e-3 (pretrain.tolerance)
+    # and eta = 0 keeps them: x's gains are the --set-x ones, y's the --set ones, from the start.
+    seen = []
+
+    def fake_run(scenario, *args, **kwargs):
+        seen.append(result := run(scenario, *args, **kwargs))
+        return result
+
+    monkeypatch.setattr(experiment, 'run', fake_run)
+    argv = ['stabilize', '--duration', '2', '--quiet', '--set', 'nn.eta=0', '--set-x', 'pretrain.gains=[0,1,0.5]']
+    assert main(argv) == 0
+    (result,) = seen
+    on = result.series['nn_active'].all(axis=1)
+    gains = result.series['gains'][on]
+    assert np.abs(gains[:, 0] - [0.0, 1.0, 0.5]).max() < 2e-3  # x: --set-x over --set
+    assert np.abs(gains[:, 1] - [1.0, 1.0, 0.1]).max() < 2e-3  # y: the defaults' pre-training
+
+
+def test_the_same_config_per_axis_is_the_shared_config_bit_for_bit():
+    scenario = get_scenario('circle').with_overrides(duration_s=2.0)
+    config = AxisConfig().replace(**{'nn.eta': 1.0})
+    shared = run(scenario, 'aflnn', config=config)
+    per_axis = run(scenario, 'aflnn', config_x=config, config_y=config)
+    x_only = run(scenario, 'aflnn', config=config, config_x=AxisConfig())
+    for key in shared.series:
+        np.testing.assert_array_equal(shared.series[key], per_axis.series[key])
+    # config_x replaces config on x alone: x learns at the default eta = 0.3, not 1
+    assert not np.array_equal(x_only.series['gains'][:, 0], shared.series['gains'][:, 0])
+
+
+def test_a_bad_per_axis_set_is_an_error_naming_it(capsys):
+    assert main(['stabilize', '--duration', '1', '--quiet', '--set-y', 'nn.etaa=1']) == 2
+    assert 'nn.etaa' in capsys.readouterr().err

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from ballplate_bringup import sweep
-from ballplate_bringup.sweep_spec import SpecError, applies, expand, parse_spec
+from ballplate_bringup.sweep_spec import SpecError, applies, expand, parse_spec, row_configs
 from ballplate_common.params import PlantParams
 
 #: the spec of issue 13, as written
@@ -183,3 +183,78 @@ def test_the_summary_counts_and_compares_with_afl():
     assert nn['rms_tracking_m']['ratio_to_afl'] == pytest.approx(0.00505 / 0.0101)
     # AFL at ~1e-9 m: no ratio (noise over noise)
     assert entries[('stabilize', 'aflnn')]['rms_tracking_m']['ratio_to_afl'] is None
+
+
+def test_set_x_and_set_y_are_grid_axes_over_set():
+    rows = expand(
+        spec_of(
+            scenarios=[{'name': 'circle'}],
+            controllers=['afl', 'aflnn'],
+            seeds=[0],
+            plant=None,
+            set={'nn.eta': [0.0]},
+            set_x={'pretrain.gains': [[0, 1, 0.5], [0, 1, 0.8]]},
+            set_y={'nn.eta': [0.1, 0.3], 'afl.poles': [[-8, -8, -8, -8]]},
+        )
+    )
+    # afl: only afl.poles applies (1 row); aflnn: 2 x-gains x 2 y-etas x 1 y-poles = 4 rows
+    assert len(rows) == 1 + 4
+    afl, nn = rows[0], rows[1:]
+    assert afl['set_x.pretrain.gains'] is None and afl['set_y.nn.eta'] is None
+    assert afl['set_y.afl.poles'] == [-8, -8, -8, -8]
+    assert {(tuple(r['set_x.pretrain.gains']), r['set_y.nn.eta']) for r in nn} == {
+        (g, e) for g in ((0, 1, 0.5), (0, 1, 0.8)) for e in (0.1, 0.3)
+    }
+    configs = row_configs(nn[0])
+    assert configs['x'].pretrain.gains == (0.0, 1.0, 0.5) and configs['x'].nn.eta == 0.0  # set under set_x
+    assert configs['y'].pretrain.gains == (1.0, 1.0, 0.1) and configs['y'].nn.eta == 0.1  # set_y over set
+    assert configs['y'].afl.poles == (-8.0,) * 4 and configs['x'].afl.poles == (-7.0,) * 4
+    # the summary names a per-axis value with its axis, and keeps it out of the case
+    from ballplate_bringup.sweep_report import case_of, variant_of
+
+    assert variant_of(nn[0]) == 'aflnn nn.eta=0 x:pretrain.gains=[0, 1, 0.5] y:nn.eta=0.1 y:afl.poles=[-8, -8, -8, -8]'
+    assert case_of(nn[0]) == case_of(afl)
+    # a spec without them has no such columns (the results of earlier studies keep their columns)
+    assert not any(k.startswith(('set_x.', 'set_y.')) for k in expand(spec_of())[0])
+
+
+@pytest.mark.parametrize(
+    'changes, named',
+    [
+        ({'set_x': {'nn.etaa': [0.1]}}, 'set_x.nn.etaa: unknown controller parameter (did you mean nn.eta?)'),
+        ({'set_y': {'jacobian.delta_tau': ['afl']}}, 'set_y.jacobian.delta_tau'),
+        ({'set_z': {'nn.eta': [0.1]}}, 'set_z: unknown key'),
+    ],
+)
+def test_a_bad_per_axis_set_is_rejected_naming_it(changes, named):
+    with pytest.raises(SpecError) as caught:
+        spec_of(**changes)
+    assert named in str(caught.value), str(caught.value)
+
+
+def test_run_row_gives_each_axis_its_configuration():
+    (row,) = expand(
+        spec_of(
+            scenarios=[{'name': 'circle'}],
+            controllers=['aflnn'],
+            seeds=[0],
+            plant=None,
+            set=None,
+            duration=2.0,
+            set_y={'nn.eta': [3.0]},
+        )
+    )
+    from ballplate_bringup.experiment import run
+    from ballplate_common.scenarios import get_scenario
+    from ballplate_control.config import AxisConfig
+
+    direct = run(
+        get_scenario('circle').with_overrides(duration_s=2.0),
+        'aflnn',
+        config_y=AxisConfig().replace(**{'nn.eta': 3.0}),
+    ).metrics
+    default = run(get_scenario('circle').with_overrides(duration_s=2.0), 'aflnn').metrics
+    assert direct['rms_tracking_m'] != default['rms_tracking_m']  # y's eta changes the run
+    got = sweep.run_row(row)
+    assert got['status'] == 'ok' and got['rms_tracking_m'] == direct['rms_tracking_m']
+    assert got['max_error_m'] == direct['max_error_m']

@@ -312,6 +312,15 @@ class AxisConfig:
             out.setdefault(section, {})[leaf] = value
         return out
 
+    def updated(self, values: Mapping[str, Any] | None) -> AxisConfig:
+        """A copy with the names in `values` (nested and/or dotted, as ``from_mapping``) changed and
+        the rest kept: one axis's own values over those both axes share."""
+        if not values:
+            return self
+        if not isinstance(values, Mapping):
+            raise ValueError(f'controller parameters must be a mapping, got {type(values).__name__}')
+        return AxisConfig.from_mapping({**self.to_flat(), **_flatten(values)})
+
     def replace(self, **dotted: Any) -> AxisConfig:
         """A copy with some dotted names changed: ``cfg.replace(**{'nn.eta': 0.1})``."""
         flat = self.to_flat()
