@@ -6,7 +6,7 @@
     python bench/reproduce.py --workers 2                    # local cluster size (default: one per core)
     python bench/reproduce.py --scheduler tcp://HOST:8786    # a running Dask cluster instead
 
-Sections: paper, sensitivity, period, seeds, ablation, search, hardware.
+Sections: paper, bound, sensitivity, eq44, period, seeds, ablation, search, hardware.
 
 Every section but the model ablation is plain headless-runner runs (scenario, controller, profile,
 seed, control period, --set keys, plant values): a section names its runs as sweep specs
@@ -15,7 +15,7 @@ go, each distinct run once, as tasks to one Dask client (ballplate_bringup.sweep
 LocalCluster on 127.0.0.1 or --scheduler), and the tables are built from the result rows once every
 task is back. A row's task is `run_task`, the run of sweep.run_row (same scenario, plant and
 controller from the row) that also keeps what a sweep result row does not hold and the tables need:
-the mean PID gains of the last second, whether the NN is still on, and a plant switch that
+the mean PID gains of the last second per axis, whether the NN is still on, and a plant switch that
 plant_set cannot express (motor_chain).
 
 The model ablation needs plants the runner does not offer (terms of eq. 16 switched off): its runs
@@ -44,7 +44,7 @@ import numpy as np
 
 from ballplate_bringup.experiment import plant_for_profile, run
 from ballplate_bringup.sweep import Progress, connect, scaled_plant
-from ballplate_bringup.sweep_spec import expand, parse_spec, scenario_params
+from ballplate_bringup.sweep_spec import expand, parse_spec, row_configs, scenario_params
 from ballplate_common.metrics import compute_metrics
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import axis_seed, get_scenario
@@ -57,6 +57,8 @@ REPO = Path(__file__).resolve().parents[1]
 BEST_YAML = REPO / 'ballplate_ws/src/ballplate_control/ballplate_control/config/controller_best.yaml'
 #: a row key of run_task's own: the plant's motor_chain switch (a bool, which plant_set does not take)
 MOTOR_CHAIN = 'plant_switch.motor_chain'
+#: a row key of run_task's own: the bound's feedforward over each hold, 'mean' (run()'s default) or 'sample'
+FEEDFORWARD_HOLD = 'feedforward_hold'
 
 
 def best_config() -> AxisConfig:
@@ -74,9 +76,10 @@ BEST = best_overrides()
 
 # ----------------------------------------------------------------------------- one run (a task)
 def run_task(row: Mapping[str, Any]) -> dict[str, Any]:
-    """One run of a sweep row: the runner's metrics (dict) plus the mean gains of the last second and
-    whether both NNs are still on, and status ok/diverged/error. Never raises (a run that raises is
-    its error text), so one bad run cannot lose a study."""
+    """One run of a sweep row: the runner's metrics (dict) plus the mean gains of the last second per
+    axis (`gains`: [[Kp, Ki, Kd] of x, [Kp, Ki, Kd] of y]), whether both NNs are still on, and status
+    ok/diverged/error. Never raises (a run that raises is its error text), so one bad run cannot lose
+    a study."""
     started = time.monotonic()
     try:
         sc = get_scenario(row['scenario'])
@@ -88,7 +91,7 @@ def run_task(row: Mapping[str, Any]) -> dict[str, Any]:
         plant = scaled_plant(plant_for_profile(row['profile']), absolute, factors)
         if row.get(MOTOR_CHAIN) is not None:
             plant = plant.replace(motor_chain=bool(row[MOTOR_CHAIN]))
-        sets = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('set.') and v is not None}
+        configs = row_configs(row)
         res = run(
             sc,
             row['controller'],
@@ -96,13 +99,16 @@ def run_task(row: Mapping[str, Any]) -> dict[str, Any]:
             int(row['seed']),
             float(row['control_period_s']),
             plant=plant,
-            config=AxisConfig.from_mapping(sets),
+            config_x=configs['x'],
+            config_y=configs['y'],
+            feedforward_hold=row.get(FEEDFORWARD_HOLD) or 'mean',
         )
     except Exception as exc:  # the run is a result with its error, like sweep.run_row's
         return {'status': 'error', 'error': f'{type(exc).__name__}: {exc}', 'controller': row.get('controller')}
     m = dict(res.metrics)
     last = res.series['t'] >= res.series['t'][-1] - 1.0
-    m['gains'] = res.series['gains'][last].mean(axis=(0, 1)).tolist()
+    # per axis: the two axes learn apart (x can sit at a clamp while y moves), an average hides it
+    m['gains'] = res.series['gains'][last].mean(axis=0).tolist()
     m['nn_on'] = bool(res.series['nn_active'][-1].all()) if row['controller'] == 'aflnn' else False
     m['status'] = 'diverged' if m.get('diverged') else 'ok'
     m['wall_time_s'] = round(time.monotonic() - started, 3)
@@ -110,13 +116,14 @@ def run_task(row: Mapping[str, Any]) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- the study's runs
-def spec(scenarios, controllers, profile='ideal', sets=None, plant_set=None, **more) -> dict:
-    """A sweep spec (a dict, as YAML would load it). `sets` and `plant_set` are single values, each
-    made a one-value axis here (a list value, e.g. pretrain.gains, would otherwise be read as an
-    axis of its elements)."""
+def spec(scenarios, controllers, profile='ideal', sets=None, plant_set=None, set_x=None, set_y=None, **more) -> dict:
+    """A sweep spec (a dict, as YAML would load it). `sets`, `set_x`, `set_y` (one axis's, over
+    `sets`) and `plant_set` are single values, each made a one-value axis here (a list value, e.g.
+    pretrain.gains, would otherwise be read as an axis of its elements)."""
     doc: dict[str, Any] = {'scenarios': list(scenarios), 'controllers': list(controllers), 'profiles': [profile]}
-    if sets:
-        doc['set'] = {k: [v] for k, v in sets.items()}
+    for name, values in (('set', sets), ('set_x', set_x), ('set_y', set_y)):
+        if values:
+            doc[name] = {k: [v] for k, v in values.items()}
     if plant_set:
         doc['plant_set'] = {k: [v] for k, v in plant_set.items()}
     doc.update(more)
@@ -243,15 +250,21 @@ def pair(p):
     return '—' if p is None else f'({p[0]:.4f}, {p[1]:.4f})'
 
 
+def gains_cell(gains):
+    """'x (Kp, Ki, Kd); y (Kp, Ki, Kd)' from run_task's per-axis gains."""
+    if not gains:
+        return '—'
+    return '; '.join(f'{a} (' + ', '.join(f'{v:.3g}' for v in g) + ')' for a, g in zip('xy', gains, strict=True))
+
+
 def circle_row(label, m, afl):
-    g = m.get('gains') or [float('nan')] * 3
     return [
         label,
         mm(m.get('rms_radial_m')),
         ratio(afl['rms_radial_m'], m.get('rms_radial_m')),
         mm(m.get('rms_tracking_m')),
         ratio(afl['rms_tracking_m'], m.get('rms_tracking_m')),
-        '(' + ', '.join(f'{v:.3g}' for v in g) + ')',
+        gains_cell(m.get('gains')),
         status(m),
     ]
 
@@ -262,7 +275,7 @@ CIRCLE_HEADER = [
     'AFL/this',
     'RMS tracking mm',
     'AFL/this',
-    'mean (Kp, Ki, Kd) last s',
+    'mean (Kp, Ki, Kd) of the last s, per axis',
     'note',
 ]
 
@@ -334,6 +347,73 @@ def section_paper(quick, study):
     return render
 
 
+def fine_mm(v):
+    """mm, two decimals, or three significant digits below 0.1 mm (the bound's figures)."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return '—'
+    return f'{1e3 * v:.3g}' if abs(v) < 1e-4 else f'{1e3 * v:.2f}'
+
+
+def section_bound(quick, study):
+    """The bound (controller bound: AFL + the true plant's inverse dynamics along the reference,
+    averaged over each hold) beside the paper table's controllers, on the paper table's cases and
+    the fast circle on the hardware profile; once with the feedforward sampled at the hold's start."""
+    scenarios = ['stabilize', 'circle', 'circle-slow']
+    variants = VARIANTS + (('bound', {}, 'bound'),)
+    runs = [
+        (name, study.runs(spec(scenarios, [c], sets=ov)), study.runs(spec(scenarios, [c], 'hardware', sets=ov)))
+        for c, ov, name in variants
+    ]
+    sampled = study.runs(spec(['circle'], ['bound']), {FEEDFORWARD_HOLD: 'sample'})
+
+    def render():
+        print(
+            "## The bound: AFL + the true plant's inverse dynamics (eq. 16) along the reference, "
+            "averaged over each 10 ms hold, beside the paper table's controllers (seed 0)\n"
+        )
+        rows = []
+        for name, ideal, hw in runs:
+            s, c, cs = ideal.all
+            hs, hc, hcs = hw.all
+            rows.append(
+                [
+                    name,
+                    fine_mm(s.get('steady_state_error_m')),
+                    fine_mm(c.get('rms_radial_m')),
+                    fine_mm(c.get('rms_tracking_m')),
+                    fine_mm(cs.get('rms_tracking_m')),
+                    pair(hs.get('final_position_m')),
+                    mm(hs.get('steady_state_error_m')),
+                    mm(hc.get('rms_tracking_m')),
+                    mm(hcs.get('rms_radial_m')),
+                    mm(hcs.get('rms_tracking_m')),
+                ]
+            )
+        m = sampled.one
+        rows.append(
+            ["bound, feedforward sampled at the hold's start", '', fine_mm(m['rms_radial_m'])]
+            + [fine_mm(m['rms_tracking_m'])]
+            + [''] * 6
+        )
+        table(
+            [
+                'controller',
+                'ideal: stabilise offset mm',
+                'circle radial mm',
+                'circle tracking mm',
+                'circle-slow tracking mm',
+                'hardware: stabilise final m',
+                'offset mm',
+                'circle tracking mm',
+                'circle-slow radial mm',
+                'circle-slow tracking mm',
+            ],
+            rows,
+        )
+
+    return render
+
+
 def sensitivity_variants(quick):
     etas = (0.0, 0.3, 3.0) if quick else (0.0, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
     variants = [(f'eta = {e}', {'nn.eta': e}) for e in etas]
@@ -368,6 +448,41 @@ def section_sensitivity(quick, study):
         print(
             '## Sensitivity, circle R = 0.06 m, omega = 6 rad/s, ideal profile, seed 0, AFLNN '
             '(one parameter changed from the defaults per row)\n'
+        )
+        table(CIRCLE_HEADER, [circle_row(label, runs.one, afl.one) for label, runs in rows])
+
+    return render
+
+
+#: eq. 44's two readings of dtau (jacobian.delta_tau) x the two momentum rules, at the paper's
+#: settings (eta 0.3, alpha 0.6), then the nn reading with the printed rule at eta 0.03, alpha 0.9
+def eq44_variants(quick):
+    variants = [
+        (f'delta_tau = {reading}, momentum_rule = {rule}', {'jacobian.delta_tau': reading, 'nn.momentum_rule': rule})
+        for reading in ('total', 'nn')
+        for rule in ('paper', 'classic')
+    ]
+    if not quick:
+        variants += [
+            (
+                f'delta_tau = {reading}, momentum_rule = paper, eta = 0.03, alpha = 0.9',
+                {'jacobian.delta_tau': reading, 'nn.momentum_rule': 'paper', 'nn.eta': 0.03, 'nn.momentum': 0.9},
+            )
+            for reading in ('total', 'nn')
+        ]
+    return variants
+
+
+def section_eq44(quick, study):
+    afl = study.runs(spec(['circle'], ['afl']))
+    rows = [('AFL alone', afl)] + [
+        (label, study.runs(spec(['circle'], ['aflnn'], sets=ov))) for label, ov in eq44_variants(quick)
+    ]
+
+    def render():
+        print(
+            "## Eq. 44's two readings x both momentum rules (circle R = 0.06 m, omega = 6 rad/s, ideal, "
+            "seed 0; AFLNN with the paper's settings otherwise)\n"
         )
         table(CIRCLE_HEADER, [circle_row(label, runs.one, afl.one) for label, runs in rows])
 
@@ -634,21 +749,41 @@ def search_variants(quick):
             ),
         ]
     return [
-        (f'(Kp, Ki, Kd)0 = ({kp}, 1, {kd}), {lname}', {**lov, 'pretrain.gains': [kp, 1.0, kd]})
+        (f'(Kp, Ki, Kd)0 = ({kp}, 1, {kd}), {lname}', {**lov, 'pretrain.gains': [kp, 1.0, kd]}, None, None)
         for kp in kps
         for kd in kds
         for lname, lov in learn
+    ] + per_axis_variants(quick)
+
+
+def per_axis_variants(quick):
+    """Fixed PIDs (eta 0) whose start gains differ between the axes: (0, 1, Kd_x) on x, (0, 1, Kd_y)
+    on y (the equal pairs are rows of the grid above). Entries: label, both axes' keys, x's, y's."""
+    kds = (0.3, 0.8) if quick else (0.2, 0.5, 0.8, 1.2)
+    return [
+        (
+            f'x (0, 1, {kx}), y (0, 1, {ky}), eta 0 (fixed PID)',
+            {'nn.eta': 0.0},
+            {'pretrain.gains': [0.0, 1.0, kx]},
+            {'pretrain.gains': [0.0, 1.0, ky]},
+        )
+        for kx in kds
+        for ky in kds
+        if kx != ky
     ]
 
 
 def section_search(quick, study):
     afl = study.runs(spec(['circle'], ['afl']))
-    runs = [(label, study.runs(spec(['circle'], ['aflnn'], sets=ov))) for label, ov in search_variants(quick)]
+    runs = [
+        (label, study.runs(spec(['circle'], ['aflnn'], sets=ov, set_x=ox, set_y=oy)))
+        for label, ov, ox, oy in search_variants(quick)
+    ]
 
     def render():
         print(
-            '## Search for the best AFLNN variant (circle, ideal, seed 0); top 12 by RMS radial, '
-            'then top 6 by RMS tracking\n'
+            '## Search for the best AFLNN variant (circle, ideal, seed 0; the same start gains on both '
+            'axes, and fixed PIDs with per-axis start gains); top 12 by RMS radial, then top 6 by RMS tracking\n'
         )
         rows = []
         for label, variant in runs:
@@ -661,6 +796,12 @@ def section_search(quick, study):
         print(f'{len(rows)} variants, {len(rows) - len(ok)} left the plate or shut the NN off.\n')
         table(CIRCLE_HEADER, [circle_row(r[2], r[3], afl.one) for r in sorted(ok, key=lambda r: r[0])[:12]])
         table(CIRCLE_HEADER, [circle_row(r[2], r[3], afl.one) for r in sorted(ok, key=lambda r: r[1])[:6]])
+        per_axis = {label for label, *_ in per_axis_variants(quick)}
+        print('Fixed PIDs with per-axis start gains (all, by RMS radial):\n')
+        table(
+            CIRCLE_HEADER,
+            [circle_row(r[2], r[3], afl.one) for r in sorted(rows, key=lambda r: r[0]) if r[2] in per_axis],
+        )
 
     return render
 
@@ -742,7 +883,9 @@ def section_hardware(quick, study):
 
 SECTIONS = {
     'paper': section_paper,
+    'bound': section_bound,
     'sensitivity': section_sensitivity,
+    'eq44': section_eq44,
     'period': section_period,
     'seeds': section_seeds,
     'ablation': section_ablation,

@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ballplate_bringup.experiment import run
@@ -106,7 +107,19 @@ def test_run_task_gives_run_row_metrics_and_applies_the_motor_chain_switch():
     for key in ('rms_tracking_m', 'steady_state_error_m', 'max_error_m', 'overshoot_m', 'n_samples'):
         assert mine[key] == theirs[key], key
     assert (theirs['final_x_m'], theirs['final_y_m']) == tuple(mine['final_position_m'])
-    assert len(mine['gains']) == 3 and mine['nn_on'] in (True, False)
+    assert mine['nn_on'] in (True, False)
+    # the gains per axis: each axis's own mean over the last second of the runner's series
+    res = run(
+        get_scenario('stabilize').with_overrides(duration_s=2.0),
+        'aflnn',
+        'hardware',
+        plant=PlantParams.named('hardware').replace(rolling_resistance=0.0),
+        config=AxisConfig().replace(**{'nn.eta': 3.0}),
+    )
+    last = res.series['t'] >= 1.0
+    for axis in (0, 1):
+        expected = [float(np.mean(res.series['gains'][last, axis, k])) for k in range(3)]
+        assert mine['gains'][axis] == pytest.approx(expected, rel=1e-12)
 
     # run_task's own key: the runner on the hardware plant without its motor chain
     row[reproduce.MOTOR_CHAIN] = False
@@ -140,3 +153,25 @@ def test_the_paper_spec_files_name_the_paper_sections_runs():
     keys = [reproduce.run_key(row) for f in files for row in expand(load_spec(str(f)))]
     assert len(keys) == len(set(keys)) == 12  # 2 profiles x 2 scenarios x (AFL + 2 AFLNN variants)
     assert set(keys) == set(study.tasks)
+
+
+def test_run_task_gives_each_axis_its_configuration():
+    reproduce = load_reproduce()
+    doc = reproduce.spec(['stabilize'], ['aflnn'], sets={'nn.eta': 0.0}, set_x={'pretrain.gains': [0.0, 1.0, 0.5]})
+    (row,) = expand(parse_spec({**doc, 'duration': 2.0}))
+    got = reproduce.run_task(row)
+    # pre-training fits each axis to its start gains within 1e-3; eta 0 keeps them there
+    assert np.abs(np.subtract(got['gains'][0], [0.0, 1.0, 0.5])).max() < 2e-3
+    assert np.abs(np.subtract(got['gains'][1], [1.0, 1.0, 0.1])).max() < 2e-3
+    assert reproduce.gains_cell(got['gains']).startswith('x (') and '; y (' in reproduce.gains_cell(got['gains'])
+
+
+def test_run_task_passes_the_bounds_hold_reading():
+    reproduce = load_reproduce()
+    (row,) = expand(parse_spec({**reproduce.spec(['circle'], ['bound']), 'duration': 2.0}))
+    mean = reproduce.run_task(row)
+    sampled = reproduce.run_task({**row, reproduce.FEEDFORWARD_HOLD: 'sample'})
+    scenario = get_scenario('circle').with_overrides(duration_s=2.0)
+    assert mean['rms_tracking_m'] == run(scenario, 'bound').metrics['rms_tracking_m']
+    assert sampled['rms_tracking_m'] == run(scenario, 'bound', feedforward_hold='sample').metrics['rms_tracking_m']
+    assert sampled['rms_tracking_m'] != mean['rms_tracking_m']
