@@ -24,6 +24,8 @@ from ballplate_common.params import extract_section
 MOMENTUM_RULES = ('paper', 'classic')
 JACOBIAN_MODES = ('eq44', 'constant')
 ZERO_DTAU_RULES = ('keep', 'zero', 'constant')
+#: eq. 44's two readings of dtau: of the total command (eq. 33, as printed) or of tau_NN alone
+DELTA_TAU_READINGS = ('total', 'nn')
 INTEGRATOR_STARTS = ('activation', 'start')
 
 
@@ -131,6 +133,7 @@ class JacobianSection:
     dtau_eps: float = 1e-9  #: N m
     initial_sign: float = 1.0  #: the "previous sign" before any difference exists
     tau_lag: int = 0  #: 0: dtau = tau(n)-tau(n-1) as printed; 1: tau(n-1)-tau(n-2)
+    delta_tau: str = 'total'  #: 'total': tau = the clamped command (eq. 33, as printed); 'nn': tau_NN alone
 
     def validate(self) -> None:
         _choice('jacobian.mode', self.mode, JACOBIAN_MODES)
@@ -140,6 +143,7 @@ class JacobianSection:
         _sign('jacobian.initial_sign', self.initial_sign)
         if self.tau_lag not in (0, 1):
             raise ValueError(f'controller parameter jacobian.tau_lag must be 0 or 1, got {self.tau_lag!r}')
+        _choice('jacobian.delta_tau', self.delta_tau, DELTA_TAU_READINGS)
 
 
 @dataclass(frozen=True)
@@ -307,6 +311,15 @@ class AxisConfig:
             section, _, leaf = key.partition('.')
             out.setdefault(section, {})[leaf] = value
         return out
+
+    def updated(self, values: Mapping[str, Any] | None) -> AxisConfig:
+        """A copy with the names in `values` (nested and/or dotted, as ``from_mapping``) changed and
+        the rest kept: one axis's own values over those both axes share."""
+        if not values:
+            return self
+        if not isinstance(values, Mapping):
+            raise ValueError(f'controller parameters must be a mapping, got {type(values).__name__}')
+        return AxisConfig.from_mapping({**self.to_flat(), **_flatten(values)})
 
     def replace(self, **dotted: Any) -> AxisConfig:
         """A copy with some dotted names changed: ``cfg.replace(**{'nn.eta': 0.1})``."""
