@@ -42,9 +42,9 @@ from typing import Any
 
 import numpy as np
 
-from ballplate_bringup.experiment import plant_for_profile, run
-from ballplate_bringup.sweep import Progress, connect, scaled_plant
-from ballplate_bringup.sweep_spec import expand, parse_spec, row_configs, scenario_params
+from ballplate_bringup.experiment import run
+from ballplate_bringup.sweep import Progress, connect, run_arguments
+from ballplate_bringup.sweep_spec import expand, parse_spec
 from ballplate_common.metrics import compute_metrics
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import axis_seed, get_scenario
@@ -82,27 +82,10 @@ def run_task(row: Mapping[str, Any]) -> dict[str, Any]:
     a study."""
     started = time.monotonic()
     try:
-        sc = get_scenario(row['scenario'])
-        if row.get('duration_s') is not None:
-            sc = sc.with_overrides(duration_s=row['duration_s'])
-        sc = sc.with_overrides(**scenario_params(row))
-        absolute = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('plant_set.')}
-        factors = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('factor.') and v is not None}
-        plant = scaled_plant(plant_for_profile(row['profile']), absolute, factors)
+        args = run_arguments(row)
         if row.get(MOTOR_CHAIN) is not None:
-            plant = plant.replace(motor_chain=bool(row[MOTOR_CHAIN]))
-        configs = row_configs(row)
-        res = run(
-            sc,
-            row['controller'],
-            row['profile'],
-            int(row['seed']),
-            float(row['control_period_s']),
-            plant=plant,
-            config_x=configs['x'],
-            config_y=configs['y'],
-            feedforward_hold=row.get(FEEDFORWARD_HOLD) or 'mean',
-        )
+            args['plant'] = args['plant'].replace(motor_chain=bool(row[MOTOR_CHAIN]))
+        res = run(**args, feedforward_hold=row.get(FEEDFORWARD_HOLD) or 'mean')
     except Exception as exc:  # the run is a result with its error, like sweep.run_row's
         return {'status': 'error', 'error': f'{type(exc).__name__}: {exc}', 'controller': row.get('controller')}
     m = dict(res.metrics)

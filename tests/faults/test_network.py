@@ -45,12 +45,13 @@ PEER = textwrap.dedent("""
 """)
 
 
-def run_pair(env: dict, seconds: float = 4.0):
-    """Start talker and listener; after 2 s read both processes' sockets; return them and the count received."""
+def run_pair(env: dict, seconds: float = 4.0, listener_env: dict | None = None):
+    """Start talker and listener (under `listener_env` when given, else `env`); after 2 s read both
+    processes' sockets; return them and the count received."""
     procs = [
         subprocess.Popen(
             [sys.executable, '-c', PEER, role, str(seconds)],
-            env=env,
+            env=env if role == 'talker' or listener_env is None else listener_env,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -219,26 +220,10 @@ def test_the_loop_profile_keeps_every_socket_on_loopback_and_talks_to_the_defaul
     """A talker on the loop profile and a listener on the default one (the simulator and a
     controller): every socket on 127.0.0.1, and they exchange messages (over UDP)."""
     env = env_of_the_scripts()
-    procs = []
-    try:
-        for role, profile in (('talker', netguard.LOOP_PROFILE_PATH), ('listener', netguard.PROFILE_PATH)):
-            procs.append(
-                subprocess.Popen(
-                    [sys.executable, '-c', PEER, role, '4.0'],
-                    env={**env, netguard.PROFILE_ENV: str(profile)},
-                    stdout=subprocess.PIPE,
-                    stderr=subprocess.PIPE,
-                    text=True,
-                )
-            )
-        for proc in procs:
-            assert proc.stdout.readline().strip() == 'up', proc.stderr.read()
-        time.sleep(2.0)
-        sockets = [netguard.process_sockets(proc.pid) for proc in procs]
-        outs = [proc.communicate(timeout=30)[0] for proc in procs]
-    finally:
-        for proc in procs:
-            proc.kill()
-    assert int(outs[1].split('received ')[-1]) >= 10
+    sockets, received = run_pair(
+        {**env, netguard.PROFILE_ENV: str(netguard.LOOP_PROFILE_PATH)},
+        listener_env={**env, netguard.PROFILE_ENV: str(netguard.PROFILE_PATH)},
+    )
+    assert received >= 10
     for held in sockets:
         assert held and [s for s in held if not s.loopback] == []

@@ -75,34 +75,42 @@ def scaled_plant(plant, absolute: Mapping[str, float], factors: Mapping[str, flo
     return type(plant).from_mapping(values)
 
 
+def run_arguments(row: Mapping[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of ballplate_bringup.experiment.run for a row: its scenario with the
+    row's duration and parameters, the profile's plant with the row's plant values and drawn
+    factors, the controller, seed, period and per-axis configurations."""
+    from ballplate_bringup.experiment import plant_for_profile
+    from ballplate_common.scenarios import get_scenario
+
+    scenario = get_scenario(row['scenario'])
+    if row.get('duration_s') is not None:
+        scenario = scenario.with_overrides(duration_s=row['duration_s'])
+    scenario = scenario.with_overrides(**scenario_params(row))
+    absolute = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('plant_set.')}
+    factors = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('factor.') and v is not None}
+    configs = row_configs(row)
+    return {
+        'scenario': scenario,
+        'controller': row['controller'],
+        'profile': row['profile'],
+        'seed': int(row['seed']),
+        'control_period': float(row['control_period_s']),
+        'plant': scaled_plant(plant_for_profile(row['profile']), absolute, factors),
+        'config_x': configs['x'],
+        'config_y': configs['y'],
+    }
+
+
 def run_row(row: Mapping[str, Any]) -> dict[str, Any]:
     """One run of a study: the row with its results. Never raises: an error is the row's status."""
-    from ballplate_bringup.experiment import plant_for_profile, run
-    from ballplate_common.scenarios import get_scenario
+    from ballplate_bringup.experiment import run
 
     started = time.monotonic()
     out: dict[str, Any] = dict(row)
     out.update({key: None for key in METRIC_COLUMNS})
     status, error = 'ok', None
     try:
-        scenario = get_scenario(row['scenario'])
-        if row.get('duration_s') is not None:
-            scenario = scenario.with_overrides(duration_s=row['duration_s'])
-        scenario = scenario.with_overrides(**scenario_params(row))
-        absolute = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('plant_set.')}
-        factors = {k.split('.', 1)[1]: v for k, v in row.items() if k.startswith('factor.') and v is not None}
-        plant = scaled_plant(plant_for_profile(row['profile']), absolute, factors)
-        configs = row_configs(row)
-        result = run(
-            scenario,
-            row['controller'],
-            row['profile'],
-            int(row['seed']),
-            float(row['control_period_s']),
-            plant=plant,
-            config_x=configs['x'],
-            config_y=configs['y'],
-        )
+        result = run(**run_arguments(row))
         m = result.metrics
         final = m.get('final_position_m') or (None, None)
         out.update({key: m.get(key) for key in METRIC_COLUMNS if key in m})
