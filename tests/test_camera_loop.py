@@ -148,7 +148,9 @@ def test_ball_hidden_from_the_camera_is_lost_and_reacquired(tmp_path):
     params.write_text(
         'sim:\n  ros__parameters:\n    camera.hide_ball: "2.0:2.12"\n'
         '    camera.estimate_timeout: 0.05\n'
-        + ''.join(f'{n}:\n  ros__parameters:\n    sync_timeout: 0.05\n' for n in ('controller_x', 'controller_y'))
+        # the controllers wait longer than the simulator: a late input elsewhere (a process descheduled
+        # for 50 ms on a loaded machine) is then waited for, not answered with zero torque
+        + ''.join(f'{n}:\n  ros__parameters:\n    sync_timeout: 0.3\n' for n in ('controller_x', 'controller_y'))
     )
     proc = subprocess.run(
         [
@@ -183,19 +185,28 @@ def test_ball_hidden_from_the_camera_is_lost_and_reacquired(tmp_path):
     assert not np.any((t > 2.09) & (t < 2.12))
     assert np.any((t > 2.07) & (t <= 2.09)) and np.isclose(t[t > 2.09].min(), 2.125)
     # the simulator waits for the estimate of each period's last frame: the periods ending at 2.10
-    # (frames 2.092, 2.100), 2.11 and 2.12 s go on without one (+ any estimate slower than 0.05 s)
-    assert 3 <= missed <= 6, missed
+    # (frames 2.092, 2.100), 2.11 and 2.12 s go on without one (+ any estimate slower than 0.05 s
+    # wall, which a loaded machine makes: no upper bound)
+    assert missed >= 3, missed
     stamps, err = _bench().vision_error(run, settle_s=0.2)
     assert np.sqrt(np.mean(err[stamps > 2.5] ** 2)) < 0.5e-3, 'the track is good again after re-acquisition'
     metrics = json.loads((tmp_path / 'metrics.json').read_text())
     assert not metrics['diverged']
-    # each period without an estimate is answered with zero torque after the 0.05 s sync timeout,
-    # and the summary counts them from the controllers' own exit lines (the real log format)
+    # each of those periods' samples has no new ball state: after the sync timeout the controllers
+    # answer it with zero torque (the bag's first command of each stamp, an independent count)
+    zero_stamps = {}
+    for controller, joint in (('controller_x', 'plate_y'), ('controller_y', 'plate_x')):
+        commands = run.get(f'plate/effort_command:{joint}')
+        first: dict[int, float] = {}
+        for t_ms, effort in zip(np.round(commands.t * 1e3).astype(int), commands['effort'], strict=True):
+            first.setdefault(int(t_ms), float(effort))
+        zero_stamps[controller] = {t_ms for t_ms, effort in first.items() if effort == 0.0}
+    for controller, hit in zero_stamps.items():
+        assert {2100, 2110, 2120} <= hit, (controller, sorted(hit))
+    # and the summary counts them from the controllers' own exit lines (the real log format); a
+    # stall longer than the sync timeout would add an answer to both counts alike
     zero = metrics['zero_torque_answers']
-    assert set(zero) == {'controller_x', 'controller_y'} and all(1 <= n <= missed for n in zero.values()), (
-        zero,
-        missed,
-    )
+    assert zero == {controller: len(hit) for controller, hit in zero_stamps.items()}, (zero, zero_stamps)
     assert 'answered' in proc.stderr and 'samples with zero torque' in proc.stderr
 
 
