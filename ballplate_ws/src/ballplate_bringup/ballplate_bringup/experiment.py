@@ -36,6 +36,7 @@ from ballplate_common.metrics import METRIC_KEYS, compute_metrics
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import PROFILES, SCENARIOS, TRAJECTORY_OPTIONS, Scenario, axis_seed, get_scenario
 from ballplate_control import inverse_dynamics
+from ballplate_control.adaptive import AdaptiveFeedforward
 from ballplate_control.axis_controller import MODES, AxisConfig, AxisController
 from ballplate_control.trajectories import scenario_trajectory
 from ballplate_sim.integrator import PlantSim, diverged
@@ -84,10 +85,8 @@ def bound_feedforward(
     trajectory, plant: PlantParams, control_period: float, n_samples: int, hold: str = 'mean'
 ) -> inverse_dynamics.HoldFeedforward:
     """The bound controller's table: the true plant's inverse dynamics along `trajectory` at the
-    control instants k T, k < n_samples (on a grid of T/40, 0.25 ms at 10 ms)."""
-    step = control_period / max(1, math.ceil(control_period / 2.5e-4 - 1e-9))
-    inverse = inverse_dynamics.solve(trajectory, plant_accelerations(plant), n_samples * control_period, step=step)
-    return inverse_dynamics.HoldFeedforward.from_inverse(inverse, control_period, n_samples, hold)
+    control instants k T, k < n_samples."""
+    return inverse_dynamics.feedforward_table(trajectory, plant_accelerations(plant), control_period, n_samples, hold)
 
 
 def plant_for_profile(profile: str) -> PlantParams:
@@ -128,9 +127,21 @@ def run(
     sim = PlantSim(plant, dt=dt)
     sensor = BallSensor.from_params(plant, control_period, np.random.default_rng(seed))
     n = int(round(scenario.duration_s / control_period)) + 1
-    feedforward = (
-        bound_feedforward(trajectory, plant, control_period, n, feedforward_hold) if controller == 'bound' else None
-    )
+    learner: AdaptiveFeedforward | None = None
+    feedforward = None
+    if controller == 'bound':
+        feedforward = bound_feedforward(trajectory, plant, control_period, n, feedforward_hold)
+    elif controller == 'adaptive':
+        # one model of the plant for both axes: its learning settings must agree
+        if configs['x'].adaptive != configs['y'].adaptive:
+            raise ValueError(
+                'controller adaptive fits one plant model for both axes: the x and y configurations '
+                f'differ in their adaptive section ({configs["x"].adaptive} vs {configs["y"].adaptive})'
+            )
+        learner = AdaptiveFeedforward(
+            trajectory, design, configs['x'].adaptive, control_period, n, plant_accelerations, feedforward_hold
+        )
+        feedforward = learner.table
     laws = {
         axis: AxisController(
             axis=axis,
@@ -166,6 +177,15 @@ def run(
         if diverged(q):
             diverged_at = k
             break
+        if learner is not None:  # the fit sees what the controllers see: sensor ball, plate joints
+            learner.observe((pos[0], pos[1], q[2], q[3]), (vel[0], vel[1], qd[2], qd[3]))
+            table = learner.update(k)
+            if table is not None:
+                for law in laws.values():
+                    law.feedforward = table
+            message = learner.failure_message()
+            if message and progress:
+                print(f'  {scenario.name}/{controller}: {message}', file=sys.stderr, flush=True)
         # The x-ball law tilts about y (theta_y = q[3]); the y-ball law about x (q[2]).
         joint_index = {axis: Q_INDEX[itf.JOINT_FOR_AXIS[axis]] for axis in itf.AXES}
         tau = np.zeros(2)
@@ -177,6 +197,8 @@ def run(
             s['gains'][k, i] = (out.kp, out.ki, out.kd)
             s['nn_active'][k, i] = out.nn_active
         s['tau'][k] = tau
+        if learner is not None:
+            learner.command(tau)
         if k < n - 1:
             sim.run((tau[0], tau[1]), n_sub)
         if progress and time.monotonic() - last_report > 2.0:
@@ -218,6 +240,14 @@ def run(
     )
     if diverged_at is not None:
         metrics['diverged'] = True
+    if learner is not None:
+        metrics['adaptive'] = {
+            'fits': [
+                {'t': r.t, 'outcome': r.outcome, 'factors': r.factors, 'rms': r.rms, 'detail': r.detail}
+                for r in learner.history
+            ],
+            'factors': learner.factors(),
+        }
     return RunResult(s, metrics)
 
 

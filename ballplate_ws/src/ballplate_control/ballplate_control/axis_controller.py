@@ -22,6 +22,10 @@ ahead of time with the true plant parameters. The command is tau_AFL(state) + ta
 tau_AFL(desired state): on the reference the AFL terms cancel and the inverse alone drives the
 plant; off it AFL's feedback corrects the residual. It needs the whole reference in advance, so
 it is headless only (the runner and the sweep); the controller node runs ``NODE_MODES``.
+
+Mode ``adaptive``: the same law, its table the inverse of a model refitted online
+(ballplate_control.adaptive.AdaptiveFeedforward, which the runner asks at each control instant
+and whose new table it swaps into ``feedforward``).
 """
 
 from __future__ import annotations
@@ -39,17 +43,30 @@ from .config import AxisConfig
 from .inverse_dynamics import HoldFeedforward
 from .nnpid import PidNetwork, momentum_step
 
-__all__ = ['AxisController', 'AxisConfig', 'AxisOutput', 'AXES', 'MODES', 'NODE_MODES', 'SECTIONS_USED']
+__all__ = [
+    'AxisController',
+    'AxisConfig',
+    'AxisOutput',
+    'AXES',
+    'FEEDFORWARD_MODES',
+    'MODES',
+    'NODE_MODES',
+    'SECTIONS_USED',
+]
 
 AXES = ('x', 'y')
-MODES = ('afl', 'aflnn', 'bound')
-#: the modes the controller node runs: bound needs the reference ahead of time (headless only)
+MODES = ('afl', 'aflnn', 'bound', 'adaptive')
+#: modes whose law adds a HoldFeedforward table (built by the headless runner)
+FEEDFORWARD_MODES = ('bound', 'adaptive')
+#: the modes the controller node runs: bound and adaptive need the reference ahead of time
+#: (headless only)
 NODE_MODES = ('afl', 'aflnn')
 #: the AxisConfig sections each mode's law reads (a study varies a key only where it acts)
 SECTIONS_USED = {
     'afl': ('afl', 'limits'),
     'aflnn': ('afl', 'limits', 'nn', 'jacobian', 'pretrain', 'divergence'),
     'bound': ('afl', 'limits'),
+    'adaptive': ('afl', 'limits', 'adaptive'),
 }
 
 #: (seed, network shape, pretrain settings) -> pretrained parameters. Pre-training is a pure
@@ -91,11 +108,11 @@ class AxisController:
             raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
         if mode not in MODES:
             raise ValueError(f'mode must be one of {", ".join(MODES)}, got {mode!r}')
-        if (mode == 'bound') != (feedforward is not None):
+        if (mode in FEEDFORWARD_MODES) != (feedforward is not None):
             raise ValueError(
-                'mode bound needs the inverse dynamics of its whole reference (feedforward=HoldFeedforward, '
+                f'mode {mode} needs the inverse dynamics of its whole reference (feedforward=HoldFeedforward, '
                 'built by the headless runner): it runs headless only (experiment, sweep), not in the node'
-                if mode == 'bound'
+                if mode in FEEDFORWARD_MODES
                 else f'mode {mode} takes no feedforward'
             )
         self.feedforward = feedforward

@@ -186,6 +186,35 @@ class DivergenceSection:
         _finite('divergence.error_limit', self.error_limit, positive=True)
 
 
+@dataclass(frozen=True)
+class AdaptiveSection:
+    """Mode ``adaptive`` (issue 14, docs/controller.md): the plant model behind the feedforward,
+    refitted online by equation error (ballplate_control.model_fit)."""
+
+    learn: bool = True  #: False: the learning-off twin (the design model's inverse, never refitted)
+    start: float = 1.0  #: s, the first fit
+    every: float = 2.0  #: s between fits
+    window: float = 4.0  #: s of the latest data each fit uses
+    horizon: int = 5  #: holds predicted ahead by the fit (divides the velocity noise by it)
+    limit: float = 0.5  #: |log-factor| bound of each fitted rigid-body parameter (0.5: x0.61..x1.65)
+    non_ideal: bool = False  #: fit rolling resistance, joint friction and levelling offsets too
+    ball_delay_holds: int = 0  #: holds the ball measurement lags the plate's (undone in the fit's data)
+    min_excitation: float = 0.05  #: m/s^2, skip a fit whose ball accelerations spread less (a ball at rest)
+
+    def validate(self) -> None:
+        _finite('adaptive.start', self.start, nonneg=True)
+        _finite('adaptive.every', self.every, positive=True)
+        _finite('adaptive.window', self.window, positive=True)
+        _finite('adaptive.limit', self.limit, positive=True)
+        _finite('adaptive.min_excitation', self.min_excitation, nonneg=True)
+        if not 1 <= self.horizon <= 50:
+            raise ValueError(f'controller parameter adaptive.horizon must be in [1, 50], got {self.horizon!r}')
+        if not 0 <= self.ball_delay_holds <= 20:
+            raise ValueError(
+                f'controller parameter adaptive.ball_delay_holds must be in [0, 20], got {self.ball_delay_holds!r}'
+            )
+
+
 _SECTIONS = {
     'afl': AflSection,
     'limits': LimitsSection,
@@ -193,6 +222,7 @@ _SECTIONS = {
     'jacobian': JacobianSection,
     'pretrain': PretrainSection,
     'divergence': DivergenceSection,
+    'adaptive': AdaptiveSection,
 }
 
 
@@ -254,6 +284,7 @@ class AxisConfig:
     jacobian: JacobianSection = field(default_factory=JacobianSection)
     pretrain: PretrainSection = field(default_factory=PretrainSection)
     divergence: DivergenceSection = field(default_factory=DivergenceSection)
+    adaptive: AdaptiveSection = field(default_factory=AdaptiveSection)
 
     def __post_init__(self) -> None:
         for name in _SECTIONS:

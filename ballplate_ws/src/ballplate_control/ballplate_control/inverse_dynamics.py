@@ -136,12 +136,15 @@ def solve(
     margin: float = 1.0,
     tolerance: float = 1e-6,
     max_iterations: int = 30,
+    initial: InverseDynamics | None = None,
 ) -> InverseDynamics:
     """The plate angles and torques that make the ball follow `trajectory` exactly over
     [0, t_end] (grid t_i = i step over [-margin, t_end + margin]; `trajectory.sample(t)` gives
     x_d..x_d'''' per axis, of which the first three are used). ValueError if Newton does not
     reach `tolerance` (rad/s^2; theta then within ~tolerance/k ~ 2e-9 rad; the round-off of D2 at
-    the default step is ~4e-9) in `max_iterations` (a reference the plant cannot follow)."""
+    the default step is ~4e-9) in `max_iterations` (a reference the plant cannot follow).
+    `initial`: a solution on the same grid to start Newton from (a nearby model's: the adaptive
+    mode's re-solves), instead of the level plate."""
     for name, value in (('t_end', t_end), ('step', step), ('margin', margin), ('tolerance', tolerance)):
         if not (math.isfinite(value) and value >= 0.0) or (name != 't_end' and value == 0.0):
             raise ValueError(f'inverse dynamics: {name} must be finite and > 0, got {value!r}')
@@ -152,6 +155,10 @@ def solve(
     ball = _ball_reference(trajectory, t)
     inner = ball[1:-1]
     theta = np.zeros((n, 2))  # theta = 0 at both ends (see the module doc); Newton from the level plate
+    if initial is not None:
+        if initial.t.shape != t.shape or not np.array_equal(initial.t, t):
+            raise ValueError('inverse dynamics: the initial solution is on another grid')
+        theta[1:-1] = initial.theta[1:-1]
     m = n - 2  # interior nodes
     h2 = 1.0 / step**2
     half = 0.5 / step
@@ -261,3 +268,26 @@ class HoldFeedforward:
                 f'asked for t = {t!r} s'
             )
         return k
+
+
+def feedforward_table(
+    trajectory, accelerations: Accelerations, period: float, n_samples: int, hold: str = 'mean'
+) -> HoldFeedforward:
+    """The inverse of `accelerations` along `trajectory` at the control instants k period,
+    k < n_samples, solved on a grid of period/40 (0.25 ms at 10 ms): the table of modes bound
+    (the true plant) and adaptive (a fitted model)."""
+    return solve_table(trajectory, accelerations, period, n_samples, hold)[0]
+
+
+def solve_table(
+    trajectory,
+    accelerations: Accelerations,
+    period: float,
+    n_samples: int,
+    hold: str = 'mean',
+    initial: InverseDynamics | None = None,
+) -> tuple[HoldFeedforward, InverseDynamics]:
+    """feedforward_table, and the inverse it came from (a re-solve's `initial`)."""
+    step = period / max(1, math.ceil(period / 2.5e-4 - 1e-9))
+    inverse = solve(trajectory, accelerations, n_samples * period, step=step, initial=initial)
+    return HoldFeedforward.from_inverse(inverse, period, n_samples, hold), inverse

@@ -1,0 +1,204 @@
+"""Mode adaptive (issue 14): the equation-error fit against the simulator's plant, and the learning
+in closed loop against its learning-off twin and the true-model bound."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ballplate_bringup.experiment import plant_accelerations, run
+from ballplate_bringup.sweep import scaled_plant
+from ballplate_common.params import PlantParams
+from ballplate_common.scenarios import get_scenario
+from ballplate_control.adaptive import AdaptiveFeedforward
+from ballplate_control.config import AxisConfig
+from ballplate_control.model_fit import FACTOR_NAMES, SampleLog, fit_factors, predicted_rate_change, rk4_hold
+from ballplate_control.trajectories import make_trajectory, scenario_trajectory
+from ballplate_sim.integrator import PlantSim
+
+DESIGN = PlantParams.paper()
+#: a plant the design model gets wrong in three parameters (the ball's inertia following m r^2)
+WRONG = {'m_b': 1.15, 'I_px': 0.9, 'I_py': 1.1}
+
+
+def _random_states(n, seed=5):
+    rng = np.random.default_rng(seed)
+    q = np.column_stack((rng.uniform(-0.1, 0.1, (n, 2)), rng.uniform(-0.2, 0.2, (n, 2))))
+    qd = np.column_stack((rng.uniform(-0.4, 0.4, (n, 2)), rng.uniform(-1.5, 1.5, (n, 2))))
+    return q, qd, rng.uniform(-0.05, 0.05, (n, 2))
+
+
+def test_the_fits_prediction_over_a_hold_is_the_simulators():
+    # PlantSim (RK4 at 1 ms, ideal actuator) over one 10 ms hold of a constant torque: the same
+    # integrator in 10 substeps agrees to round-off; in 2 substeps (the fit's default) to its
+    # truncation error, ~1e-7 of the velocity change
+    q, qd, tau = _random_states(20)
+    model = plant_accelerations(DESIGN)
+    fine_q, fine_v = rk4_hold(model, q, qd, tau, 0.01, 10)
+    coarse_q, coarse_v = rk4_hold(model, q, qd, tau, 0.01, 2)
+    for i in range(20):
+        sim = PlantSim(DESIGN, dt=1e-3, q0=q[i], qd0=qd[i])
+        sim.run((tau[i, 0], tau[i, 1]), 10)
+        assert fine_q[i] == pytest.approx(sim.q, abs=1e-13)
+        assert fine_v[i] == pytest.approx(sim.qd, abs=1e-11)
+        change = np.abs(sim.qd - qd[i]).max()
+        assert np.abs(coarse_v[i] - sim.qd).max() < 1e-5 * change
+
+
+def _closed_loop_data(plant, seconds=3.0, period=0.01):
+    """States, rates and commands of AFL driving `plant` along the fast circle (the runner's loop)."""
+    r = run(get_scenario('circle').with_overrides(duration_s=seconds), 'afl', plant=plant)
+    s = r.series
+    q = np.column_stack((s['position'], s['plate_angle']))
+    # the plate rates are not in the series: integrate the plant again under the same commands
+    sim = PlantSim(plant, dt=1e-3)
+    rates = np.zeros_like(q)
+    for k in range(q.shape[0]):
+        rates[k] = sim.qd
+        assert sim.q == pytest.approx(q[k], abs=1e-12)
+        sim.run(tuple(s['tau'][k]), 10)
+    return q, rates, s['tau'][:-1]
+
+
+@pytest.mark.parametrize('horizon', [1, 5])
+def test_the_fit_recovers_a_plants_parameters_from_its_closed_loop_data(horizon):
+    # the truth comes from the simulator's plant, never from the fit: data of AFL on a plant 15 %
+    # heavier ball and +-10 % plate inertias, 3 s of the fast circle
+    plant = scaled_plant(DESIGN, {}, WRONG)
+    states, rates, commands = _closed_loop_data(plant)
+    fit = fit_factors(plant_accelerations, DESIGN, states, rates, commands, 0.01, horizon=horizon)
+    truth = {name: getattr(plant, name) / getattr(DESIGN, name) for name in FACTOR_NAMES}
+    assert fit.factors() == pytest.approx(truth, rel=1e-5)
+    assert fit.rms < 1e-5  # the model structure is exact: nothing left but round-off
+    # its cost is stationary there: finite differences of the scaled residual's sum of squares
+    m = horizon
+    measured = (rates[m:] - rates[:-m]) / (m * 0.01)
+    scale = np.std(measured, axis=0) + 1e-9
+
+    def cost(x):
+        pred = predicted_rate_change(plant_accelerations(scaled(x)), states, rates, commands, 0.01, m, 2)
+        return float(np.sum(((measured - pred) / scale) ** 2))
+
+    def scaled(x):
+        return DESIGN.replace(**{n: getattr(DESIGN, n) * math.exp(v) for n, v in zip(FACTOR_NAMES, x, strict=True)})
+
+    base = cost(fit.x)
+    for i in range(len(FACTOR_NAMES)):
+        step = np.zeros(len(FACTOR_NAMES))
+        step[i] = 1e-3
+        assert cost(fit.x + step) > base and cost(fit.x - step) > base, FACTOR_NAMES[i]
+
+
+def test_the_fit_rejects_bad_data_clearly():
+    model = plant_accelerations
+    good = (np.zeros((40, 4)), np.zeros((40, 4)), np.zeros((39, 2)))
+    with pytest.raises(ValueError, match='states, rates'):
+        fit_factors(model, DESIGN, good[0], good[1], np.zeros((40, 2)), 0.01)
+    with pytest.raises(ValueError, match='at least'):
+        fit_factors(model, DESIGN, good[0][:5], good[1][:5], good[2][:4], 0.01)
+    nan = good[0].copy()
+    nan[3, 1] = math.nan
+    with pytest.raises(ValueError, match='not finite'):
+        fit_factors(model, DESIGN, nan, good[1], good[2], 0.01)
+
+
+def test_the_sample_log_pairs_each_command_with_its_state():
+    log = SampleLog(10)
+    with pytest.raises(ValueError, match='follows its state'):
+        log.add_command((0.0, 0.0))
+    for k in range(4):
+        log.add_state((k, 0, 0, 0), (0, 0, 0, 0))
+        with pytest.raises(ValueError, match="previous state's command"):
+            log.add_state((k, 0, 0, 0), (0, 0, 0, 0))
+        log.add_command((k, -k))
+    log.add_state((4, 0, 0, 0), (0, 0, 0, 0))
+    states, _, commands = log.window(2)
+    assert states[:, 0].tolist() == [2, 3, 4] and commands[:, 0].tolist() == [2, 3]
+
+
+SHORT_CIRCLE = get_scenario('circle').with_overrides(duration_s=6.0, steady_state_from_s=4.0)
+
+
+def test_learning_removes_a_known_injected_model_error_and_the_twin_keeps_it():
+    # The hand-made case with a known answer: a ball 20 % heavier than the design (and its inertia
+    # with it). The learning-off twin inverts the design model; learned, the fit finds x1.2 at the
+    # first fit (t = 1 s) and the run equals the true-model bound. Measured: AFL 11.56 mm, twin
+    # 2.06, learned 0.0018, bound 0.0018 (20 s runs, docs/reproduction.md).
+    plant = scaled_plant(DESIGN, {}, {'m_b': 1.2})
+    afl = run(SHORT_CIRCLE, 'afl', plant=plant).metrics['rms_tracking_m']
+    twin = run(SHORT_CIRCLE, 'adaptive', plant=plant, config=AxisConfig().replace(**{'adaptive.learn': False}))
+    learned = run(SHORT_CIRCLE, 'adaptive', plant=plant)
+    bound = run(SHORT_CIRCLE, 'bound', plant=plant).metrics['rms_tracking_m']
+    twin_m, learned_m = twin.metrics['rms_tracking_m'], learned.metrics['rms_tracking_m']
+    assert twin.metrics['adaptive']['fits'] == []
+    assert learned_m < 0.01 * twin_m and twin_m < 0.5 * afl
+    assert abs(learned_m - bound) < 1e-7  # 1.8693 vs 1.8497 um measured: the bound, to 0.02 um
+    first = learned.metrics['adaptive']['fits'][0]
+    assert first['t'] == 1.0 and first['outcome'] == 'swapped'
+    assert first['factors']['m_b'] == pytest.approx(1.2, rel=1e-6)
+    assert {f['outcome'] for f in learned.metrics['adaptive']['fits'][1:]} == {'kept'}
+
+
+def test_an_adaptive_run_is_a_pure_function_of_its_seed():
+    # the hardware profile: sensor noise from the seed, the fit's data with it
+    scenario = get_scenario('circle-slow').with_overrides(duration_s=4.0)
+    a = run(scenario, 'adaptive', profile='hardware', seed=3)
+    b = run(scenario, 'adaptive', profile='hardware', seed=3)
+    c = run(scenario, 'adaptive', profile='hardware', seed=4)
+    assert np.array_equal(a.series['tau'], b.series['tau'])
+    assert a.metrics['adaptive'] == b.metrics['adaptive']
+    assert not np.array_equal(a.series['tau'], c.series['tau'])
+
+
+def test_a_ball_at_rest_teaches_nothing_and_the_fit_is_skipped():
+    # stabilise: the ball moves for ~1.5 s, then rests; the fits after that see no excitation
+    fits = run(get_scenario('stabilize'), 'adaptive', plant=scaled_plant(DESIGN, {}, {'m_b': 1.2})).metrics['adaptive'][
+        'fits'
+    ]
+    assert fits[0]['outcome'] == 'swapped' and fits[0]['factors']['m_b'] == pytest.approx(1.2, rel=1e-6)
+    assert [f['outcome'] for f in fits if f['t'] >= 5.0] == ['skipped'] * 3
+
+
+def test_a_failed_fit_keeps_the_previous_table_and_says_so_once():
+    calls = []
+
+    def model_for(params):
+        calls.append(params)
+        if len(calls) > 1:  # every model after the design's: a fit that cannot be evaluated
+            raise ValueError('model not evaluable')
+        return plant_accelerations(params)
+
+    trajectory = make_trajectory('circle', radius=0.06, omega=6.0)
+    learner = AdaptiveFeedforward(trajectory, DESIGN, AxisConfig().adaptive, 0.01, 301, model_for)
+    table = learner.table
+    states, rates, commands = _closed_loop_data(DESIGN, seconds=1.5)
+    for k in range(151):
+        learner.observe(states[k], rates[k])
+        assert learner.update(k) is None
+        if k < 150:
+            learner.command(commands[k])
+    assert learner.table is table
+    assert [r.outcome for r in learner.history] == ['failed']
+    assert 'model not evaluable' in learner.failure_message()
+    assert learner.failure_message() == ''
+
+
+def test_both_axes_share_one_learning_configuration():
+    with pytest.raises(ValueError, match='one plant model for both axes'):
+        run(SHORT_CIRCLE, 'adaptive', config_x=AxisConfig().replace(**{'adaptive.horizon': 3}))
+
+
+def test_adaptive_configuration_is_validated():
+    for key, value in (('adaptive.horizon', 0), ('adaptive.every', 0.0), ('adaptive.ball_delay_holds', -1)):
+        with pytest.raises(ValueError, match=key.replace('.', r'\.')):
+            AxisConfig().replace(**{key: value})
+    with pytest.raises(ValueError, match='unknown controller parameter'):
+        AxisConfig.from_mapping({'adaptive.horizn': 3})
+
+
+def test_the_learner_trajectory_is_the_runners():
+    # the table is built along the scenario's own trajectory: the law checks x_d at each step
+    learner = AdaptiveFeedforward(
+        scenario_trajectory(SHORT_CIRCLE), DESIGN, AxisConfig().adaptive, 0.01, 601, plant_accelerations
+    )
+    assert learner.table.ball[100] == pytest.approx(scenario_trajectory(SHORT_CIRCLE).sample(1.0)[:, 0], abs=1e-12)
