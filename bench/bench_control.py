@@ -3,7 +3,9 @@
     python bench/bench_control.py [--steps 20000]
 
 Prints p50/p90/p99/max in microseconds over the steps for: both axes in mode 'aflnn' (the
-target: p99 <= 100 us for the pair), one axis in 'aflnn', one axis in 'afl', and the NN part
+target: p99 <= 100 us for the pair), both axes in mode 'adaptive' (issue 14's target: p99 <= 200
+us; and apart, the seconds of one fit and one re-solve of its table, which run at a fit's instant
+only), one axis in 'aflnn', one axis in 'afl', and the NN part
 alone in the plain-Python implementation used by ballplate_control next to an equivalent numpy
 implementation (to show why the controller uses plain floats for a 3-5-3 net).
 
@@ -89,6 +91,54 @@ def bench_single(rows: list, mode: str) -> list:
         ctrl.update(t, x, xd, ty, tyd, rx)
         out.append(clock() - t0)
     return out
+
+
+def bench_adaptive_pair(rows: list) -> tuple[list, dict]:
+    """Mode adaptive, both axes: the law's step on its table (AFL + the feedforward's lookup) and
+    the sample log's appends, over a 20 s circle repeated; and, apart, what a fit costs (the
+    equation-error fit on adaptive.window of data and the warm-started re-solve), which a node
+    would run off the control thread."""
+    from ballplate_bringup.experiment import plant_accelerations
+    from ballplate_control.adaptive import AdaptiveFeedforward
+    from ballplate_control.model_fit import fit_factors
+
+    design = PlantParams.paper()
+    cfg = AxisConfig()
+    period_rows = int(round(20.0 / DT)) + 1
+    traj = make_trajectory('circle', radius=0.06, omega=6.0)
+    learner = AdaptiveFeedforward(traj, design, cfg.adaptive, DT, period_rows, plant_accelerations)
+    cx = AxisController('x', 'adaptive', cfg, design, seed=0, feedforward=learner.table)
+    cy = AxisController('y', 'adaptive', cfg, design, seed=1, feedforward=learner.table)
+    clock = time.perf_counter_ns
+    out = []
+    cycle = rows[:period_rows]
+    for i in range(len(rows)):
+        t, x, xd, ty, tyd, rx, y, yd, tx, txd, ry = cycle[i % period_rows]
+        if i % period_rows == 0:
+            learner.log = type(learner.log)(period_rows)
+        t0 = clock()
+        learner.observe((x, y, tx, ty), (xd, yd, txd, tyd))
+        a = cx.update(t, x, xd, ty, tyd, rx)
+        b = cy.update(t, y, yd, tx, txd, ry)
+        learner.command((b.tau, a.tau))
+        out.append(clock() - t0)
+    n = int(round(cfg.adaptive.window / DT))
+    states, rates, commands = learner.log.window(n)
+    costs = {}
+    t0 = time.perf_counter()
+    fit_factors(plant_accelerations, design, states, rates, commands, DT, horizon=cfg.adaptive.horizon)
+    costs['fit'] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    from ballplate_control.inverse_dynamics import solve_table
+
+    solve_table(traj, plant_accelerations(design.replace(m_b=1.01 * design.m_b)), DT, period_rows)
+    costs['re-solve, cold'] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    solve_table(
+        traj, plant_accelerations(design.replace(m_b=1.01 * design.m_b)), DT, period_rows, initial=learner.inverse
+    )
+    costs['re-solve, warm'] = time.perf_counter() - t0
+    return out, costs
 
 
 def bench_nn_python(rows: list) -> list:
@@ -237,6 +287,8 @@ def main() -> None:
             ('NN step only, plain Python (used)', bench_nn_python(rows)),
             ('NN step only, numpy arrays', bench_nn_numpy(rows)),
         ]
+        adaptive, fit_costs = bench_adaptive_pair(rows)
+        results.insert(2, ('both axes, adaptive (target p99 <= 200 us)', adaptive))
     finally:
         gc.enable()
     gc_on = bench_pair(rows, 'aflnn')
@@ -244,6 +296,10 @@ def main() -> None:
     for name, ns in results:
         print(f'  {name:42s} {percentiles(ns[500:])}')
     print(f'  {"both axes, aflnn, gc enabled":42s} {percentiles(gc_on[500:])}')
+    print(
+        '  adaptive, apart from the step (20 s circle, 4 s window, horizon 5): '
+        + ', '.join(f'{name} {seconds:.2f} s' for name, seconds in fit_costs.items())
+    )
 
 
 if __name__ == '__main__':

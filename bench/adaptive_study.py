@@ -1,0 +1,153 @@
+"""Judge mode adaptive against issue 14's targets (docs/reproduction.md, "Mode adaptive: how it is
+judged") from the results of its sweeps; prints markdown tables.
+
+    scripts/sweep.sh studies/adaptive_test_ideal.yaml --out runs/adaptive_test_ideal
+    scripts/sweep.sh studies/adaptive_test_mc.yaml --out runs/adaptive_test_mc
+    .venv/bin/python bench/adaptive_study.py runs/adaptive_test_ideal runs/adaptive_test_mc
+
+Each directory's results.csv (ballplate_bringup.sweep): one row per run. Per case (scenario and
+its parameters, profile) and variant: AFL, AFLNN (the paper's settings), adaptive with learning
+off (the design model's inverse), adaptive, bound (the true plant's inverse). With plant draws,
+per case: the worst and the median over the draws of adaptive / AFL, how many draws adaptive is
+worse than AFL in, and how many it beats its learning-off twin in. Exit 1 when a file is missing.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import statistics
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+VARIANTS = ('afl', 'aflnn', 'twin', 'adaptive', 'bound')
+PERIODIC = ('circle', 'circle-slow', 'figure8', 'square')
+CASE_COLUMNS = (
+    'scenario.radius',
+    'scenario.omega',
+    'scenario.size',
+    'scenario.side',
+    'scenario.period',
+    'scenario.target',
+    'scenario.path_seed',
+)
+
+
+def variant(row: dict) -> str:
+    if row['controller'] != 'adaptive':
+        return row['controller']
+    return 'twin' if row.get('set.adaptive.learn', '').lower() == 'false' else 'adaptive'
+
+
+def case_name(row: dict) -> str:
+    parts = [row['scenario']]
+    for column in CASE_COLUMNS:
+        value = row.get(column) or ''
+        if value:
+            parts.append(f'{column.split(".", 1)[1]} {value}')
+    return ' '.join(parts)
+
+
+def metric(row: dict) -> float:
+    """Tracking RMS, the offset for stabilise (its steady-state error), m; nan when not ok."""
+    if row['status'] != 'ok':
+        return math.nan
+    return float(row['steady_state_error_m'] if row['scenario'] == 'stabilize' else row['rms_tracking_m'])
+
+
+def target_ratio(scenario: str) -> float | None:
+    if scenario in PERIODIC:
+        return 0.1
+    if scenario == 'wander':
+        return 0.3
+    return None  # stabilise: no ratio target (AFL's offset on the ideal plant is ~0)
+
+
+def load(directory: Path) -> dict:
+    """(case, profile) -> draw -> variant -> value."""
+    path = directory / 'results.csv'
+    if not path.is_file():
+        raise SystemExit(f'{path}: no such file (run the sweep first)')
+    table: dict = defaultdict(lambda: defaultdict(dict))
+    with open(path, newline='', encoding='utf-8') as stream:
+        for row in csv.DictReader(stream):
+            draw = int(float(row['plant_draw'])) if row.get('plant_draw') else -1
+            table[(case_name(row), row['profile'], row['scenario'])][draw][variant(row)] = metric(row)
+    return table
+
+
+def mm(value: float) -> str:
+    return 'diverged' if math.isnan(value) else f'{value * 1e3:.4f}'
+
+
+def verdict(goal: float | None, ratio: float) -> str:
+    if goal is None or math.isnan(ratio):
+        return ''
+    return 'yes' if ratio <= goal else f'no ({ratio / goal:.1f}x over)'
+
+
+def single_plant_table(table: dict) -> list[str]:
+    lines = [
+        '| case | profile | AFL | AFLNN | adaptive, learning off | **adaptive** | bound '
+        '| adaptive / AFL | target | met |',
+        '| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |',
+    ]
+    for (case, profile, scenario), draws in table.items():
+        v = draws[-1]
+        afl, ada = v.get('afl', math.nan), v.get('adaptive', math.nan)
+        ratio = ada / afl if afl > 1e-6 else math.nan
+        goal = target_ratio(scenario)
+        lines.append(
+            f'| {case} | {profile} | '
+            + ' | '.join(mm(v.get(name, math.nan)) for name in VARIANTS)
+            + f' | {"" if math.isnan(ratio) else f"{ratio:.2g}"} | {"" if goal is None else f"<= {goal:g}"}'
+            + f' | {verdict(goal, ratio)} |'
+        )
+    return lines
+
+
+def draws_table(table: dict) -> list[str]:
+    lines = [
+        '| case | draws | AFL median | adaptive median | twin median | bound median | adaptive / AFL worst '
+        '(median) | target | met | draws worse than AFL | draws adaptive beats its twin |',
+        '| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |',
+    ]
+    for (case, _profile, scenario), draws in table.items():
+        rows = list(draws.values())
+        column = {name: [r.get(name, math.nan) for r in rows] for name in VARIANTS}
+        ratios = [a / b if b > 1e-6 else math.nan for a, b in zip(column['adaptive'], column['afl'], strict=True)]
+        finite = [r for r in ratios if not math.isnan(r)]
+        worst = max(finite) if len(finite) == len(ratios) and finite else math.nan
+        worse = sum(1 for a, b in zip(column['adaptive'], column['afl'], strict=True) if not a <= b)
+        beats = sum(1 for a, b in zip(column['adaptive'], column['twin'], strict=True) if a < b)
+        goal = target_ratio(scenario)
+
+        def med(values: list[float]) -> str:
+            kept = [x for x in values if not math.isnan(x)]
+            return mm(statistics.median(kept)) if kept and len(kept) == len(values) else 'diverged'
+
+        ratio_text = f'{worst:.2g} ({statistics.median(finite):.2g})' if finite else ''
+        lines.append(
+            f'| {case} | {len(rows)} | {med(column["afl"])} | {med(column["adaptive"])} | {med(column["twin"])} | '
+            f'{med(column["bound"])} | '
+            f'{ratio_text} | {"" if goal is None else f"<= {goal:g}"} | {verdict(goal, worst)} | '
+            f'{worse} of {len(rows)} | {beats} of {len(rows)} |'
+        )
+    return lines
+
+
+def main(argv: list[str]) -> int:
+    if not argv:
+        print(__doc__, file=sys.stderr)
+        return 2
+    for directory in map(Path, argv):
+        table = load(directory)
+        print(f'\n### {directory.name}: tracking RMS (stabilise: offset), mm\n')
+        has_draws = any(draw >= 0 for draws in table.values() for draw in draws)
+        print('\n'.join(draws_table(table) if has_draws else single_plant_table(table)))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main(sys.argv[1:]))
