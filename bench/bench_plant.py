@@ -18,7 +18,7 @@ import numpy as np
 STARTUP = r"""
 import json, time
 t0 = time.perf_counter()
-from ballplate_sim import plant
+from ballplate_common import dynamics as plant
 from ballplate_sim.integrator import PlantSim
 t_import = time.perf_counter() - t0
 t0 = time.perf_counter()
@@ -66,7 +66,7 @@ def main() -> None:
             f'first PlantSim.run {first_run:.2f}'
         )
 
-    from ballplate_sim import plant
+    from ballplate_common import dynamics as plant
     from ballplate_sim.integrator import PlantSim
 
     params = plant.PlantParams.paper()
@@ -110,7 +110,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as cache_dir:
         code = (
-            'import time; from ballplate_sim import plant; from ballplate_sim.integrator import PlantSim; '
+            'import time; from ballplate_common import dynamics as plant; from ballplate_sim.integrator import PlantSim; '
             'sim = PlantSim(plant.PlantParams.paper(), q0=[0.01, -0.01, 0, 0]); t0 = time.perf_counter(); '
             'sim.run([0.001, -0.001], 1000); print(time.perf_counter() - t0)'
         )

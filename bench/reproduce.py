@@ -50,7 +50,7 @@ from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import axis_seed, get_scenario
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.trajectories import scenario_trajectory
-from ballplate_sim import plant as plant_mod
+from ballplate_common import dynamics as plant_mod
 from ballplate_sim.simplified import simplified_accelerations
 
 REPO = Path(__file__).resolve().parents[1]

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ballplate_common import interfaces as itf
+from ballplate_common.dynamics import model_accelerations
 from ballplate_common.metrics import METRIC_KEYS, compute_metrics
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import PROFILES, SCENARIOS, TRAJECTORY_OPTIONS, Scenario, axis_seed, get_scenario
@@ -40,7 +41,6 @@ from ballplate_control.adaptive import AdaptiveFeedforward
 from ballplate_control.axis_controller import MODES, AxisConfig, AxisController
 from ballplate_control.trajectories import scenario_trajectory
 from ballplate_sim.integrator import PlantSim, diverged
-from ballplate_sim.plant import accel_kernel, jit, param_vector
 from ballplate_sim.sensors import BallSensor
 
 
@@ -57,28 +57,9 @@ class RunResult:
 Q_INDEX = {itf.JOINT_X: 2, itf.JOINT_Y: 3}
 
 
-@jit
-def _batched_accelerations(q, qd, tau, P):
-    n = q.shape[0]
-    out = np.empty((n, 4))
-    for i in range(n):
-        a0, a1, a2, a3 = accel_kernel(
-            q[i, 0], q[i, 1], q[i, 2], q[i, 3], qd[i, 0], qd[i, 1], qd[i, 2], qd[i, 3], tau[i, 0], tau[i, 1], P
-        )
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = a0, a1, a2, a3
-    return out
-
-
-def plant_accelerations(plant: PlantParams) -> inverse_dynamics.Accelerations:
-    """The simulator's eq. 16 (ballplate_sim.plant.accel_kernel: friction and levelling offset
-    included) on N states at once: the model the bound controller inverts."""
-    P = param_vector(plant)
-
-    def accelerations(q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        c = np.ascontiguousarray
-        return _batched_accelerations(c(q, dtype=float), c(qd, dtype=float), c(tau, dtype=float), P)
-
-    return accelerations
+#: eq. 16 on N states at once (ballplate_common.dynamics.model_accelerations): the model the
+#: bound and adaptive controllers invert
+plant_accelerations = model_accelerations
 
 
 def bound_feedforward(

@@ -12,7 +12,7 @@ states (q, qd of shape (N, 4), tau (N, 2)): eq. 16 with the true parameters, so 
 package needs no copy of the derived M, C, G (ballplate_sim owns them; this layer may not import
 it, and the headless runner passes them in: ballplate_bringup.experiment.plant_accelerations).
 Whatever the forward model includes (the rolling resistance, joint friction and levelling
-offset of ballplate_sim.plant) the inverse includes too; the actuator chain (lag, saturation,
+offset of ballplate_common.dynamics) the inverse includes too; the actuator chain (lag, saturation,
 motor current) is not in it.
 
 Eq. 16 is M(q) q'' + h(q, q') = Q + F with Q = (0, 0, tau_x, tau_y), so q'' is affine in tau:

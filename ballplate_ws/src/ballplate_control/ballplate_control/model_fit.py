@@ -44,7 +44,7 @@ from .inverse_dynamics import Accelerations
 
 #: the parameters fitted, as log-factors on the design model (eq. 16's rigid-body terms)
 FACTOR_NAMES = ('m_b', 'r', 'I_b', 'I_px', 'I_py', 'I_pz')
-#: eq. 16's non-ideal terms (ballplate_sim.plant), fitted additively on the design's values when
+#: eq. 16's non-ideal terms (ballplate_common.dynamics), fitted additively on the design's values when
 #: asked (``non_ideal=True``): name -> (least_squares' scale, lowest value, highest value)
 NON_IDEAL_TERMS = {
     'rolling_resistance': (0.01, 0.0, 0.2),

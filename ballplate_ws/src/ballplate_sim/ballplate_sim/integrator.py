@@ -34,7 +34,7 @@ import numpy as np
 
 from ballplate_common.actuation import CURRENT_UNIT_A
 from ballplate_common.params import PlantParams
-from ballplate_sim.plant import _vector, accel_kernel, jit, param_vector
+from ballplate_common.dynamics import _vector, accel_kernel, jit, param_vector
 
 METHODS = {'euler': 0, 'rk2': 1, 'rk4': 2}
 #: Order of accuracy of each method (for the convergence test).
@@ -228,6 +228,6 @@ class PlantSim:
 
     def energy(self) -> float:
         """T + V of the present state (plant.energy)."""
-        from ballplate_sim.plant import energy
+        from ballplate_common.dynamics import energy
 
         return energy(self._s[:4], self._s[4:], self.params)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from ballplate_common.params import PlantParams
-from ballplate_sim.plant import _vector
+from ballplate_common.dynamics import _vector
 
 __all__ = ['simplified_accelerations']
 

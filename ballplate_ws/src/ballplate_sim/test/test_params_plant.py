@@ -8,7 +8,7 @@ import yaml
 
 from ballplate_common.actuation import CURRENT_UNIT_A
 from ballplate_common.params import NAMED_SETS, PlantParams, named_set_path
-from ballplate_sim import plant
+from ballplate_common import dynamics as plant
 
 RIGID = ('m_b', 'r', 'I_b', 'I_px', 'I_py', 'I_pz', 'g')
 SENSOR = ('ball_position_noise_std', 'ball_velocity_noise_std', 'measurement_delay')

@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from ballplate_sim import plant
-from ballplate_sim.plant import PlantParams, accelerations, energy, mass_matrix
+from ballplate_common import dynamics as plant
+from ballplate_common.dynamics import PlantParams, accelerations, energy, mass_matrix
 from ballplate_sim.simplified import simplified_accelerations
 
 PAPER = PlantParams.paper()
@@ -150,7 +150,7 @@ def test_numba_kernel_agrees_with_numpy_solve():
 def test_fallback_without_numba_gives_the_same_accelerations():
     q, qd, tau = next(random_states(1))
     code = (
-        'import json, numpy as np; from ballplate_sim import plant; '
+        'import json, numpy as np; from ballplate_common import dynamics as plant; '
         f'a = plant.accelerations({q.tolist()}, {qd.tolist()}, {tau.tolist()}, plant.PlantParams.paper()); '
         'print(json.dumps([plant.NUMBA_ENABLED, a.tolist()]))'
     )

@@ -2,10 +2,10 @@
 
 Public API (other packages rely on it)::
 
-    from ballplate_sim.plant import PlantParams, accelerations, energy, mass_matrix
+    from ballplate_common.dynamics import PlantParams, accelerations, energy, mass_matrix
     qdd = accelerations(q, qd, tau, params)   # q = (x, y, theta_x, theta_y) m, rad; tau = (tau_x, tau_y) N m
 
-M and C q' + G come from ``_dynamics_generated.py`` (written by ``python -m ballplate_sim.derive``).
+M and C q' + G come from ``_dynamics_generated.py`` (written by ``python -m ballplate_sim.derive``, the derivation in sympy).
 The 4x4 solve is a hand-unrolled Cholesky (M is symmetric positive definite). Kernels are compiled
 with numba (``cache=True``) unless numba is missing or ``BALLPLATE_NO_NUMBA=1``; then the same
 scalar code runs as plain Python and ``accelerations`` solves with numpy.
@@ -29,9 +29,17 @@ from typing import Any
 import numpy as np
 
 from ballplate_common.params import PlantParams
-from ballplate_sim import _dynamics_generated as _gen
+from ballplate_common import _dynamics_generated as _gen
 
-__all__ = ['PlantParams', 'accelerations', 'energy', 'mass_matrix', 'NUMBA_ENABLED', 'param_vector']
+__all__ = [
+    'PlantParams',
+    'accelerations',
+    'energy',
+    'mass_matrix',
+    'model_accelerations',
+    'NUMBA_ENABLED',
+    'param_vector',
+]
 
 # ----------------------------------------------------------------------------- numba or not
 NUMBA_ENABLED = False
@@ -144,6 +152,31 @@ def accel_kernel(x, y, tx, ty, dx, dy, dtx, dty, tau_x, tau_y, P):
     )
     f0, f1, f2, f3 = _generalised_forces(txt, tyt, dx, dy, dtx, dty, tau_x, tau_y, P)
     return _solve_spd4(m00, m01, m02, m03, m11, m12, m13, m22, m23, m33, f0 - h0, f1 - h1, f2 - h2, f3 - h3)
+
+
+@jit
+def _batched_accelerations(q, qd, tau, P):
+    n = q.shape[0]
+    out = np.empty((n, 4))
+    for i in range(n):
+        a0, a1, a2, a3 = accel_kernel(
+            q[i, 0], q[i, 1], q[i, 2], q[i, 3], qd[i, 0], qd[i, 1], qd[i, 2], qd[i, 3], tau[i, 0], tau[i, 1], P
+        )
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = a0, a1, a2, a3
+    return out
+
+
+def model_accelerations(params: PlantParams):
+    """Eq. 16 with `params` (friction and levelling offset included; the actuator chain is not)
+    as a function of N states at once, (q (N, 4), qd (N, 4), tau (N, 2)) -> q'' (N, 4): the model
+    the bound and adaptive controllers invert (ballplate_control.inverse_dynamics.Accelerations)."""
+    P = param_vector(params)
+
+    def batched(q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        c = np.ascontiguousarray
+        return _batched_accelerations(c(q, dtype=float), c(qd, dtype=float), c(tau, dtype=float), P)
+
+    return batched
 
 
 def accelerations_numpy(q, qd, tau, P) -> np.ndarray:
