@@ -124,7 +124,7 @@ def bench_adaptive_pair(rows: list) -> tuple[list, dict]:
         out.append(clock() - t0)
     n = int(round(cfg.adaptive.window / DT))
     states, rates, commands = learner.log.window(n)
-    costs = {}
+    costs: dict[str, float] = {}
     t0 = time.perf_counter()
     fit_factors(plant_accelerations, design, states, rates, commands, DT, horizon=cfg.adaptive.horizon)
     costs['fit'] = time.perf_counter() - t0
