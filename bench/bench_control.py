@@ -125,19 +125,19 @@ def bench_adaptive_pair(rows: list) -> tuple[list, dict]:
     n = int(round(cfg.adaptive.window / DT))
     states, rates, commands = learner.log.window(n)
     costs: dict[str, float] = {}
-    t0 = time.perf_counter()
+    started = time.perf_counter()
     fit_factors(plant_accelerations, design, states, rates, commands, DT, horizon=cfg.adaptive.horizon)
-    costs['fit'] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    costs['fit'] = time.perf_counter() - started
+    started = time.perf_counter()
     from ballplate_control.inverse_dynamics import solve_table
 
     solve_table(traj, plant_accelerations(design.replace(m_b=1.01 * design.m_b)), DT, period_rows)
-    costs['re-solve, cold'] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    costs['re-solve, cold'] = time.perf_counter() - started
+    started = time.perf_counter()
     solve_table(
         traj, plant_accelerations(design.replace(m_b=1.01 * design.m_b)), DT, period_rows, initial=learner.inverse
     )
-    costs['re-solve, warm'] = time.perf_counter() - t0
+    costs['re-solve, warm'] = time.perf_counter() - started
     return out, costs
 
 

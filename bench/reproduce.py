@@ -45,12 +45,12 @@ import numpy as np
 from ballplate_bringup.experiment import run
 from ballplate_bringup.sweep import Progress, connect, run_arguments
 from ballplate_bringup.sweep_spec import expand, parse_spec
+from ballplate_common import dynamics as plant_mod
 from ballplate_common.metrics import compute_metrics
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import axis_seed, get_scenario
 from ballplate_control.axis_controller import AxisConfig, AxisController
 from ballplate_control.trajectories import scenario_trajectory
-from ballplate_common import dynamics as plant_mod
 from ballplate_sim.simplified import simplified_accelerations
 
 REPO = Path(__file__).resolve().parents[1]

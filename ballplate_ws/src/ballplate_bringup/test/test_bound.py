@@ -8,12 +8,12 @@ import pytest
 
 from ballplate_bringup import experiment, graphs
 from ballplate_bringup.experiment import main, plant_accelerations, run
+from ballplate_common.dynamics import accelerations
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import get_scenario
 from ballplate_control.inverse_dynamics import solve
 from ballplate_control.trajectories import make_trajectory
 from ballplate_sim.integrator import PlantSim
-from ballplate_common.dynamics import accelerations
 
 #: Table 2 with every dissipative effect the inverse must include (rolling resistance, joint
 #: friction, a levelling offset): the forward model's terms, not only the rigid body's

@@ -10,7 +10,6 @@ Mass-matrix entries are the upper triangle, row-major: ((0, 0), (0, 1), (0, 2), 
 
 import math  # noqa: F401  (used by the generated expressions)
 
-
 COORDS = ('x', 'y', 'theta_x', 'theta_y')
 RATES = ('dx', 'dy', 'dtheta_x', 'dtheta_y')
 PARAMS = ('m_b', 'r', 'I_b', 'I_px', 'I_py', 'I_pz', 'g')

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from ballplate_common.params import PlantParams
 from ballplate_common import _dynamics_generated as _gen
+from ballplate_common.params import PlantParams
 
 __all__ = [
     'PlantParams',

@@ -36,7 +36,6 @@ from .config import AdaptiveSection
 from .inverse_dynamics import HoldFeedforward, solve_table
 from .model_fit import FitResult, ModelFactory, SampleLog, fit_factors, parameter_names
 
-
 #: a fit that moves no entry of the estimate by more than this (1e-4 in a log-factor: 0.01 %)
 #: keeps the table: re-solving it would change the feedforward by less than the fit's own noise
 RESOLVE_TOLERANCE = 1e-4

@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 
 from ballplate_common.actuation import CURRENT_UNIT_A
-from ballplate_common.params import PlantParams
 from ballplate_common.dynamics import _vector, accel_kernel, jit, param_vector
+from ballplate_common.params import PlantParams
 
 METHODS = {'euler': 0, 'rk2': 1, 'rk4': 2}
 #: Order of accuracy of each method (for the convergence test).

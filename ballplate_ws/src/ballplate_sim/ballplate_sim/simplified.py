@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from ballplate_common.params import PlantParams
 from ballplate_common.dynamics import _vector
+from ballplate_common.params import PlantParams
 
 __all__ = ['simplified_accelerations']
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ballplate_common.actuation import CURRENT_UNIT_A, Actuation
-from ballplate_sim.integrator import OFF_PLATE_M, ORDER, PlantSim, diverged
 from ballplate_common.dynamics import PlantParams, accelerations, energy
+from ballplate_sim.integrator import OFF_PLATE_M, ORDER, PlantSim, diverged
 
 PAPER = PlantParams.paper()
 Q0 = [0.05, -0.03, 0.02, -0.01]

@@ -6,9 +6,9 @@ import math
 import pytest
 import yaml
 
+from ballplate_common import dynamics as plant
 from ballplate_common.actuation import CURRENT_UNIT_A
 from ballplate_common.params import NAMED_SETS, PlantParams, named_set_path
-from ballplate_common import dynamics as plant
 
 RIGID = ('m_b', 'r', 'I_b', 'I_px', 'I_py', 'I_pz', 'g')
 SENSOR = ('ball_position_noise_std', 'ball_velocity_noise_std', 'measurement_delay')
