@@ -110,7 +110,8 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as cache_dir:
         code = (
-            'import time; from ballplate_common import dynamics as plant; from ballplate_sim.integrator import PlantSim; '
+            'import time; from ballplate_common import dynamics as plant; '
+            'from ballplate_sim.integrator import PlantSim; '
             'sim = PlantSim(plant.PlantParams.paper(), q0=[0.01, -0.01, 0, 0]); t0 = time.perf_counter(); '
             'sim.run([0.001, -0.001], 1000); print(time.perf_counter() - t0)'
         )

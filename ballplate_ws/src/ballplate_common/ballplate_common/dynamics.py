@@ -5,7 +5,7 @@ Public API (other packages rely on it)::
     from ballplate_common.dynamics import PlantParams, accelerations, energy, mass_matrix
     qdd = accelerations(q, qd, tau, params)   # q = (x, y, theta_x, theta_y) m, rad; tau = (tau_x, tau_y) N m
 
-M and C q' + G come from ``_dynamics_generated.py`` (written by ``python -m ballplate_sim.derive``, the derivation in sympy).
+M and C q' + G come from ``_dynamics_generated.py`` (written by ``python -m ballplate_sim.derive``).
 The 4x4 solve is a hand-unrolled Cholesky (M is symmetric positive definite). Kernels are compiled
 with numba (``cache=True``) unless numba is missing or ``BALLPLATE_NO_NUMBA=1``; then the same
 scalar code runs as plain Python and ``accelerations`` solves with numpy.
