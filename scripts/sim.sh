@@ -4,7 +4,7 @@
 # DIR/metrics.json and figures from the bag alone. A node that ends early, a truncated bag or
 # one with another graph's nodes fails the run (exit 1, the cause named; docs/graph.md).
 #
-#   scripts/sim.sh [--scenario stabilize|circle|circle-slow|figure8|square|wander] [--controller afl|aflnn]
+#   scripts/sim.sh [--scenario stabilize|circle|circle-slow|figure8|square|wander] [--controller afl|aflnn|adaptive]
 #                  [--duration S] [--realtime] [--profile ideal|hardware] [--seed N]
 #                  [--params FILE] [--out DIR] [--dry-run]
 #                  [--camera|--camera-open-loop [--camera-config FILE] [--record-images]]

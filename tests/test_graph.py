@@ -333,7 +333,7 @@ def test_dry_run_of_the_lockstep_graph_is_what_sim_sh_always_started(tmp_path):
             'sim.sh: error: square trajectory with side=0.4 reaches (|x|, |y|) = (0.2, 0.2) m, '
             'beyond the plate half-width 0.15 m',
         ),
-        (['--controller', 'pid'], "sim.sh: error: unknown controller 'pid' (afl, aflnn)"),
+        (['--controller', 'pid'], "sim.sh: error: unknown controller 'pid' (afl, aflnn, adaptive)"),
         (['--profile', 'real'], "sim.sh: error: unknown profile 'real' (ideal, hardware)"),
         (['--record-images'], 'sim.sh: error: --record-images needs --camera'),
     ],

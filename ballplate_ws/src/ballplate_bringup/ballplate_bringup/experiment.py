@@ -102,6 +102,7 @@ def run(
     config = config if config is not None else AxisConfig()
     configs = {'x': config if config_x is None else config_x, 'y': config if config_y is None else config_y}
     n_sub = int(round(control_period / dt))
+    period_ns = int(round(control_period * 1e9))
     if n_sub < 1 or abs(n_sub * dt - control_period) > 1e-9:
         raise ValueError(f'control period {control_period} s must be a whole multiple of dt {dt} s')
     trajectory = scenario_trajectory(scenario)
@@ -149,7 +150,9 @@ def run(
     diverged_at = None
     last_report = time.monotonic()
     for k in range(n):
-        t = k * control_period
+        # the node graph's time: a stamp of whole nanoseconds, in seconds (k * 0.01 and
+        # k * 10_000_000 * 1e-9 differ in the last bit for some k, and so would every sample after)
+        t = (k * period_ns) * 1e-9
         q, qd = sim.q, sim.qd
         _, pos, vel = sensor.measure(t, q[:2], qd[:2])
         ref = trajectory.sample(t)

@@ -97,6 +97,12 @@ GATE_TOPIC = itf.TOPIC_JOINT_STATES
 GRAPHS = ('sim', 'sim-camera', 'camera-open-loop', 'emulated', 'hardware')
 CAMERA_MODES = ('', 'loop', 'open-loop')  #: sim_graph(camera=...): none, --camera, --camera-open-loop
 CONTROLLERS = tuple(NODE_MODES)  #: the node graph runs these (bound is headless only)
+ADAPTIVE_LOCKSTEP_ONLY = (
+    "controller 'adaptive' runs in lockstep only (sim.sh without --realtime): its fits hold the "
+    'sample they are due at, and real time (sim.sh --realtime, hw.sh) is not built yet'
+)
+#: the simulator's command_timeout with controller adaptive: a fit and re-solve take ~1-3 s
+ADAPTIVE_COMMAND_TIMEOUT_S = 60.0
 #: files an emulated run writes in its directory
 EMULATOR_PTY = 'ttyXM430'
 EMULATOR_REGISTERS = 'emulator_registers.json'
@@ -327,14 +333,34 @@ def reference_node(scenario: str, trajectory: Mapping[str, Any] | None = None) -
     )
 
 
-def controller_node(axis: str, mode: str, seed: int) -> Node:
+def controller_node(
+    axis: str,
+    mode: str,
+    seed: int,
+    scenario: str = '',
+    trajectory: Mapping[str, Any] | None = None,
+    duration: str = '',
+) -> Node:
+    """One axis's controller. Mode adaptive also takes the reference node's scenario and shape
+    parameters and the run's duration (its table is built along that trajectory), and reads both
+    controllers' commands (its fit needs the plant's input)."""
     # the axis quoted: a bare y is YAML's true
+    args: tuple[Arg, ...] = (
+        ('-r', f'__node:=controller_{axis}'),
+        p('axis', f"'{axis}'"),
+        p('mode', mode),
+        p('seed', seed),
+    )
+    reads: tuple[str, ...] = (itf.TOPIC_BALL_STATE, itf.TOPIC_REFERENCE.format(axis=axis), itf.TOPIC_JOINT_STATES)
+    if mode == 'adaptive':
+        args += (p('scenario', scenario),) + trajectory_params(trajectory or {}) + (p('duration', duration),)
+        reads += (itf.TOPIC_EFFORT_COMMAND,)
     return Node(
         f'controller_{axis}',
         'ballplate_control',
         'controller',
-        (('-r', f'__node:=controller_{axis}'), p('axis', f"'{axis}'"), p('mode', mode), p('seed', seed)),
-        reads=(itf.TOPIC_BALL_STATE, itf.TOPIC_REFERENCE.format(axis=axis), itf.TOPIC_JOINT_STATES),
+        args,
+        reads=reads,
         writes=(itf.TOPIC_EFFORT_COMMAND, itf.TOPIC_INTERNALS.format(axis=axis), DIAGNOSTICS),
     )
 
@@ -427,10 +453,14 @@ def sim_graph(
         raise GraphError('--record-images needs --camera')
     duration = _duration(scenario, duration)
     lockstep = not realtime
+    if controller == 'adaptive' and not lockstep:
+        raise GraphError(ADAPTIVE_LOCKSTEP_ONLY)
     wait_lists = SIM_WAIT_LISTS if wait_lists is None else wait_lists
     common = (p('use_sim_time', 'true' if lockstep else 'false'),) + ((('--params-file', params),) if params else ())
 
-    nodes = [reference_node(scenario, trajectory)] + [controller_node(axis, controller, seed) for axis in itf.AXES]
+    nodes = [reference_node(scenario, trajectory)] + [
+        controller_node(axis, controller, seed, scenario, trajectory, duration) for axis in itf.AXES
+    ]
     # the simulator: its own wall clock; the truth on ground_truth/ball/state (published only where
     # ball/state is not the truth, but its writer is always there)
     head = (p('use_sim_time', 'false'), p('profile', plant), p('duration', duration), p('seed', seed))
@@ -464,6 +494,9 @@ def sim_graph(
             vision_args.append(p('camera_config', camera_config))
         nodes.append(vision_node(vision_args, frames=True))
     tail += (p('time_mode', 'lockstep' if lockstep else 'realtime'),)
+    if controller == 'adaptive':
+        # a fit holds the sample it is due at for its fit and re-solve (about a second, docs/controller.md)
+        tail += (p('command_timeout', ADAPTIVE_COMMAND_TIMEOUT_S),)
     # the simulator last: its end is the run's end. In real time it is the plant's loop and keeps off
     # shared memory (Node.loop), except when it renders frames: 320x240 frames over UDP lost a third
     # of them at the receive buffer (644 of 960 in 8 s, tracking 22 against 16 mm), docs/reliability.md
@@ -519,6 +552,8 @@ def hw_graph(
     instead of the motors and the camera). The driver starts last and stops first."""
     choose('scenario', scenario, tuple(SCENARIOS))
     choose('controller', controller, CONTROLLERS)
+    if controller == 'adaptive':
+        raise GraphError(ADAPTIVE_LOCKSTEP_ONLY)
     duration = _duration(scenario, duration)
     common = (p('use_sim_time', 'false'),) + ((('--params-file', params),) if params else ())
     nodes = [reference_node(scenario, trajectory)] + [controller_node(axis, controller, seed) for axis in itf.AXES]

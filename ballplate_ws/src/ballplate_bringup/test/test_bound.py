@@ -92,7 +92,20 @@ def test_bound_on_the_command_line(capsys):
 
 
 def test_the_node_graphs_refuse_bound_naming_the_modes_they_run():
-    # bound needs the whole reference ahead of time: sim.sh and hw.sh take the node's modes only
+    # bound is given the true plant, which no node has: sim.sh and hw.sh take the node's modes only
     for build in (graphs.sim_graph, graphs.hw_graph):
-        with pytest.raises(graphs.GraphError, match=r"unknown controller 'bound' \(afl, aflnn\)"):
+        with pytest.raises(graphs.GraphError, match=r"unknown controller 'bound' \(afl, aflnn, adaptive\)"):
             build('/runs/one', scenario='circle', controller='bound')
+    # adaptive runs in the lockstep graph only
+    with pytest.raises(graphs.GraphError, match='lockstep only'):
+        graphs.hw_graph('/runs/one', scenario='circle', controller='adaptive')
+    with pytest.raises(graphs.GraphError, match='lockstep only'):
+        graphs.sim_graph('/runs/one', scenario='circle', controller='adaptive', realtime=True)
+    lockstep = graphs.sim_graph('/runs/one', scenario='wander', controller='adaptive', trajectory={'path_seed': 7.0})
+    args = dict(lockstep.node('controller_x').params)
+    assert (args['mode'], args['scenario'], args['path_seed'], args['duration']) == (
+        'adaptive',
+        'wander',
+        '7.0',
+        '30.0',
+    )

@@ -281,7 +281,7 @@ def test_no_census_on_request():
             dict(scenario='spiral'),
             "unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square, wander)",
         ),
-        (dict(controller='pid'), "unknown controller 'pid' (afl, aflnn)"),
+        (dict(controller='pid'), "unknown controller 'pid' (afl, aflnn, adaptive)"),
         (dict(profile='real'), "unknown profile 'real' (ideal, hardware)"),
         (dict(camera_config='/c.yaml'), '--camera-config needs --camera'),
         (dict(record_images=True), '--record-images needs --camera'),
@@ -376,7 +376,7 @@ def test_cli_errors_are_one_line_and_exit_2(capsys, tmp_path):
             ['sim', '--scenario', 'spiral'],
             "sim.sh: error: unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square, wander)",
         ),
-        (['hw', '--emulated', '--controller', 'pid'], "hw.sh: error: unknown controller 'pid' (afl, aflnn)"),
+        (['hw', '--emulated', '--controller', 'pid'], "hw.sh: error: unknown controller 'pid' (afl, aflnn, adaptive)"),
         (['sim', '--seed', '-1'], 'sim.sh: error: --seed must be a non-negative integer'),
         (['sim', '--frobnicate'], "sim.sh: error: unknown option '--frobnicate' (sim.sh --help lists them)"),
         (

@@ -8,7 +8,9 @@ sympy.cse. Plain scalar math so numba can compile it; see ballplate_common.dynam
 Mass-matrix entries are the upper triangle, row-major: ((0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3)).
 """
 
+
 import math  # noqa: F401  (used by the generated expressions)
+
 
 COORDS = ('x', 'y', 'theta_x', 'theta_y')
 RATES = ('dx', 'dy', 'dtheta_x', 'dtheta_y')
@@ -19,26 +21,26 @@ MASS_INDEX = ((0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2
 def mass_matrix_entries(x, y, theta_x, theta_y, m_b, r, I_b, I_px, I_py, I_pz, g):
     """Upper triangle of M(q), row-major (10 values)."""
     c0 = r**2
-    c1 = I_b / c0 + m_b
+    c1 = I_b/c0 + m_b
     c2 = math.sin(theta_y)
-    c3 = m_b * r
-    c4 = I_b / r
+    c3 = m_b*r
+    c4 = I_b/r
     c5 = math.cos(theta_y)
-    c6 = c3 * c5
+    c6 = c3*c5
     c7 = c5**2
-    c8 = c0 * m_b
-    c9 = m_b * x**2
+    c8 = c0*m_b
+    c9 = m_b*x**2
     c10 = I_b + c9
     return (
         c1,
         0,
-        -c2 * m_b * y,
+        -c2*m_b*y,
         c3 + c4,
         c1,
-        c2 * m_b * x - c4 * c5 - c6,
+        c2*m_b*x - c4*c5 - c6,
         0,
-        I_px * c7 - I_pz * c7 + I_pz + c10 - 2 * c2 * c6 * x + c7 * c8 - c7 * c9 + m_b * y**2,
-        -c2 * c3 * y - c5 * m_b * x * y,
+        I_px*c7 - I_pz*c7 + I_pz + c10 - 2*c2*c6*x + c7*c8 - c7*c9 + m_b*y**2,
+        -c2*c3*y - c5*m_b*x*y,
         I_py + c10 + c8,
     )
 
@@ -46,144 +48,88 @@ def mass_matrix_entries(x, y, theta_x, theta_y, m_b, r, I_b, I_px, I_py, I_pz, g
 def mass_and_bias(x, y, theta_x, theta_y, dx, dy, dtheta_x, dtheta_y, m_b, r, I_b, I_px, I_py, I_pz, g):
     """M(q) upper triangle (10 values) then h = C(q, q') q' + G(q) (4 values)."""
     c0 = r**2
-    c1 = I_b / c0 + m_b
+    c1 = I_b/c0 + m_b
     c2 = math.sin(theta_y)
-    c3 = c2 * m_b
-    c4 = c3 * y
-    c5 = m_b * r
-    c6 = I_b / r
+    c3 = c2*m_b
+    c4 = c3*y
+    c5 = m_b*r
+    c6 = I_b/r
     c7 = math.cos(theta_y)
-    c8 = c5 * c7
+    c8 = c5*c7
     c9 = c7**2
-    c10 = c0 * m_b
-    c11 = m_b * x**2
-    c12 = c2 * c8
+    c10 = c0*m_b
+    c11 = m_b*x**2
+    c12 = c2*c8
     c13 = I_b + c11
-    c14 = c2 * c5
-    c15 = m_b * x
-    c16 = c15 * c7
+    c14 = c2*c5
+    c15 = m_b*x
+    c16 = c15*c7
     c17 = dtheta_x**2
     c18 = dtheta_y**2
-    c19 = 2 * dtheta_x
-    c20 = c19 * c3
+    c19 = 2*dtheta_x
+    c20 = c19*c3
     c21 = math.cos(theta_x)
-    c22 = c21 * g
+    c22 = c21*g
     c23 = math.sin(theta_x)
-    c24 = g * m_b
-    c25 = m_b * y
-    c26 = c19 * dtheta_y
-    c27 = c2 * dtheta_y
-    c28 = c27 * c6
-    c29 = c15 * c19 * dx
-    c30 = c19 * dy
-    c31 = c23 * g
-    c32 = c19 * c27 * c7
+    c24 = g*m_b
+    c25 = m_b*y
+    c26 = c19*dtheta_y
+    c27 = c2*dtheta_y
+    c28 = c27*c6
+    c29 = c15*c19*dx
+    c30 = c19*dy
+    c31 = c23*g
+    c32 = c19*c27*c7
     c33 = c2**2
-    c34 = c5 * x
-    c35 = c26 * c34
-    c36 = c17 * c2 * c7
+    c34 = c5*x
+    c35 = c26*c34
+    c36 = c17*c2*c7
     return (
         c1,
         0,
         -c4,
         c5 + c6,
         c1,
-        c2 * m_b * x - c6 * c7 - c8,
+        c2*m_b*x - c6*c7 - c8,
         0,
-        I_px * c9 - I_pz * c9 + I_pz + c10 * c9 - c11 * c9 - 2 * c12 * x + c13 + m_b * y**2,
-        -c14 * y - c16 * y,
+        I_px*c9 - I_pz*c9 + I_pz + c10*c9 - c11*c9 - 2*c12*x + c13 + m_b*y**2,
+        -c14*y - c16*y,
         I_py + c10 + c13,
-        -c15 * c17 - c15 * c18 + c17 * c2 * c7 * m_b * r + c17 * c9 * m_b * x - c20 * dy - c22 * c3,
-        c14 * c26 + c16 * c26 - c17 * c25 + c20 * dx + c23 * c24 + c28 * dtheta_x,
-        -I_px * c32
-        + I_pz * c32
-        - c10 * c32
-        + c11 * c32
-        - c12 * c19 * dx
-        + c18 * c4 * x
-        - c18 * c8 * y
-        + c21 * c24 * y
-        + c25 * c30
-        - 2 * c25 * c7 * dtheta_y * dx
-        + c28 * dy
-        - c29 * c9
-        + c29
-        + c3 * c31 * x
-        - c31 * c8
-        + c33 * c35
-        - c35 * c9,
-        I_px * c17 * c2 * c7
-        - I_pz * c36
-        + c0 * c17 * c2 * c7 * m_b
-        - c11 * c36
-        - c14 * c22
-        - c14 * c30
-        - c16 * c22
-        - c16 * c30
-        - c17 * c33 * c34
-        + c17 * c9 * m_b * r * x
-        - c2 * c6 * dtheta_x * dy
-        + 2 * dtheta_y * dx * m_b * x,
+        -c15*c17 - c15*c18 + c17*c2*c7*m_b*r + c17*c9*m_b*x - c20*dy - c22*c3,
+        c14*c26 + c16*c26 - c17*c25 + c20*dx + c23*c24 + c28*dtheta_x,
+        -I_px*c32 + I_pz*c32 - c10*c32 + c11*c32 - c12*c19*dx + c18*c4*x - c18*c8*y + c21*c24*y + c25*c30 - 2*c25*c7*dtheta_y*dx + c28*dy - c29*c9 + c29 + c3*c31*x - c31*c8 + c33*c35 - c35*c9,
+        I_px*c17*c2*c7 - I_pz*c36 + c0*c17*c2*c7*m_b - c11*c36 - c14*c22 - c14*c30 - c16*c22 - c16*c30 - c17*c33*c34 + c17*c9*m_b*r*x - c2*c6*dtheta_x*dy + 2*dtheta_y*dx*m_b*x,
     )
 
 
 def total_energy(x, y, theta_x, theta_y, dx, dy, dtheta_x, dtheta_y, m_b, r, I_b, I_px, I_py, I_pz, g):
     """T + V of eqs. 9-14, J."""
-    c0 = dtheta_y * dx
-    c1 = m_b * r
+    c0 = dtheta_y*dx
+    c1 = m_b*r
     c2 = dtheta_x**2
-    c3 = (1 / 2) * I_b
+    c3 = (1/2)*I_b
     c4 = dtheta_y**2
-    c5 = (1 / 2) * c4
-    c6 = (1 / 2) * c2
-    c7 = I_pz * c6
+    c5 = (1/2)*c4
+    c6 = (1/2)*c2
+    c7 = I_pz*c6
     c8 = dx**2
-    c9 = (1 / 2) * m_b
+    c9 = (1/2)*m_b
     c10 = dy**2
-    c11 = m_b * y
-    c12 = I_b / r
+    c11 = m_b*y
+    c12 = I_b/r
     c13 = math.sin(theta_y)
-    c14 = c13 * dtheta_x
-    c15 = m_b * x
+    c14 = c13*dtheta_x
+    c15 = m_b*x
     c16 = math.cos(theta_y)
-    c17 = c1 * c16
-    c18 = dtheta_x * dy
-    c19 = g * math.cos(theta_x)
+    c17 = c1*c16
+    c18 = dtheta_x*dy
+    c19 = g*math.cos(theta_x)
     c20 = r**2
-    c21 = c3 / c20
+    c21 = c3/c20
     c22 = x**2
-    c23 = c6 * m_b
-    c24 = c5 * m_b
+    c23 = c6*m_b
+    c24 = c5*m_b
     c25 = c16**2
-    c26 = c25 * c6
-    c27 = c26 * m_b
-    return (
-        I_px * c26
-        + I_py * c5
-        + c0 * c1
-        + c0 * c12
-        - c1 * c14 * dtheta_y * y
-        + c10 * c21
-        + c10 * c9
-        - c11 * c14 * dx
-        - c11 * c16 * dtheta_x * dtheta_y * x
-        + c11 * g * math.sin(theta_x)
-        - c12 * c16 * c18
-        - c13 * c15 * c19
-        - c13 * c17 * c2 * x
-        + c14 * c15 * dy
-        - c17 * c18
-        + c17 * c19
-        + c2 * c3
-        + c20 * c24
-        + c20 * c27
-        + c21 * c8
-        + c22 * c23
-        + c22 * c24
-        - c22 * c27
-        + c23 * y**2
-        - c25 * c7
-        + c3 * c4
-        + c7
-        + c8 * c9
-    )
+    c26 = c25*c6
+    c27 = c26*m_b
+    return I_px*c26 + I_py*c5 + c0*c1 + c0*c12 - c1*c14*dtheta_y*y + c10*c21 + c10*c9 - c11*c14*dx - c11*c16*dtheta_x*dtheta_y*x + c11*g*math.sin(theta_x) - c12*c16*c18 - c13*c15*c19 - c13*c17*c2*x + c14*c15*dy - c17*c18 + c17*c19 + c2*c3 + c20*c24 + c20*c27 + c21*c8 + c22*c23 + c22*c24 - c22*c27 + c23*y**2 - c25*c7 + c3*c4 + c7 + c8*c9

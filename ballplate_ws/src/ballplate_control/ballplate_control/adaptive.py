@@ -26,6 +26,7 @@ followed with) keeps the previous table, and says so once.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,8 +34,8 @@ import numpy as np
 from ballplate_common.params import PlantParams
 
 from .config import AdaptiveSection
-from .inverse_dynamics import HoldFeedforward, solve_table
-from .model_fit import FitResult, ModelFactory, SampleLog, fit_factors, parameter_names
+from .inverse_dynamics import HoldFeedforward, InverseDynamics, solve_table
+from .model_fit import FACTOR_NAMES, FitResult, ModelFactory, SampleLog, fit_factors, parameter_names
 
 #: a fit that moves no entry of the estimate by more than this (1e-4 in a log-factor: 0.01 %)
 #: keeps the table: re-solving it would change the feedforward by less than the fit's own noise
@@ -50,6 +51,62 @@ class FitRecord:
     factors: dict  #: the estimate after it (rigid-body factors, non-ideal values)
     rms: float  #: the fit's scaled residual RMS (nan unless a fit ran)
     detail: str = ''
+
+
+@dataclass(frozen=True)
+class RefitJob:
+    """Everything one fit and re-solve needs (picklable: a worker process can run it)."""
+
+    t: float
+    trajectory: object
+    design: PlantParams
+    section: AdaptiveSection
+    period: float
+    n_samples: int
+    model_for: ModelFactory
+    hold: str
+    x: np.ndarray  #: the estimate to start from
+    inverse: InverseDynamics  #: the current table's solution, Newton's start
+    states: np.ndarray
+    rates: np.ndarray
+    commands: np.ndarray
+
+
+@dataclass(frozen=True)
+class RefitOutcome:
+    record: FitRecord
+    fit: FitResult | None = None  #: None when the fit failed
+    table: HoldFeedforward | None = None  #: None unless a new table was solved
+    inverse: InverseDynamics | None = None
+
+
+def refit(job: RefitJob) -> RefitOutcome:
+    """Fit the model on the job's window and, if the estimate moved, solve the inverse again
+    (a pure function of the job)."""
+    sec = job.section
+    try:
+        fit = fit_factors(
+            job.model_for,
+            job.design,
+            job.states,
+            job.rates,
+            job.commands,
+            job.period,
+            start=job.x,
+            horizon=sec.horizon,
+            limit=sec.limit,
+            non_ideal=sec.non_ideal,
+        )
+        if np.max(np.abs(fit.x - job.x)) <= RESOLVE_TOLERANCE:
+            return RefitOutcome(FitRecord(job.t, 'kept', fit.factors(), fit.rms, 'estimate unchanged'), fit)
+        # Newton from the previous model's solution: a nearby model's takes 1-2 steps, not 5
+        table, inverse = solve_table(
+            job.trajectory, job.model_for(fit.params), job.period, job.n_samples, job.hold, job.inverse
+        )
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
+        previous = {name: math.exp(v) for name, v in zip(FACTOR_NAMES, job.x, strict=False)}
+        return RefitOutcome(FitRecord(job.t, 'failed', previous, math.nan, f'{type(exc).__name__}: {exc}'))
+    return RefitOutcome(FitRecord(job.t, 'swapped', fit.factors(), fit.rms), fit, table, inverse)
 
 
 class AdaptiveFeedforward:
@@ -84,16 +141,24 @@ class AdaptiveFeedforward:
     def factors(self) -> dict:
         return {} if self.last_fit is None else self.last_fit.factors()
 
-    def update(self, k: int) -> HoldFeedforward | None:
-        """At control instant k (after observe, before command): fit and re-solve when due."""
+    def due(self, k: int) -> bool:
+        """A fit is due at control instant k."""
+        return self.section.learn and k * self.period >= self.next_fit - 1e-9
+
+    def window_holds(self) -> int:
+        """Holds of data a fit uses (adaptive.window)."""
+        return int(round(self.section.window / self.period))
+
+    def begin(self, k: int, states: np.ndarray, rates: np.ndarray, commands: np.ndarray) -> RefitJob | None:
+        """The fit due at k on the given window (states, rates (n+1, 4), commands (n, 2), the
+        last state at k): a job to run (``refit``, here or in a worker process) and hand to
+        ``finish``; None when the window is too short or teaches nothing (recorded)."""
         sec = self.section
         t = k * self.period
-        if not sec.learn or t < self.next_fit - 1e-9:
-            return None
         self.next_fit += sec.every
-        states, rates, commands = self.log.window(int(round(sec.window / self.period)))
         d = sec.ball_delay_holds
         if d:  # the ball measured at t_k+d is the ball at t_k: pair it with the plate at t_k
+            states, rates = states.copy(), rates.copy()
             states[:-d, :2], rates[:-d, :2] = states[d:, :2], rates[d:, :2]
             states, rates, commands = states[:-d], rates[:-d], commands[:-d]
         if commands.shape[0] < 2 * self.x.size + sec.horizon:
@@ -102,34 +167,39 @@ class AdaptiveFeedforward:
         if float(np.max(np.std(ball_acceleration, axis=0))) < sec.min_excitation:
             self.history.append(FitRecord(t, 'skipped', self.factors(), float('nan'), 'ball at rest'))
             return None
-        try:
-            fit = fit_factors(
-                self.model_for,
-                self.design,
-                states,
-                rates,
-                commands,
-                self.period,
-                start=self.x,
-                horizon=sec.horizon,
-                limit=sec.limit,
-                non_ideal=sec.non_ideal,
-            )
-            if np.max(np.abs(fit.x - self.x)) <= RESOLVE_TOLERANCE:
-                self.x, self.last_fit = fit.x, fit
-                self.history.append(FitRecord(t, 'kept', fit.factors(), fit.rms, 'estimate unchanged'))
-                return None
-            # Newton from the previous model's solution: a nearby model's takes 1-2 steps, not 5
-            table, inverse = solve_table(
-                self.trajectory, self.model_for(fit.params), self.period, self.n_samples, self.hold, self.inverse
-            )
-        except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
-            detail = f'{type(exc).__name__}: {exc}'
-            self.history.append(FitRecord(t, 'failed', self.factors(), float('nan'), detail))
+        return RefitJob(
+            t,
+            self.trajectory,
+            self.design,
+            sec,
+            self.period,
+            self.n_samples,
+            self.model_for,
+            self.hold,
+            self.x,
+            self.inverse,
+            states,
+            rates,
+            commands,
+        )
+
+    def finish(self, outcome: RefitOutcome) -> HoldFeedforward | None:
+        """Take a job's outcome: the new table when it swapped one in, else None."""
+        self.history.append(outcome.record)
+        if outcome.fit is not None:
+            self.x, self.last_fit = outcome.fit.x, outcome.fit
+        if outcome.table is None or outcome.inverse is None:
             return None
-        self.x, self.last_fit, self.table, self.inverse = fit.x, fit, table, inverse
-        self.history.append(FitRecord(t, 'swapped', fit.factors(), fit.rms))
-        return table
+        self.table, self.inverse = outcome.table, outcome.inverse
+        return outcome.table
+
+    def update(self, k: int) -> HoldFeedforward | None:
+        """At control instant k (after observe, before command): fit and re-solve when due, on the
+        sample log, at once (the headless runner)."""
+        if not self.due(k):
+            return None
+        job = self.begin(k, *self.log.window(self.window_holds()))
+        return None if job is None else self.finish(refit(job))
 
     def failure_message(self) -> str:
         """The first failed fit, once ('' when none, or already said)."""

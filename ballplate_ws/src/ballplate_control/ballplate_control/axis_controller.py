@@ -58,9 +58,9 @@ AXES = ('x', 'y')
 MODES = ('afl', 'aflnn', 'bound', 'adaptive')
 #: modes whose law adds a HoldFeedforward table (built by the headless runner)
 FEEDFORWARD_MODES = ('bound', 'adaptive')
-#: the modes the controller node runs: bound and adaptive need the reference ahead of time
-#: (headless only)
-NODE_MODES = ('afl', 'aflnn')
+#: the modes the controller node runs: bound is headless only (it knows the true plant);
+#: adaptive builds its table along the trajectory the reference node is given (lockstep only)
+NODE_MODES = ('afl', 'aflnn', 'adaptive')
 #: the AxisConfig sections each mode's law reads (a study varies a key only where it acts)
 SECTIONS_USED = {
     'afl': ('afl', 'limits'),
@@ -116,6 +116,8 @@ class AxisController:
                 else f'mode {mode} takes no feedforward'
             )
         self.feedforward = feedforward
+        #: mode adaptive: why the feedforward was dropped ('' while it is used)
+        self.feedforward_dropped = ''
         # the joint this axis drives in the feedforward's (theta_x, theta_y) columns: x tilts theta_y
         self._joint = 1 if axis == 'x' else 0
         if config is None:
@@ -246,16 +248,30 @@ class AxisController:
 
         ff = self.feedforward
         if ff is not None:
-            k = ff.index(t)
-            planned = ff.ball[k, AXES.index(self.axis)]
-            if abs(planned - r[0]) > 1e-9:
-                raise ValueError(
-                    f'the bound feedforward was built for another reference: x_d {planned!r} '
-                    f'at t = {t!r} s, the reference gives {r[0]!r}'
-                )
-            j = self._joint
-            desired = self.law.compute(r[0], r[1], sign * ff.state[k, j], sign * ff.state[k, 2 + j], r)
-            tau_nn = sign * ff.tau[k, j] - desired.tau
+            problem = ''
+            try:
+                k = ff.index(t)
+            except ValueError as exc:
+                problem = str(exc)
+            else:
+                planned = ff.ball[k, AXES.index(self.axis)]
+                if abs(planned - r[0]) > 1e-9:
+                    problem = (
+                        f'the {self.mode} feedforward was built for another reference: x_d {planned!r} '
+                        f'at t = {t!r} s, the reference gives {r[0]!r}'
+                    )
+            if problem and self.mode == 'bound':
+                raise ValueError(problem)  # the runner's own table: a programming error
+            if problem:
+                # adaptive in a node: the reference was retargeted, or the run outlived the table;
+                # a feedforward along another path would push the ball off it: AFL alone from here
+                self.feedforward = ff = None
+                self.feedforward_dropped = problem
+                messages.append(f'feedforward dropped ({problem}); AFL alone')
+            else:
+                j = self._joint
+                desired = self.law.compute(r[0], r[1], sign * ff.state[k, j], sign * ff.state[k, 2 + j], r)
+                tau_nn = sign * ff.tau[k, j] - desired.tau
 
         tau_total = tau_afl + tau_nn  # eq. 33
         tmax = cfg.limits.tau_max

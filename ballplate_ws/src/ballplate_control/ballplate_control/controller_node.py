@@ -15,6 +15,8 @@ import dataclasses
 import math
 import time
 
+import numpy as np
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -24,9 +26,12 @@ from sensor_msgs.msg import JointState
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import declare, declare_plant_params, run_node, steady_clock, stream_qos
+from ballplate_common.dynamics import model_accelerations
 from ballplate_common.scenarios import axis_seed
+from ballplate_control.adaptive import AdaptiveFeedforward, refit
 from ballplate_control.axis_controller import NODE_MODES, AxisConfig, AxisController
 from ballplate_control.inputs import STALE, WAIT, InputBuffer
+from ballplate_control.reference_node import declare_trajectory, trajectory_from_values
 
 COMMAND_QOS = stream_qos()
 REFERENCE_QOS = stream_qos(transient=True)  # transient-local: a late controller still gets the t = 0 reference
@@ -71,8 +76,9 @@ class ControllerNode(Node):
             self,
             'mode',
             'aflnn',
-            'afl (base controller alone) or aflnn (with the NN-PID compensator, eq. 33); '
-            'bound (the inverse-dynamics yardstick) is headless only: python -m ballplate_bringup.experiment.',
+            'afl (base controller alone), aflnn (with the NN-PID compensator, eq. 33) or adaptive (AFL + '
+            'the inverse dynamics of a model refitted online; lockstep only); bound (the inverse-dynamics '
+            'yardstick) is headless only: python -m ballplate_bringup.experiment.',
             choices=NODE_MODES,
             read_only=True,
         )
@@ -129,12 +135,17 @@ class ControllerNode(Node):
             for name, default in config_defaults.items()
             if ros_value(default) is not None
         }
+        config = AxisConfig.from_mapping(config_values)
+        self.learner: AdaptiveFeedforward | None = None
+        if self.mode == 'adaptive':
+            self.learner = self._adaptive_learner(config, design, synchronised)
         self.law = AxisController(
             axis=self.axis,
             mode=self.mode,
-            config=AxisConfig.from_mapping(config_values),
+            config=config,
             design=design,
             seed=axis_seed(seed, self.axis),
+            feedforward=None if self.learner is None else self.learner.table,
         )
         self.inputs = InputBuffer(synchronised, ball_timeout, ref_timeout)
 
@@ -146,6 +157,9 @@ class ControllerNode(Node):
             JointState, itf.TOPIC_REFERENCE.format(axis=self.axis), self._on_reference, REFERENCE_QOS, raw=True
         )
         self.create_subscription(JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data, raw=True)
+        if self.learner is not None:
+            # the fit needs both joints' commands: the other controller's, as the plant got them
+            self.create_subscription(JointState, itf.TOPIC_EFFORT_COMMAND, self._on_command, COMMAND_QOS, raw=True)
         # Wall-clock timers: in lockstep, sim time stands still while a sample waits for inputs.
         steady = steady_clock()
         self.create_timer(0.005, self._retry_pending, clock=steady)
@@ -153,6 +167,7 @@ class ControllerNode(Node):
 
         #: (stamp_ns, angle, rate, first wall time) awaiting inputs
         self.pending: tuple[int, float, float, float] | None = None
+        self.pending_joints: tuple | None = None  # mode adaptive: both joints' (angles), (rates)
         self.last_answer: tuple[int, float] | None = None  # (stamp_ns, tau)
         self.status = (DiagnosticStatus.OK, 'waiting for samples')
         self.counts = {
@@ -168,6 +183,97 @@ class ControllerNode(Node):
             f'inputs={"synchronised" if synchronised else "latest"}'
         )
 
+    # ------------------------------------------------------------------ adaptive
+    def _adaptive_learner(self, config: AxisConfig, design, synchronised: bool) -> AdaptiveFeedforward:
+        """Mode adaptive: the table along the reference node's trajectory (the same scenario and
+        shape parameters, declared here too), over `duration` s at `control_period`."""
+        if not (synchronised and self.get_parameter('use_sim_time').value):
+            raise ValueError(
+                'mode adaptive runs in lockstep only (use_sim_time, synchronised inputs): its table is '
+                'indexed by simulated time and a fit holds the sample it is due at (real time: not built)'
+            )
+        _, values = declare_trajectory(self)
+        duration = declare(
+            self, 'duration', 0.0, "Mode adaptive: the run length its table covers, s (the simulator's).", (0.0, 1e5)
+        )
+        period = declare(self, 'control_period', 0.01, "Mode adaptive: the simulator's control period, s.", (1e-3, 0.1))
+        if duration <= 0.0:
+            raise ValueError('mode adaptive needs the run length: set duration (s) > 0')
+        self.period_ns = int(round(period * 1e9))
+        n = int(round(duration / period)) + 1
+        #: stamp -> (x, y, theta_x, theta_y), (rates): what this controller saw at each answered sample
+        self.fit_states: dict[int, tuple] = {}
+        #: stamp -> {joint: effort}: both controllers' commands (this one's as published)
+        self.fit_commands: dict[int, dict[str, float]] = {}
+        self.fit_waiting_since: float | None = None
+        self.balls: dict[int, tuple[float, float, float, float]] = {}
+        return AdaptiveFeedforward(
+            trajectory_from_values(values), design, config.adaptive, period, n, model_accelerations
+        )
+
+    def _on_command(self, data: bytes) -> None:
+        try:
+            msg = cdr.decode_joint_state(data)
+        except ValueError:
+            return  # the simulator's gate counts malformed commands; the fit just lacks this one
+        for joint, effort in zip(msg.name, msg.effort, strict=False):
+            self.fit_commands.setdefault(msg.stamp_ns, {})[joint] = float(effort)
+        self._retry_pending()
+
+    def _adapt(self, stamp_ns: int, ball_stamp_ns: int, joints: tuple) -> bool:
+        """Record sample stamp_ns's state and run the fit due at it. False: wait (a command of
+        the window has not arrived yet); the caller retries."""
+        learner = self.learner
+        assert learner is not None
+        ball = self.balls.get(ball_stamp_ns)
+        if ball is None:
+            return True  # no full ball state for it: this sample cannot enter the fit's data
+        angles, rates = joints
+        self.fit_states[stamp_ns] = ((ball[0], ball[1], angles[0], angles[1]), (ball[2], ball[3], rates[0], rates[1]))
+        k, off = divmod(stamp_ns, self.period_ns)
+        if off or not learner.due(k):
+            return True
+        n = min(learner.window_holds(), k)
+        stamps = [(k - n + i) * self.period_ns for i in range(n + 1)]
+        missing = [s for s in stamps[:-1] if len(self.fit_commands.get(s, {})) < 2] + [
+            s for s in stamps if s not in self.fit_states
+        ]
+        if missing:
+            if self.fit_waiting_since is None:
+                self.fit_waiting_since = time.monotonic()
+            if time.monotonic() - self.fit_waiting_since <= self.wait_timeout:
+                return False
+            learner.next_fit += learner.section.every
+            self.get_logger().warning(
+                f'adaptive: the fit at t={stamp_ns * 1e-9:.2f}s skipped: no data for {len(missing)} '
+                f'of its samples after {self.wait_timeout} s'
+            )
+            self.fit_waiting_since = None
+            return True
+        self.fit_waiting_since = None
+        states = np.array([self.fit_states[s][0] for s in stamps])
+        rates_ = np.array([self.fit_states[s][1] for s in stamps])
+        commands = np.array(
+            [[self.fit_commands[s][itf.JOINT_X], self.fit_commands[s][itf.JOINT_Y]] for s in stamps[:-1]]
+        )
+        job = learner.begin(k, states, rates_, commands)
+        if job is not None:
+            started = time.monotonic()
+            table = learner.finish(refit(job))
+            record = learner.history[-1]
+            self.get_logger().info(
+                f'adaptive: fit at t={record.t:.2f}s {record.outcome} in {time.monotonic() - started:.2f} s '
+                f'(factors {", ".join(f"{n} {v:.4g}" for n, v in record.factors.items())})'
+            )
+            if table is not None:
+                self.law.feedforward = table
+        # keep the data a later window can need
+        horizon = stamp_ns - (learner.window_holds() + 2) * self.period_ns
+        for store in (self.fit_states, self.fit_commands, self.balls):
+            for old in [s for s in store if s < horizon]:
+                del store[old]
+        return True
+
     # ------------------------------------------------------------------ inputs
     def _error(self, text: str) -> None:
         self.get_logger().error(text, throttle_duration_sec=2.0)
@@ -179,6 +285,8 @@ class ControllerNode(Node):
         try:
             msg = cdr.decode_odometry(data)
             self.inputs.add_ball(msg.stamp_ns, msg.position[self.axis_index], msg.linear[self.axis_index])
+            if self.learner is not None:
+                self.balls[msg.stamp_ns] = (msg.position[0], msg.position[1], msg.linear[0], msg.linear[1])
         except ValueError as exc:
             self.counts['rejected_inputs'] += 1
             self._error(f'ball state rejected: {exc}')
@@ -218,6 +326,15 @@ class ControllerNode(Node):
             self.pending = None
             self._answer_zero(stamp_ns, f'joint_states lacks position/velocity of {self.joint}')
             return
+        if self.learner is not None:
+            try:
+                ix, iy = msg.name.index(itf.JOINT_X), msg.name.index(itf.JOINT_Y)
+                self.pending_joints = (
+                    (float(msg.position[ix]), float(msg.position[iy])),
+                    (float(msg.velocity[ix]), float(msg.velocity[iy])),
+                )
+            except (ValueError, IndexError):
+                self.pending_joints = None
         self.pending = (stamp_ns, angle, rate, time.monotonic())
         self.pending_counted = False
         self._try_answer()
@@ -256,6 +373,11 @@ class ControllerNode(Node):
         if problem:
             self._answer_zero(stamp_ns, problem)
             return
+        if self.learner is not None and self.pending_joints is not None:
+            if not self._adapt(stamp_ns, ball.stamp_ns, self.pending_joints):
+                self.pending = (stamp_ns, angle, rate, since)  # a command of the fit's window is on its way
+                self.inputs.unuse_ball(ball.stamp_ns)
+                return
         try:
             out = self.law.update(stamp_ns * 1e-9, ball.position, ball.velocity, angle, rate, reference)
         except Exception as exc:  # noqa: BLE001 - any failure of the law is a zero-torque sample
@@ -295,6 +417,8 @@ class ControllerNode(Node):
         self._publish_command(stamp_ns, 0.0)
 
     def _publish_command(self, stamp_ns: int, tau: float) -> None:
+        if self.learner is not None:
+            self.fit_commands.setdefault(stamp_ns, {})[self.joint] = float(tau)
         self.pub_cmd.publish(cdr.encode_joint_state(stamp_ns, itf.PLATE_FRAME, (self.joint,), effort=(float(tau),)))
 
     def _publish_diagnostics(self) -> None:

@@ -81,49 +81,57 @@ def default_values(scenario: Scenario) -> dict:
     return out
 
 
+def declare_trajectory(node) -> tuple[str, dict]:
+    """Declare `scenario` and the trajectory's shape parameters on `node` (the reference node's,
+    and the adaptive controller's, which builds its table along the same path): (scenario name,
+    the values trajectory_from_values takes)."""
+    scenario_name = declare(
+        node,
+        'scenario',
+        'circle',
+        'Scenario whose trajectory is the default.',
+        choices=tuple(SCENARIOS),
+        read_only=True,
+    )
+    defaults = default_values(get_scenario(scenario_name))
+    # the ranges are the runner's and the scripts' (ballplate_common.scenarios.TRAJECTORY_OPTIONS)
+    target = TRAJECTORY_OPTIONS['target']
+    described = {
+        'target_x': ('Fixed point x, m.', target),
+        'target_y': ('Fixed point y, m.', target),
+        'radius': ('Circle radius, m.', TRAJECTORY_OPTIONS['radius']),
+        'omega': ('Angular rate of the circle and the figure eight, rad/s.', TRAJECTORY_OPTIONS['omega']),
+        'size': (
+            'Figure eight: x half-extent, m (x = size sin wt, y = size/2 sin 2wt).',
+            TRAJECTORY_OPTIONS['size'],
+        ),
+        'side': ('Square: side, m.', TRAJECTORY_OPTIONS['side']),
+        'period': ('Square: time for all four sides, s (it rests at each corner).', TRAJECTORY_OPTIONS['period']),
+        'transition_s': (
+            'Fixed point: smooth transition time from the start, s (0: a step).',
+            TRAJECTORY_OPTIONS['transition_s'],
+        ),
+        'path_seed': ('Wander: seed of the random path (a whole number).', TRAJECTORY_OPTIONS['path_seed']),
+        'amplitude': (
+            'Wander: bound on |x| and |y|, m (the amplitudes of its components sum to it).',
+            TRAJECTORY_OPTIONS['amplitude'],
+        ),
+        'bandwidth': ('Wander: highest component frequency, Hz.', TRAJECTORY_OPTIONS['bandwidth']),
+    }
+    values = {
+        'trajectory': declare(node, 'trajectory', defaults['trajectory'], 'Trajectory kind.', choices=KINDS),
+        **{
+            name: declare(node, name, defaults[name], text, (option.low, option.high))
+            for name, (text, option) in described.items()
+        },
+    }
+    return scenario_name, values
+
+
 class ReferenceNode(Node):
     def __init__(self) -> None:
         super().__init__('reference')
-        scenario_name = declare(
-            self,
-            'scenario',
-            'circle',
-            'Scenario whose trajectory is the default.',
-            choices=tuple(SCENARIOS),
-            read_only=True,
-        )
-        defaults = default_values(get_scenario(scenario_name))
-        # the ranges are the runner's and the scripts' (ballplate_common.scenarios.TRAJECTORY_OPTIONS)
-        target = TRAJECTORY_OPTIONS['target']
-        described = {
-            'target_x': ('Fixed point x, m.', target),
-            'target_y': ('Fixed point y, m.', target),
-            'radius': ('Circle radius, m.', TRAJECTORY_OPTIONS['radius']),
-            'omega': ('Angular rate of the circle and the figure eight, rad/s.', TRAJECTORY_OPTIONS['omega']),
-            'size': (
-                'Figure eight: x half-extent, m (x = size sin wt, y = size/2 sin 2wt).',
-                TRAJECTORY_OPTIONS['size'],
-            ),
-            'side': ('Square: side, m.', TRAJECTORY_OPTIONS['side']),
-            'period': ('Square: time for all four sides, s (it rests at each corner).', TRAJECTORY_OPTIONS['period']),
-            'transition_s': (
-                'Fixed point: smooth transition time from the start, s (0: a step).',
-                TRAJECTORY_OPTIONS['transition_s'],
-            ),
-            'path_seed': ('Wander: seed of the random path (a whole number).', TRAJECTORY_OPTIONS['path_seed']),
-            'amplitude': (
-                'Wander: bound on |x| and |y|, m (the amplitudes of its components sum to it).',
-                TRAJECTORY_OPTIONS['amplitude'],
-            ),
-            'bandwidth': ('Wander: highest component frequency, Hz.', TRAJECTORY_OPTIONS['bandwidth']),
-        }
-        self.values = {
-            'trajectory': declare(self, 'trajectory', defaults['trajectory'], 'Trajectory kind.', choices=KINDS),
-            **{
-                name: declare(self, name, defaults[name], text, (option.low, option.high))
-                for name, (text, option) in described.items()
-            },
-        }
+        scenario_name, self.values = declare_trajectory(self)
         self.blend_s = declare(self, 'blend_s', 1.0, 'Blend time when retargeting at run time, s.', (0.0, 60.0))
         rate = declare(self, 'rate', 100.0, 'Publishing rate, Hz (node clock).', (1.0, 2000.0), read_only=True)
         self.lookahead_ns = int(
