@@ -35,9 +35,19 @@ CASE_COLUMNS = (
 
 
 def variant(row: dict) -> str:
+    """afl, aflnn, bound, twin (adaptive, learning off), adaptive, or adaptive with the settings
+    its row changes (adaptive+non-ideal, adaptive+delay 2, ...)."""
     if row['controller'] != 'adaptive':
         return row['controller']
-    return 'twin' if row.get('set.adaptive.learn', '').lower() == 'false' else 'adaptive'
+    if row.get('set.adaptive.learn', '').lower() == 'false':
+        return 'twin'
+    label = 'adaptive'
+    if row.get('set.adaptive.non_ideal', '').lower() == 'true':
+        label += '+non-ideal'
+    delay = row.get('set.adaptive.ball_delay_holds', '')
+    if delay and float(delay) != 0:
+        label += f'+delay {int(float(delay))}'
+    return label
 
 
 def case_name(row: dict) -> str:
@@ -107,6 +117,15 @@ def single_plant_table(table: dict) -> list[str]:
     return lines
 
 
+def variants_table(table: dict) -> list[str]:
+    """One column per variant found (the hardware variants' study)."""
+    names = sorted({name for draws in table.values() for name in draws[-1]})
+    lines = ['| case | profile | ' + ' | '.join(names) + ' |', '| --- | --- |' + ' --- |' * len(names)]
+    for (case, profile, _scenario), draws in table.items():
+        lines.append(f'| {case} | {profile} | ' + ' | '.join(mm(draws[-1].get(n, math.nan)) for n in names) + ' |')
+    return lines
+
+
 def draws_table(table: dict) -> list[str]:
     lines = [
         '| case | draws | AFL median | adaptive median | twin median | bound median | adaptive / AFL worst '
@@ -145,7 +164,14 @@ def main(argv: list[str]) -> int:
         table = load(directory)
         print(f'\n### {directory.name}: tracking RMS (stabilise: offset), mm\n')
         has_draws = any(draw >= 0 for draws in table.values() for draw in draws)
-        print('\n'.join(draws_table(table) if has_draws else single_plant_table(table)))
+        found = {name for draws in table.values() for values in draws.values() for name in values}
+        if has_draws:
+            lines = draws_table(table)
+        elif found <= set(VARIANTS):
+            lines = single_plant_table(table)
+        else:
+            lines = variants_table(table)
+        print('\n'.join(lines))
     return 0
 
 

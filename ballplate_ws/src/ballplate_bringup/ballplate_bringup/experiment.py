@@ -181,10 +181,12 @@ def run(
             s['gains'][k, i] = (out.kp, out.ki, out.kd)
             s['nn_active'][k, i] = out.nn_active
         s['tau'][k] = tau
-        if learner is not None:
-            learner.command(tau)
         if k < n - 1:
             sim.run((tau[0], tau[1]), n_sub)
+            if learner is not None:
+                # the torque the plate got (the node graph's joint_states effort): the command on the
+                # ideal actuator, the lag's and the motor chain's output on the hardware profile
+                learner.command(sim.tau_applied)
         if progress and time.monotonic() - last_report > 2.0:
             last_report = time.monotonic()
             print(

@@ -342,8 +342,7 @@ def controller_node(
     duration: str = '',
 ) -> Node:
     """One axis's controller. Mode adaptive also takes the reference node's scenario and shape
-    parameters and the run's duration (its table is built along that trajectory), and reads both
-    controllers' commands (its fit needs the plant's input)."""
+    parameters and the run's duration (its table is built along that trajectory)."""
     # the axis quoted: a bare y is YAML's true
     args: tuple[Arg, ...] = (
         ('-r', f'__node:=controller_{axis}'),
@@ -354,7 +353,6 @@ def controller_node(
     reads: tuple[str, ...] = (itf.TOPIC_BALL_STATE, itf.TOPIC_REFERENCE.format(axis=axis), itf.TOPIC_JOINT_STATES)
     if mode == 'adaptive':
         args += (p('scenario', scenario),) + trajectory_params(trajectory or {}) + (p('duration', duration),)
-        reads += (itf.TOPIC_EFFORT_COMMAND,)
     return Node(
         f'controller_{axis}',
         'ballplate_control',

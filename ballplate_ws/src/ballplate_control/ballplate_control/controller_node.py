@@ -16,7 +16,6 @@ import math
 import time
 
 import numpy as np
-
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -25,8 +24,8 @@ from sensor_msgs.msg import JointState
 
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
-from ballplate_common.rosutil import declare, declare_plant_params, run_node, steady_clock, stream_qos
 from ballplate_common.dynamics import model_accelerations
+from ballplate_common.rosutil import declare, declare_plant_params, run_node, steady_clock, stream_qos
 from ballplate_common.scenarios import axis_seed
 from ballplate_control.adaptive import AdaptiveFeedforward, refit
 from ballplate_control.axis_controller import NODE_MODES, AxisConfig, AxisController
@@ -157,9 +156,6 @@ class ControllerNode(Node):
             JointState, itf.TOPIC_REFERENCE.format(axis=self.axis), self._on_reference, REFERENCE_QOS, raw=True
         )
         self.create_subscription(JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data, raw=True)
-        if self.learner is not None:
-            # the fit needs both joints' commands: the other controller's, as the plant got them
-            self.create_subscription(JointState, itf.TOPIC_EFFORT_COMMAND, self._on_command, COMMAND_QOS, raw=True)
         # Wall-clock timers: in lockstep, sim time stands still while a sample waits for inputs.
         steady = steady_clock()
         self.create_timer(0.005, self._retry_pending, clock=steady)
@@ -167,7 +163,7 @@ class ControllerNode(Node):
 
         #: (stamp_ns, angle, rate, first wall time) awaiting inputs
         self.pending: tuple[int, float, float, float] | None = None
-        self.pending_joints: tuple | None = None  # mode adaptive: both joints' (angles), (rates)
+        self.pending_joints: tuple | None = None  # mode adaptive: both joints' (angles), (rates), (efforts)
         self.last_answer: tuple[int, float] | None = None  # (stamp_ns, tau)
         self.status = (DiagnosticStatus.OK, 'waiting for samples')
         self.counts = {
@@ -203,59 +199,42 @@ class ControllerNode(Node):
         n = int(round(duration / period)) + 1
         #: stamp -> (x, y, theta_x, theta_y), (rates): what this controller saw at each answered sample
         self.fit_states: dict[int, tuple] = {}
-        #: stamp -> {joint: effort}: both controllers' commands (this one's as published)
-        self.fit_commands: dict[int, dict[str, float]] = {}
-        self.fit_waiting_since: float | None = None
+        #: stamp of a hold's start -> (tau_x, tau_y) the plate got over it: the next sample's
+        #: joint_states effort (the simulator's applied torque, the driver's measured current)
+        self.fit_commands: dict[int, tuple[float, float]] = {}
         self.balls: dict[int, tuple[float, float, float, float]] = {}
         return AdaptiveFeedforward(
             trajectory_from_values(values), design, config.adaptive, period, n, model_accelerations
         )
 
-    def _on_command(self, data: bytes) -> None:
-        try:
-            msg = cdr.decode_joint_state(data)
-        except ValueError:
-            return  # the simulator's gate counts malformed commands; the fit just lacks this one
-        for joint, effort in zip(msg.name, msg.effort, strict=False):
-            self.fit_commands.setdefault(msg.stamp_ns, {})[joint] = float(effort)
-        self._retry_pending()
-
-    def _adapt(self, stamp_ns: int, ball_stamp_ns: int, joints: tuple) -> bool:
-        """Record sample stamp_ns's state and run the fit due at it. False: wait (a command of
-        the window has not arrived yet); the caller retries."""
+    def _adapt(self, stamp_ns: int, ball_stamp_ns: int, joints: tuple) -> None:
+        """Record sample stamp_ns's state and run the fit due at it."""
         learner = self.learner
         assert learner is not None
         ball = self.balls.get(ball_stamp_ns)
+        angles, rates, efforts = joints
+        if efforts is not None:
+            self.fit_commands[stamp_ns - self.period_ns] = efforts
         if ball is None:
-            return True  # no full ball state for it: this sample cannot enter the fit's data
-        angles, rates = joints
+            return  # no full ball state for it: this sample cannot enter the fit's data
         self.fit_states[stamp_ns] = ((ball[0], ball[1], angles[0], angles[1]), (ball[2], ball[3], rates[0], rates[1]))
         k, off = divmod(stamp_ns, self.period_ns)
         if off or not learner.due(k):
-            return True
+            return
         n = min(learner.window_holds(), k)
         stamps = [(k - n + i) * self.period_ns for i in range(n + 1)]
-        missing = [s for s in stamps[:-1] if len(self.fit_commands.get(s, {})) < 2] + [
+        missing = [s for s in stamps[:-1] if s not in self.fit_commands] + [
             s for s in stamps if s not in self.fit_states
         ]
-        if missing:
-            if self.fit_waiting_since is None:
-                self.fit_waiting_since = time.monotonic()
-            if time.monotonic() - self.fit_waiting_since <= self.wait_timeout:
-                return False
+        if missing:  # samples answered without their inputs (zero torque): not data of this plant
             learner.next_fit += learner.section.every
             self.get_logger().warning(
-                f'adaptive: the fit at t={stamp_ns * 1e-9:.2f}s skipped: no data for {len(missing)} '
-                f'of its samples after {self.wait_timeout} s'
+                f'adaptive: the fit at t={stamp_ns * 1e-9:.2f}s skipped: {len(missing)} of its samples lack data'
             )
-            self.fit_waiting_since = None
-            return True
-        self.fit_waiting_since = None
+            return
         states = np.array([self.fit_states[s][0] for s in stamps])
         rates_ = np.array([self.fit_states[s][1] for s in stamps])
-        commands = np.array(
-            [[self.fit_commands[s][itf.JOINT_X], self.fit_commands[s][itf.JOINT_Y]] for s in stamps[:-1]]
-        )
+        commands = np.array([self.fit_commands[s] for s in stamps[:-1]])
         job = learner.begin(k, states, rates_, commands)
         if job is not None:
             started = time.monotonic()
@@ -272,7 +251,6 @@ class ControllerNode(Node):
         for store in (self.fit_states, self.fit_commands, self.balls):
             for old in [s for s in store if s < horizon]:
                 del store[old]
-        return True
 
     # ------------------------------------------------------------------ inputs
     def _error(self, text: str) -> None:
@@ -329,9 +307,11 @@ class ControllerNode(Node):
         if self.learner is not None:
             try:
                 ix, iy = msg.name.index(itf.JOINT_X), msg.name.index(itf.JOINT_Y)
+                efforts = (float(msg.effort[ix]), float(msg.effort[iy])) if len(msg.effort) == len(msg.name) else None
                 self.pending_joints = (
                     (float(msg.position[ix]), float(msg.position[iy])),
                     (float(msg.velocity[ix]), float(msg.velocity[iy])),
+                    efforts,
                 )
             except (ValueError, IndexError):
                 self.pending_joints = None
@@ -374,10 +354,7 @@ class ControllerNode(Node):
             self._answer_zero(stamp_ns, problem)
             return
         if self.learner is not None and self.pending_joints is not None:
-            if not self._adapt(stamp_ns, ball.stamp_ns, self.pending_joints):
-                self.pending = (stamp_ns, angle, rate, since)  # a command of the fit's window is on its way
-                self.inputs.unuse_ball(ball.stamp_ns)
-                return
+            self._adapt(stamp_ns, ball.stamp_ns, self.pending_joints)
         try:
             out = self.law.update(stamp_ns * 1e-9, ball.position, ball.velocity, angle, rate, reference)
         except Exception as exc:  # noqa: BLE001 - any failure of the law is a zero-torque sample
@@ -417,8 +394,6 @@ class ControllerNode(Node):
         self._publish_command(stamp_ns, 0.0)
 
     def _publish_command(self, stamp_ns: int, tau: float) -> None:
-        if self.learner is not None:
-            self.fit_commands.setdefault(stamp_ns, {})[self.joint] = float(tau)
         self.pub_cmd.publish(cdr.encode_joint_state(stamp_ns, itf.PLATE_FRAME, (self.joint,), effort=(float(tau),)))
 
     def _publish_diagnostics(self) -> None:

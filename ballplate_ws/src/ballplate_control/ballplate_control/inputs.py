@@ -43,15 +43,8 @@ class InputBuffer:
         self._balls: deque = deque(maxlen=depth)
         self._refs: deque = deque(maxlen=depth)
         self._last_ball_used: int | None = None
-        self._previous_ball_used: int | None = None
 
     # ---- inputs (validated at the boundary: the node logs the ValueError)
-    def unuse_ball(self, stamp_ns: int) -> None:
-        """The ball state the last READY selection used was not used after all (its sample waits
-        for something else): the next selection may take it again."""
-        if self._last_ball_used == stamp_ns:
-            self._last_ball_used = self._previous_ball_used
-
     def add_ball(self, stamp_ns: int, position: float, velocity: float) -> None:
         if not (math.isfinite(position) and math.isfinite(velocity)):
             raise ValueError(f'ball state not finite: position={position}, velocity={velocity}')
@@ -109,5 +102,5 @@ class InputBuffer:
         ref = ref_entry[1]
         if sample_ns - ball.stamp_ns > self.ball_timeout_ns:
             return Selection(STALE, reason=f'ball state {(sample_ns - ball.stamp_ns) * 1e-9:.3f} s old')
-        self._previous_ball_used, self._last_ball_used = self._last_ball_used, ball.stamp_ns
+        self._last_ball_used = ball.stamp_ns
         return Selection(READY, ball, ref)

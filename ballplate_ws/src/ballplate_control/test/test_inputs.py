@@ -54,20 +54,3 @@ def test_bad_reference_rejected():
         buf.add_reference(0, (0.0, 0.0))
     with pytest.raises(ValueError):
         buf.add_reference(0, (0.0, float('nan'), 0, 0, 0))
-
-
-def test_a_ball_state_not_used_after_all_can_be_selected_again():
-    # mode adaptive's node: a READY sample that waits for a command of its fit's window gives
-    # its ball state back, else the retry would wait for a newer one and answer zero torque
-    buf = InputBuffer(synchronised=True, ball_timeout_s=0.1, reference_timeout_s=0.5)
-    for k in range(2):
-        buf.add_reference(k * 10 * MS, REF)
-        buf.add_ball(k * 10 * MS, 0.01 * k, 0.0)
-    assert buf.select(0).status == READY
-    assert buf.select(10 * MS).status == READY
-    assert buf.select(10 * MS).status == WAIT  # used: a repeat waits for a newer state
-    buf.unuse_ball(10 * MS)
-    sel = buf.select(10 * MS)
-    assert sel.status == READY and sel.ball.position == 0.01
-    buf.unuse_ball(0)  # not the last used one: nothing changes
-    assert buf.select(10 * MS).status == WAIT
