@@ -197,7 +197,9 @@ class AdaptiveSection:
     window: float = 4.0  #: s of the latest data each fit uses
     horizon: int = 5  #: holds predicted ahead by the fit (divides the velocity noise by it)
     limit: float = 0.5  #: |log-factor| bound of each fitted rigid-body parameter (0.5: x0.61..x1.65)
-    non_ideal: bool = False  #: fit rolling resistance, joint friction and levelling offsets too
+    #: fit rolling resistance, joint friction and levelling offsets too (chosen on the tuning set:
+    #: hardware profile circle-slow 4.5 vs 36.6 mm without; ideal plants unchanged, fits slower)
+    non_ideal: bool = True
     ball_delay_holds: int = 0  #: holds the ball measurement lags the plate's (undone in the fit's data)
     min_excitation: float = 0.05  #: m/s^2, skip a fit whose ball accelerations spread less (a ball at rest)
 
