@@ -8,12 +8,12 @@ import pytest
 
 from ballplate_bringup import experiment, graphs
 from ballplate_bringup.experiment import main, plant_accelerations, run
+from ballplate_common.dynamics import accelerations
 from ballplate_common.params import PlantParams
 from ballplate_common.scenarios import get_scenario
 from ballplate_control.inverse_dynamics import solve
 from ballplate_control.trajectories import make_trajectory
 from ballplate_sim.integrator import PlantSim
-from ballplate_sim.plant import accelerations
 
 #: Table 2 with every dissipative effect the inverse must include (rolling resistance, joint
 #: friction, a levelling offset): the forward model's terms, not only the rigid body's
@@ -92,7 +92,20 @@ def test_bound_on_the_command_line(capsys):
 
 
 def test_the_node_graphs_refuse_bound_naming_the_modes_they_run():
-    # bound needs the whole reference ahead of time: sim.sh and hw.sh take the node's modes only
+    # bound is given the true plant, which no node has: sim.sh and hw.sh take the node's modes only
     for build in (graphs.sim_graph, graphs.hw_graph):
-        with pytest.raises(graphs.GraphError, match=r"unknown controller 'bound' \(afl, aflnn\)"):
+        with pytest.raises(graphs.GraphError, match=r"unknown controller 'bound' \(afl, aflnn, adaptive\)"):
             build('/runs/one', scenario='circle', controller='bound')
+    # adaptive runs in the lockstep graph only
+    with pytest.raises(graphs.GraphError, match='lockstep only'):
+        graphs.hw_graph('/runs/one', scenario='circle', controller='adaptive')
+    with pytest.raises(graphs.GraphError, match='lockstep only'):
+        graphs.sim_graph('/runs/one', scenario='circle', controller='adaptive', realtime=True)
+    lockstep = graphs.sim_graph('/runs/one', scenario='wander', controller='adaptive', trajectory={'path_seed': 7.0})
+    args = dict(lockstep.node('controller_x').params)
+    assert (args['mode'], args['scenario'], args['path_seed'], args['duration']) == (
+        'adaptive',
+        'wander',
+        '7.0',
+        '30.0',
+    )

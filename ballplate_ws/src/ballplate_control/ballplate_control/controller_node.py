@@ -15,6 +15,7 @@ import dataclasses
 import math
 import time
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -23,10 +24,13 @@ from sensor_msgs.msg import JointState
 
 from ballplate_common import cdr
 from ballplate_common import interfaces as itf
+from ballplate_common.dynamics import model_accelerations
 from ballplate_common.rosutil import declare, declare_plant_params, run_node, steady_clock, stream_qos
 from ballplate_common.scenarios import axis_seed
+from ballplate_control.adaptive import AdaptiveFeedforward, refit
 from ballplate_control.axis_controller import NODE_MODES, AxisConfig, AxisController
 from ballplate_control.inputs import STALE, WAIT, InputBuffer
+from ballplate_control.reference_node import declare_trajectory, trajectory_from_values
 
 COMMAND_QOS = stream_qos()
 REFERENCE_QOS = stream_qos(transient=True)  # transient-local: a late controller still gets the t = 0 reference
@@ -71,8 +75,9 @@ class ControllerNode(Node):
             self,
             'mode',
             'aflnn',
-            'afl (base controller alone) or aflnn (with the NN-PID compensator, eq. 33); '
-            'bound (the inverse-dynamics yardstick) is headless only: python -m ballplate_bringup.experiment.',
+            'afl (base controller alone), aflnn (with the NN-PID compensator, eq. 33) or adaptive (AFL + '
+            'the inverse dynamics of a model refitted online; lockstep only); bound (the inverse-dynamics '
+            'yardstick) is headless only: python -m ballplate_bringup.experiment.',
             choices=NODE_MODES,
             read_only=True,
         )
@@ -129,12 +134,17 @@ class ControllerNode(Node):
             for name, default in config_defaults.items()
             if ros_value(default) is not None
         }
+        config = AxisConfig.from_mapping(config_values)
+        self.learner: AdaptiveFeedforward | None = None
+        if self.mode == 'adaptive':
+            self.learner = self._adaptive_learner(config, design, synchronised)
         self.law = AxisController(
             axis=self.axis,
             mode=self.mode,
-            config=AxisConfig.from_mapping(config_values),
+            config=config,
             design=design,
             seed=axis_seed(seed, self.axis),
+            feedforward=None if self.learner is None else self.learner.table,
         )
         self.inputs = InputBuffer(synchronised, ball_timeout, ref_timeout)
 
@@ -153,6 +163,7 @@ class ControllerNode(Node):
 
         #: (stamp_ns, angle, rate, first wall time) awaiting inputs
         self.pending: tuple[int, float, float, float] | None = None
+        self.pending_joints: tuple | None = None  # mode adaptive: both joints' (angles), (rates), (efforts)
         self.last_answer: tuple[int, float] | None = None  # (stamp_ns, tau)
         self.status = (DiagnosticStatus.OK, 'waiting for samples')
         self.counts = {
@@ -168,6 +179,79 @@ class ControllerNode(Node):
             f'inputs={"synchronised" if synchronised else "latest"}'
         )
 
+    # ------------------------------------------------------------------ adaptive
+    def _adaptive_learner(self, config: AxisConfig, design, synchronised: bool) -> AdaptiveFeedforward:
+        """Mode adaptive: the table along the reference node's trajectory (the same scenario and
+        shape parameters, declared here too), over `duration` s at `control_period`."""
+        if not (synchronised and self.get_parameter('use_sim_time').value):
+            raise ValueError(
+                'mode adaptive runs in lockstep only (use_sim_time, synchronised inputs): its table is '
+                'indexed by simulated time and a fit holds the sample it is due at (real time: not built)'
+            )
+        _, values = declare_trajectory(self)
+        duration = declare(
+            self, 'duration', 0.0, "Mode adaptive: the run length its table covers, s (the simulator's).", (0.0, 1e5)
+        )
+        period = declare(self, 'control_period', 0.01, "Mode adaptive: the simulator's control period, s.", (1e-3, 0.1))
+        if duration <= 0.0:
+            raise ValueError('mode adaptive needs the run length: set duration (s) > 0')
+        self.period_ns = int(round(period * 1e9))
+        n = int(round(duration / period)) + 1
+        #: stamp -> (x, y, theta_x, theta_y), (rates): what this controller saw at each answered sample
+        self.fit_states: dict[int, tuple] = {}
+        #: stamp of a hold's start -> (tau_x, tau_y) the plate got over it: the next sample's
+        #: joint_states effort (the simulator's applied torque, the driver's measured current)
+        self.fit_commands: dict[int, tuple[float, float]] = {}
+        self.balls: dict[int, tuple[float, float, float, float]] = {}
+        return AdaptiveFeedforward(
+            trajectory_from_values(values), design, config.adaptive, period, n, model_accelerations
+        )
+
+    def _adapt(self, stamp_ns: int, ball_stamp_ns: int, joints: tuple) -> None:
+        """Record sample stamp_ns's state and run the fit due at it."""
+        learner = self.learner
+        assert learner is not None
+        ball = self.balls.get(ball_stamp_ns)
+        angles, rates, efforts = joints
+        if efforts is not None:
+            self.fit_commands[stamp_ns - self.period_ns] = efforts
+        if ball is None:
+            return  # no full ball state for it: this sample cannot enter the fit's data
+        self.fit_states[stamp_ns] = ((ball[0], ball[1], angles[0], angles[1]), (ball[2], ball[3], rates[0], rates[1]))
+        k, off = divmod(stamp_ns, self.period_ns)
+        if off or not learner.due(k):
+            return
+        n = min(learner.window_holds(), k)
+        stamps = [(k - n + i) * self.period_ns for i in range(n + 1)]
+        missing = [s for s in stamps[:-1] if s not in self.fit_commands] + [
+            s for s in stamps if s not in self.fit_states
+        ]
+        if missing:  # samples answered without their inputs (zero torque): not data of this plant
+            learner.next_fit += learner.section.every
+            self.get_logger().warning(
+                f'adaptive: the fit at t={stamp_ns * 1e-9:.2f}s skipped: {len(missing)} of its samples lack data'
+            )
+            return
+        states = np.array([self.fit_states[s][0] for s in stamps])
+        rates_ = np.array([self.fit_states[s][1] for s in stamps])
+        commands = np.array([self.fit_commands[s] for s in stamps[:-1]])
+        job = learner.begin(k, states, rates_, commands)
+        if job is not None:
+            started = time.monotonic()
+            table = learner.finish(refit(job))
+            record = learner.history[-1]
+            self.get_logger().info(
+                f'adaptive: fit at t={record.t:.2f}s {record.outcome} in {time.monotonic() - started:.2f} s '
+                f'(factors {", ".join(f"{n} {v:.4g}" for n, v in record.factors.items())})'
+            )
+            if table is not None:
+                self.law.feedforward = table
+        # keep the data a later window can need
+        horizon = stamp_ns - (learner.window_holds() + 2) * self.period_ns
+        for store in (self.fit_states, self.fit_commands, self.balls):
+            for old in [s for s in store if s < horizon]:
+                del store[old]
+
     # ------------------------------------------------------------------ inputs
     def _error(self, text: str) -> None:
         self.get_logger().error(text, throttle_duration_sec=2.0)
@@ -179,6 +263,8 @@ class ControllerNode(Node):
         try:
             msg = cdr.decode_odometry(data)
             self.inputs.add_ball(msg.stamp_ns, msg.position[self.axis_index], msg.linear[self.axis_index])
+            if self.learner is not None:
+                self.balls[msg.stamp_ns] = (msg.position[0], msg.position[1], msg.linear[0], msg.linear[1])
         except ValueError as exc:
             self.counts['rejected_inputs'] += 1
             self._error(f'ball state rejected: {exc}')
@@ -218,6 +304,17 @@ class ControllerNode(Node):
             self.pending = None
             self._answer_zero(stamp_ns, f'joint_states lacks position/velocity of {self.joint}')
             return
+        if self.learner is not None:
+            try:
+                ix, iy = msg.name.index(itf.JOINT_X), msg.name.index(itf.JOINT_Y)
+                efforts = (float(msg.effort[ix]), float(msg.effort[iy])) if len(msg.effort) == len(msg.name) else None
+                self.pending_joints = (
+                    (float(msg.position[ix]), float(msg.position[iy])),
+                    (float(msg.velocity[ix]), float(msg.velocity[iy])),
+                    efforts,
+                )
+            except (ValueError, IndexError):
+                self.pending_joints = None
         self.pending = (stamp_ns, angle, rate, time.monotonic())
         self.pending_counted = False
         self._try_answer()
@@ -256,6 +353,8 @@ class ControllerNode(Node):
         if problem:
             self._answer_zero(stamp_ns, problem)
             return
+        if self.learner is not None and self.pending_joints is not None:
+            self._adapt(stamp_ns, ball.stamp_ns, self.pending_joints)
         try:
             out = self.law.update(stamp_ns * 1e-9, ball.position, ball.velocity, angle, rate, reference)
         except Exception as exc:  # noqa: BLE001 - any failure of the law is a zero-torque sample

@@ -4,7 +4,7 @@
 """Full ball-on-plate model, eq. 16: M(q) q'' + C(q, q') q' + G(q) = Q.
 
 Derived symbolically by ballplate_sim/derive.py (Sect. 2.1, eqs. 1-15) and printed after
-sympy.cse. Plain scalar math so numba can compile it; see ballplate_sim.plant for the API.
+sympy.cse. Plain scalar math so numba can compile it; see ballplate_common.dynamics for the API.
 Mass-matrix entries are the upper triangle, row-major: ((0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3)).
 """
 
