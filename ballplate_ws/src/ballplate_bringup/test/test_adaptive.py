@@ -202,3 +202,18 @@ def test_the_learner_trajectory_is_the_runners():
         scenario_trajectory(SHORT_CIRCLE), DESIGN, AxisConfig().adaptive, 0.01, 601, plant_accelerations
     )
     assert learner.table.ball[100] == pytest.approx(scenario_trajectory(SHORT_CIRCLE).sample(1.0)[:, 0], abs=1e-12)
+
+
+def test_the_fit_finds_an_injected_levelling_offset_and_friction():
+    # a known torque error the design model lacks: the plate levelled 0.01 rad off (a gravity
+    # torque on the ball's rows) and 5 mN m of Coulomb friction in the joints; adaptive.non_ideal
+    # (the default) fits both from the closed loop and the run reaches the true-model bound
+    plant = DESIGN.replace(level_offset_x=0.01, joint_coulomb_friction=0.005)
+    twin = run(SHORT_CIRCLE, 'adaptive', plant=plant, config=AxisConfig().replace(**{'adaptive.learn': False}))
+    learned = run(SHORT_CIRCLE, 'adaptive', plant=plant)
+    bound = run(SHORT_CIRCLE, 'bound', plant=plant).metrics['rms_tracking_m']
+    factors = learned.metrics['adaptive']['fits'][0]['factors']
+    assert factors['level_offset_x'] == pytest.approx(0.01, abs=1e-5)
+    assert factors['joint_coulomb_friction'] == pytest.approx(0.005, abs=1e-4)
+    assert learned.metrics['rms_tracking_m'] < 0.1 * twin.metrics['rms_tracking_m']
+    assert learned.metrics['rms_tracking_m'] < 2 * bound
