@@ -15,6 +15,7 @@ worse than AFL in, and how many it beats its learning-off twin in. Exit 1 when a
 from __future__ import annotations
 
 import csv
+import json
 import math
 import statistics
 import sys
@@ -77,18 +78,41 @@ def target_ratio(scenario: str) -> float | None:
 def load(directory: Path) -> dict:
     """(case, profile) -> draw -> variant -> value."""
     path = directory / 'results.csv'
-    if not path.is_file():
+    partial = directory / 'rows.jsonl'  # a study still running (or interrupted): its rows so far
+    if path.is_file():
+        with open(path, newline='', encoding='utf-8') as stream:
+            rows = list(csv.DictReader(stream))
+    elif partial.is_file():
+        rows = [_as_csv(json.loads(line)) for line in partial.read_text(encoding='utf-8').splitlines() if line]
+        print(f'{directory}: no results.csv yet, {len(rows)} rows of rows.jsonl', file=sys.stderr)
+    else:
         raise SystemExit(f'{path}: no such file (run the sweep first)')
     table: dict = defaultdict(lambda: defaultdict(dict))
-    with open(path, newline='', encoding='utf-8') as stream:
-        for row in csv.DictReader(stream):
-            draw = int(float(row['plant_draw'])) if row.get('plant_draw') else -1
-            table[(case_name(row), row['profile'], row['scenario'])][draw][variant(row)] = metric(row)
+    for row in rows:
+        draw = int(float(row['plant_draw'])) if row.get('plant_draw') else -1
+        table[(case_name(row), row['profile'], row['scenario'])][draw][variant(row)] = metric(row)
     return table
 
 
-def mm(value: float) -> str:
-    return 'diverged' if math.isnan(value) else f'{value * 1e3:.4f}'
+def _as_csv(row: dict) -> dict:
+    """A rows.jsonl row as the CSV reader gives it: text, '' for missing, 'True'/'False'."""
+    out = {}
+    for key, value in row.items():
+        if value is None:
+            out[key] = ''
+        elif isinstance(value, float) and key.startswith('scenario.') and value.is_integer():
+            out[key] = repr(value)
+        elif isinstance(value, list):
+            out[key] = str(value)
+        else:
+            out[key] = str(value)
+    return out
+
+
+def mm(value: float | None) -> str:
+    if value is None:
+        return '—'  # not run (yet)
+    return 'not ok' if math.isnan(value) else f'{value * 1e3:.4f}'
 
 
 def verdict(goal: float | None, ratio: float) -> str:
@@ -110,7 +134,7 @@ def single_plant_table(table: dict) -> list[str]:
         goal = target_ratio(scenario)
         lines.append(
             f'| {case} | {profile} | '
-            + ' | '.join(mm(v.get(name, math.nan)) for name in VARIANTS)
+            + ' | '.join(mm(v.get(name)) for name in VARIANTS)
             + f' | {"" if math.isnan(ratio) else f"{ratio:.2g}"} | {"" if goal is None else f"<= {goal:g}"}'
             + f' | {verdict(goal, ratio)} |'
         )
@@ -122,7 +146,7 @@ def variants_table(table: dict) -> list[str]:
     names = sorted({name for draws in table.values() for name in draws[-1]})
     lines = ['| case | profile | ' + ' | '.join(names) + ' |', '| --- | --- |' + ' --- |' * len(names)]
     for (case, profile, _scenario), draws in table.items():
-        lines.append(f'| {case} | {profile} | ' + ' | '.join(mm(draws[-1].get(n, math.nan)) for n in names) + ' |')
+        lines.append(f'| {case} | {profile} | ' + ' | '.join(mm(draws[-1].get(n)) for n in names) + ' |')
     return lines
 
 
