@@ -166,7 +166,7 @@ def run(
             table = learner.update(k)
             if table is not None:
                 for law in laws.values():
-                    law.feedforward = table
+                    law.set_feedforward(table)
             message = learner.failure_message()
             if message and progress:
                 print(f'  {scenario.name}/{controller}: {message}', file=sys.stderr, flush=True)

@@ -66,7 +66,7 @@ SECTIONS_USED = {
     'afl': ('afl', 'limits'),
     'aflnn': ('afl', 'limits', 'nn', 'jacobian', 'pretrain', 'divergence'),
     'bound': ('afl', 'limits'),
-    'adaptive': ('afl', 'limits', 'adaptive'),
+    'adaptive': ('afl', 'limits', 'adaptive', 'divergence'),
 }
 
 #: (seed, network shape, pretrain settings) -> pretrained parameters. Pre-training is a pure
@@ -272,6 +272,18 @@ class AxisController:
                 j = self._joint
                 desired = self.law.compute(r[0], r[1], sign * ff.state[k, j], sign * ff.state[k, 2 + j], r)
                 tau_nn = sign * ff.tau[k, j] - desired.tau
+                dv = cfg.divergence
+                if self.mode == 'adaptive' and dv.enabled:
+                    # a learned model gone wrong must not keep pushing: AFL alone from here, said once
+                    if not math.isfinite(tau_nn) or abs(tau_nn) > dv.tau_nn_max:
+                        problem = f'|tau_ff share| = {abs(tau_nn):.3g} N m beyond {dv.tau_nn_max:g}'
+                    elif abs(e) > dv.error_limit:
+                        problem = f'|e| = {abs(e):.3g} m beyond {dv.error_limit:g} with the feedforward on'
+                    if problem:
+                        self.feedforward = ff = None
+                        self.feedforward_dropped = problem
+                        messages.append(f'feedforward dropped ({problem}); AFL alone')
+                        tau_nn = 0.0
 
         tau_total = tau_afl + tau_nn  # eq. 33
         tmax = cfg.limits.tau_max
@@ -360,6 +372,14 @@ class AxisController:
             self._diverge('non-finite NN weights')
         elif norm > self.config.divergence.max_weight_norm:
             self._diverge(f'NN weight norm {norm:.3g} beyond {self.config.divergence.max_weight_norm:g}')
+
+    def set_feedforward(self, table: HoldFeedforward) -> bool:
+        """Swap in a new table (mode adaptive's learning); refused (False) once the feedforward was
+        dropped (a divergence, another reference): the law stays AFL alone."""
+        if self.feedforward_dropped:
+            return False
+        self.feedforward = table
+        return True
 
     def _diverge(self, reason: str) -> None:
         self.diverged = True

@@ -245,7 +245,7 @@ class ControllerNode(Node):
                 f'(factors {", ".join(f"{n} {v:.4g}" for n, v in record.factors.items())})'
             )
             if table is not None:
-                self.law.feedforward = table
+                self.law.set_feedforward(table)
         # keep the data a later window can need
         horizon = stamp_ns - (learner.window_holds() + 2) * self.period_ns
         for store in (self.fit_states, self.fit_commands, self.balls):

@@ -362,3 +362,21 @@ def test_config_rejects_bad_values(bad):
 
 def test_shipped_yaml_is_the_defaults():
     assert AxisConfig.from_yaml(AxisConfig.default_yaml_path()) == AxisConfig()
+
+
+def test_adaptive_drops_a_feedforward_gone_wrong_for_afl_alone_and_refuses_new_tables():
+    # a table whose torques are far beyond divergence.tau_nn_max (1 N m): the first step runs AFL
+    # alone, says so once, and a later table (the learning's next swap) is refused
+    from ballplate_control.inverse_dynamics import HoldFeedforward
+
+    traj = make_trajectory('circle', radius=0.06, omega=6.0)
+    ball = np.array([traj.sample(k * 0.01)[:, 0] for k in range(5)])
+    wild = HoldFeedforward(0.01, 'mean', np.full((5, 2), 5.0), np.zeros((5, 4)), ball)
+    law = AxisController('x', 'adaptive', AxisConfig(), PlantParams.paper(), seed=0, feedforward=wild)
+    afl = AxisController('x', 'afl', AxisConfig(), PlantParams.paper(), seed=0)
+    ref = traj.sample(0.0)[0]
+    out = law.update(0.0, 0.06, 0.0, 0.0, 0.0, ref)
+    assert out.tau == afl.update(0.0, 0.06, 0.0, 0.0, 0.0, ref).tau and out.tau_nn == 0.0
+    assert 'feedforward dropped' in out.message and 'beyond 1' in law.feedforward_dropped
+    assert law.set_feedforward(wild) is False and law.feedforward is None
+    assert 'feedforward dropped' not in law.update(0.01, 0.06, 0.0, 0.0, 0.0, traj.sample(0.01)[0]).message
