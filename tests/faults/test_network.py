@@ -170,21 +170,32 @@ def test_frames_between_processes_go_over_shared_memory():
     """320x240 frames between two processes under env.sh's environment travel over shared memory,
     not UDP on 127.0.0.1: a frame over UDP is >= 4 datagrams (64 KiB each), so 600 frames would be
     >= 2400; over shared memory only discovery and heartbeats use UDP. (A profile that named a
-    defaultUnicastLocatorList sent every frame over UDP, and the kernel dropped some of them.)"""
+    defaultUnicastLocatorList sent every frame over UDP, and the kernel dropped some of them.)
+
+    The counter is the whole network namespace's: other processes' UDP on this machine (another
+    DDS graph: 741 datagrams in the window once, against 600 frames received) adds to it. So the
+    traffic of an equal window before the frames is subtracted, and the bound is half of what UDP
+    frames would need (2 datagrams a frame), not one."""
     env = env_of_the_scripts()
     sub = subprocess.Popen([sys.executable, '-c', FRAMES, 'sub', '12'], env=env, stdout=subprocess.PIPE, text=True)
     pub = subprocess.Popen([sys.executable, '-c', FRAMES, 'pub'], env=env, stdout=subprocess.PIPE, text=True)
     try:
         assert pub.stdout.readline().strip() == 'up'
         before = udp_out_datagrams()
+        started = time.monotonic()
         pub.wait(timeout=60)
         after = udp_out_datagrams()
+        window = time.monotonic() - started
         received = int(sub.communicate(timeout=60)[0].split('received ')[-1])
+        # the same length of time with the pair gone: everybody else's UDP
+        quiet = udp_out_datagrams()
+        time.sleep(window)
+        background = udp_out_datagrams() - quiet
     finally:
         for proc in (sub, pub):
             proc.kill()
     assert received > 100, received
-    assert after - before < received, (after - before, received)
+    assert after - before - background < 2 * received, (after - before, background, received)
 
 
 def test_the_loop_profile_is_the_default_without_shared_memory():
