@@ -95,10 +95,15 @@ def test_camera_run_records_truth_estimate_and_camera_info(camera_run):
     proc, out = camera_run
     assert proc.returncode == 0, proc.stdout + proc.stderr
     counts = topic_counts(out / 'run.mcap')
-    assert counts['/ground_truth/ball/state'] == SAMPLES
-    assert counts['/plate/joint_states'] == SAMPLES
-    assert counts['/ball/state'] == FRAMES, 'one vision estimate per frame (the ball is never lost here)'
-    assert counts['/camera/camera_info'] == FRAMES
+    run = read_bag(out / 'run.mcap')
+    # distinct stamps, not messages: on a loaded machine the simulator re-sends a sample unanswered
+    # for resend_period (0.2 s), with its stamp (CI once recorded 810 joint_states for 801 samples)
+    assert np.unique(run.get('ground_truth/ball/state').t).size == SAMPLES
+    assert np.unique(run.get('plate/joint_states').t).size == SAMPLES
+    estimates = np.unique(run.get('ball/state').t).size
+    assert estimates == FRAMES, 'one vision estimate per frame (the ball is never lost here)'
+    (info,) = [stamps for topic, stamps in run.stamps.items() if topic.endswith('camera/camera_info')]
+    assert np.unique(info).size == FRAMES
     assert '/camera/image_raw' not in counts, 'frames are recorded only with --record-images'
     sim_log = (out / 'logs' / 'sim.log').read_text()
     assert f"'frames': {FRAMES}" in sim_log and "'estimates_missed': 0" in sim_log, sim_log[-2000:]
@@ -223,7 +228,7 @@ def test_open_loop_camera_tracks_without_steering(tmp_path, truth_run):
     # the simulator waits for each period's estimate (camera.pace_with_vision), steering nothing:
     # one estimate per frame. (Left to lag, the node fell 0.5 s behind the frames and took the
     # joint states of up to 418 frames in 961 late: errors up to 8 mm.)
-    assert counts['/vision/ball/state'] == FRAMES
+    assert np.unique(run.get('vision/ball/state').t).size == FRAMES  # (a re-sent frame repeats its stamp)
     assert json.loads((out / 'metrics.json').read_text()).get('truncated') is False
     # the controllers never saw an estimate: the run is the ground-truth run, bit for bit
     proc_t, out_t = truth_run
