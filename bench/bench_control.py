@@ -107,15 +107,15 @@ def bench_adaptive_pair(rows: list) -> tuple[list, dict]:
     period_rows = int(round(20.0 / DT)) + 1
     traj = make_trajectory('circle', radius=0.06, omega=6.0)
     learner = AdaptiveFeedforward(traj, design, cfg.adaptive, DT, period_rows, plant_accelerations)
-    cx = AxisController('x', 'adaptive', cfg, design, seed=0, feedforward=learner.table)
-    cy = AxisController('y', 'adaptive', cfg, design, seed=1, feedforward=learner.table)
     clock = time.perf_counter_ns
     out = []
     cycle = rows[:period_rows]
     for i in range(len(rows)):
         t, x, xd, ty, tyd, rx, y, yd, tx, txd, ry = cycle[i % period_rows]
-        if i % period_rows == 0:
+        if i % period_rows == 0:  # the circle again: fresh laws (time may not go backwards), log
             learner.log = type(learner.log)(period_rows)
+            cx = AxisController('x', 'adaptive', cfg, design, seed=0, feedforward=learner.table)
+            cy = AxisController('y', 'adaptive', cfg, design, seed=1, feedforward=learner.table)
         t0 = clock()
         learner.observe((x, y, tx, ty), (xd, yd, txd, tyd))
         a = cx.update(t, x, xd, ty, tyd, rx)
