@@ -20,7 +20,7 @@ def _load(name, path):
 
 
 _graph = _load('_test_graph_helpers', __file__.rsplit('/', 1)[0] + '/test_graph.py')
-SIM_SH, graph_env, read_bag = _graph.SIM_SH, _graph.graph_env, _graph.read_bag
+SIM_SH, graph_env, read_bag, first_commands = _graph.SIM_SH, _graph.graph_env, _graph.read_bag, _graph.first_commands
 
 #: the simulator's plant: a ball 20 % heavier than the controllers' design model (its inertia too,
 #: a solid ball stays solid), as scaled_plant({'m_b': 1.2}) draws it
@@ -63,11 +63,7 @@ def test_the_adaptive_graph_equals_the_headless_runner_bit_for_bit(tmp_path):
     headless = run(get_scenario('circle').with_overrides(duration_s=4.0), 'adaptive', plant=plant)
     bag = read_bag(tmp_path / 'run.mcap')
     for i, joint in enumerate(('plate_x', 'plate_y')):
-        commands = bag.get(f'plate/effort_command:{joint}')
-        stamps_ms = np.round(commands.t * 1e3).astype(int)
-        first = {}
-        for t_ms, effort in zip(stamps_ms, commands['effort'], strict=True):
-            first.setdefault(int(t_ms), float(effort))
+        first = first_commands(bag, joint)
         graph_tau = np.array([first[10 * k] for k in range(headless.series['tau'].shape[0])])
         assert np.array_equal(graph_tau, headless.series['tau'][:, i]), np.abs(
             graph_tau - headless.series['tau'][:, i]

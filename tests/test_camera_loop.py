@@ -25,12 +25,13 @@ def _load(name, path):
 
 # the graph tests' helpers (scripts/sim.sh, a DDS domain per run, bag readers)
 _graph = _load('_test_graph_helpers', __file__.rsplit('/', 1)[0] + '/test_graph.py')
-REPO, SIM_SH, graph_env, read_bag, topic_counts = (
+REPO, SIM_SH, graph_env, read_bag, topic_counts, first_commands = (
     _graph.REPO,
     _graph.SIM_SH,
     _graph.graph_env,
     _graph.read_bag,
     _graph.topic_counts,
+    _graph.first_commands,
 )
 DURATION = 8.0
 SEED = 1
@@ -201,10 +202,7 @@ def test_ball_hidden_from_the_camera_is_lost_and_reacquired(tmp_path):
     # answer it with zero torque (the bag's first command of each stamp, an independent count)
     zero_stamps = {}
     for controller, joint in (('controller_x', 'plate_y'), ('controller_y', 'plate_x')):
-        commands = run.get(f'plate/effort_command:{joint}')
-        first: dict[int, float] = {}
-        for t_ms, effort in zip(np.round(commands.t * 1e3).astype(int), commands['effort'], strict=True):
-            first.setdefault(int(t_ms), float(effort))
+        first = first_commands(run, joint)
         zero_stamps[controller] = {t_ms for t_ms, effort in first.items() if effort == 0.0}
     for controller, hit in zero_stamps.items():
         assert {2100, 2110, 2120} <= hit, (controller, sorted(hit))

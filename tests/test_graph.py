@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ballplate_common.testing import graph_env, kill_leftovers, processes_mentioning
@@ -23,6 +24,16 @@ def read_bag(path: Path):
     from ballplate_record.bag import load_run
 
     return load_run(path)
+
+
+def first_commands(run, joint: str) -> dict[int, float]:
+    """A recorded run's effort command for `joint` at each sample, by stamp in ms: the first one
+    of each stamp (a re-sent sample is answered again, and a controller's exit leaves a 0 behind)."""
+    commands = run.get(f'plate/effort_command:{joint}')
+    first: dict[int, float] = {}
+    for t_ms, effort in zip(np.round(commands.t * 1e3).astype(int), commands['effort'], strict=True):
+        first.setdefault(int(t_ms), float(effort))
+    return first
 
 
 def topic_counts(path: Path) -> dict:
