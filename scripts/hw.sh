@@ -6,7 +6,7 @@
 # driver then speaks Protocol 2.0 to it as to a U2D2. Any node ending early, or Ctrl-C, ends the run:
 # the driver first (torque off, read back), then the rest; the bag is still analysed (docs/graph.md).
 #
-#   scripts/hw.sh [--scenario stabilize|circle|circle-slow|figure8|square|wander] [--controller afl|aflnn]
+#   scripts/hw.sh [--scenario stabilize|circle|circle-slow|figure8|square|wander|excite] [--controller afl|aflnn]
 #                 [--duration S] [--seed N] [--params FILE] [--out DIR] [--dry-run]
 #                 [--port DEV] [--camera-device DEV] [--emulated [--profile ideal|hardware]]
 #                 [--view|--view-steer: the viewer, as sim.sh's (docs/viewer.md)]

@@ -4,14 +4,14 @@
 # DIR/metrics.json and figures from the bag alone. A node that ends early, a truncated bag or
 # one with another graph's nodes fails the run (exit 1, the cause named; docs/graph.md).
 #
-#   scripts/sim.sh [--scenario stabilize|circle|circle-slow|figure8|square|wander] [--controller afl|aflnn|adaptive]
+#   scripts/sim.sh [--scenario stabilize|circle|circle-slow|figure8|square|wander|excite] [--controller afl|aflnn|adaptive]
 #                  [--duration S] [--realtime] [--profile ideal|hardware] [--seed N]
 #                  [--params FILE] [--out DIR] [--dry-run]
 #                  [--camera|--camera-open-loop [--camera-config FILE] [--record-images]]
 #                  [--view|--view-steer]
 #                  [trajectory options of the scenario: stabilize --target X Y --transition S;
 #                   circle, circle-slow --radius M --omega RAD_S; figure8 --size M --omega RAD_S;
-#                   square --side M --period S; wander --path-seed N --amplitude M --bandwidth HZ]
+#                   square --side M --period S; wander, excite --path-seed N --amplitude M --bandwidth HZ]
 #
 # The trajectory options go to the reference node as its parameters; another scenario's option or
 # a path that leaves the plate is an error before anything starts (exit 2; docs/graph.md).

@@ -140,12 +140,20 @@ def run(
         'position': np.full((n, 2), np.nan),
         'velocity': np.full((n, 2), np.nan),
         'reference': np.zeros((n, 2)),
+        'reference_stack': np.zeros((n, 2, 5)),  #: (x_d, ..., x_d'''') per axis
         'plate_angle': np.zeros((n, 2)),
         'tau': np.zeros((n, 2)),
         'tau_afl': np.zeros((n, 2)),
         'tau_nn': np.zeros((n, 2)),
         'gains': np.zeros((n, 2, 3)),
         'nn_active': np.zeros((n, 2), bool),
+        # what the node graph's bag holds (run_bag): the ball as measured (its sample time, the
+        # profile's noise and delay), the plate rates, the torque the plate got over the last step
+        'ball_stamp': np.zeros(n),
+        'ball_position': np.full((n, 2), np.nan),
+        'ball_velocity': np.full((n, 2), np.nan),
+        'plate_rate': np.zeros((n, 2)),
+        'effort_applied': np.zeros((n, 2)),
     }
     diverged_at = None
     last_report = time.monotonic()
@@ -154,9 +162,12 @@ def run(
         # k * 10_000_000 * 1e-9 differ in the last bit for some k, and so would every sample after)
         t = (k * period_ns) * 1e-9
         q, qd = sim.q, sim.qd
-        _, pos, vel = sensor.measure(t, q[:2], qd[:2])
+        t_meas, pos, vel = sensor.measure(t, q[:2], qd[:2])
         ref = trajectory.sample(t)
         s['t'][k], s['position'][k], s['velocity'][k] = t, q[:2], qd[:2]
+        s['ball_stamp'][k], s['ball_position'][k], s['ball_velocity'][k] = t_meas, pos, vel
+        s['plate_rate'][k], s['effort_applied'][k] = qd[2:], sim.tau_applied
+        s['reference_stack'][k] = ref
         s['reference'][k], s['plate_angle'][k] = ref[:, 0], q[2:]
         if diverged(q):
             diverged_at = k
@@ -344,6 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
     p.add_argument('--json', action='store_true', help='print the metrics as JSON (last line)')
     p.add_argument('--out', help='directory for metrics.json and figures')
+    p.add_argument('--bag', help='also write the run as the node graph records it (MCAP; ballplate_bringup.run_bag)')
     p.add_argument('--quiet', action='store_true', help='no progress on stderr')
     return p
 
@@ -403,6 +415,23 @@ def main(argv=None) -> int:
 
         for path in plot_run(result.series, m, out):
             print(f'wrote {path}', file=sys.stderr)
+    if args.bag:
+        from ballplate_bringup.graphs import trajectory_metadata
+        from ballplate_bringup.run_bag import write_bag
+
+        metadata = {
+            'scenario': scenario.name,
+            'controller': args.controller,
+            'profile': args.profile if not args.plant_params else f'plant-params:{Path(args.plant_params).name}',
+            'seed': str(args.seed),
+            'duration': str(scenario.duration_s),
+            'recorded_by': 'experiment',
+        }
+        for item in trajectory_metadata(trajectory_overrides(args, base)):
+            key, value = item.split('=', 1)
+            metadata[key] = value
+        write_bag(args.bag, result.series, metadata)
+        print(f'wrote {args.bag}', file=sys.stderr)
     if args.json:
         print(json.dumps(m))
     return 1 if m.get('diverged') else 0

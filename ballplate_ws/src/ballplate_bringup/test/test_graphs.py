@@ -279,7 +279,7 @@ def test_no_census_on_request():
     [
         (
             dict(scenario='spiral'),
-            "unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square, wander)",
+            "unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square, wander, excite)",
         ),
         (dict(controller='pid'), "unknown controller 'pid' (afl, aflnn, adaptive)"),
         (dict(profile='real'), "unknown profile 'real' (ideal, hardware)"),
@@ -376,7 +376,7 @@ def test_cli_errors_are_one_line_and_exit_2(capsys, tmp_path):
     for argv, message in [
         (
             ['sim', '--scenario', 'spiral'],
-            "sim.sh: error: unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square, wander)",
+            "sim.sh: error: unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square, wander, excite)",
         ),
         (['hw', '--emulated', '--controller', 'pid'], "hw.sh: error: unknown controller 'pid' (afl, aflnn, adaptive)"),
         (['sim', '--seed', '-1'], 'sim.sh: error: --seed must be a non-negative integer'),

@@ -63,6 +63,9 @@ class PlantParams:
     level_offset_x: float = 0.0  #: true theta_x minus its reading at the level plate, rad
     level_offset_y: float = 0.0  #: true theta_y minus its reading, rad
     actuator_time_constant: float = 0.0  #: first-order lag of the delivered plate torque, s (0 = none)
+    #: delivered / commanded plate torque of the actuators (1: eq. 53 and the linkage exact; a motor
+    #: whose torque constant differs from eq. 53's 1.3 N m/A by a factor k delivers k x the command)
+    torque_scale: float = 1.0
     torque_limit: float = math.inf  #: saturation of the commanded plate torque, N m
     motor_chain: bool = False  #: plate torque -> linkage -> eq. 53 current (2.69 mA units, clamped) -> torque
     current_limit: float = 1193 * CURRENT_UNIT_A  #: motor current limit used by the chain, A
@@ -97,7 +100,7 @@ class PlantParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'plant parameter {name!r} must be finite and >= 0, got {value!r}')
-        for name in ('rolling_resistance_speed', 'joint_friction_speed', 'current_limit'):
+        for name in ('rolling_resistance_speed', 'joint_friction_speed', 'current_limit', 'torque_scale'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'plant parameter {name!r} must be finite and > 0, got {value!r}')
@@ -167,6 +170,7 @@ class PlantParams:
             and self.level_offset_x == 0.0
             and self.level_offset_y == 0.0
             and self.actuator_time_constant == 0.0
+            and self.torque_scale == 1.0
             and math.isinf(self.torque_limit)
             and not self.motor_chain
             and math.isinf(self.angle_limit)

@@ -175,6 +175,22 @@ SCENARIOS: dict[str, Scenario] = {
         description='band-limited random path, components up to 0.5 Hz summing to 0.06 m per axis, seed 0',
         options=('path_seed', 'amplitude', 'bandwidth'),
     ),
+    # Issue 15's excitation for identification (scripts/identify.sh, docs/identification.md): a
+    # wander path with its own defaults, faster and longer than the study's, so that the ball rolls
+    # at many speeds in both directions over much of the plate and the plate accelerates both ways
+    # (inertia, friction and offsets then act in rows the fit can tell apart), while the ball stays
+    # within 0.07 m of the centre and the tilt far inside the driver's 0.25 rad limit. Measured
+    # peaks with AFL on the hardware profile: docs/identification.md.
+    'excite': Scenario(
+        name='excite',
+        trajectory='wander',
+        trajectory_params={'path_seed': 15, 'amplitude': 0.07, 'bandwidth': 1.0},
+        duration_s=60.0,
+        steady_state_from_s=5.0,
+        metric_kind='trajectory',
+        description='excitation for identification: wander path, components up to 1 Hz summing to 0.07 m, 60 s',
+        options=('path_seed', 'amplitude', 'bandwidth'),
+    ),
 }
 
 

@@ -14,7 +14,8 @@ Per step, the commanded plate torque goes through (each stage off in ``PlantPara
    -> motor torque via the linkage at the current plate angles -> current by eq. 53 inverted ->
    2.69 mA register units clamped at the current limit (counter 'current_clamped') -> delivered
    current -> eq. 53 forward -> plate torque;
-3. a first-order lag of time constant ``actuator_time_constant``, solved exactly for the held
+3. the actuators' torque scale ``torque_scale`` (delivered / commanded; 1 in every shipped set);
+4. a first-order lag of time constant ``actuator_time_constant``, solved exactly for the held
    target; the torque held during the step is the lag's average over the step (``tau_applied``).
 
 Then the plant (``plant.accel_kernel``, including friction and levelling offset) advances by one
@@ -179,12 +180,13 @@ class PlantSim:
         saturated = np.abs(tau) > limit
         tau = np.clip(tau, -limit, limit)
         self._events['torque_saturated'] += int(np.count_nonzero(saturated)) * int(n_steps)
+        scale = self.params.torque_scale
         if self._actuation is None:
-            self._integrate(tau[0], tau[1], int(n_steps))
+            self._integrate(scale * tau[0], scale * tau[1], int(n_steps))
         else:
             for _ in range(int(n_steps)):
                 target_x, target_y = self._motor_chain(tau)
-                self._integrate(target_x, target_y, 1)
+                self._integrate(scale * target_x, scale * target_y, 1)
 
     def _integrate(self, target_x: float, target_y: float, n: int) -> None:
         if n == 0:

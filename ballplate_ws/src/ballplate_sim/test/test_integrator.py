@@ -164,6 +164,17 @@ def test_actuator_lag_is_the_exact_first_order_response():
     assert sim.tau_applied[0] == 0.0
 
 
+def test_torque_scale_multiplies_the_delivered_torque_after_the_chain():
+    sim = PlantSim(PAPER.replace(torque_scale=0.8))
+    sim.step([0.25, -0.5])
+    np.testing.assert_array_equal(sim.tau_applied, [0.2, -0.4])
+    chained = PlantSim(PAPER.replace(motor_chain=True, torque_scale=0.8))
+    chained.step([0.0, 0.3])
+    # the chain's 0.301555 N m of the hand computation below, times 0.8
+    assert chained.tau_applied[1] == pytest.approx(0.8 * (1.3 * 126 * 2.69e-3 - 0.32) / 0.4, rel=1e-12)
+    assert not PAPER.replace(torque_scale=0.8).ideal
+
+
 def test_motor_chain_round_trip_equals_hand_values_and_actuation():
     sim = PlantSim(PAPER.replace(motor_chain=True))
     sim.step([0.0, 0.3])

@@ -27,6 +27,9 @@
       level_offset_y: -0.0210
       # current loop + PWM + 100 Hz bus: first-order lag of the delivered torque
       actuator_time_constant: 0.004
+      # delivered / commanded torque: eq. 53 taken as exact (no measurement says otherwise;
+      # scripts/identify.sh estimates it from a rig's bags, docs/identification.md)
+      torque_scale: 1.0
       # XM430-W210 stall torque 3.0 N m at 12 V through l/d = 2.5
       torque_limit: 7.5
       # linkage + eq. 53 inverse, 2.69 mA units, Current Limit 1193 units
