@@ -8,14 +8,15 @@
 #
 #   scripts/hw.sh [--scenario stabilize|circle|circle-slow|figure8|square|wander|excite] [--controller afl|aflnn]
 #                 [--duration S] [--seed N] [--params FILE] [--out DIR] [--dry-run]
-#                 [--port DEV] [--camera-device DEV] [--emulated [--profile ideal|hardware]]
+#                 [--port DEV] [--camera-device DEV] [--emulated [--profile ideal|hardware] [--plant-params FILE]]
+#                 [--design-params FILE: the controllers' design model, e.g. scripts/identify.sh's plant.yaml]
 #                 [--view|--view-steer: the viewer, as sim.sh's (docs/viewer.md)]
 #                 [trajectory options of the scenario, as sim.sh's: --target X Y --transition S,
 #                  --radius M --omega RAD_S, --size M --omega RAD_S, --side M --period S,
 #                  --path-seed N --amplitude M --bandwidth HZ]
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-for arg; do case "$arg" in -h|--help) sed -n '2,15p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0;; esac; done
+for arg; do case "$arg" in -h|--help) sed -n '2,16p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0;; esac; done
 loop_nice="${BALLPLATE_LOOP_NICE:--10}"
 
 "$repo/scripts/setup.sh"

@@ -6,6 +6,7 @@
 #
 #   scripts/sim.sh [--scenario stabilize|circle|circle-slow|figure8|square|wander|excite] [--controller afl|aflnn|adaptive]
 #                  [--duration S] [--realtime] [--profile ideal|hardware] [--seed N]
+#                  [--plant-params FILE] [--design-params FILE]
 #                  [--params FILE] [--out DIR] [--dry-run]
 #                  [--camera|--camera-open-loop [--camera-config FILE] [--record-images]]
 #                  [--view|--view-steer]
@@ -24,12 +25,15 @@
 # ball/state and the estimates go to vision/ball/state (recorded): the tracker judged against the
 # truth without steering it (in lockstep the simulator still waits for each period's estimate, so
 # the vision node keeps up; in real time nothing waits for it).
+# --plant-params FILE: the simulated plate's parameters from a plant YAML (the runner's format, e.g.
+# what scripts/identify.sh wrote) over the --profile's; --design-params FILE: the controllers'
+# design model from one (default: the paper's). Both checked before anything starts.
 # --view: the viewer serves the run live to Foxglove (ws://127.0.0.1:8765, printed once it listens;
 # docs/viewer.md); --view-steer: the same, and its clients may publish goals on reference/goal and
 # set the reference's trajectory parameters.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-for arg; do case "$arg" in -h|--help) sed -n '2,29p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0;; esac; done
+for arg; do case "$arg" in -h|--help) sed -n '2,33p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0;; esac; done
 
 "$repo/scripts/setup.sh"
 # shellcheck disable=SC1091

@@ -333,7 +333,8 @@ def test_dry_run_of_the_lockstep_graph_is_what_sim_sh_always_started(tmp_path):
     [
         (
             ['--scenario', 'spiral'],
-            "sim.sh: error: unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square, wander, excite)",
+            "sim.sh: error: unknown scenario 'spiral' "
+            '(stabilize, circle, circle-slow, figure8, square, wander, excite)',
         ),
         (
             ['--scenario', 'figure8', '--radius', '0.05'],

@@ -2,12 +2,14 @@
 choose (ballplate_bringup.graphs), printed for bash.
 
     python -m ballplate_bringup.graph_cli sim [--scenario S] [--controller C] [--duration S]
-        [--realtime] [--profile P] [--seed N] [--params FILE] [--out DIR] [--dry-run]
+        [--realtime] [--profile P] [--plant-params FILE] [--design-params FILE] [--seed N]
+        [--params FILE] [--out DIR] [--dry-run]
         [--camera|--camera-open-loop [--camera-config FILE] [--record-images]] [--view|--view-steer]
         [TRAJECTORY OPTIONS]
     python -m ballplate_bringup.graph_cli hw [--scenario S] [--controller C] [--duration S]
         [--seed N] [--params FILE] [--out DIR] [--dry-run] [--port DEV] [--camera-device DEV]
-        [--emulated [--profile P]] [--view|--view-steer] [TRAJECTORY OPTIONS]
+        [--emulated [--profile P] [--plant-params FILE]] [--design-params FILE] [--view|--view-steer]
+        [TRAJECTORY OPTIONS]
 
 The trajectory options are the headless runner's (ballplate_bringup.experiment: --target X Y,
 --transition, --radius, --omega, --size, --side, --period, those the scenario takes), passed to
@@ -64,6 +66,8 @@ def _parser(family: str) -> argparse.ArgumentParser:
     ap.add_argument('--out', default='')
     ap.add_argument('--dry-run', action='store_true')
     ap.add_argument('--profile', default=None)
+    ap.add_argument('--plant-params', default='')
+    ap.add_argument('--design-params', default='')
     ap.add_argument('--view', action='store_const', const='watch', dest='view', default='')
     ap.add_argument('--view-steer', action='store_const', const='steer', dest='view')
     if family == 'sim':
@@ -100,6 +104,21 @@ def _file(path: str, what: str) -> str:
     if not Path(path).is_file():
         raise UsageError(f"{what} '{path}' not found")
     return str(Path(path).absolute())
+
+
+def _plant_file(path: str, option: str) -> str:
+    """A plant YAML (ballplate_common.params format) that PlantParams reads, absolute; '' if none.
+    An unknown or out-of-range key is an error before anything starts."""
+    if not path:
+        return ''
+    path = _file(path, f'{option} file')
+    from ballplate_common.params import PlantParams
+
+    try:
+        PlantParams.from_yaml(path)
+    except (ValueError, TypeError, OSError) as exc:
+        raise UsageError(f'{option} {path}: {exc}') from None
+    return path
 
 
 def check_params_file(path: str) -> list[str]:
@@ -170,6 +189,8 @@ def build(family: str, argv: Sequence[str], env: Mapping[str, str] | None = None
         raise UsageError('--seed must be a non-negative integer')
     census = environ.get('BALLPLATE_EXPECTED_NODES', '1') == '1'
     params = _file(opts.params, 'parameter file')
+    plant_params = _plant_file(opts.plant_params, '--plant-params')
+    design_params = _plant_file(opts.design_params, '--design-params')
     notes: list[str] = []
     common = dict(
         scenario=opts.scenario,
@@ -179,6 +200,8 @@ def build(family: str, argv: Sequence[str], env: Mapping[str, str] | None = None
         params=params,
         census=census,
         trajectory=trajectory_options(opts),
+        plant_params=plant_params,
+        design_params=design_params,
     )
     if family == 'sim':
         camera_config = _file(opts.camera_config, 'camera config') if opts.camera else opts.camera_config

@@ -348,9 +348,11 @@ def controller_node(
     scenario: str = '',
     trajectory: Mapping[str, Any] | None = None,
     duration: str = '',
+    design_params: str = '',
 ) -> Node:
-    """One axis's controller. Mode adaptive also takes the reference node's scenario and shape
-    parameters and the run's duration (its table is built along that trajectory)."""
+    """One axis's controller (`design_params`: a plant YAML, its design model). Mode adaptive
+    also takes the reference node's scenario and shape parameters and the run's duration (its
+    table is built along that trajectory)."""
     # the axis quoted: a bare y is YAML's true
     args: tuple[Arg, ...] = (
         ('-r', f'__node:=controller_{axis}'),
@@ -361,6 +363,8 @@ def controller_node(
     reads: tuple[str, ...] = (itf.TOPIC_BALL_STATE, itf.TOPIC_REFERENCE.format(axis=axis), itf.TOPIC_JOINT_STATES)
     if mode == 'adaptive':
         args += (p('scenario', scenario),) + trajectory_params(trajectory or {}) + (p('duration', duration),)
+    if design_params:  # its own file after the user's --params: the design model's plant.* win
+        args += (('--params-file', design_params),)
     return Node(
         f'controller_{axis}',
         'ballplate_control',
@@ -412,6 +416,8 @@ def _metadata(
     seed: int,
     extra: str = '',
     trajectory: Mapping[str, Any] | None = None,
+    plant_params: str = '',
+    design_params: str = '',
 ) -> Arg:
     return p(
         'run_metadata',
@@ -419,6 +425,8 @@ def _metadata(
             [f'scenario={scenario}', f'controller={controller}', f'profile={profile}', f'seed={seed}']
             + ([extra] if extra else [])
             + trajectory_metadata(trajectory or {})
+            + ([f'plant_params={plant_params}'] if plant_params else [])
+            + ([f'design_params={design_params}'] if design_params else [])
         ),
     )
 
@@ -469,10 +477,13 @@ def sim_graph(
     wait_lists: bool | None = None,
     trajectory: Mapping[str, Any] | None = None,
     view: str = '',
+    plant_params: str = '',
+    design_params: str = '',
 ) -> Graph:
-    """The simulated graph of sim.sh: `camera` '' (sim), 'loop' (sim-camera) or 'open-loop';
-    `trajectory`: the scenario's trajectory options for the reference node (checked by graph_cli);
-    `view` '' (none), 'watch' (--view: the viewer) or 'steer' (--view-steer: its clients may publish
+    """The simulated graph of sim.sh (`plant_params`: a plant YAML for the simulator over its
+    profile, `design_params`: one for the controllers' design model): `camera` '' (sim), 'loop'
+    (sim-camera) or 'open-loop'; `trajectory`: the scenario's trajectory options for the reference
+    node (checked by graph_cli); `view` '' (none), 'watch' (--view: the viewer) or 'steer' (--view-steer: its clients may publish
     goals)."""
     choose('viewer mode', view, VIEW_MODES)
     choose('scenario', scenario, tuple(SCENARIOS))
@@ -491,7 +502,7 @@ def sim_graph(
     common = (p('use_sim_time', 'true' if lockstep else 'false'),) + ((('--params-file', params),) if params else ())
 
     nodes = [reference_node(scenario, trajectory)] + [
-        controller_node(axis, controller, seed, scenario, trajectory, duration) for axis in itf.AXES
+        controller_node(axis, controller, seed, scenario, trajectory, duration, design_params) for axis in itf.AXES
     ]
     # the simulator: its own wall clock; the truth on ground_truth/ball/state (published only where
     # ball/state is not the truth, but its writer is always there)
@@ -526,6 +537,8 @@ def sim_graph(
             vision_args.append(p('camera_config', camera_config))
         nodes.append(vision_node(vision_args, frames=True))
     tail += (p('time_mode', 'lockstep' if lockstep else 'realtime'),)
+    if plant_params:  # after the user's --params (common): the plant file's plant.* win
+        tail += (('--params-file', plant_params),)
     if controller == 'adaptive':
         # a fit holds the sample it is due at for its fit and re-solve (about a second, docs/controller.md)
         tail += (p('command_timeout', ADAPTIVE_COMMAND_TIMEOUT_S),)
@@ -550,7 +563,7 @@ def sim_graph(
         nodes,
         common,
         out,
-        _metadata(scenario, controller, profile, seed, metadata_extra, trajectory),
+        _metadata(scenario, controller, profile, seed, metadata_extra, trajectory, plant_params, design_params),
         record_images,
         gate=True,
         census=census,
@@ -583,8 +596,11 @@ def hw_graph(
     census: bool = True,
     trajectory: Mapping[str, Any] | None = None,
     view: str = '',
+    plant_params: str = '',
+    design_params: str = '',
 ) -> Graph:
-    """The hardware graph of hw.sh (`emulated`: the XM430 emulator and a simulated plate on a pty
+    """The hardware graph of hw.sh (`plant_params`: the emulated plate's plant YAML, --emulated
+    only; `design_params`: the controllers' design model) (`emulated`: the XM430 emulator and a simulated plate on a pty
     instead of the motors and the camera). The driver starts last and stops first. `view` as
     sim_graph's (hw.sh --view, --view-steer)."""
     choose('viewer mode', view, VIEW_MODES)
@@ -594,7 +610,11 @@ def hw_graph(
         raise GraphError(ADAPTIVE_LOCKSTEP_ONLY)
     duration = _duration(scenario, duration)
     common = (p('use_sim_time', 'false'),) + ((('--params-file', params),) if params else ())
-    nodes = [reference_node(scenario, trajectory)] + [controller_node(axis, controller, seed) for axis in itf.AXES]
+    nodes = [reference_node(scenario, trajectory)] + [
+        controller_node(axis, controller, seed, design_params=design_params) for axis in itf.AXES
+    ]
+    if plant_params and not emulated:
+        raise GraphError('--plant-params sets the simulated plate of --emulated; a hardware run has the real one')
     if emulated:
         plant = plant_set(profile or 'ideal')
         run_profile = f'emulated-{profile or "ideal"}'
@@ -610,8 +630,10 @@ def hw_graph(
                     p('register_report', f'{out}/{EMULATOR_REGISTERS}'),
                     p('profile', plant),
                     p('seed', seed),
-                ),
-                writes=(itf.TOPIC_BALL_STATE,) + ((itf.TOPIC_GROUND_TRUTH,) if _truth_differs(plant) else ()),
+                )
+                + ((('--params-file', plant_params),) if plant_params else ()),
+                writes=(itf.TOPIC_BALL_STATE,)
+                + ((itf.TOPIC_GROUND_TRUTH,) if plant_params or _truth_differs(plant) else ()),
                 loop=True,
             )
         )
@@ -650,7 +672,15 @@ def hw_graph(
         nodes,
         common,
         out,
-        _metadata(scenario, controller, run_profile, seed, trajectory=trajectory),
+        _metadata(
+            scenario,
+            controller,
+            run_profile,
+            seed,
+            trajectory=trajectory,
+            plant_params=plant_params,
+            design_params=design_params,
+        ),
         record_images=True,
         gate=False,
         census=census,

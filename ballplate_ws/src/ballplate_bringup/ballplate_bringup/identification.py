@@ -171,7 +171,9 @@ def _spans(mask: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:
 
 
 def _describe(spans: list[tuple[float, float]], why: str) -> str:
-    text = ', '.join(f'{a:.2f}-{b:.2f} s' for a, b in spans[:5]) + (f' and {len(spans) - 5} more' if len(spans) > 5 else '')
+    text = ', '.join(f'{a:.2f}-{b:.2f} s' for a, b in spans[:5]) + (
+        f' and {len(spans) - 5} more' if len(spans) > 5 else ''
+    )
     return f'{why}: {text}'
 
 
@@ -190,7 +192,9 @@ def extract(
         f'{itf.TOPIC_EFFORT_COMMAND}:{itf.JOINT_X}': 'the commands (plate_x)',
         f'{itf.TOPIC_EFFORT_COMMAND}:{itf.JOINT_Y}': 'the commands (plate_y)',
     }
-    absent = [f'{topic.split(":")[0]} ({what})' for topic, what in needed.items() if not len(run.series.get(topic, []) or [])]
+    absent = [
+        f'{topic.split(":")[0]} ({what})' for topic, what in needed.items() if not len(run.series.get(topic, []) or [])
+    ]
     if absent:
         raise IdentifyError(
             f'{name}: no messages on {", ".join(dict.fromkeys(absent))}; identification needs '
@@ -250,15 +254,15 @@ def extract(
         previous = commands[a - 1] if a > 0 and answered[a - 1] else commands[a]
         segments.append(Segment(tj[a : b + 1].copy(), states, rates, commands[a:b].copy(), previous.copy()))
     truth_series = run.series.get(itf.TOPIC_GROUND_TRUTH)
-    truth = _unique(truth_series.t, truth_series['p'])[:2] if truth_series is not None and len(truth_series) else None
-    data = Data(
-        name, period, segments, excluded, dict(run.metadata.get('ballplate', {})), float(tj[-1] - tj[0]), truth
-    )
+    truth = None
+    if truth_series is not None and len(truth_series):
+        t_truth, p_truth = _unique(truth_series.t, truth_series['p'])
+        truth = (t_truth, p_truth)
+    data = Data(name, period, segments, excluded, dict(run.metadata.get('ballplate', {})), float(tj[-1] - tj[0]), truth)
     if data.holds < min_holds:
         raise IdentifyError(
             f'{name}: {data.holds} usable holds ({data.holds * period:.1f} s); at least {min_holds} '
-            f'({min_holds * period:.1f} s) are needed'
-            + (f' ({"; ".join(excluded)})' if excluded else '')
+            f'({min_holds * period:.1f} s) are needed' + (f' ({"; ".join(excluded)})' if excluded else '')
         )
     return data
 
@@ -473,11 +477,24 @@ class Result:
             if name in self.free:
                 se = self.std_errors[name]
                 rows.append(
-                    {'name': name, 'value': getattr(self.params, name), 'std_error': se, 'start': getattr(self.start, name), 'identified': True}
+                    {
+                        'name': name,
+                        'value': getattr(self.params, name),
+                        'std_error': se,
+                        'start': getattr(self.start, name),
+                        'identified': True,
+                    }
                 )
             elif name in self.fixed:
                 rows.append(
-                    {'name': name, 'value': getattr(self.params, name), 'std_error': None, 'start': getattr(self.start, name), 'identified': False, 'why': self.fixed[name]}
+                    {
+                        'name': name,
+                        'value': getattr(self.params, name),
+                        'std_error': None,
+                        'start': getattr(self.start, name),
+                        'identified': False,
+                        'why': self.fixed[name],
+                    }
                 )
         return rows
 
@@ -516,7 +533,8 @@ def identify(
         raise IdentifyError('no bag to identify from')
     if fixed:
         try:
-            start = dataclasses.replace(start, **{k: float(v) for k, v in fixed.items()})
+            held_values: dict[str, Any] = {k: float(v) for k, v in fixed.items()}
+            start = dataclasses.replace(start, **held_values)
         except (ValueError, TypeError) as exc:
             raise IdentifyError(f'--fix: {exc}') from None
     names = tuple(n for n in PARAMETERS if n in free and n not in (fixed or {}))

@@ -87,7 +87,7 @@ def start_model(text: str) -> PlantParams:
         return PlantParams.named(text)
     path = Path(text)
     if not path.is_file():
-        raise IdentifyError(f"--start {text!r}: neither a named set ({', '.join(NAMED_SETS)}) nor a file")
+        raise IdentifyError(f'--start {text!r}: neither a named set ({", ".join(NAMED_SETS)}) nor a file')
     try:
         return PlantParams.from_yaml(path)
     except (ValueError, TypeError, OSError) as exc:
@@ -171,8 +171,11 @@ def report_dict(result: Result, data: Sequence[Data], validation: list[dict[str,
 
 
 def print_result(result: Result, out=sys.stdout) -> None:
-    print(f'fit RMS {result.rms:.4f} (start model {result.rms_start:.4f}), {result.holds} holds, '
-          f'{result.evaluations} model evaluations', file=out)
+    print(
+        f'fit RMS {result.rms:.4f} (start model {result.rms_start:.4f}), {result.holds} holds, '
+        f'{result.evaluations} model evaluations',
+        file=out,
+    )
     print(f'{"parameter":24s} {"value":>12s} {"std error":>10s} {"start":>12s}', file=out)
     for row in result.table():
         se = f'{row["std_error"]:.3g}' if row['identified'] else '-'
@@ -222,8 +225,12 @@ def closed_loop(params: PlantParams, data: Data) -> dict[str, Any] | None:
         return None
     scenario, controller, seed = found
     result = run(scenario, controller, seed=seed, plant=params)
-    return {'t': result.series['t'], 'position': result.series['position'], 'scenario': scenario.name,
-            'controller': controller}
+    return {
+        't': result.series['t'],
+        'position': result.series['position'],
+        'scenario': scenario.name,
+        'controller': controller,
+    }
 
 
 def validate(result: Result, data: Data, window: float) -> dict[str, Any]:
@@ -292,7 +299,9 @@ def plot_validation(entry: dict[str, Any], path: Path) -> str:
     if 'prediction' in curves:
         tp, predicted, measured = curves['prediction']
         err = np.linalg.norm(predicted - measured, axis=-1) * 1e3
-        axes[2].plot(tp, err, 'C0.', ms=2, label=f'identified (RMS {entry.get("prediction_rms_mm_identified", 0):.2f} mm)')
+        axes[2].plot(
+            tp, err, 'C0.', ms=2, label=f'identified (RMS {entry.get("prediction_rms_mm_identified", 0):.2f} mm)'
+        )
         axes[2].set_ylabel(f'open-loop error after {entry["window_s"]:.2f} s (mm)')
         axes[2].legend(loc='upper right', fontsize=7)
     axes[2].set_xlabel('t (s)')
@@ -303,7 +312,9 @@ def plot_validation(entry: dict[str, Any], path: Path) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='identify', description=__doc__.split('\n\n')[0])
     p.add_argument('bags', nargs='+', metavar='BAG')
-    p.add_argument('--params', help=f'parameters to identify, comma-separated (default: all of {", ".join(PARAMETERS)})')
+    p.add_argument(
+        '--params', help=f'parameters to identify, comma-separated (default: all of {", ".join(PARAMETERS)})'
+    )
     p.add_argument('--fix', action='append', metavar='NAME=VALUE', help='hold a parameter at a measured value')
     p.add_argument('--start', default='hardware', help=f'start model: {", ".join(NAMED_SETS)} or a plant YAML')
     p.add_argument('--validate', nargs='+', default=[], metavar='BAG', help='held-out runs to validate on')
@@ -325,13 +336,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         free = parse_params(args.params)
         fixed = parse_fix(args.fix)
         start = start_model(args.start)
+        try:
+            start.replace(**fixed)  # a held value PlantParams refuses is bad input
+        except (ValueError, TypeError) as exc:
+            raise IdentifyError(f'--fix: {exc}') from None
         data = [load(b) for b in args.bags]
         held_out = [load(b) for b in args.validate]
     except IdentifyError as exc:
         print(f'identify: error: {exc}', file=sys.stderr)
         return 2
     for d in [*data, *held_out]:
-        print(f'{d.source}: {d.holds} usable holds in {len(d.segments)} segment(s) of {d.duration:.1f} s', file=sys.stderr)
+        print(
+            f'{d.source}: {d.holds} usable holds in {len(d.segments)} segment(s) of {d.duration:.1f} s', file=sys.stderr
+        )
         for line in d.excluded:
             print(f'  excluded: {line}', file=sys.stderr)
     try:

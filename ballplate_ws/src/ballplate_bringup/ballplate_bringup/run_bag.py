@@ -14,7 +14,7 @@ that reads a run needs them.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +35,18 @@ TOPICS = {
 }
 
 
-def write_bag(path: str | Path, series: Mapping[str, np.ndarray], metadata: Mapping[str, str]) -> int:
+def write_bag(
+    path: str | Path, series: Mapping[str, np.ndarray], metadata: Mapping[str, str], leave_out: Collection[str] = ()
+) -> int:
     """Write a run's series (experiment.RunResult.series) to an MCAP bag at `path`; returns the
     number of messages. `metadata`: the 'ballplate' record (scenario, controller, profile, seed,
-    trajectory options), as the graph's recorder writes it."""
+    trajectory options), as the graph's recorder writes it; `leave_out`: topics not to write (a
+    test's incomplete bag)."""
     writer = BagWriter(path)
     channels = {
         topic: writer.add_topic(topic, type_name, full_message_definition(type_name))
         for topic, type_name in TOPICS.items()
+        if topic not in leave_out
     }
     writer.add_metadata('ballplate', dict(metadata))
     joints = (itf.JOINT_X, itf.JOINT_Y)
@@ -52,8 +56,9 @@ def write_bag(path: str | Path, series: Mapping[str, np.ndarray], metadata: Mapp
 
     def put(topic: str, data: bytes, stamp_ns: int) -> None:
         nonlocal count
-        writer.write(channels[topic], data, stamp_ns)
-        count += 1
+        if topic not in leave_out:
+            writer.write(channels[topic], data, stamp_ns)
+            count += 1
 
     try:
         for k in range(n):
@@ -68,7 +73,11 @@ def write_bag(path: str | Path, series: Mapping[str, np.ndarray], metadata: Mapp
                     stamp,
                 )
             if np.all(np.isfinite(series['ball_position'][k])):
-                put('/' + itf.TOPIC_BALL_STATE, odometry(ball_stamp, series['ball_position'][k], series['ball_velocity'][k]), stamp)
+                put(
+                    '/' + itf.TOPIC_BALL_STATE,
+                    odometry(ball_stamp, series['ball_position'][k], series['ball_velocity'][k]),
+                    stamp,
+                )
             put('/' + itf.TOPIC_GROUND_TRUTH, odometry(stamp, series['position'][k], series['velocity'][k]), stamp)
             put(
                 '/' + itf.TOPIC_JOINT_STATES,

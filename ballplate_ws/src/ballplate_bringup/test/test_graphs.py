@@ -376,7 +376,8 @@ def test_cli_errors_are_one_line_and_exit_2(capsys, tmp_path):
     for argv, message in [
         (
             ['sim', '--scenario', 'spiral'],
-            "sim.sh: error: unknown scenario 'spiral' (stabilize, circle, circle-slow, figure8, square, wander, excite)",
+            "sim.sh: error: unknown scenario 'spiral' "
+            '(stabilize, circle, circle-slow, figure8, square, wander, excite)',
         ),
         (['hw', '--emulated', '--controller', 'pid'], "hw.sh: error: unknown controller 'pid' (afl, aflnn, adaptive)"),
         (['sim', '--seed', '-1'], 'sim.sh: error: --seed must be a non-negative integer'),

@@ -179,16 +179,16 @@ SCENARIOS: dict[str, Scenario] = {
     # wander path with its own defaults, faster and longer than the study's, so that the ball rolls
     # at many speeds in both directions over much of the plate and the plate accelerates both ways
     # (inertia, friction and offsets then act in rows the fit can tell apart), while the ball stays
-    # within 0.07 m of the centre and the tilt far inside the driver's 0.25 rad limit. Measured
+    # within 0.06 m of the centre and the tilt inside the driver's 0.25 rad limit. Measured
     # peaks with AFL on the hardware profile: docs/identification.md.
     'excite': Scenario(
         name='excite',
         trajectory='wander',
-        trajectory_params={'path_seed': 15, 'amplitude': 0.07, 'bandwidth': 1.0},
+        trajectory_params={'path_seed': 16, 'amplitude': 0.06, 'bandwidth': 1.0},
         duration_s=60.0,
         steady_state_from_s=5.0,
         metric_kind='trajectory',
-        description='excitation for identification: wander path, components up to 1 Hz summing to 0.07 m, 60 s',
+        description='excitation for identification: wander path, components up to 1 Hz summing to 0.06 m, 60 s',
         options=('path_seed', 'amplitude', 'bandwidth'),
     ),
 }

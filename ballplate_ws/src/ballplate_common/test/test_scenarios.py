@@ -8,7 +8,7 @@ NO = '<scenario> has no trajectory parameter'
 
 
 def test_the_new_scenarios_and_their_options():
-    assert list(SCENARIOS) == ['stabilize', 'circle', 'circle-slow', 'figure8', 'square', 'wander']
+    assert list(SCENARIOS) == ['stabilize', 'circle', 'circle-slow', 'figure8', 'square', 'wander', 'excite']
     assert get_scenario('figure8').options == ('size', 'omega')
     assert get_scenario('square').options == ('side', 'period')
     # a generic path: no radial metrics
