@@ -483,8 +483,8 @@ def sim_graph(
     """The simulated graph of sim.sh (`plant_params`: a plant YAML for the simulator over its
     profile, `design_params`: one for the controllers' design model): `camera` '' (sim), 'loop'
     (sim-camera) or 'open-loop'; `trajectory`: the scenario's trajectory options for the reference
-    node (checked by graph_cli); `view` '' (none), 'watch' (--view: the viewer) or 'steer' (--view-steer: its clients may publish
-    goals)."""
+    node (checked by graph_cli); `view` '' (none), 'watch' (--view: the viewer) or 'steer'
+    (--view-steer: its clients may publish goals)."""
     choose('viewer mode', view, VIEW_MODES)
     choose('scenario', scenario, tuple(SCENARIOS))
     choose('controller', controller, CONTROLLERS)

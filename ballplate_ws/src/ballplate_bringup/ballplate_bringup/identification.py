@@ -108,6 +108,21 @@ FIX_ORDER = (
 )
 
 
+def drawn_plant(seed: int, spread: float = 0.3, base: PlantParams | None = None) -> PlantParams:
+    """A plate nobody measured, for the ground truth test and bench/bench_identify.py: `base`
+    (default the hardware profile) with every identifiable parameter multiplied by a factor drawn
+    in [1 - spread, 1 + spread], the levelling offsets with a random sign."""
+    rng = np.random.default_rng(seed)
+    base = base if base is not None else PlantParams.named('hardware')
+    values = {}
+    for name in PARAMETERS:
+        value = getattr(base, name) * rng.uniform(1.0 - spread, 1.0 + spread)
+        if name.startswith('level_offset'):
+            value = abs(value) * rng.choice((-1.0, 1.0))
+        values[name] = float(value)
+    return base.replace(**values)
+
+
 class IdentifyError(ValueError):
     """Input the identification cannot use, or a fit that failed: a message for the user."""
 

@@ -3,6 +3,7 @@ topics, message types and stamps as ``scripts/sim.sh``'s ``run.mcap`` (docs/reco
 that whatever reads a graph's bag (analyze.sh, identify.sh, replay) reads this one alike.
 
     experiment excite --controller afl --plant-params plant.yaml --bag excite.mcap
+    record_run('excite.mcap', plant, 'excite', seed=1)      # the same from Python
 
 Stamps are the graph's: a control instant t_k = k T on plate/joint_states (position, velocity
 and the torque the plate got over the last plant step, as the simulator publishes it), the
@@ -100,3 +101,13 @@ def write_bag(
     finally:
         writer.finish()
     return count
+
+
+def record_run(path: str | Path, plant, scenario: str, seed: int = 0, controller: str = 'afl') -> str:
+    """A headless run of `scenario` on `plant` (PlantParams) written as the graph's bag; its path."""
+    from ballplate_bringup.experiment import run
+    from ballplate_common.scenarios import get_scenario
+
+    result = run(get_scenario(scenario), controller, seed=seed, plant=plant)
+    write_bag(path, result.series, {'scenario': scenario, 'controller': controller, 'seed': str(seed)})
+    return str(path)

@@ -12,45 +12,20 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from ballplate_bringup import identify as cli
-from ballplate_bringup.experiment import run
-from ballplate_bringup.identification import PARAMETERS
-from ballplate_bringup.run_bag import write_bag
+from ballplate_bringup.identification import PARAMETERS, drawn_plant
+from ballplate_bringup.run_bag import record_run
 from ballplate_common.params import PlantParams
-from ballplate_common.scenarios import get_scenario
 
 pytestmark = pytest.mark.slow
 
 
-def drawn_plant(seed: int) -> PlantParams:
-    """The hardware profile with every identifiable parameter moved by a factor in [0.7, 1.3]
-    (offsets with a random sign): the 'plate nobody measured'."""
-    rng = np.random.default_rng(seed)
-    base = PlantParams.named('hardware')
-    values = {}
-    for name in PARAMETERS:
-        factor = rng.uniform(0.7, 1.3)
-        value = getattr(base, name) * factor
-        if name.startswith('level_offset'):
-            value = abs(value) * rng.choice((-1.0, 1.0))
-        values[name] = value
-    return base.replace(**values)
-
-
-def record(path, plant, scenario, seed):
-    sc = get_scenario(scenario)
-    result = run(sc, 'afl', seed=seed, plant=plant)
-    write_bag(path, result.series, {'scenario': scenario, 'controller': 'afl', 'seed': str(seed)})
-    return str(path)
-
-
 def test_a_drawn_plate_is_identified_from_its_bags(tmp_path, capsys):
     truth = drawn_plant(15)
-    excite = record(tmp_path / 'excite.mcap', truth, 'excite', seed=1)
-    circle = record(tmp_path / 'circle.mcap', truth, 'circle-slow', seed=2)
+    excite = record_run(tmp_path / 'excite.mcap', truth, 'excite', seed=1)
+    circle = record_run(tmp_path / 'circle.mcap', truth, 'circle-slow', seed=2)
     out = tmp_path / 'plant.yaml'
     argv = [excite, '--fix', f'm_b={truth.m_b!r}', '--fix', f'r={truth.r!r}', '--validate', circle]
     assert cli.main([*argv, '--out', str(out), '--json']) == 0
