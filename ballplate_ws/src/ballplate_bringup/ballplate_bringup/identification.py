@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.signal import butter, filtfilt, lfilter
+from scipy.signal import butter, filtfilt
 
 from ballplate_common import interfaces as itf
 from ballplate_common.dynamics import model_accelerations
@@ -223,14 +223,14 @@ def extract(
     ball = run.series[itf.TOPIC_BALL_STATE]
     tb, pb, vb = _unique(ball.t, ball['p'], ball['v'])
     # the ball at each joint instant, linearly between the two ball samples around it, when they
-    # are at most 1.5 ball periods apart (else the ball was lost there)
+    # are at most 2.5 ball periods apart (one late or lost sample bridged; else the ball was lost)
     ball_period = float(np.median(np.diff(tb))) if tb.size > 1 else period
     idx = np.searchsorted(tb, tj)
     lo, hi = np.clip(idx - 1, 0, tb.size - 1), np.clip(idx, 0, tb.size - 1)
     exact = (hi < tb.size) & (np.abs(tb[hi] - tj) < 1e-6)
     lo = np.where(exact, hi, lo)
     gap = tb[hi] - tb[lo]
-    seen = exact | ((tb[lo] <= tj) & (tb[hi] >= tj) & (gap > 0) & (gap <= 1.5 * ball_period + 1e-9))
+    seen = exact | ((tb[lo] <= tj) & (tb[hi] >= tj) & (gap > 0) & (gap <= 2.5 * ball_period + 1e-9))
     w = np.where(exact | (gap <= 0), 0.0, (tj - tb[lo]) / np.where(gap > 0, gap, 1.0))[:, None]
     position = (1 - w) * pb[lo] + w * pb[hi]
     velocity = (1 - w) * vb[lo] + w * vb[hi]
@@ -247,7 +247,9 @@ def extract(
         commands[ok, j] = effort[at[ok]]
     answered = np.all(np.isfinite(commands), axis=1)
     good = seen & finite & on_plate
-    usable = good[:-1] & good[1:] & answered[:-1] & (np.diff(tj) < 1.5 * period)
+    # a hold lasts what its instants say (a real-time run's jitter: the model integrates each hold
+    # over its own length), up to 3.5 periods
+    usable = good[:-1] & good[1:] & answered[:-1] & (np.diff(tj) < 3.5 * period)
     excluded = []
     for mask, why in (
         (~seen, 'ball lost (no ball/state around the instant)'),
@@ -259,15 +261,21 @@ def extract(
         if spans:
             excluded.append(_describe(spans, why))
     segments = []
+    short, short_holds = 0, 0
     for start, end in _spans(usable, np.arange(usable.size)):
         a, b = int(start), int(end) + 1  # holds a..b-1, instants a..b
         if b - a < min_holds:
-            excluded.append(f'{tj[a]:.2f}-{tj[b]:.2f} s: {b - a} usable holds, fewer than {min_holds}')
+            short, short_holds = short + 1, short_holds + (b - a)
             continue
         states = np.column_stack((position[a : b + 1], theta[a : b + 1]))
         rates = np.column_stack((velocity[a : b + 1], omega[a : b + 1]))
         previous = commands[a - 1] if a > 0 and answered[a - 1] else commands[a]
         segments.append(Segment(tj[a : b + 1].copy(), states, rates, commands[a:b].copy(), previous.copy()))
+    if short:
+        excluded.append(
+            f'{short} stretch(es) of fewer than {min_holds} usable holds between those ({short_holds} holds, '
+            f'{short_holds * period:.1f} s)'
+        )
     truth_series = run.series.get(itf.TOPIC_GROUND_TRUTH)
     truth = None
     if truth_series is not None and len(truth_series):
@@ -283,19 +291,20 @@ def extract(
 
 
 # ----------------------------------------------------------------------------- the model
-def delivered_torque(segment: Segment, time_constant: float, period: float):
-    """(L (N, 2), a): the lag's state at the start of each hold, and exp(-T/tc) (0 without a lag);
-    within hold k the plate gets torque_scale (c_k + (L_k - c_k) exp(-s/tc)), s in [0, T)."""
+def delivered_torque(segment: Segment, time_constant: float) -> tuple[np.ndarray, np.ndarray]:
+    """(L (N, 2), a (N,)): the lag's state at the start of each hold and exp(-T_k/tc) of each
+    hold's length T_k (0 without a lag); within hold k the plate gets torque_scale (c_k + (L_k -
+    c_k) exp(-s/tc)), s in [0, T_k)."""
     c = segment.commands
     if time_constant <= 0.0:
-        return c.copy(), 0.0
-    a = math.exp(-period / time_constant)
-    # L_k+1 = a L_k + (1 - a) c_k from L_0 = the command before the segment
+        return c.copy(), np.zeros(c.shape[0])
+    a = np.exp(-np.diff(segment.t) / time_constant)
+    # L_k+1 = a_k L_k + (1 - a_k) c_k from L_0 = the command before the segment
     state = np.empty_like(c)
-    for j in range(2):
-        filtered, _ = lfilter([0.0, 1.0 - a], [1.0, -a], c[:, j], zi=[segment.previous[j]])
-        state[:, j] = filtered
-    state[0] = segment.previous
+    level = np.array(segment.previous, dtype=float)
+    for k in range(c.shape[0]):
+        state[k] = level
+        level = c[k] + (level - c[k]) * a[k]
     return state, a
 
 
@@ -318,7 +327,7 @@ def predict_positions(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Open loop from the (low-passed) measured state at every `stride`-th instant, under the
     recorded commands: (predicted, measured ball positions (M, 2) `horizon` holds later, their times)."""
-    start = smoothed(segment, period, SMOOTH_HZ)
+    start = smoothed(segment, period, SMOOTH_HZ)  # `period`: the bag's nominal one
     rows = np.arange(0, segment.holds - horizon + 1, stride)
     q, _ = _advance(params, start, period, horizon, substeps, rows)
     return q[:, :2], segment.states[rows + horizon, :2], segment.t[rows + horizon]
@@ -327,21 +336,23 @@ def predict_positions(
 def _advance(
     params: PlantParams, segment: Segment, period: float, horizon: int, substeps: int, rows: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(q, v) `horizon` holds after the measured states `rows`, by RK4 in `substeps` per hold."""
+    """(q, v) `horizon` holds after the measured states `rows`, by RK4 in `substeps` per hold, each
+    hold over its own length (the instants' stamps; `period` unused, kept for the callers' form)."""
     accelerations = model_accelerations(params)
-    lag, _ = delivered_torque(segment, params.actuator_time_constant, period)
+    lag, _ = delivered_torque(segment, params.actuator_time_constant)
+    lengths = np.diff(segment.t)
     q, v = segment.states[rows].copy(), segment.rates[rows].copy()
-    h = period / substeps
     tc = params.actuator_time_constant
     k_scale = params.torque_scale
     for i in range(horizon):
         c = segment.commands[rows + i]
         l0 = lag[rows + i]
+        h = (lengths[rows + i] / substeps)[:, None]
 
-        def torque(s: float, c=c, l0=l0) -> np.ndarray:
+        def torque(s: np.ndarray, c=c, l0=l0) -> np.ndarray:
             if tc <= 0.0:
                 return k_scale * c
-            return k_scale * (c + (l0 - c) * math.exp(-s / tc))
+            return k_scale * (c + (l0 - c) * np.exp(-s / tc))
 
         for sub in range(substeps):
             s0 = sub * h
@@ -422,7 +433,8 @@ class Problem:
         for d in self.data:
             for seg in d.segments:
                 m = self.horizon
-                self.measured.append((seg.rates[m:] - seg.rates[:-m])[self.skip :] / (m * d.period))
+                elapsed = (seg.t[m:] - seg.t[:-m])[:, None]
+                self.measured.append(((seg.rates[m:] - seg.rates[:-m]) / elapsed)[self.skip :])
                 self.starts.append(smoothed(seg, d.period, self.smooth_hz))
         stacked = np.concatenate(self.measured)
         self.scale = np.std(stacked, axis=0) + 1e-12
@@ -435,7 +447,9 @@ class Problem:
             for _ in d.segments:
                 seg = self.starts[i]
                 predicted = predict(params, seg, d.period, self.horizon, self.substeps, self.skip)
-                change = (predicted - seg.rates[self.skip : seg.holds - self.horizon + 1]) / (self.horizon * d.period)
+                rows = slice(self.skip, seg.holds - self.horizon + 1)
+                elapsed = (seg.t[self.skip + self.horizon :] - seg.t[rows])[:, None]
+                change = (predicted - seg.rates[rows]) / elapsed
                 out.append((self.measured[i] - change) / self.scale)
                 i += 1
         return np.concatenate(out)

@@ -56,8 +56,9 @@ def clean_lagged(tmp_path_factory):
 def test_the_lag_state_is_the_exact_first_order_response_to_held_commands():
     commands = np.array([[0.0, 0.2], [0.1, 0.2], [0.1, -0.3], [0.1, -0.3]])
     seg = idf.Segment(np.arange(5) * 0.01, np.zeros((5, 4)), np.zeros((5, 4)), commands, np.array([0.05, 0.0]))
-    lag, a = idf.delivered_torque(seg, 0.004, 0.01)
-    assert a == pytest.approx(math.exp(-0.01 / 0.004))
+    lag, a = idf.delivered_torque(seg, 0.004)
+    np.testing.assert_allclose(a, math.exp(-0.01 / 0.004), rtol=1e-12)
+    a = a[0]
     # by hand: L_0 = the command before; L_k+1 = c_k + (L_k - c_k) e^(-T/tc)
     expected = [np.array([0.05, 0.0])]
     for c in commands[:-1]:
