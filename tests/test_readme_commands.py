@@ -30,6 +30,7 @@ DRY_RUN_SCRIPTS = {'scripts/sim.sh', 'scripts/hw.sh', 'scripts/analyze.sh', 'scr
 #: command-line tools (argparse) among the console scripts and modules: --help is safe to run
 CLI_MODULES = {
     'ballplate_bringup.experiment',
+    'ballplate_bringup.identify',
     'ballplate_bringup.sweep',
     'ballplate_record.analyze',
     'ballplate_record.report',
@@ -186,6 +187,10 @@ def check(cmd: list[str], cwd: Path) -> tuple[str, Path]:
         proc = run([str(REPO / rel), '--dry-run', *extra, *args], cwd)  # before a '--' COMMAND
         assert proc.returncode == 0, f'{rel} {" ".join(args)} --dry-run: {proc.stderr[-2000:]}'
         return '--dry-run', cwd
+    if rel == 'scripts/identify.sh':
+        proc = run([str(REPO / rel), '--help'], cwd)  # it only reads bags: its help, set-up included
+        assert proc.returncode == 0 and 'identify.sh BAG' in proc.stdout, proc.stderr[-2000:]
+        return '--help', cwd
     if rel == 'scripts/test.sh':
         proc = run([str(REPO / rel), '--help'], cwd)  # pytest's help: set-up and runner work
         assert proc.returncode == 0 and 'pytest' in proc.stdout, proc.stderr[-2000:]

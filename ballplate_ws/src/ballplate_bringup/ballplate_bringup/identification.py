@@ -459,10 +459,10 @@ class Problem:
             params = with_values(self.start, self.names, z)
         except (ValueError, TypeError):  # a candidate outside PlantParams' ranges
             return np.full(4 * self.rows, 1e3)
-        r = self.residual_of(params)
-        if not np.all(np.isfinite(r)):
-            return np.full(r.shape, 1e3)
-        return r.reshape(-1)
+        r = self.residual_of(params).reshape(-1)
+        if not np.all(np.isfinite(r)):  # a candidate the model cannot integrate
+            return np.full(r.size, 1e3)
+        return r
 
 
 def autocorrelation_time(residual: np.ndarray, max_lag: int = 50) -> float:

@@ -216,3 +216,16 @@ def test_the_command_line_writes_a_plant_file_the_simulator_reads(clean_lagged, 
     report = json.loads((tmp_path / 'plant.report.json').read_text())
     assert report['identified'] == ['I_px', 'I_py', 'level_offset_x', 'level_offset_y']
     assert report['not_identified']['m_b'].startswith('not asked')
+
+
+def test_a_fit_that_diverges_exits_1_and_writes_nothing(clean_lagged, tmp_path, capsys, monkeypatch):
+    _, data = clean_lagged
+    # a model that cannot follow the data anywhere: every candidate's residual is not finite
+    # (Problem.residual turns that into its 1e3 sentinel, as for a candidate PlantParams refuses)
+    monkeypatch.setattr(idf.Problem, 'residual_of', lambda self, params: np.full((self.rows, 4), np.nan))
+    out = tmp_path / 'plant.yaml'
+    assert cli.main([data.source, '--params', 'I_px', '--out', str(out)]) == 1
+    err = capsys.readouterr().err
+    assert 'identify: error: the fit diverged' in err and 'nothing written' in err
+    assert 'Traceback' not in err
+    assert not out.exists() and not (tmp_path / 'plant.report.json').exists()
