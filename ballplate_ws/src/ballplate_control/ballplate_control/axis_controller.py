@@ -76,7 +76,7 @@ _PRETRAIN_CACHE: dict = {}
 
 @dataclass(slots=True)
 class AxisOutput:
-    tau: float  #: joint torque to command, N m, raw joint convention (= tau_afl + tau_nn, clamped)
+    tau: float  #: joint torque to command, N m, raw joint convention ((tau_afl + tau_nn) / torque_scale, clamped)
     tau_afl: float  #: AFL share (eq. 26 solved for tau), raw joint convention, unclamped
     tau_nn: float  #: NN-PID share (eq. 28), raw joint convention; 0 when the NN is off; in mode
     #: bound the feedforward's share, tau_ff - tau_AFL(desired state)
@@ -295,9 +295,13 @@ class AxisController:
 
         tau_total = tau_afl + tau_nn  # eq. 33
         tmax = cfg.limits.tau_max
-        saturated = abs(tau_total) > tmax
+        # the laws ask for the torque the plate should get; actuators that deliver torque_scale x
+        # the command (the design model's, e.g. an identified one: docs/identification.md) are
+        # asked for 1/torque_scale of it (1 in every shipped set: the same command to the bit)
+        wanted = tau_total / self.design.torque_scale
+        saturated = abs(wanted) > tmax
         self._last_saturated = saturated
-        tau_cmd = max(-tmax, min(tmax, tau_total))
+        tau_cmd = max(-tmax, min(tmax, wanted))
         if saturated:
             messages.append('torque saturated')
 

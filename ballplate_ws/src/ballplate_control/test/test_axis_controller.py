@@ -380,3 +380,18 @@ def test_adaptive_drops_a_feedforward_gone_wrong_for_afl_alone_and_refuses_new_t
     assert 'feedforward dropped' in out.message and 'beyond 1' in law.feedforward_dropped
     assert law.set_feedforward(wild) is False and law.feedforward is None
     assert 'feedforward dropped' not in law.update(0.01, 0.06, 0.0, 0.0, 0.0, traj.sample(0.01)[0]).message
+
+
+@pytest.mark.parametrize('axis', ['x', 'y'])
+def test_a_design_torque_scale_divides_the_command_and_nothing_else(axis):
+    """Actuators that deliver k x the command (an identified torque_scale) are asked for 1/k of
+    what the laws want; the laws' own shares stay in the plate's torque."""
+    paper = PlantParams.paper()
+    ref = np.array([0.02, 0.0, 0.0, 0.0, 0.0])
+    outs = {}
+    for k in (1.0, 1.25):
+        ctrl = AxisController(axis=axis, mode='afl', design=paper.replace(torque_scale=k))
+        outs[k] = ctrl.update(0.0, 0.01, 0.02, 0.03, -0.1, ref)
+    assert outs[1.25].tau_afl == outs[1.0].tau_afl
+    assert outs[1.25].tau == pytest.approx(outs[1.0].tau / 1.25, rel=1e-15)
+    assert outs[1.0].tau == outs[1.0].tau_afl  # k = 1: the command as before, to the bit
