@@ -49,7 +49,7 @@ def case_run(args: tuple) -> tuple:
     m = run(sc, controller, seed=0, plant=plant, design=design).metrics
     if m.get('diverged'):
         return args, None
-    key = 'rms_radial_m' if m.get('rms_radial_m') is not None and scenario.startswith('circle') else 'rms_error_m'
+    key = 'rms_radial_m' if m.get('rms_radial_m') is not None and scenario.startswith('circle') else 'rms_tracking_m'
     if scenario == 'stabilize':
         key = 'steady_state_error_m'
     return args, (key, m[key] * 1e3)

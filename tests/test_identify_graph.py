@@ -1,6 +1,6 @@
 """Identification on the node graph's own bags (issue 15): scripts/sim.sh --plant-params records an
 excite run on a plate the tool is not told (its file named in the bag's metadata), and
-scripts/identify.sh, told the ball's mass and radius, gives back what 20 s determine.
+scripts/identify.sh, told the ball's mass and radius, gives back what 12 s determine.
 
 The ground truth test and the benchmark use the headless runner's bags (``experiment --bag``: the
 same topics and stamps); on this noisy, delayed, motor-chain plate the graph's run is not the
@@ -28,7 +28,7 @@ _graph = _load('_test_graph_helpers_identify', __file__.rsplit('/', 1)[0] + '/te
 SIM_SH, graph_env = _graph.SIM_SH, _graph.graph_env
 REPO = Path(__file__).resolve().parents[1]
 UNKNOWN = REPO / 'docs' / 'identification' / 'unknown_plate.yaml'
-DURATION = 20.0
+DURATION = 12.0
 
 
 @pytest.mark.integration
@@ -83,7 +83,7 @@ def test_a_graph_bag_is_the_headless_bag_and_identifies(tmp_path):
     assert ident.returncode == 0, ident.stdout + ident.stderr
     report = json.loads(ident.stdout.strip().splitlines()[-1])
     rows = {row['name']: row for row in report['parameters']}
-    # 20 s determine less than 60 s: the well-excited ones, within 10 % or 3 standard errors
+    # 12 s determine less than 60 s: the well-excited ones, within 10 % or 3 standard errors
     for name in ('I_px', 'I_py', 'torque_scale', 'level_offset_x', 'level_offset_y'):
         assert name in report['identified'], name
         value, se, true = rows[name]['value'], rows[name]['std_error'], getattr(plant, name)

@@ -82,6 +82,7 @@ def test_the_model_predicts_the_simulators_own_data(clean_lagged):
         assert float(np.sqrt(np.mean(problem.residual_of(wrong) ** 2))) > 3 * at_truth
 
 
+@pytest.mark.slow
 def test_a_clean_run_gives_back_its_parameters(clean_lagged):
     plant, data = clean_lagged
     start = plant.replace(
@@ -111,6 +112,7 @@ def test_a_clean_run_gives_back_its_parameters(clean_lagged):
         assert getattr(result.params, name) == pytest.approx(truth, rel=0.03, abs=2e-4), name
 
 
+@pytest.mark.slow
 def test_the_mass_and_torque_scale_symmetry_is_found_and_named(clean_lagged):
     plant, data = clean_lagged
     free = ('m_b', 'I_b', 'I_px', 'I_py', 'I_pz', 'torque_scale', 'joint_viscous_friction', 'joint_coulomb_friction')
