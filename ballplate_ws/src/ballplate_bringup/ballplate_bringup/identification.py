@@ -48,6 +48,7 @@ from scipy.optimize import least_squares
 from scipy.signal import butter, filtfilt
 
 from ballplate_common import interfaces as itf
+from ballplate_common.actuation import CURRENT_UNIT_A
 from ballplate_common.dynamics import model_accelerations
 from ballplate_common.metrics import DEFAULT_PLATE_HALF_SIZE_M
 from ballplate_common.params import PlantParams
@@ -291,6 +292,39 @@ def extract(
 
 
 # ----------------------------------------------------------------------------- the model
+def chain_torque(commands: np.ndarray, states: np.ndarray, params: PlantParams) -> np.ndarray:
+    """What the motor chain makes of commanded plate torques (N, 2) at the plate angles of
+    `states` (N, 4): the integrator's stages 1-2 (ballplate_sim.integrator; saturation at
+    torque_limit, then with ``motor_chain`` the linkage, eq. 53 inverted, 2.69 mA register units
+    clamped at the current limit, eq. 53 forward), vectorised. The current's rounding is a
+    deterministic function of the command: left out of the model, it biased a noise-free fit
+    (I_px +26 %, the joint Coulomb friction -14 %; docs/identification.md)."""
+    c = np.clip(commands, -params.torque_limit, params.torque_limit)
+    if not params.motor_chain:
+        return c
+    act = params.actuation()
+    limit_units = int(act.current_limit / CURRENT_UNIT_A + 1e-9)
+    out = np.empty_like(c)
+    for j, (angle, cross) in enumerate(((2, 3), (3, 2))):
+        motor_angle = states[: c.shape[0], angle] / act.ratio
+        cosines = np.cos(motor_angle) * np.cos(states[: c.shape[0], cross])
+        tau_m = act.ratio * c[:, j] / cosines
+        current = np.sign(tau_m) * (np.abs(tau_m) + act.torque_offset) / act.torque_per_amp
+        units = np.clip(np.round(current / CURRENT_UNIT_A), -limit_units, limit_units)
+        delivered = act.torque_per_amp * np.abs(units * CURRENT_UNIT_A) - act.torque_offset
+        delivered_m = np.where(delivered > 0.0, np.sign(units) * delivered, 0.0)
+        out[:, j] = delivered_m * cosines / act.ratio
+    return out
+
+
+def through_chain(segment: Segment, params: PlantParams) -> Segment:
+    """The segment with its commands replaced by what the motor chain delivers (chain_torque;
+    the command before the segment at the first instant's angles)."""
+    delivered = chain_torque(segment.commands, segment.states, params)
+    previous = chain_torque(segment.previous[None, :], segment.states[:1], params)[0]
+    return dataclasses.replace(segment, commands=delivered, previous=previous)
+
+
 def delivered_torque(segment: Segment, time_constant: float) -> tuple[np.ndarray, np.ndarray]:
     """(L (N, 2), a (N,)): the lag's state at the start of each hold and exp(-T_k/tc) of each
     hold's length T_k (0 without a lag); within hold k the plate gets torque_scale (c_k + (L_k -
@@ -327,7 +361,7 @@ def predict_positions(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Open loop from the (low-passed) measured state at every `stride`-th instant, under the
     recorded commands: (predicted, measured ball positions (M, 2) `horizon` holds later, their times)."""
-    start = smoothed(segment, period, SMOOTH_HZ)  # `period`: the bag's nominal one
+    start = through_chain(smoothed(segment, period, SMOOTH_HZ), params)  # `period`: the bag's nominal one
     rows = np.arange(0, segment.holds - horizon + 1, stride)
     q, _ = _advance(params, start, period, horizon, substeps, rows)
     return q[:, :2], segment.states[rows + horizon, :2], segment.t[rows + horizon]
@@ -435,7 +469,8 @@ class Problem:
                 m = self.horizon
                 elapsed = (seg.t[m:] - seg.t[:-m])[:, None]
                 self.measured.append(((seg.rates[m:] - seg.rates[:-m]) / elapsed)[self.skip :])
-                self.starts.append(smoothed(seg, d.period, self.smooth_hz))
+                # the chain's output depends on no fitted parameter: once, here
+                self.starts.append(through_chain(smoothed(seg, d.period, self.smooth_hz), self.start))
         stacked = np.concatenate(self.measured)
         self.scale = np.std(stacked, axis=0) + 1e-12
         self.rows = int(stacked.shape[0])

@@ -231,3 +231,26 @@ def test_a_fit_that_diverges_exits_1_and_writes_nothing(clean_lagged, tmp_path, 
     assert 'identify: error: the fit diverged' in err and 'nothing written' in err
     assert 'Traceback' not in err
     assert not out.exists() and not (tmp_path / 'plant.report.json').exists()
+
+
+def test_the_chain_model_is_the_simulators_motor_chain():
+    """chain_torque (vectorised) against the integrator's own chain (Actuation, one command at a
+    time) over commands that cross the dead band, the rounding and the current limit."""
+    from ballplate_sim.integrator import PlantSim
+
+    rng = np.random.default_rng(4)
+    plant = PlantParams.named('hardware')
+    commands = np.concatenate((rng.uniform(-0.1, 0.1, (200, 2)), rng.uniform(-12.0, 12.0, (20, 2)), np.zeros((1, 2))))
+    states = np.zeros((commands.shape[0], 4))
+    states[:, 2:] = rng.uniform(-0.2, 0.2, (commands.shape[0], 2))
+    got = idf.chain_torque(commands, states, plant)
+    for c, s, g in zip(commands, states, got, strict=True):
+        sim = PlantSim(plant.replace(actuator_time_constant=0.0), q0=s)
+        sim.step(c)
+        np.testing.assert_allclose(g, sim.tau_applied, rtol=1e-12, atol=1e-15)
+    # the saturation, then the current's rounding: up to half a register unit beyond the limit
+    assert np.all(np.abs(got) <= plant.torque_limit + 0.01)
+    # without the chain: the saturation only
+    np.testing.assert_array_equal(
+        idf.chain_torque(commands, states, PAPER.replace(torque_limit=5.0)), np.clip(commands, -5, 5)
+    )
