@@ -183,7 +183,8 @@ class ParameterBridge:
         return out
 
     def set(self, client_id: int, parameters: list) -> list:
-        """Set what the reference node accepts; every name asked for, with its value now."""
+        """Set what the reference node accepts, the whole list in one update (atomically); every
+        name asked for, with its value now."""
         from rclpy.parameter import Parameter as RosParameter
 
         log = self.node.get_logger()
@@ -209,18 +210,17 @@ class ParameterBridge:
             ros.append(RosParameter(name, value=value))
         if ros:
             try:
-                reply = self._wait(self.client.set_parameters(ros))
-                for param, result in zip(ros, reply.results, strict=False):
-                    if result.successful:
-                        log.info(f'client {client_id}: {PARAMETER_NODE} {param.name} = {param.value!r}')
-                    else:
-                        self.node.refused += 1
-                        text = (
-                            f'client {client_id}: {PARAMETER_NODE} refused {param.name} = {param.value!r}: '
-                            + result.reason
-                        )
-                        log.warning(text)
-                        self.node.status(text)
+                # atomically: a client's list is one update (a switch of kind and its options
+                # blends once, and is checked as a whole), all set or none
+                result = self._wait(self.client.set_parameters_atomically(ros)).result
+                asked_text = ', '.join(f'{p.name} = {p.value!r}' for p in ros)
+                if result.successful:
+                    log.info(f'client {client_id}: {PARAMETER_NODE} {asked_text}')
+                else:
+                    self.node.refused += 1
+                    text = f'client {client_id}: {PARAMETER_NODE} refused {asked_text}: ' + result.reason
+                    log.warning(text)
+                    self.node.status(text)
             except (TimeoutError, TypeError, ValueError) as exc:
                 log.warning(f'client {client_id}: setting parameters failed: {exc}')
                 self.node.status(f'setting parameters failed: {exc}')

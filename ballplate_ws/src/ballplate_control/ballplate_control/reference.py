@@ -8,6 +8,7 @@ rule, so x_d'''' stays continuous and the AFL law (eq. 27) sees no impulse.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from math import comb
 
 import numpy as np
@@ -38,6 +39,22 @@ def blend(old: np.ndarray, new: np.ndarray, s: np.ndarray) -> np.ndarray:
         for k in range(n + 1):
             out[:, n] += comb(n, k) * (one_minus[k] * old[:, n - k] + s[k] * new[:, n - k])
     return out
+
+
+def apply_update(
+    values: dict, blend_s: float, updates: Iterable[tuple[str, object]], shape_names
+) -> tuple[dict, float]:
+    """One parameter update (every (name, value) of one set_parameters call): the shape values and
+    the blend time after it. The shape values change together, so a switch of kind and its options
+    in one update (``trajectory=circle, radius=0.05``) is one retarget, one blend, in the blend
+    time the same update sets (names neither a shape's nor ``blend_s`` are left alone)."""
+    out = dict(values)
+    for name, value in updates:
+        if name == 'blend_s':
+            blend_s = float(value)  # type: ignore[arg-type]
+        elif name in shape_names:
+            out[name] = value
+    return out, blend_s
 
 
 class ReferenceGenerator:

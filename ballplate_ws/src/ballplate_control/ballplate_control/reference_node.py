@@ -17,6 +17,7 @@ import math
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -24,7 +25,7 @@ from ballplate_common import cdr
 from ballplate_common import interfaces as itf
 from ballplate_common.rosutil import declare, run_node, stamp_to_ns, stream_qos
 from ballplate_common.scenarios import SCENARIOS, TRAJECTORY_OPTIONS, Scenario, get_scenario
-from ballplate_control.reference import ReferenceGenerator
+from ballplate_control.reference import ReferenceGenerator, apply_update
 from ballplate_control.trajectories import KINDS, make_trajectory
 
 REFERENCE_QOS = stream_qos(transient=True)  # transient-local: a late controller still gets the t = 0 reference
@@ -201,25 +202,24 @@ class ReferenceNode(Node):
                 cdr.encode_joint_state(stamp_ns, itf.PLATE_FRAME, itf.REFERENCE_NAMES, [float(v) for v in ref[row]])
             )
 
-    def _retarget(self, values: dict) -> None:
-        trajectory = trajectory_from_values(values)
+    def _retarget(self, values: dict, trajectory) -> None:
         self.generator.retarget(trajectory, self._now(), self.blend_s)
         self.values = values
         self.get_logger().info(f'retargeted to {values} (blend {self.blend_s} s)')
 
     def _on_set_parameters(self, params) -> SetParametersResult:
-        values = dict(self.values)
-        for p in params:
-            if p.name == 'blend_s':
-                self.blend_s = float(p.value)
-            elif p.name in SHAPE_PARAMS:
-                values[p.name] = p.value
+        """One update (set_parameters_atomically: all of a client's list; set_parameters: one at a
+        time) is one retarget: kind and options switched together blend once."""
+        values, blend_s = apply_update(self.values, self.blend_s, ((p.name, p.value) for p in params), SHAPE_PARAMS)
         if values == self.values:
+            self.blend_s = blend_s
             return SetParametersResult(successful=True)
         try:
-            self._retarget(values)
+            trajectory = trajectory_from_values(values)
         except (ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        self.blend_s = blend_s
+        self._retarget(values, trajectory)
         return SetParametersResult(successful=True)
 
     def _on_goal(self, msg: PointStamped) -> None:
@@ -229,9 +229,17 @@ class ReferenceNode(Node):
             return
         values = dict(self.values, trajectory='fixed', target_x=float(x), target_y=float(y), transition_s=0.0)
         try:
-            self._retarget(values)
+            trajectory = trajectory_from_values(values)
         except ValueError as exc:
             self.get_logger().error(f'goal ({x}, {y}) rejected: {exc}', throttle_duration_sec=2.0)
+            return
+        self._retarget(values, trajectory)
+        # the parameters read the goal (a client's parameter panel shows it); the same values as
+        # self.values now, so _on_set_parameters does not retarget again
+        names = ('trajectory', 'target_x', 'target_y', 'transition_s')
+        result = self.set_parameters_atomically([Parameter(n, value=values[n]) for n in names])
+        if not result.successful:
+            self.get_logger().warning(f'goal ({x}, {y}): the parameters still read the last set: {result.reason}')
 
 
 def main(args=None) -> int:

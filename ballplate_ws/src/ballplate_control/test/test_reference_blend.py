@@ -88,3 +88,64 @@ def test_bad_blend_duration_rejected():
     gen = ReferenceGenerator(Poly([0.0], [0.0]))
     with pytest.raises(ValueError):
         gen.retarget(Poly([0.1], [0.1]), 0.0, float('nan'))
+
+
+def _run_switches(switches, t_end, h):
+    """Sample a generator on a grid of step h from 0 to t_end, a circle first, then each
+    (t_s, trajectory, blend_s) of `switches` retargeted at its time: (times, samples)."""
+    from ballplate_control.trajectories import make_trajectory
+
+    gen = ReferenceGenerator(make_trajectory('circle', radius=0.1, omega=1.0), t0=0.0)
+    times = np.arange(0.0, t_end, h)
+    pending = list(switches)
+    out = np.empty((len(times), 2, 5))
+    for k, t in enumerate(times):
+        while pending and t >= pending[0][0]:
+            t_s, trajectory, blend_s = pending.pop(0)
+            gen.retarget(trajectory, t_s, blend_s)
+        out[k] = gen.sample(t)
+    return times, out
+
+
+def _derivative_defect(samples, h):
+    """max over the grid and derivatives n = 1..4 of |x^(n) - central difference of x^(n-1)|,
+    relative to the size of x^(n) (a jump in x^(n-1) shows as a defect of about jump / 2h)."""
+    worst = 0.0
+    for n in range(1, 5):
+        fd = (samples[2:, :, n - 1] - samples[:-2, :, n - 1]) / (2 * h)
+        scale = 1.0 + np.max(np.abs(samples[:, :, n]))
+        worst = max(worst, float(np.max(np.abs(samples[1:-1, :, n] - fd)) / scale))
+    return worst
+
+
+def test_a_switch_of_kind_blends_continuously_to_the_fourth_derivative():
+    """Circle -> figure eight -> stabilise (a fixed point, a step) by two switches, the second
+    mid-blend: x_d..x_d'''' stay continuous and each is the time derivative of the one before
+    (central differences on a 0.1 ms grid through both switches), and after the blend the
+    reference is the new path with its time origin at the switch."""
+    from ballplate_control.trajectories import make_trajectory
+
+    eight = make_trajectory('figure8', size=0.1, omega=1.5)
+    hold = make_trajectory('fixed', target=(0.05, -0.05), transition_s=0.0)
+    h = 1e-4
+    times, samples = _run_switches([(2.3, eight, 1.0), (2.8, hold, 0.8)], 4.0, h)
+    # the 5th derivative jumps where a blend starts or ends (S^(5) != 0 there): O(h) = 1.5e-4 at
+    # 0.1 ms; a jump J in the 4th derivative would show as J / 2h, 5000 J
+    assert _derivative_defect(samples, h) < 1e-3
+    # the blend starts where the circle is: at the first switch, the circle's stack
+    circle = make_trajectory('circle', radius=0.1, omega=1.0)
+    k = int(np.searchsorted(times, 2.3))
+    np.testing.assert_allclose(samples[k], circle.sample(times[k]), atol=1e-9)
+    # 0.8 s after the second switch, the fixed point itself, at rest
+    np.testing.assert_allclose(samples[-1], hold.sample(times[-1] - 2.8), atol=1e-12)
+    np.testing.assert_allclose(samples[-1][:, 0], [0.05, -0.05], atol=1e-12)
+
+
+def test_the_continuity_check_sees_a_switch_without_a_blend():
+    """The same switches with blend 0 (a step): the defect check above fails, as it must."""
+    from ballplate_control.trajectories import make_trajectory
+
+    h = 1e-4
+    eight = make_trajectory('figure8', size=0.1, omega=1.5)
+    _, samples = _run_switches([(2.3, eight, 0.0)], 2.6, h)
+    assert _derivative_defect(samples, h) > 1.0

@@ -77,3 +77,20 @@ def test_wander_from_its_seed_amplitude_and_bandwidth():
     assert (ref.path_seed, ref.amplitude, ref.bandwidth) == (101, 0.05, 0.5)
     same = scenario_trajectory(get_scenario('wander').with_overrides(path_seed=101, amplitude=0.05))
     assert np.array_equal(ref.sample(7.3), same.sample(7.3))
+
+
+def test_one_update_switches_kind_and_options_together():
+    """A client's list (trajectory=circle, radius, omega, blend_s) is one update: one set of
+    values, the new path with every option of the list, and its blend time; names of no shape
+    (rate) left alone."""
+    from ballplate_control.reference import apply_update
+
+    values = default_values(get_scenario('stabilize'))
+    update = [('trajectory', 'circle'), ('radius', 0.05), ('omega', 2.0), ('blend_s', 2.5), ('rate', 7.0)]
+    new, blend_s = apply_update(values, 1.0, update, SHAPE_PARAMS)
+    assert blend_s == 2.5 and 'rate' not in new
+    assert values['trajectory'] == 'fixed'  # the old values untouched
+    assert dict(new, trajectory=values['trajectory'], radius=values['radius'], omega=values['omega']) == values
+    ref = trajectory_from_values(new)
+    # x = R sin wt, y = R cos wt with R = 0.05, w = 2 (eqs. 54-55) at t = 0.4 s
+    assert ref.sample(0.4)[:, 0] == pytest.approx([0.05 * math.sin(0.8), 0.05 * math.cos(0.8)])
