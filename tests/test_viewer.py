@@ -398,6 +398,7 @@ def test_channels_rates_and_decoded_messages(steer_run):
 
 
 GOAL_A = (-0.03, 0.04)
+GOAL_PARAMS = ('trajectory', 'target_x', 'target_y')
 GOAL_B = (0.05, 0.02)
 
 
@@ -418,6 +419,8 @@ def test_a_goal_moves_the_ball_and_bad_input_changes_nothing(steer_run):
 
         await client.ws.send(data(1, cdr.encode_point_stamped(0, 'plate', (*GOAL_A, 0.0))))
         at_a = await settle_at(client, GOAL_A, 12.0)
+        # the reference's parameters read the goal (a client's parameter panel shows it)
+        shown = await client.parameters('getParameters', parameterNames=[f'/reference.{n}' for n in GOAL_PARAMS])
         # now what must change nothing: malformed CDR, a NaN, a goal off the plate, a wrong topic,
         # an unadvertised channel, a text frame that is not JSON
         for frame in (
@@ -437,10 +440,15 @@ def test_a_goal_moves_the_ball_and_bad_input_changes_nothing(steer_run):
         )
         at_b = await settle_at(client, GOAL_B, 12.0)
         await client.ws.close()
-        return client, at_a, still, at_b
+        return client, at_a, shown, still, at_b
 
-    client, at_a, still, at_b = asyncio.run(session())
-    print(f'goal A {GOAL_A}: ball at {at_a}; after the bad input {still}; goal B {GOAL_B}: at {at_b}')
+    client, at_a, shown, still, at_b = asyncio.run(session())
+    print(
+        f'goal A {GOAL_A}: ball at {at_a}, parameters {shown}; after the bad input {still}; goal B {GOAL_B}: at {at_b}'
+    )
+    assert shown == pytest.approx(
+        {'/reference.trajectory': 'fixed', '/reference.target_x': GOAL_A[0], '/reference.target_y': GOAL_A[1]}
+    )
     log = steer_run.log('viewer')
     assert log.count('from a client, published on /reference/goal') == 2, log[-3000:]
     for reason in (
@@ -458,6 +466,11 @@ def test_a_goal_moves_the_ball_and_bad_input_changes_nothing(steer_run):
 
 
 GOAL_C = (-0.04, -0.02)
+SWITCH = [
+    {'name': '/reference.trajectory', 'value': 'circle'},
+    {'name': '/reference.radius', 'value': 0.04},
+    {'name': '/reference.omega', 'value': 1.0},
+]
 
 
 def test_parameters_retarget_the_reference_and_bad_ones_change_nothing(steer_run):
@@ -485,10 +498,15 @@ def test_parameters_retarget_the_reference_and_bad_ones_change_nothing(steer_run
             ],
         )
         still = await settle_at(client, GOAL_C, 3.0, hold=2.5)
+        # a switch of kind with its options, one setParameters: one blend into the circle
+        await client.subscribe(['/reference/x', '/reference/y'])
+        await client.collect(0.3)
+        switched = await client.parameters('setParameters', parameters=SWITCH)
+        across = await client.collect(2.0)  # the blend (blend_s 1 s) and after it
         await client.ws.close()
-        return client, before, everything, changed, at_c, refused, still
+        return client, before, everything, changed, at_c, refused, still, switched, across
 
-    client, before, everything, changed, at_c, refused, still = asyncio.run(session())
+    client, before, everything, changed, at_c, refused, still, switched, across = asyncio.run(session())
     print(f'parameters before {before}; set {changed}: ball at {at_c}; after the refused ones {refused}: {still}')
     # only the reference's trajectory parameters are offered (the sim's is left out)
     assert set(before) == {'/reference.trajectory', '/reference.target_x', '/reference.blend_s'}
@@ -504,6 +522,27 @@ def test_parameters_retarget_the_reference_and_bad_ones_change_nothing(steer_run
     assert "parameter '/sim.duration' refused" in log
     assert 'reference refused target_x = 0.5: Parameter target_x out of range' in log, log[-2000:]
     assert any('refused target_x' in s['message'] for s in client.statuses)
+    # the switch: one retarget with the kind and its options together (set atomically)
+    assert switched == pytest.approx({p['name']: p['value'] for p in SWITCH})
+    retargets = [line for line in steer_run.log('reference').splitlines() if 'retargeted to' in line]
+    assert "'trajectory': 'circle'" in retargets[-1] and "'radius': 0.04" in retargets[-1], retargets[-2:]
+    assert "'trajectory': 'circle'" not in retargets[-2], retargets[-2:]  # no half-switch before it
+    # blended, not stepped: from the fixed point C into the circle (which starts at (0, R)), the
+    # reference's position and velocity change by at most a blend's step between 10 ms stamps
+    # (a step would jump 50 mm at once)
+    series = {}
+    for axis, start in (('x', GOAL_C[0]), ('y', GOAL_C[1])):
+        stacks = (cdr.decode_joint_state(p) for _, _, p in across[f'/reference/{axis}'])
+        series[axis] = dict(sorted((m.stamp_ns, m.position) for m in stacks))
+        values = list(series[axis].values())
+        assert len(values) >= 150, len(values)
+        assert values[0][:2] == pytest.approx((start, 0.0), abs=1e-6)  # at C, at rest, before it
+        steps = [abs(b[0] - a[0]) for a, b in zip(values, values[1:], strict=False)]
+        dv = [abs(b[1] - a[1]) for a, b in zip(values, values[1:], strict=False)]
+        assert max(steps) < 0.003 and max(dv) < 0.02, (axis, max(steps), max(dv))
+    # and it ends on the circle of radius 0.04 about the centre (x = R sin wt, y = R cos wt)
+    stamp = max(set(series['x']) & set(series['y']))
+    assert math.hypot(series['x'][stamp][0], series['y'][stamp][0]) == pytest.approx(0.04, abs=1e-5)
 
 
 def test_the_run_ends_cleanly_with_the_viewer(steer_run):
