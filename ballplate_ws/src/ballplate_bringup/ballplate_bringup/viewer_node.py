@@ -27,6 +27,7 @@ error at start (exit 2). The URL is logged as ``viewer: serving ws://HOST:PORT``
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -286,10 +287,22 @@ class ViewerNode(Node):
             "/reference.target_x, ...; Foxglove's Parameters panel); off: the server offers no parameters.",
             read_only=True,
         )
+        self.niceness = declare(
+            self,
+            'nice',
+            10,
+            'Niceness the viewer adds to every thread of its process at start (os.setpriority): an '
+            'observer, it yields the CPU to the control loop whenever both want it (0: as started).',
+            (0, 19),
+            read_only=True,
+        )
         self.allowed = {self.resolve_topic_name(t) for t in topics}
         self.goal_topic = self.resolve_topic_name(itf.TOPIC_REFERENCE_GOAL)
         self.scene = vs.SceneState(
-            trail_points=trail_points, plate_half_size=self.plate_half_size, ball_radius=ball_radius
+            trail_points=trail_points,
+            plate_half_size=self.plate_half_size,
+            ball_radius=ball_radius,
+            convert=vs.lifted_point3,  # each trail point's Point3 made once, not 30 times a second
         )
         self.scene_topics = {
             self.resolve_topic_name(itf.TOPIC_JOINT_STATES): self._on_joints,
@@ -317,6 +330,7 @@ class ViewerNode(Node):
         self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=steady)
         self.create_timer(RECONCILE_PERIOD_S, self._reconcile, clock=steady)
         self.create_timer(1.0 / scene_rate, self._draw, clock=steady)
+        self.target_nice = min(os.getpriority(os.PRIO_PROCESS, 0) + self.niceness, 19)
         self._discover()
         self.url = f'ws://{host}:{self.server.port}'
         self.get_logger().info(
@@ -370,9 +384,29 @@ class ViewerNode(Node):
         self.goals += 1
         self.get_logger().info(f'goal ({x:g}, {y:g}) m from a client, published on {self.goal_topic}')
 
+    def _lower_priority(self) -> None:
+        """Each thread of the process at the viewer's niceness (its start's plus `nice`): on
+        Linux a niceness is a thread's (os.nice lowers the calling thread only), and DDS's, the
+        executor's and the server's threads all carry samples to the client. A thread started by
+        a lowered one inherits it and is left as it is."""
+        if self.niceness <= 0:
+            return
+        try:
+            tids = [int(t) for t in os.listdir('/proc/self/task')]
+        except OSError:
+            tids = [threading.get_native_id()]
+        for tid in tids:
+            try:
+                if os.getpriority(os.PRIO_PROCESS, tid) < self.target_nice:
+                    os.setpriority(os.PRIO_PROCESS, tid, self.target_nice)
+            except OSError as exc:  # gone already, or not permitted: the viewer still works
+                self.get_logger().warning(f'could not lower the priority of thread {tid}: {exc}', once=True)
+
     # ------------------------------------------------------------------ the graph's topics
     def _discover(self) -> None:
-        """Advertise each allowed topic the graph publishes (once, with its type's schema)."""
+        """Advertise each allowed topic the graph publishes (once, with its type's schema);
+        threads started since (the server's spawn some on demand) get the viewer's niceness."""
+        self._lower_priority()
         for topic, types in self.get_topic_names_and_types():
             if topic not in self.allowed or topic in self.channels or topic in self.skipped:
                 continue

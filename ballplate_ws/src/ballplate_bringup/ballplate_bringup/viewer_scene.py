@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -70,16 +70,22 @@ def ball_centre_in_plate(x: float, y: float, radius: float) -> tuple[float, floa
 
 
 class Trail:
-    """The newest `capacity` plate points (x, y), oldest first: a fixed ring buffer, O(1) per add."""
+    """The newest `capacity` plate points (x, y), oldest first: a fixed ring buffer, O(1) per add.
 
-    __slots__ = ('_buf', '_next', '_count')
+    With `convert`, each point is also kept as ``convert(x, y)``, made once when it is added
+    (:meth:`converted`): the viewer keeps the Foxglove Point3 of each sample, so a scene 30 times
+    a second does not build 600 of them again each time (it cost ~1 ms a frame)."""
 
-    def __init__(self, capacity: int):
+    __slots__ = ('_buf', '_next', '_count', '_convert', '_conv')
+
+    def __init__(self, capacity: int, convert: Callable[[float, float], object] | None = None):
         if capacity < 2:
             raise ValueError(f'a trail needs at least 2 points, got {capacity}')
         self._buf: list[tuple[float, float]] = [(0.0, 0.0)] * capacity
         self._next = 0
         self._count = 0
+        self._convert = convert
+        self._conv: list[object] = [None] * capacity if convert is not None else []
 
     @property
     def capacity(self) -> int:
@@ -91,20 +97,32 @@ class Trail:
     def add(self, x: float, y: float) -> None:
         if not (math.isfinite(x) and math.isfinite(y)):
             return  # a lost ball (NaN) leaves no point
-        self._buf[self._next] = (float(x), float(y))
+        point = (float(x), float(y))
+        self._buf[self._next] = point
+        if self._convert is not None:
+            self._conv[self._next] = self._convert(*point)
         self._next = (self._next + 1) % len(self._buf)
         self._count = min(self._count + 1, len(self._buf))
 
     def clear(self) -> None:
         self._next = self._count = 0
 
+    def _ordered(self, buf: list) -> list:
+        if self._count < len(buf):
+            return buf[self._next - self._count : self._next]
+        return buf[self._next :] + buf[: self._next]
+
     def __iter__(self) -> Iterator[tuple[float, float]]:
-        start = (self._next - self._count) % len(self._buf)
-        for i in range(self._count):
-            yield self._buf[(start + i) % len(self._buf)]
+        return iter(self._ordered(self._buf))
 
     def points(self) -> list[tuple[float, float]]:
-        return list(self)
+        return self._ordered(self._buf)
+
+    def converted(self) -> list:
+        """``convert(x, y)`` of each point, oldest first (ValueError without a `convert`)."""
+        if self._convert is None:
+            raise ValueError('this trail keeps no converted points (no convert given)')
+        return self._ordered(self._conv)
 
 
 @dataclass
@@ -119,12 +137,14 @@ class SceneState:
     ball: tuple[float, float] | None = None  #: plate frame, m; None until the first ball/state
     ball_stamp_ns: int = 0
     reference: dict[str, float] = field(default_factory=dict)  #: axis -> x_d, m
+    #: kept with each trail point (Trail's convert): the viewer's lifted_point3
+    convert: Callable[[float, float], object] | None = None
     trail: Trail = field(init=False)
     reference_path: Trail = field(init=False)
 
     def __post_init__(self) -> None:
-        self.trail = Trail(self.trail_points)
-        self.reference_path = Trail(self.trail_points)
+        self.trail = Trail(self.trail_points, self.convert)
+        self.reference_path = Trail(self.trail_points, self.convert)
 
     def on_joints(self, stamp_ns: int, names: tuple, positions: tuple) -> None:
         """A plate/joint_states sample: the angles of plate_x and plate_y (others ignored)."""
@@ -189,10 +209,12 @@ def _lifted(points: list[tuple[float, float]]) -> tuple[tuple[float, float, floa
     return tuple((x, y, LINE_LIFT_M) for x, y in points)
 
 
-def scene_entities(state: SceneState) -> list[Entity]:
+def scene_entities(state: SceneState, with_points: bool = True) -> list[Entity]:
     """The 3D scene: the plate (a box of the plate's size, its top at z = 0 of ``plate``), the
     ball (a sphere of the ball's diameter at its centre), its trail and the reference path (line
-    strips, once two points are there) and the current reference point (a small sphere)."""
+    strips, once two points are there) and the current reference point (a small sphere).
+    `with_points` False: the two lines without their points (scene_update takes them from the
+    trails' converted points)."""
     side = 2.0 * state.plate_half_size
     diameter = 2.0 * state.ball_radius
     frame = itf.PLATE_FRAME
@@ -206,10 +228,12 @@ def scene_entities(state: SceneState) -> list[Entity]:
     if state.ball is not None:
         centre = ball_centre_in_plate(*state.ball, state.ball_radius)
         out.append(Entity('ball', frame, (Sphere(centre, (diameter,) * 3, BALL_RGBA),)))
-    if len(state.trail) >= 2:
-        out.append(Entity('trail', frame, (Line(_lifted(state.trail.points()), TRAIL_RGBA),)))
-    if len(state.reference_path) >= 2:
-        out.append(Entity('reference_path', frame, (Line(_lifted(state.reference_path.points()), REFERENCE_RGBA),)))
+    for name, trail, rgba in (
+        ('trail', state.trail, TRAIL_RGBA),
+        ('reference_path', state.reference_path, REFERENCE_RGBA),
+    ):
+        if len(trail) >= 2:
+            out.append(Entity(name, frame, (Line(_lifted(trail.points()) if with_points else (), rgba),)))
     if all(a in state.reference for a in itf.AXES):
         marker = 0.4 * diameter
         centre = (state.reference['x'], state.reference['y'], LINE_LIFT_M)
@@ -270,7 +294,9 @@ def scene_update(state: SceneState):
 
     stamp = _time(state.stamp_ns)
     entities = []
-    for entity in scene_entities(state):
+    cached = state.convert is lifted_point3
+    trails = {'trail': state.trail, 'reference_path': state.reference_path} if cached else {}
+    for entity in scene_entities(state, with_points=not cached):
         kinds: dict[str, list] = {'cubes': [], 'spheres': [], 'lines': []}
         for prim in entity.primitives:
             if isinstance(prim, Box):
@@ -282,13 +308,18 @@ def scene_update(state: SceneState):
                     SpherePrimitive(pose=_pose(prim.centre), size=_vector(prim.size), color=_color(prim.rgba))
                 )
             else:
+                trail = trails.get(entity.id)
+                if trail is not None:
+                    points = trail.converted()  # made once per sample, as it arrived
+                else:
+                    points = [Point3(x=x, y=y, z=z) for x, y, z in prim.points]
                 kinds['lines'].append(
                     LinePrimitive(
                         type=LinePrimitiveLineType.LineStrip,
                         pose=_pose(),
                         thickness=LINE_THICKNESS_PX,
                         scale_invariant=True,
-                        points=[Point3(x=x, y=y, z=z) for x, y, z in prim.points],
+                        points=points,
                         color=_color(prim.rgba),
                     )
                 )
@@ -304,6 +335,14 @@ def scene_update(state: SceneState):
             )
         )
     return SceneUpdate(entities=entities)
+
+
+def lifted_point3(x: float, y: float):
+    """A trail point as the Foxglove Point3 scene_update draws: (x, y) lifted LINE_LIFT_M above
+    the surface (SceneState's convert, so each is made once)."""
+    from foxglove.messages import Point3
+
+    return Point3(x=x, y=y, z=LINE_LIFT_M)
 
 
 def frame_transforms(state: SceneState):

@@ -60,8 +60,26 @@ def test_trail_is_a_ring_of_the_newest_points():
         vs.Trail(1)
 
 
-def scene_state() -> vs.SceneState:
-    state = vs.SceneState(trail_points=4, plate_half_size=0.15, ball_radius=0.013)
+def test_a_trail_converts_each_point_once_as_it_arrives():
+    made = []
+
+    def convert(x, y):
+        made.append((x, y))
+        return f'{x},{y}'
+
+    trail = vs.Trail(3, convert)
+    for k in range(1, 6):
+        trail.add(k, -k)
+    trail.add(float('nan'), 0.0)
+    assert trail.converted() == ['3.0,-3.0', '4.0,-4.0', '5.0,-5.0']  # oldest first, as points()
+    assert trail.points() == [(3, -3), (4, -4), (5, -5)]
+    assert trail.converted() == trail.converted() and len(made) == 5  # none made again, none for NaN
+    with pytest.raises(ValueError):
+        vs.Trail(3).converted()
+
+
+def scene_state(convert=None) -> vs.SceneState:
+    state = vs.SceneState(trail_points=4, plate_half_size=0.15, ball_radius=0.013, convert=convert)
     state.on_joints(10, ('plate_x', 'plate_y'), (0.1, -0.2))
     for k, (x, y) in enumerate([(0.01, 0.0), (0.02, -0.01), (0.03, -0.02), (0.04, -0.03), (0.05, -0.04)]):
         state.on_ball(20 + k, x, y)
@@ -125,6 +143,10 @@ def test_the_foxglove_messages_encode():
     for name in ('id: "plate"', 'id: "ball"', 'id: "trail"', 'z: -0.004'):
         assert name in repr(update)
     assert 'child_frame_id: "ball"' in repr(tf)
+    # the trails' Point3 kept from their samples (the viewer's) give the same bytes
+    cached = vs.scene_update(scene_state(convert=vs.lifted_point3))
+    assert cached.encode() == update.encode()
+    assert 'x: 0.02' in repr(cached) and 'z: 0.001' in repr(cached)
 
 
 def test_schema_of_a_ros_type_is_its_full_definition():
