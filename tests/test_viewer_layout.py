@@ -26,7 +26,7 @@ def served() -> set[str]:
     for camera in graphs.CAMERA_MODES:
         g = graphs.sim_graph('/out', camera=camera, view='steer', realtime=True)
         topics |= set(g.topics())
-    return topics | {viewer_node.SCENE_CHANNEL, viewer_node.TRANSFORMS_CHANNEL}
+    return topics | {viewer_node.SCENE_CHANNEL, viewer_node.TRANSFORMS_CHANNEL, viewer_node.DETECTION_CHANNEL}
 
 
 def panel_paths(config: dict) -> list[tuple[str, str]]:
@@ -43,7 +43,9 @@ def test_every_panel_reads_a_served_topic():
         for key in ('topicToRender', 'topicName'):
             if key in config:
                 used.append((panel, config[key]))
-        used += [(panel, t) for t in config.get('imageMode', {}).values()]
+        image = config.get('imageMode', {})
+        used += [(panel, t) for key, t in image.items() if key != 'annotations']
+        used += [(panel, t) for t in image.get('annotations', {})]
         used += [(panel, t) for t in config.get('topics', {})]
     assert used
     missing = [(panel, t) for panel, t in used if t not in topics | {SCRIPT_OUTPUT}]
@@ -81,6 +83,10 @@ def test_the_issue_s_panels_are_there():
     titles = ' '.join(c.get('title', '') for c in layout()['configById'].values())
     for what in ('x against', 'y against', 'tracking error', 'plate angles', 'torques', 'Kp, Ki, Kd'):
         assert what in titles
+    # the camera image with the detection drawn on it
+    image = layout()['configById']['Image!camera']['imageMode']
+    assert image['imageTopic'] == '/' + itf.TOPIC_IMAGE
+    assert image['annotations'] == {viewer_node.DETECTION_CHANNEL: {'visible': True}}
     publish = layout()['configById']['Publish!goal']
     assert publish['datatype'] == 'geometry_msgs/msg/PointStamped'
     assert set(json.loads(publish['value'])['point']) == {'x', 'y', 'z'}

@@ -371,7 +371,7 @@ def controller_node(
     )
 
 
-def viewer_node(topics: Sequence[str], steer: bool) -> Node:
+def viewer_node(topics: Sequence[str], steer: bool, camera_config: str = '') -> Node:
     """The viewer (docs/viewer.md): serves `topics` (the graph's, relative) over Foxglove's
     WebSocket protocol; `steer`: its clients may publish goals on reference/goal and set the
     reference node's trajectory parameters. Its own wall
@@ -386,6 +386,8 @@ def viewer_node(topics: Sequence[str], steer: bool) -> Node:
             p('topics', ros_list(relative)),
             p('allow_client_publish', 'true' if steer else 'false'),
             p('allow_client_parameters', 'true' if steer else 'false'),
+            # the camera's pose for its frustum and the detection (the nominal one without)
+            *((p('camera_config', camera_config),) if camera_config else ()),
         ),
         reads=tuple(relative),
         writes=(itf.TOPIC_REFERENCE_GOAL,) if steer else (),
@@ -543,7 +545,8 @@ def sim_graph(
     )
     nodes.append(sim)
     if view:  # after the recorder, before the others: it serves every topic they have
-        nodes.insert(0, viewer_node(Graph('', tuple(nodes), common).topics(), steer=view == 'steer'))
+        topics = Graph('', tuple(nodes), common).topics()
+        nodes.insert(0, viewer_node(topics, steer=view == 'steer', camera_config=camera_config))
     name = {'': 'sim', 'loop': 'sim-camera', 'open-loop': 'camera-open-loop'}[camera]
     graph = _with_recorder(
         name,

@@ -30,6 +30,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from typing import Any
 
 from foxglove.websocket import ServerListener
 from rclpy.node import Node
@@ -50,6 +51,7 @@ from ballplate_control.reference_node import SHAPE_PARAMS
 DEFAULT_TOPICS = tuple(t.lstrip('/') for t in graphs.TOPIC_ORDER if t != graphs.CLOCK)
 SCENE_CHANNEL = '/viewer/scene'
 TRANSFORMS_CHANNEL = '/viewer/transforms'
+DETECTION_CHANNEL = '/viewer/detection'  #: foxglove.ImageAnnotations on camera/image_raw, while a camera runs
 VIEWER_QOS = QoSProfile(
     depth=100,
     history=HistoryPolicy.KEEP_LAST,
@@ -296,6 +298,14 @@ class ViewerNode(Node):
             (0, 19),
             read_only=True,
         )
+        camera_config = declare(
+            self,
+            'camera_config',
+            '',
+            "Camera YAML (calibrate's output, the one the graph's camera uses): the frustum's pose and "
+            'the projection of the detection; empty: the nominal 48 cm camera.',
+            read_only=True,
+        )
         self.allowed = {self.resolve_topic_name(t) for t in topics}
         self.goal_topic = self.resolve_topic_name(itf.TOPIC_REFERENCE_GOAL)
         self.scene = vs.SceneState(
@@ -304,9 +314,20 @@ class ViewerNode(Node):
             ball_radius=ball_radius,
             convert=vs.lifted_point3,  # each trail point's Point3 made once, not 30 times a second
         )
+        self.camera_config = self._camera_config(camera_config)
+        self.camera_model: Any = None  #: CameraModel once a camera runs (its image or camera_info served)
+        self.camera_topics = {self.resolve_topic_name(t) for t in (itf.TOPIC_IMAGE, itf.TOPIC_CAMERA_INFO)}
+        vision = self.resolve_topic_name(itf.TOPIC_VISION_ESTIMATE)
+        # the vision node's estimate: vision/ball/state beside the truth (--camera-open-loop), else
+        # ball/state itself (the camera closes the loop)
+        self.ball_topic = self.resolve_topic_name(itf.TOPIC_BALL_STATE)
+        self.estimate_topic = vision if vision in self.allowed else self.ball_topic
+        self.estimate: tuple[int, float, float, float] | None = None  #: (stamp, x, y, z), plate frame
+        self.drawn_estimate_ns = -1
+        self.detection_channel: Any = None  #: foxglove ImageAnnotationsChannel once a camera runs
         self.scene_topics = {
             self.resolve_topic_name(itf.TOPIC_JOINT_STATES): self._on_joints,
-            self.resolve_topic_name(itf.TOPIC_BALL_STATE): self._on_ball,
+            self.ball_topic: self._on_ball,
             **{self.resolve_topic_name(itf.TOPIC_REFERENCE.format(axis=a)): self._on_reference(a) for a in itf.AXES},
         }
         self.channels: dict[str, object] = {}  #: topic -> foxglove Channel
@@ -430,12 +451,19 @@ class ViewerNode(Node):
             )
             self.types[topic] = types[0]
             self.get_logger().info(f'serving {topic} ({types[0]})')
+            if topic in self.camera_topics and self.camera_model is None:
+                self._camera_started()
         self._reconcile()
 
     def _reconcile(self) -> None:
         """A subscription for each channel a client watches, and for the scene's topics."""
+        watched = self.detection_channel is not None and self.detection_channel.has_sinks()
         for topic, channel in self.channels.items():
-            wanted = topic in self.scene_topics or channel.has_sinks()  # type: ignore[attr-defined]
+            wanted = (
+                topic in self.scene_topics
+                or channel.has_sinks()  # type: ignore[attr-defined]
+                or (watched and topic == self.estimate_topic)
+            )
             if wanted and topic not in self.subs:
                 self.subs[topic] = self._subscribe(topic, channel)
             elif not wanted and topic in self.subs:
@@ -443,6 +471,8 @@ class ViewerNode(Node):
 
     def _subscribe(self, topic: str, channel):
         feed = self.scene_topics.get(topic)
+        if feed is None and topic == self.estimate_topic:
+            feed = self._on_estimate
         log = channel.log
 
         def on_message(data: bytes) -> None:
@@ -463,6 +493,37 @@ class ViewerNode(Node):
     def _on_ball(self, data: bytes) -> None:
         msg = cdr.decode_odometry(data)
         self.scene.on_ball(msg.stamp_ns, msg.position[0], msg.position[1])
+        if self.estimate_topic == self.ball_topic:
+            self.estimate = (msg.stamp_ns, *msg.position)
+
+    def _on_estimate(self, data: bytes) -> None:
+        msg = cdr.decode_odometry(data)
+        self.estimate = (msg.stamp_ns, *msg.position)
+
+    def _camera_config(self, path: str):
+        from ballplate_common.camera_model import CameraConfig
+
+        if not path:
+            return CameraConfig.looking_down()
+        try:
+            return CameraConfig.from_yaml(path)
+        except (OSError, ValueError, KeyError) as exc:
+            raise RefusedToStart(f'viewer: error: camera_config {path}: {exc}') from None
+
+    def _camera_started(self) -> None:
+        """The camera runs (its image or camera_info is served): its frustum and frame in the
+        scene, and the detection channel."""
+        from foxglove.channels import ImageAnnotationsChannel
+
+        from ballplate_bringup import viewer_camera as vc
+        from ballplate_common.camera_model import CameraModel
+
+        self.camera_model = CameraModel(self.camera_config)
+        self.scene.camera = (vc.frustum_entity(self.camera_config), vc.camera_transform(self.camera_config))
+        self.detection_channel = ImageAnnotationsChannel(DETECTION_CHANNEL, context=self.context_)
+        self.get_logger().info(
+            f'a camera runs: its frustum in the scene, the detection from {self.estimate_topic} on {DETECTION_CHANNEL}'
+        )
 
     def _on_reference(self, axis: str):
         def feed(data: bytes) -> None:
@@ -477,6 +538,19 @@ class ViewerNode(Node):
             self.scene_channel.log(vs.scene_update(self.scene))
         if self.tf_channel.has_sinks():
             self.tf_channel.log(vs.frame_transforms(self.scene))
+        channel = self.detection_channel
+        estimate = self.estimate
+        if (
+            channel is not None
+            and estimate is not None
+            and estimate[0] != self.drawn_estimate_ns
+            and channel.has_sinks()
+        ):
+            from ballplate_bringup import viewer_camera as vc
+
+            self.drawn_estimate_ns = estimate[0]
+            marker = vc.detection_marker(self.camera_model, *estimate[1:], self.scene.theta)
+            channel.log(vc.image_annotations(marker, estimate[0]), log_time=estimate[0])
 
     def destroy_node(self) -> None:
         server = getattr(self, 'server', None)

@@ -139,6 +139,8 @@ class SceneState:
     reference: dict[str, float] = field(default_factory=dict)  #: axis -> x_d, m
     #: kept with each trail point (Trail's convert): the viewer's lifted_point3
     convert: Callable[[float, float], object] | None = None
+    #: the camera's frustum and its frame's transform, while a camera runs (viewer_camera)
+    camera: tuple[Entity, Transform] | None = None
     trail: Trail = field(init=False)
     reference_path: Trail = field(init=False)
 
@@ -212,7 +214,8 @@ def _lifted(points: list[tuple[float, float]]) -> tuple[tuple[float, float, floa
 def scene_entities(state: SceneState, with_points: bool = True) -> list[Entity]:
     """The 3D scene: the plate (a box of the plate's size, its top at z = 0 of ``plate``), the
     ball (a sphere of the ball's diameter at its centre), its trail and the reference path (line
-    strips, once two points are there) and the current reference point (a small sphere).
+    strips, once two points are there), the current reference point (a small sphere) and, while a
+    camera runs, its frustum (in the camera's frame).
     `with_points` False: the two lines without their points (scene_update takes them from the
     trails' converted points)."""
     side = 2.0 * state.plate_half_size
@@ -238,16 +241,20 @@ def scene_entities(state: SceneState, with_points: bool = True) -> list[Entity]:
         marker = 0.4 * diameter
         centre = (state.reference['x'], state.reference['y'], LINE_LIFT_M)
         out.append(Entity('reference', frame, (Sphere(centre, (marker,) * 3, REFERENCE_RGBA),)))
+    if state.camera is not None:
+        out.append(state.camera[0])
     return out
 
 
 def transforms(state: SceneState) -> list[Transform]:
     """The transform tree: world -> plate (the plate's rotation, eq. 2), plate -> ball (the ball
-    centre, once a ball/state arrived)."""
+    centre, once a ball/state arrived), world -> the camera's frame while a camera runs."""
     out = [Transform(itf.WORLD_FRAME, itf.PLATE_FRAME, (0.0, 0.0, 0.0), plate_quaternion(*state.theta))]
     if state.ball is not None:
         centre = ball_centre_in_plate(*state.ball, state.ball_radius)
         out.append(Transform(itf.PLATE_FRAME, itf.BALL_FRAME, centre, (0.0, 0.0, 0.0, 1.0)))
+    if state.camera is not None:
+        out.append(state.camera[1])
     return out
 
 
