@@ -252,6 +252,16 @@ class Run:
     def log(self, node: str) -> str:
         return (self.out / 'logs' / f'{node}.log').read_text(errors='replace')
 
+    def zero_torque(self) -> list[str]:
+        """The controllers' zero-torque answers, each with its reason (controller_node._answer_zero):
+        what a failure of the loop under the viewer is read from."""
+        lines = []
+        for node in ('controller_x', 'controller_y'):
+            path = self.out / 'logs' / f'{node}.log'
+            if path.exists():
+                lines += [line for line in path.read_text(errors='replace').splitlines() if 'zero torque at' in line]
+        return lines
+
     def finish(self, timeout: float = 120.0) -> tuple[int, str]:
         rest, _ = self.proc.communicate(timeout=timeout)
         return self.proc.returncode, '\n'.join(self.header) + '\n' + rest
@@ -442,7 +452,10 @@ def test_a_goal_moves_the_ball_and_bad_input_changes_nothing(steer_run):
         await client.ws.close()
         return client, at_a, shown, still, at_b
 
-    client, at_a, shown, still, at_b = asyncio.run(session())
+    try:
+        client, at_a, shown, still, at_b = asyncio.run(session())
+    except AssertionError as exc:  # the ball did not settle: why the loop failed, from the controllers
+        raise AssertionError(f'{exc}; zero-torque answers: {steer_run.zero_torque()[:20]}') from None
     print(
         f'goal A {GOAL_A}: ball at {at_a}, parameters {shown}; after the bad input {still}; goal B {GOAL_B}: at {at_b}'
     )
@@ -500,13 +513,17 @@ def test_parameters_retarget_the_reference_and_bad_ones_change_nothing(steer_run
         still = await settle_at(client, GOAL_C, 3.0, hold=2.5)
         # a switch of kind with its options, one setParameters: one blend into the circle
         await client.subscribe(['/reference/x', '/reference/y'])
-        await client.collect(0.3)
+        across = await client.collect(0.5)  # at C, before the switch
         switched = await client.parameters('setParameters', parameters=SWITCH)
-        across = await client.collect(2.0)  # the blend (blend_s 1 s) and after it
+        for topic, got in (await client.collect(2.0)).items():  # the blend (blend_s 1 s) and after it
+            across.setdefault(topic, []).extend(got)
         await client.ws.close()
         return client, before, everything, changed, at_c, refused, still, switched, across
 
-    client, before, everything, changed, at_c, refused, still, switched, across = asyncio.run(session())
+    try:
+        client, before, everything, changed, at_c, refused, still, switched, across = asyncio.run(session())
+    except AssertionError as exc:
+        raise AssertionError(f'{exc}; zero-torque answers: {steer_run.zero_torque()[:20]}') from None
     print(f'parameters before {before}; set {changed}: ball at {at_c}; after the refused ones {refused}: {still}')
     # only the reference's trajectory parameters are offered (the sim's is left out)
     assert set(before) == {'/reference.trajectory', '/reference.target_x', '/reference.blend_s'}
@@ -549,17 +566,26 @@ def test_the_run_ends_cleanly_with_the_viewer(steer_run):
     code, text = steer_run.finish()
     assert code == 0, text[-3000:]
     assert 'run complete' in text
+    print('zero-torque answers of the steer run:', steer_run.zero_torque())
 
 
-def test_without_steer_no_client_can_publish(tmp_path):
-    run = start(tmp_path, '--view', duration=12.0)
+CAMERA = {'/viewer/detection', '/vision/ball/state', '/camera/camera_info'}
+
+
+def test_without_steer_no_client_can_publish_and_the_camera_is_drawn(tmp_path):
+    """A --view run (no steering) with the camera beside the loop (--camera-open-loop): a client's
+    goal goes nowhere; the scene has the camera's frustum in its frame, 0.48 m above the pivot,
+    and the detection drawn on the image is where the vision node's estimate projects (by hand,
+    level-plate pinhole: u = f x / (0.48 - r) + 160, within the tilt's few pixels), stamped with
+    the estimate's (the frame's) stamp."""
+    run = start(tmp_path, '--view', '--camera-open-loop', duration=12.0)
     try:
 
         async def session():
-            client = await connect(run.url, {'/ball/state'})
+            client = await connect(run.url, {'/ball/state', *CAMERA, *SCENE})
             assert 'clientPublish' not in client.info['capabilities']
             assert 'parameters' not in client.info['capabilities']
-            await client.subscribe(['/ball/state'])
+            await client.subscribe(['/ball/state', *sorted(CAMERA), *sorted(SCENE)])
             advertise = [
                 {'id': 1, 'topic': '/reference/goal', 'encoding': 'cdr', 'schemaName': 'geometry_msgs/msg/PointStamped'}
             ]
@@ -567,6 +593,7 @@ def test_without_steer_no_client_can_publish(tmp_path):
             await client.ws.send(
                 b'\x01' + struct.pack('<I', 1) + cdr.encode_point_stamped(0, 'plate', (-0.05, 0.05, 0.0))
             )
+            await client.flowing({'/viewer/detection', '/vision/ball/state'})
             got = await client.collect(4.0)
             await client.ws.close()
             return client, got
@@ -579,6 +606,34 @@ def test_without_steer_no_client_can_publish(tmp_path):
     assert code == 0, text[-3000:]
     assert 'retargeted' not in run.log('reference')
     assert 'published on /reference/goal' not in run.log('viewer')
+    # the camera the simulator renders is the viewer's nominal one: f = 320 px, 320x240
+    info = client.decode('/camera/camera_info', got['/camera/camera_info'][-1][2])
+    assert (info.width, info.height, info.k[0], info.k[2]) == (320, 240, 320.0, 159.5)
+    scene = client.decode('/viewer/scene', got['/viewer/scene'][-1][2])
+    frustum = {e['id']: e for e in scene['entities']}['camera_frustum']
+    assert frustum['frame_id'] == 'camera_optical' and len(frustum['lines']) == 5
+    tf = client.decode('/viewer/transforms', got['/viewer/transforms'][-1][2])
+    camera = {t['child_frame_id']: t for t in tf['transforms']}['camera_optical']
+    assert camera['parent_frame_id'] == 'world' and camera['translation'].get('z') == pytest.approx(0.48)
+    # the detection: each annotation at the estimate of its stamp
+    estimates = {}
+    for _, _, payload in got['/vision/ball/state']:
+        odom = cdr.decode_odometry(payload)
+        estimates[odom.stamp_ns] = odom.position
+    matched = 0
+    for _, _, payload in got['/viewer/detection']:
+        ann = client.decode('/viewer/detection', payload)
+        circle = ann['circles'][0]
+        stamp = circle['timestamp'].get('seconds', 0) * 10**9 + circle['timestamp'].get('nanos', 0)  # protobuf's
+        if stamp not in estimates:
+            continue
+        x, y, z = estimates[stamp]
+        u, v = 320.0 * x / (0.48 - z) + 160.0, -320.0 * y / (0.48 - z) + 120.0
+        centre = circle['position']
+        assert math.dist((centre.get('x', 0.0), centre.get('y', 0.0)), (u, v)) < 3.0, (circle, u, v)
+        assert circle['diameter'] == pytest.approx(2 * 320.0 * z / (0.48 - z), rel=0.05)
+        matched += 1
+    assert matched >= 0.9 * SCENE_HZ * 4.0 * 0.8, (matched, len(got['/viewer/detection']))
 
 
 def test_hw_emulated_view_serves_the_rig(tmp_path):
