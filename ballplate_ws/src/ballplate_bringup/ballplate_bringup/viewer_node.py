@@ -69,6 +69,7 @@ PARAMETER_TIMEOUT_S = 2.0
 DISCOVERY_PERIOD_S = 1.0
 RECONCILE_PERIOD_S = 0.1
 URL_LOG = 'viewer: serving {url}'  #: scripts/sim.sh prints the line it finds in the viewer's log
+SCHEDULING = ('idle', 'nice', 'none')  #: the viewer's scheduling parameter
 
 
 class _Listener(ServerListener):
@@ -289,12 +290,21 @@ class ViewerNode(Node):
             "/reference.target_x, ...; Foxglove's Parameters panel); off: the server offers no parameters.",
             read_only=True,
         )
+        self.scheduling = declare(
+            self,
+            'scheduling',
+            'idle',
+            "How the viewer's threads yield the CPU to the control loop (an observer): idle: Linux's "
+            'SCHED_IDLE, run only when a core has nothing else to run; nice: niceness +`nice`; none: as '
+            'started.',
+            read_only=True,
+            choices=SCHEDULING,
+        )
         self.niceness = declare(
             self,
             'nice',
             10,
-            'Niceness the viewer adds to every thread of its process at start (os.setpriority): an '
-            'observer, it yields the CPU to the control loop whenever both want it (0: as started).',
+            "Niceness the viewer adds to every thread of its process at start with scheduling 'nice' (os.setpriority).",
             (0, 19),
             read_only=True,
         )
@@ -406,11 +416,11 @@ class ViewerNode(Node):
         self.get_logger().info(f'goal ({x:g}, {y:g}) m from a client, published on {self.goal_topic}')
 
     def _lower_priority(self) -> None:
-        """Each thread of the process at the viewer's niceness (its start's plus `nice`): on
-        Linux a niceness is a thread's (os.nice lowers the calling thread only), and DDS's, the
-        executor's and the server's threads all carry samples to the client. A thread started by
-        a lowered one inherits it and is left as it is."""
-        if self.niceness <= 0:
+        """Each thread of the process at the viewer's `scheduling`: on Linux a niceness and a
+        policy are a thread's (os.nice lowers the calling thread only), and DDS's, the executor's
+        and the server's threads all carry samples to the client. A thread started by a lowered
+        one inherits it and is left as it is."""
+        if self.scheduling == 'none' or (self.scheduling == 'nice' and self.niceness <= 0):
             return
         try:
             tids = [int(t) for t in os.listdir('/proc/self/task')]
@@ -418,7 +428,10 @@ class ViewerNode(Node):
             tids = [threading.get_native_id()]
         for tid in tids:
             try:
-                if os.getpriority(os.PRIO_PROCESS, tid) < self.target_nice:
+                if self.scheduling == 'idle':
+                    if os.sched_getscheduler(tid) != os.SCHED_IDLE:
+                        os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                elif os.getpriority(os.PRIO_PROCESS, tid) < self.target_nice:
                     os.setpriority(os.PRIO_PROCESS, tid, self.target_nice)
             except OSError as exc:  # gone already, or not permitted: the viewer still works
                 self.get_logger().warning(f'could not lower the priority of thread {tid}: {exc}', once=True)
