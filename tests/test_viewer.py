@@ -252,6 +252,16 @@ class Run:
     def log(self, node: str) -> str:
         return (self.out / 'logs' / f'{node}.log').read_text(errors='replace')
 
+    def zero_torque(self) -> list[str]:
+        """The controllers' zero-torque answers, each with its reason (controller_node._answer_zero):
+        what a failure of the loop under the viewer is read from."""
+        lines = []
+        for node in ('controller_x', 'controller_y'):
+            path = self.out / 'logs' / f'{node}.log'
+            if path.exists():
+                lines += [line for line in path.read_text(errors='replace').splitlines() if 'zero torque at' in line]
+        return lines
+
     def finish(self, timeout: float = 120.0) -> tuple[int, str]:
         rest, _ = self.proc.communicate(timeout=timeout)
         return self.proc.returncode, '\n'.join(self.header) + '\n' + rest
@@ -398,6 +408,7 @@ def test_channels_rates_and_decoded_messages(steer_run):
 
 
 GOAL_A = (-0.03, 0.04)
+GOAL_PARAMS = ('trajectory', 'target_x', 'target_y')
 GOAL_B = (0.05, 0.02)
 
 
@@ -418,6 +429,8 @@ def test_a_goal_moves_the_ball_and_bad_input_changes_nothing(steer_run):
 
         await client.ws.send(data(1, cdr.encode_point_stamped(0, 'plate', (*GOAL_A, 0.0))))
         at_a = await settle_at(client, GOAL_A, 12.0)
+        # the reference's parameters read the goal (a client's parameter panel shows it)
+        shown = await client.parameters('getParameters', parameterNames=[f'/reference.{n}' for n in GOAL_PARAMS])
         # now what must change nothing: malformed CDR, a NaN, a goal off the plate, a wrong topic,
         # an unadvertised channel, a text frame that is not JSON
         for frame in (
@@ -437,10 +450,18 @@ def test_a_goal_moves_the_ball_and_bad_input_changes_nothing(steer_run):
         )
         at_b = await settle_at(client, GOAL_B, 12.0)
         await client.ws.close()
-        return client, at_a, still, at_b
+        return client, at_a, shown, still, at_b
 
-    client, at_a, still, at_b = asyncio.run(session())
-    print(f'goal A {GOAL_A}: ball at {at_a}; after the bad input {still}; goal B {GOAL_B}: at {at_b}')
+    try:
+        client, at_a, shown, still, at_b = asyncio.run(session())
+    except AssertionError as exc:  # the ball did not settle: why the loop failed, from the controllers
+        raise AssertionError(f'{exc}; zero-torque answers: {steer_run.zero_torque()[:20]}') from None
+    print(
+        f'goal A {GOAL_A}: ball at {at_a}, parameters {shown}; after the bad input {still}; goal B {GOAL_B}: at {at_b}'
+    )
+    assert shown == pytest.approx(
+        {'/reference.trajectory': 'fixed', '/reference.target_x': GOAL_A[0], '/reference.target_y': GOAL_A[1]}
+    )
     log = steer_run.log('viewer')
     assert log.count('from a client, published on /reference/goal') == 2, log[-3000:]
     for reason in (
@@ -458,6 +479,11 @@ def test_a_goal_moves_the_ball_and_bad_input_changes_nothing(steer_run):
 
 
 GOAL_C = (-0.04, -0.02)
+SWITCH = [
+    {'name': '/reference.trajectory', 'value': 'circle'},
+    {'name': '/reference.radius', 'value': 0.04},
+    {'name': '/reference.omega', 'value': 1.0},
+]
 
 
 def test_parameters_retarget_the_reference_and_bad_ones_change_nothing(steer_run):
@@ -485,10 +511,19 @@ def test_parameters_retarget_the_reference_and_bad_ones_change_nothing(steer_run
             ],
         )
         still = await settle_at(client, GOAL_C, 3.0, hold=2.5)
+        # a switch of kind with its options, one setParameters: one blend into the circle
+        await client.subscribe(['/reference/x', '/reference/y'])
+        across = await client.collect(0.5)  # at C, before the switch
+        switched = await client.parameters('setParameters', parameters=SWITCH)
+        for topic, got in (await client.collect(2.0)).items():  # the blend (blend_s 1 s) and after it
+            across.setdefault(topic, []).extend(got)
         await client.ws.close()
-        return client, before, everything, changed, at_c, refused, still
+        return client, before, everything, changed, at_c, refused, still, switched, across
 
-    client, before, everything, changed, at_c, refused, still = asyncio.run(session())
+    try:
+        client, before, everything, changed, at_c, refused, still, switched, across = asyncio.run(session())
+    except AssertionError as exc:
+        raise AssertionError(f'{exc}; zero-torque answers: {steer_run.zero_torque()[:20]}') from None
     print(f'parameters before {before}; set {changed}: ball at {at_c}; after the refused ones {refused}: {still}')
     # only the reference's trajectory parameters are offered (the sim's is left out)
     assert set(before) == {'/reference.trajectory', '/reference.target_x', '/reference.blend_s'}
@@ -504,23 +539,53 @@ def test_parameters_retarget_the_reference_and_bad_ones_change_nothing(steer_run
     assert "parameter '/sim.duration' refused" in log
     assert 'reference refused target_x = 0.5: Parameter target_x out of range' in log, log[-2000:]
     assert any('refused target_x' in s['message'] for s in client.statuses)
+    # the switch: one retarget with the kind and its options together (set atomically)
+    assert switched == pytest.approx({p['name']: p['value'] for p in SWITCH})
+    retargets = [line for line in steer_run.log('reference').splitlines() if 'retargeted to' in line]
+    assert "'trajectory': 'circle'" in retargets[-1] and "'radius': 0.04" in retargets[-1], retargets[-2:]
+    assert "'trajectory': 'circle'" not in retargets[-2], retargets[-2:]  # no half-switch before it
+    # blended, not stepped: from the fixed point C into the circle (which starts at (0, R)), the
+    # reference's position and velocity change by at most a blend's step between 10 ms stamps
+    # (a step would jump 50 mm at once)
+    series = {}
+    for axis, start in (('x', GOAL_C[0]), ('y', GOAL_C[1])):
+        stacks = (cdr.decode_joint_state(p) for _, _, p in across[f'/reference/{axis}'])
+        series[axis] = dict(sorted((m.stamp_ns, m.position) for m in stacks))
+        values = list(series[axis].values())
+        assert len(values) >= 150, len(values)
+        assert values[0][:2] == pytest.approx((start, 0.0), abs=1e-6)  # at C, at rest, before it
+        steps = [abs(b[0] - a[0]) for a, b in zip(values, values[1:], strict=False)]
+        dv = [abs(b[1] - a[1]) for a, b in zip(values, values[1:], strict=False)]
+        assert max(steps) < 0.003 and max(dv) < 0.02, (axis, max(steps), max(dv))
+    # and it ends on the circle of radius 0.04 about the centre (x = R sin wt, y = R cos wt)
+    stamp = max(set(series['x']) & set(series['y']))
+    assert math.hypot(series['x'][stamp][0], series['y'][stamp][0]) == pytest.approx(0.04, abs=1e-5)
 
 
 def test_the_run_ends_cleanly_with_the_viewer(steer_run):
     code, text = steer_run.finish()
     assert code == 0, text[-3000:]
     assert 'run complete' in text
+    print('zero-torque answers of the steer run:', steer_run.zero_torque())
 
 
-def test_without_steer_no_client_can_publish(tmp_path):
-    run = start(tmp_path, '--view', duration=12.0)
+CAMERA = {'/viewer/detection', '/vision/ball/state', '/camera/camera_info'}
+
+
+def test_without_steer_no_client_can_publish_and_the_camera_is_drawn(tmp_path):
+    """A --view run (no steering) with the camera beside the loop (--camera-open-loop): a client's
+    goal goes nowhere; the scene has the camera's frustum in its frame, 0.48 m above the pivot,
+    and the detection drawn on the image is where the vision node's estimate projects (by hand,
+    level-plate pinhole: u = f x / (0.48 - r) + 160, within the tilt's few pixels), stamped with
+    the estimate's (the frame's) stamp."""
+    run = start(tmp_path, '--view', '--camera-open-loop', duration=12.0)
     try:
 
         async def session():
-            client = await connect(run.url, {'/ball/state'})
+            client = await connect(run.url, {'/ball/state', *CAMERA, *SCENE})
             assert 'clientPublish' not in client.info['capabilities']
             assert 'parameters' not in client.info['capabilities']
-            await client.subscribe(['/ball/state'])
+            await client.subscribe(['/ball/state', *sorted(CAMERA), *sorted(SCENE)])
             advertise = [
                 {'id': 1, 'topic': '/reference/goal', 'encoding': 'cdr', 'schemaName': 'geometry_msgs/msg/PointStamped'}
             ]
@@ -528,6 +593,7 @@ def test_without_steer_no_client_can_publish(tmp_path):
             await client.ws.send(
                 b'\x01' + struct.pack('<I', 1) + cdr.encode_point_stamped(0, 'plate', (-0.05, 0.05, 0.0))
             )
+            await client.flowing({'/viewer/detection', '/vision/ball/state'})
             got = await client.collect(4.0)
             await client.ws.close()
             return client, got
@@ -540,6 +606,34 @@ def test_without_steer_no_client_can_publish(tmp_path):
     assert code == 0, text[-3000:]
     assert 'retargeted' not in run.log('reference')
     assert 'published on /reference/goal' not in run.log('viewer')
+    # the camera the simulator renders is the viewer's nominal one: f = 320 px, 320x240
+    info = client.decode('/camera/camera_info', got['/camera/camera_info'][-1][2])
+    assert (info.width, info.height, info.k[0], info.k[2]) == (320, 240, 320.0, 159.5)
+    scene = client.decode('/viewer/scene', got['/viewer/scene'][-1][2])
+    frustum = {e['id']: e for e in scene['entities']}['camera_frustum']
+    assert frustum['frame_id'] == 'camera_optical' and len(frustum['lines']) == 5
+    tf = client.decode('/viewer/transforms', got['/viewer/transforms'][-1][2])
+    camera = {t['child_frame_id']: t for t in tf['transforms']}['camera_optical']
+    assert camera['parent_frame_id'] == 'world' and camera['translation'].get('z') == pytest.approx(0.48)
+    # the detection: each annotation at the estimate of its stamp
+    estimates = {}
+    for _, _, payload in got['/vision/ball/state']:
+        odom = cdr.decode_odometry(payload)
+        estimates[odom.stamp_ns] = odom.position
+    matched = 0
+    for _, _, payload in got['/viewer/detection']:
+        ann = client.decode('/viewer/detection', payload)
+        circle = ann['circles'][0]
+        stamp = circle['timestamp'].get('seconds', 0) * 10**9 + circle['timestamp'].get('nanos', 0)  # protobuf's
+        if stamp not in estimates:
+            continue
+        x, y, z = estimates[stamp]
+        u, v = 320.0 * x / (0.48 - z) + 160.0, -320.0 * y / (0.48 - z) + 120.0
+        centre = circle['position']
+        assert math.dist((centre.get('x', 0.0), centre.get('y', 0.0)), (u, v)) < 3.0, (circle, u, v)
+        assert circle['diameter'] == pytest.approx(2 * 320.0 * z / (0.48 - z), rel=0.05)
+        matched += 1
+    assert matched >= 0.9 * SCENE_HZ * 4.0 * 0.8, (matched, len(got['/viewer/detection']))
 
 
 def test_hw_emulated_view_serves_the_rig(tmp_path):

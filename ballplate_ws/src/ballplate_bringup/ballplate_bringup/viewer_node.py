@@ -27,8 +27,10 @@ error at start (exit 2). The URL is logged as ``viewer: serving ws://HOST:PORT``
 
 from __future__ import annotations
 
+import os
 import threading
 import time
+from typing import Any
 
 from foxglove.websocket import ServerListener
 from rclpy.node import Node
@@ -49,6 +51,7 @@ from ballplate_control.reference_node import SHAPE_PARAMS
 DEFAULT_TOPICS = tuple(t.lstrip('/') for t in graphs.TOPIC_ORDER if t != graphs.CLOCK)
 SCENE_CHANNEL = '/viewer/scene'
 TRANSFORMS_CHANNEL = '/viewer/transforms'
+DETECTION_CHANNEL = '/viewer/detection'  #: foxglove.ImageAnnotations on camera/image_raw, while a camera runs
 VIEWER_QOS = QoSProfile(
     depth=100,
     history=HistoryPolicy.KEEP_LAST,
@@ -66,6 +69,7 @@ PARAMETER_TIMEOUT_S = 2.0
 DISCOVERY_PERIOD_S = 1.0
 RECONCILE_PERIOD_S = 0.1
 URL_LOG = 'viewer: serving {url}'  #: scripts/sim.sh prints the line it finds in the viewer's log
+SCHEDULING = ('idle', 'nice', 'none')  #: the viewer's scheduling parameter
 
 
 class _Listener(ServerListener):
@@ -183,7 +187,8 @@ class ParameterBridge:
         return out
 
     def set(self, client_id: int, parameters: list) -> list:
-        """Set what the reference node accepts; every name asked for, with its value now."""
+        """Set what the reference node accepts, the whole list in one update (atomically); every
+        name asked for, with its value now."""
         from rclpy.parameter import Parameter as RosParameter
 
         log = self.node.get_logger()
@@ -209,18 +214,17 @@ class ParameterBridge:
             ros.append(RosParameter(name, value=value))
         if ros:
             try:
-                reply = self._wait(self.client.set_parameters(ros))
-                for param, result in zip(ros, reply.results, strict=False):
-                    if result.successful:
-                        log.info(f'client {client_id}: {PARAMETER_NODE} {param.name} = {param.value!r}')
-                    else:
-                        self.node.refused += 1
-                        text = (
-                            f'client {client_id}: {PARAMETER_NODE} refused {param.name} = {param.value!r}: '
-                            + result.reason
-                        )
-                        log.warning(text)
-                        self.node.status(text)
+                # atomically: a client's list is one update (a switch of kind and its options
+                # blends once, and is checked as a whole), all set or none
+                result = self._wait(self.client.set_parameters_atomically(ros)).result
+                asked_text = ', '.join(f'{p.name} = {p.value!r}' for p in ros)
+                if result.successful:
+                    log.info(f'client {client_id}: {PARAMETER_NODE} {asked_text}')
+                else:
+                    self.node.refused += 1
+                    text = f'client {client_id}: {PARAMETER_NODE} refused {asked_text}: ' + result.reason
+                    log.warning(text)
+                    self.node.status(text)
             except (TimeoutError, TypeError, ValueError) as exc:
                 log.warning(f'client {client_id}: setting parameters failed: {exc}')
                 self.node.status(f'setting parameters failed: {exc}')
@@ -286,14 +290,54 @@ class ViewerNode(Node):
             "/reference.target_x, ...; Foxglove's Parameters panel); off: the server offers no parameters.",
             read_only=True,
         )
+        self.scheduling = declare(
+            self,
+            'scheduling',
+            'idle',
+            "How the viewer's threads yield the CPU to the control loop (an observer): idle: Linux's "
+            'SCHED_IDLE, run only when a core has nothing else to run; nice: niceness +`nice`; none: as '
+            'started.',
+            read_only=True,
+            choices=SCHEDULING,
+        )
+        self.niceness = declare(
+            self,
+            'nice',
+            10,
+            "Niceness the viewer adds to every thread of its process at start with scheduling 'nice' (os.setpriority).",
+            (0, 19),
+            read_only=True,
+        )
+        camera_config = declare(
+            self,
+            'camera_config',
+            '',
+            "Camera YAML (calibrate's output, the one the graph's camera uses): the frustum's pose and "
+            'the projection of the detection; empty: the nominal 48 cm camera.',
+            read_only=True,
+        )
         self.allowed = {self.resolve_topic_name(t) for t in topics}
         self.goal_topic = self.resolve_topic_name(itf.TOPIC_REFERENCE_GOAL)
         self.scene = vs.SceneState(
-            trail_points=trail_points, plate_half_size=self.plate_half_size, ball_radius=ball_radius
+            trail_points=trail_points,
+            plate_half_size=self.plate_half_size,
+            ball_radius=ball_radius,
+            convert=vs.lifted_point3,  # each trail point's Point3 made once, not 30 times a second
         )
+        self.camera_config = self._camera_config(camera_config)
+        self.camera_model: Any = None  #: CameraModel once a camera runs (its image or camera_info served)
+        self.camera_topics = {self.resolve_topic_name(t) for t in (itf.TOPIC_IMAGE, itf.TOPIC_CAMERA_INFO)}
+        vision = self.resolve_topic_name(itf.TOPIC_VISION_ESTIMATE)
+        # the vision node's estimate: vision/ball/state beside the truth (--camera-open-loop), else
+        # ball/state itself (the camera closes the loop)
+        self.ball_topic = self.resolve_topic_name(itf.TOPIC_BALL_STATE)
+        self.estimate_topic = vision if vision in self.allowed else self.ball_topic
+        self.estimate: tuple[int, float, float, float] | None = None  #: (stamp, x, y, z), plate frame
+        self.drawn_estimate_ns = -1
+        self.detection_channel: Any = None  #: foxglove ImageAnnotationsChannel once a camera runs
         self.scene_topics = {
             self.resolve_topic_name(itf.TOPIC_JOINT_STATES): self._on_joints,
-            self.resolve_topic_name(itf.TOPIC_BALL_STATE): self._on_ball,
+            self.ball_topic: self._on_ball,
             **{self.resolve_topic_name(itf.TOPIC_REFERENCE.format(axis=a)): self._on_reference(a) for a in itf.AXES},
         }
         self.channels: dict[str, object] = {}  #: topic -> foxglove Channel
@@ -317,6 +361,7 @@ class ViewerNode(Node):
         self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=steady)
         self.create_timer(RECONCILE_PERIOD_S, self._reconcile, clock=steady)
         self.create_timer(1.0 / scene_rate, self._draw, clock=steady)
+        self.target_nice = min(os.getpriority(os.PRIO_PROCESS, 0) + self.niceness, 19)
         self._discover()
         self.url = f'ws://{host}:{self.server.port}'
         self.get_logger().info(
@@ -370,9 +415,32 @@ class ViewerNode(Node):
         self.goals += 1
         self.get_logger().info(f'goal ({x:g}, {y:g}) m from a client, published on {self.goal_topic}')
 
+    def _lower_priority(self) -> None:
+        """Each thread of the process at the viewer's `scheduling`: on Linux a niceness and a
+        policy are a thread's (os.nice lowers the calling thread only), and DDS's, the executor's
+        and the server's threads all carry samples to the client. A thread started by a lowered
+        one inherits it and is left as it is."""
+        if self.scheduling == 'none' or (self.scheduling == 'nice' and self.niceness <= 0):
+            return
+        try:
+            tids = [int(t) for t in os.listdir('/proc/self/task')]
+        except OSError:
+            tids = [threading.get_native_id()]
+        for tid in tids:
+            try:
+                if self.scheduling == 'idle':
+                    if os.sched_getscheduler(tid) != os.SCHED_IDLE:
+                        os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                elif os.getpriority(os.PRIO_PROCESS, tid) < self.target_nice:
+                    os.setpriority(os.PRIO_PROCESS, tid, self.target_nice)
+            except OSError as exc:  # gone already, or not permitted: the viewer still works
+                self.get_logger().warning(f'could not lower the priority of thread {tid}: {exc}', once=True)
+
     # ------------------------------------------------------------------ the graph's topics
     def _discover(self) -> None:
-        """Advertise each allowed topic the graph publishes (once, with its type's schema)."""
+        """Advertise each allowed topic the graph publishes (once, with its type's schema);
+        threads started since (the server's spawn some on demand) get the viewer's niceness."""
+        self._lower_priority()
         for topic, types in self.get_topic_names_and_types():
             if topic not in self.allowed or topic in self.channels or topic in self.skipped:
                 continue
@@ -396,12 +464,19 @@ class ViewerNode(Node):
             )
             self.types[topic] = types[0]
             self.get_logger().info(f'serving {topic} ({types[0]})')
+            if topic in self.camera_topics and self.camera_model is None:
+                self._camera_started()
         self._reconcile()
 
     def _reconcile(self) -> None:
         """A subscription for each channel a client watches, and for the scene's topics."""
+        watched = self.detection_channel is not None and self.detection_channel.has_sinks()
         for topic, channel in self.channels.items():
-            wanted = topic in self.scene_topics or channel.has_sinks()  # type: ignore[attr-defined]
+            wanted = (
+                topic in self.scene_topics
+                or channel.has_sinks()  # type: ignore[attr-defined]
+                or (watched and topic == self.estimate_topic)
+            )
             if wanted and topic not in self.subs:
                 self.subs[topic] = self._subscribe(topic, channel)
             elif not wanted and topic in self.subs:
@@ -409,6 +484,8 @@ class ViewerNode(Node):
 
     def _subscribe(self, topic: str, channel):
         feed = self.scene_topics.get(topic)
+        if feed is None and topic == self.estimate_topic:
+            feed = self._on_estimate
         log = channel.log
 
         def on_message(data: bytes) -> None:
@@ -429,6 +506,37 @@ class ViewerNode(Node):
     def _on_ball(self, data: bytes) -> None:
         msg = cdr.decode_odometry(data)
         self.scene.on_ball(msg.stamp_ns, msg.position[0], msg.position[1])
+        if self.estimate_topic == self.ball_topic:
+            self.estimate = (msg.stamp_ns, *msg.position)
+
+    def _on_estimate(self, data: bytes) -> None:
+        msg = cdr.decode_odometry(data)
+        self.estimate = (msg.stamp_ns, *msg.position)
+
+    def _camera_config(self, path: str):
+        from ballplate_common.camera_model import CameraConfig
+
+        if not path:
+            return CameraConfig.looking_down()
+        try:
+            return CameraConfig.from_yaml(path)
+        except (OSError, ValueError, KeyError) as exc:
+            raise RefusedToStart(f'viewer: error: camera_config {path}: {exc}') from None
+
+    def _camera_started(self) -> None:
+        """The camera runs (its image or camera_info is served): its frustum and frame in the
+        scene, and the detection channel."""
+        from foxglove.channels import ImageAnnotationsChannel
+
+        from ballplate_bringup import viewer_camera as vc
+        from ballplate_common.camera_model import CameraModel
+
+        self.camera_model = CameraModel(self.camera_config)
+        self.scene.camera = (vc.frustum_entity(self.camera_config), vc.camera_transform(self.camera_config))
+        self.detection_channel = ImageAnnotationsChannel(DETECTION_CHANNEL, context=self.context_)
+        self.get_logger().info(
+            f'a camera runs: its frustum in the scene, the detection from {self.estimate_topic} on {DETECTION_CHANNEL}'
+        )
 
     def _on_reference(self, axis: str):
         def feed(data: bytes) -> None:
@@ -443,6 +551,19 @@ class ViewerNode(Node):
             self.scene_channel.log(vs.scene_update(self.scene))
         if self.tf_channel.has_sinks():
             self.tf_channel.log(vs.frame_transforms(self.scene))
+        channel = self.detection_channel
+        estimate = self.estimate
+        if (
+            channel is not None
+            and estimate is not None
+            and estimate[0] != self.drawn_estimate_ns
+            and channel.has_sinks()
+        ):
+            from ballplate_bringup import viewer_camera as vc
+
+            self.drawn_estimate_ns = estimate[0]
+            marker = vc.detection_marker(self.camera_model, *estimate[1:], self.scene.theta)
+            channel.log(vc.image_annotations(marker, estimate[0]), log_time=estimate[0])
 
     def destroy_node(self) -> None:
         server = getattr(self, 'server', None)
