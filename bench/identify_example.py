@@ -1,8 +1,9 @@
 """docs/identification.md's worked example, end to end: a plate whose parameters the tool is not
 told (docs/identification/unknown_plate.yaml), an excite run and a circle-slow run recorded from
 it, the plate identified from the first (the ball's mass and radius given, as a user weighs and
-measures them) and validated on the second; then AFL and the adaptive compensator (issue 14) with
-the identified plate as their design model against the paper's, on cases neither the fit nor
+measures them) and validated on the second; then AFL, the design model's inverse dynamics as
+feedforward (mode adaptive with learning off) and the adaptive compensator (issue 14) with the
+identified plate as their design model against the paper's, on cases neither the fit nor
 anything else was tuned on.
 
     python bench/identify_example.py [--out DIR] [--workers 2]
@@ -41,12 +42,16 @@ def case_run(args: tuple) -> tuple:
     from ballplate_bringup.experiment import run
     from ballplate_common.params import PlantParams
     from ballplate_common.scenarios import get_scenario
+    from ballplate_control.axis_controller import AxisConfig
 
     scenario, options, controller, design_path = args
     plant = PlantParams.from_yaml(UNKNOWN)
     design = PlantParams.from_yaml(design_path) if design_path else None
     sc = get_scenario(scenario).with_overrides(**dict(options))
-    m = run(sc, controller, seed=0, plant=plant, design=design).metrics
+    config = None
+    if controller == 'inverse':  # adaptive's learning-off twin: the design model's inverse, never refitted
+        controller, config = 'adaptive', AxisConfig.from_mapping({'adaptive.learn': False})
+    m = run(sc, controller, seed=0, plant=plant, design=design, config=config).metrics
     if m.get('diverged'):
         return args, None
     key = 'rms_radial_m' if m.get('rms_radial_m') is not None and scenario.startswith('circle') else 'rms_tracking_m'
@@ -89,6 +94,7 @@ def main() -> int:
         for scenario, options in CASES
         for controller, designs in (
             ('afl', ('', str(identified))),
+            ('inverse', ('', str(identified))),
             ('adaptive', ('', str(identified))),
             ('bound', ('',)),
         )
@@ -97,17 +103,17 @@ def main() -> int:
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = dict(pool.map(case_run, jobs))
     print('\nheld-out cases on the unknown plate, design model paper -> identified (mm):')
-    print(f'  {"case":28s} {"metric":22s} {"AFL":>18s} {"adaptive":>18s} {"bound":>8s}')
+    print(f'  {"case":28s} {"metric":22s} {"AFL":>18s} {"model inverse":>18s} {"adaptive":>18s} {"bound":>8s}')
     for scenario, options in CASES:
         label = scenario + ''.join(f' {k}={v}' for k, v in options)
         cells, metric = [], ''
-        for controller in ('afl', 'adaptive'):
+        for controller in ('afl', 'inverse', 'adaptive'):
             pair = [results[(scenario, options, controller, d)] for d in ('', str(identified))]
             metric = next((r[0] for r in pair if r), metric)
             cells.append(' -> '.join('diverged' if r is None else f'{r[1]:.2f}' for r in pair))
         bound = results[(scenario, options, 'bound', '')]
         bound_text = '-' if bound is None else f'{bound[1]:.2f}'
-        print(f'  {label:28s} {metric:22s} {cells[0]:>18s} {cells[1]:>18s} {bound_text:>8s}')
+        print(f'  {label:28s} {metric:22s} {cells[0]:>18s} {cells[1]:>18s} {cells[2]:>18s} {bound_text:>8s}')
     return 0
 
 
