@@ -52,6 +52,7 @@ from ballplate_common.actuation import CURRENT_UNIT_A
 from ballplate_common.dynamics import model_accelerations
 from ballplate_common.metrics import DEFAULT_PLATE_HALF_SIZE_M
 from ballplate_common.params import PlantParams
+from ballplate_control.model_fit import rk4_step
 from ballplate_record.bag import RunData
 
 #: a positive quantity is fitted as a log-factor within +-ln(3) of its start
@@ -390,13 +391,7 @@ def _advance(
 
         for sub in range(substeps):
             s0 = sub * h
-            t0, tm, t1 = torque(s0), torque(s0 + 0.5 * h), torque(s0 + h)
-            k1 = accelerations(q, v, t0)
-            k2 = accelerations(q + 0.5 * h * v, v + 0.5 * h * k1, tm)
-            k3 = accelerations(q + 0.5 * h * (v + 0.5 * h * k1), v + 0.5 * h * k2, tm)
-            k4 = accelerations(q + h * (v + 0.5 * h * k2), v + h * k3, t1)
-            q = q + h * v + h * h / 6.0 * (k1 + k2 + k3)
-            v = v + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            q, v = rk4_step(accelerations, q, v, h, torque(s0), torque(s0 + 0.5 * h), torque(s0 + h))
     return q, v
 
 

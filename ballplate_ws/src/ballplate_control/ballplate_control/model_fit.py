@@ -85,13 +85,19 @@ def rk4_hold(
     RK4 in `substeps` steps of period / substeps."""
     h = period / substeps
     for _ in range(substeps):
-        k1v = accelerations(q, v, tau)
-        k2v = accelerations(q + 0.5 * h * v, v + 0.5 * h * k1v, tau)
-        k3v = accelerations(q + 0.5 * h * (v + 0.5 * h * k1v), v + 0.5 * h * k2v, tau)
-        k4v = accelerations(q + h * (v + 0.5 * h * k2v), v + h * k3v, tau)
-        q = q + h * v + h * h / 6.0 * (k1v + k2v + k3v)
-        v = v + h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        q, v = rk4_step(accelerations, q, v, h, tau, tau, tau)
     return q, v
+
+
+def rk4_step(accelerations: Accelerations, q, v, h, tau_start, tau_mid, tau_end) -> tuple[np.ndarray, np.ndarray]:
+    """One classical RK4 step of q'' = a(q, q', tau) over h (a number, or (N, 1) per row) with the
+    torque at the step's start, middle and end (the same three for a held torque: rk4_hold; an
+    actuator lag's values within the hold: ballplate_bringup.identification)."""
+    k1v = accelerations(q, v, tau_start)
+    k2v = accelerations(q + 0.5 * h * v, v + 0.5 * h * k1v, tau_mid)
+    k3v = accelerations(q + 0.5 * h * (v + 0.5 * h * k1v), v + 0.5 * h * k2v, tau_mid)
+    k4v = accelerations(q + h * (v + 0.5 * h * k2v), v + h * k3v, tau_end)
+    return q + h * v + h * h / 6.0 * (k1v + k2v + k3v), v + h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
 
 
 def predicted_rate_change(
