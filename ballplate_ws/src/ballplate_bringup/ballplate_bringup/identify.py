@@ -203,16 +203,21 @@ def print_result(result: Result, out=sys.stdout) -> None:
 # ----------------------------------------------------------------------------- validation
 def _scenario_of(meta: dict[str, str], duration: float):
     """(scenario with the bag's trajectory options, controller, seed), or None without metadata."""
-    name = meta.get('scenario')
-    if name not in SCENARIOS:
+    from ballplate_control.axis_controller import MODES
+
+    name, controller = meta.get('scenario'), meta.get('controller', 'afl')
+    if name not in SCENARIOS or controller not in MODES:
         return None
     overrides: dict[str, Any] = {}
-    for key in TRAJECTORY_OPTIONS:
-        if key in meta:
-            values = [float(v) for v in meta[key].split()]
-            overrides[key] = tuple(values) if key == 'target' else values[0]
-    scenario = SCENARIOS[name].with_overrides(duration_s=round(duration, 2), **overrides)
-    return scenario, meta.get('controller', 'afl'), int(meta.get('seed', '0'))
+    try:  # metadata a bag carries but this version cannot read: no closed-loop check, said so
+        for key in TRAJECTORY_OPTIONS:
+            if key in meta:
+                values = [float(v) for v in meta[key].split()]
+                overrides[key] = tuple(values) if key == 'target' else values[0]
+        scenario = SCENARIOS[name].with_overrides(duration_s=round(duration, 2), **overrides)
+        return scenario, controller, int(meta.get('seed', '0'))
+    except (ValueError, IndexError):
+        return None
 
 
 def closed_loop(params: PlantParams, data: Data) -> dict[str, Any] | None:
@@ -262,7 +267,9 @@ def validate(result: Result, data: Data, window: float) -> dict[str, Any]:
     for label, params in (('identified', result.params), ('start', result.start)):
         sim = closed_loop(params, data)
         if sim is None:
-            out['closed_loop'] = 'the bag names no scenario (metadata): closed-loop check skipped'
+            out['closed_loop'] = (
+                'the bag names no scenario and controller it can rerun (metadata): closed-loop check skipped'
+            )
             break
         simulated = np.column_stack([np.interp(recorded_t, sim['t'], sim['position'][:, i]) for i in range(2)])
         inside = recorded_t <= sim['t'][-1]

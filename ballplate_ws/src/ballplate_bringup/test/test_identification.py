@@ -254,3 +254,16 @@ def test_the_chain_model_is_the_simulators_motor_chain():
     np.testing.assert_array_equal(
         idf.chain_torque(commands, states, PAPER.replace(torque_limit=5.0)), np.clip(commands, -5, 5)
     )
+
+
+def test_metadata_it_cannot_rerun_skips_the_closed_loop_check_and_says_so(tmp_path, capsys):
+    fit = record(tmp_path / 'fit.mcap', PAPER, duration=3.0)
+    held_out = tmp_path / 'held_out.mcap'
+    result = run(get_scenario('circle').with_overrides(duration_s=2.0), 'afl', plant=PAPER)
+    write_bag(held_out, result.series, {'scenario': 'circle', 'controller': 'afl', 'radius': 'wide'})
+    argv = [str(fit), '--params', 'level_offset_x', '--start', 'paper', '--validate', str(held_out), '--json']
+    assert cli.main(argv) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    entry = report['validation'][0]
+    assert 'closed-loop check skipped' in entry['closed_loop']
+    assert entry['prediction_rms_mm_identified'] > 0.0  # the open-loop check still ran
