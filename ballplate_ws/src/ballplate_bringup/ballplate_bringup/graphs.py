@@ -580,6 +580,9 @@ def sim_graph(
     else:  # the older rule: the number of joint_states readers
         waited = [n for n in graph.readers(itf.TOPIC_JOINT_STATES) if not graph.node(n).observer]
         wait = (p('wait_for_subscribers', len(waited)),)
+    observers = [n.name for n in graph.nodes if n.observer]
+    if observers:  # the viewer reads joint_states and ball/state: not one of the readers waited for
+        wait += (p('wait_for.observers', ros_list(observers)),)
     sim = sim.with_args(*wait, at=len(head))
     return replace(graph, nodes=tuple(sim if n.name == 'sim' else n for n in graph.nodes))
 

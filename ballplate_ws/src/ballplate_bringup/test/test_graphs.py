@@ -536,7 +536,12 @@ def test_the_viewer_observes_without_changing_the_graph(kw):
     plain = graphs.sim_graph(OUT, wait_lists=wait_lists, **kw)
     viewed = graphs.sim_graph(OUT, wait_lists=wait_lists, view='watch', **kw)
     assert viewed.names == ('recorder', 'viewer') + plain.names[1:]
-    assert viewed.node('sim').params == plain.node('sim').params  # the same start condition
+    # the same start condition, the viewer's endpoints not counted in it (it reads joint_states and
+    # ball/state: counted, it stood in for a controller not yet subscribed)
+    sim_params = dict(viewed.node('sim').params)
+    assert sim_params.pop('wait_for.observers') == '[viewer]'
+    assert sim_params == plain.node('sim').params
+    assert 'wait_for.observers' not in plain.node('sim').params
     rec, rec_plain = viewed.node('recorder').params, plain.node('recorder').params
     assert rec['graph.expected_nodes'] == rec_plain['graph.expected_nodes'].replace('[recorder,', '[recorder,viewer,')
     assert {k: v for k, v in rec.items() if k != 'graph.expected_nodes'} == {

@@ -124,3 +124,13 @@ def unmet(needs: Sequence[Need], count: Callable[[str, str], int]) -> list[tuple
 def describe_unmet(missing: Sequence[tuple[Need, int]]) -> str:
     """'plate/joint_states has 2 of 4 readers; ...' for the log of a graph that never got ready."""
     return '; '.join(f'{need.topic} has {have} of {need.count} {need.kind}' for need, have in missing)
+
+
+def count_endpoints(endpoints: Iterable[tuple[str, str]], observers: Iterable[str], namespace: str = '/') -> int:
+    """The endpoints ``(node namespace, node name)`` that count, those of ``observers`` left out.
+
+    An observer is a node name in ``namespace`` (the simulator's: ``viewer``) or a fully
+    qualified one (``/rig/viewer``)."""
+    ns = namespace.rstrip('/')
+    left_out = {o if o.startswith('/') else f'{ns}/{o}' for o in observers}
+    return sum(1 for node_ns, name in endpoints if f'{node_ns.rstrip("/")}/{name}' not in left_out)

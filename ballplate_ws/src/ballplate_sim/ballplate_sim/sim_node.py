@@ -260,7 +260,17 @@ class SimNode(Node):
         return text + ')'
 
     def _count(self, kind: str, topic: str) -> int:
-        return self.count_subscribers(topic) if kind == readiness.READERS else self.count_publishers(topic)
+        observers = self.cfg.wait_observers
+        if not observers:
+            return self.count_subscribers(topic) if kind == readiness.READERS else self.count_publishers(topic)
+        infos = (
+            self.get_subscriptions_info_by_topic(topic)
+            if kind == readiness.READERS
+            else self.get_publishers_info_by_topic(topic)
+        )
+        return readiness.count_endpoints(
+            ((i.node_namespace, i.node_name) for i in infos), observers, self.get_namespace()
+        )
 
     def _poll_start(self, wall: float) -> bool:
         """Whether the run has started; starts it once the graph has been ready START_SETTLE_S."""

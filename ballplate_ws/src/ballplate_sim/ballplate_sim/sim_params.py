@@ -38,6 +38,7 @@ class SimConfig:
     wait_publishers: int
     wait_readers: tuple  # "TOPIC:COUNT" entries, unparsed
     wait_writers: tuple
+    wait_observers: tuple  # node names whose endpoints are not counted
     startup_timeout: float
     publish_ball_state: bool
     seed: int
@@ -196,6 +197,21 @@ def declare_sim_params(node) -> SimConfig:
         or ()
         if e
     ]
+    # an observer (the viewer) reads the streams too, and best-effort: counted, it could stand in
+    # for a controller that has not subscribed yet, and the run would start without it
+    wait_observers = [
+        e
+        for e in declare(
+            node,
+            'wait_for.observers',
+            [''],
+            'Nodes whose readers and writers the start condition does not count (names, e.g. "viewer"): '
+            'they observe the run, and one of them must not stand in for a node the run waits for.',
+            read_only=True,
+        )
+        or ()
+        if e
+    ]
     startup_timeout = declare(
         node, 'startup_timeout', 60.0, 'Wall seconds to wait for the graph before giving up.', (0.1, 3600.0)
     )
@@ -287,6 +303,7 @@ def declare_sim_params(node) -> SimConfig:
         wait_publishers=wait_publishers,
         wait_readers=tuple(wait_readers),
         wait_writers=tuple(wait_writers),
+        wait_observers=tuple(wait_observers),
         startup_timeout=startup_timeout,
         publish_ball_state=publish_ball_state,
         seed=seed,

@@ -7,7 +7,16 @@ camera (4); commands from the two controllers.
 
 import pytest
 
-from ballplate_sim.readiness import READERS, WRITERS, Need, describe_unmet, legacy_needs, parse_needs, unmet
+from ballplate_sim.readiness import (
+    READERS,
+    WRITERS,
+    Need,
+    count_endpoints,
+    describe_unmet,
+    legacy_needs,
+    parse_needs,
+    unmet,
+)
 
 
 def in_ns(topic: str) -> str:
@@ -119,3 +128,12 @@ def test_unmet_lists_each_need_short_of_its_count_with_the_count_seen():
     assert unmet([Need(W, '/plate/joint_states', 1)], lambda kind, topic: seen.get((kind, topic), 0)) == [
         (Need(W, '/plate/joint_states', 1), 0)
     ]
+
+
+def test_an_observers_endpoints_are_not_counted():
+    endpoints = [('/', 'controller_x'), ('/', 'recorder'), ('/', 'viewer'), ('/rig', 'viewer')]
+    assert count_endpoints(endpoints, []) == 4
+    assert count_endpoints(endpoints, ['viewer']) == 3  # the sim's own namespace: / here
+    assert count_endpoints(endpoints, ['viewer'], '/rig') == 3  # the other viewer
+    assert count_endpoints(endpoints, ['/rig/viewer', '/viewer']) == 2  # fully qualified
+    assert count_endpoints(endpoints, ['recorder', 'viewer']) == 2

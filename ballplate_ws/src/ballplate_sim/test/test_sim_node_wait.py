@@ -19,7 +19,7 @@ import sys, time
 import rclpy
 from sensor_msgs.msg import JointState
 rclpy.init()
-node = rclpy.create_node('reader')
+node = rclpy.create_node(sys.argv[2] if len(sys.argv) > 2 else 'reader')
 got = []
 node.create_subscription(JointState, 'plate/joint_states', lambda msg: got.append(msg), 10)
 deadline = time.monotonic() + 60
@@ -108,3 +108,33 @@ def test_the_lists_replace_the_reader_counts():
     assert 'waiting for /plate/joint_states:1 readers\n' in sim.stderr, sim.stderr[-2000:]
     assert 'finished: 0.05 s simulated' in sim.stderr and "'steps': 5," in sim.stderr, sim.stderr[-2000:]
     assert out.strip() == 'received 6'
+
+
+def test_an_observer_does_not_stand_in_for_a_reader_waited_for():
+    # The viewer reads joint_states too: counted, it met "joint_states:1" with no controller up
+    # (a --view run started with a controller that had not subscribed yet, zero torques)
+    env = graph_env()
+    viewer = subprocess.Popen(
+        [sys.executable, '-c', READER, '1000', 'viewer'], env=env, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        sim = subprocess.run(
+            SIM
+            + [
+                '-p',
+                'wait_for.readers:=["plate/joint_states:1"]',
+                '-p',
+                'wait_for.observers:=[viewer]',
+                '-p',
+                'startup_timeout:=3.0',
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        viewer.kill()
+        viewer.communicate()
+    assert sim.returncode == 2, sim.stderr[-2000:]
+    assert 'graph not ready after 3 s: /plate/joint_states has 0 of 1 readers' in sim.stderr, sim.stderr[-2000:]
