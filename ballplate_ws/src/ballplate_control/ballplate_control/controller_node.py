@@ -1,13 +1,14 @@
 """Controller node: one ball axis's AFL (+ NN-PID) law, one process per axis (``axis`` parameter).
 
 Event-driven on ``plate/joint_states``, read from the first valid reference on (a simulator waits
-for its readers, so a run starts with every controller holding its reference): for each sample
-it takes the ball state and reference that ballplate_control.inputs selects, calls the pure
+for its readers, so a run starts with every controller holding its reference): for each sample it
+takes the ball state and reference that ballplate_control.inputs selects, calls the pure
 AxisController, and publishes the command on ``plate/effort_command`` stamped with the sample it
-answers, plus its internals on ``controller/<axis>/internals``. Any bad input -- stale or
-missing, NaN/inf, a state out of range, an exception in the law -- gives zero torque for that
-sample, a rate-limited error and an ERROR diagnostic; the node keeps running. A repeated sample stamp (the lockstep simulator re-sends an
-unanswered sample) is answered with the cached command without running the law again.
+answers, plus its internals on ``controller/<axis>/internals``. Any bad input -- stale or missing,
+NaN/inf, a state out of range, an exception in the law -- gives zero torque for that sample, a
+rate-limited error and an ERROR diagnostic; the node keeps running. A repeated sample stamp (the
+lockstep simulator re-sends an unanswered sample) is answered with the cached command without
+running the law again.
 """
 
 from __future__ import annotations
