@@ -273,6 +273,7 @@ def start(out: Path, *options: str, duration: float, script: Path = SIM_SH, real
     out.mkdir(parents=True, exist_ok=True)
     params = out / 'viewer.yaml'
     params.write_text('viewer:\n  ros__parameters:\n    port: 0\n')
+    env = graph_env()
     proc = subprocess.Popen(
         [
             str(script),
@@ -287,7 +288,7 @@ def start(out: Path, *options: str, duration: float, script: Path = SIM_SH, real
             str(out / 'run'),
             *options,
         ],
-        env=graph_env(),
+        env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -349,7 +350,13 @@ ROS_TOPICS = {'/ball/state', '/plate/joint_states', '/reference/x', '/reference/
 SCENE = {'/viewer/scene', '/viewer/transforms'}
 
 
+SCENE_TOPICS = ('/plate/joint_states', '/ball/state', '/reference/x', '/reference/y')
+
+
 def test_channels_rates_and_decoded_messages(steer_run):
+    # no client yet: the viewer reads nothing (each reader costs each writer a send per sample)
+    assert ']: reading ' not in steer_run.log('viewer')
+
     async def session():
         client = await connect(steer_run.url, ROS_TOPICS | SCENE)
         assert 'clientPublish' in client.info['capabilities']
@@ -366,10 +373,13 @@ def test_channels_rates_and_decoded_messages(steer_run):
         await client.collect(1.0)
         window = 5.0
         got = await client.collect(window)
+        # watching the scene: its four topics are read (the references only for it)
+        watching = re.findall(r'\]: reading (\S+)', steer_run.log('viewer'))
         await client.ws.close()
-        return client, got, window
+        return client, got, window, watching
 
-    client, got, window = asyncio.run(session())
+    client, got, window, watching = asyncio.run(session())
+    assert sorted(watching) == sorted(SCENE_TOPICS), watching
     rates = {topic: len(got.get(topic, [])) / window for topic in ('/ball/state', '/plate/joint_states', *SCENE)}
     print('rates seen by the client, Hz:', rates)
     assert rates['/ball/state'] >= 0.9 * RATE_HZ, rates

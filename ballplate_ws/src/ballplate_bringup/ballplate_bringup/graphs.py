@@ -148,7 +148,9 @@ class Node:
     #: a real-time loop (the plant or the motors' bus): its DDS participant uses UDP on loopback only,
     #: never shared memory, where a stalled reader blocks a writer (config/fastdds_loopback_loop.xml)
     loop: bool = False
-    #: reads best-effort and on demand (the viewer): not among the readers the simulator waits for
+    #: reads best-effort and on demand (the viewer): not among the readers the simulator waits for;
+    #: off shared memory too (dds_profile): it runs at idle priority, and a reader descheduled while
+    #: it holds its shared-memory port's lock blocks every writer pushing to that port
     observer: bool = False
 
     @property
@@ -698,7 +700,7 @@ def hw_graph(
 # ----------------------------------------------------------------------------- for bash
 def dds_profile(node: Node) -> str:
     """The file name of the node's Fast DDS profile in ballplate_common/config ('' for the default)."""
-    return LOOP_PROFILE_PATH.name if node.loop else ''
+    return LOOP_PROFILE_PATH.name if node.loop or node.observer else ''
 
 
 def table(graph: Graph, quote) -> list[str]:

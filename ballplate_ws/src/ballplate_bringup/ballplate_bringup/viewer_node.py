@@ -5,8 +5,8 @@ and a 3D scene of the plate (docs/viewer.md).
   ros2msg schema (viewer_scene.ros2msg_schema, the text the bags carry) and encoding ``cdr``;
   its messages pass through as received (raw subscriptions, no decoding or re-encoding).
 * A topic's ROS subscription exists only while a client subscribes to its channel (checked 10
-  times a second), but those the scene is drawn from (joint states, ball state, references), which
-  are always read. Every subscription is best-effort, depth 100 (1 s of samples, held by DDS while
+  times a second), or to the scene, the transforms or the detection, which are drawn from joint
+  states, ball state and references: with no client the viewer reads nothing. Every subscription is best-effort, depth 100 (1 s of samples, held by DDS while
   this process waits for a core): nothing the viewer does can hold a reliable writer (the
   simulator, in lockstep or real time) back.
 * ``/viewer/scene`` (foxglove.SceneUpdate) and ``/viewer/transforms`` (foxglove.FrameTransforms)
@@ -343,6 +343,7 @@ class ViewerNode(Node):
         self.channels: dict[str, object] = {}  #: topic -> foxglove Channel
         self.types: dict[str, str] = {}
         self.subs: dict[str, Subscription] = {}
+        self.scene_watched = False  #: a client watched the scene at the last _reconcile
         self.skipped: set[str] = set()
         self.refused = 0
         self.goals = 0
@@ -469,18 +470,26 @@ class ViewerNode(Node):
         self._reconcile()
 
     def _reconcile(self) -> None:
-        """A subscription for each channel a client watches, and for the scene's topics."""
-        watched = self.detection_channel is not None and self.detection_channel.has_sinks()
+        """A subscription for each channel a client watches, and for the scene's topics while a
+        client watches the scene, the transforms or the detection: with no client the viewer
+        reads nothing (a reader costs each writer a send per sample)."""
+        detection = self.detection_channel is not None and self.detection_channel.has_sinks()
+        scene = detection or self.scene_channel.has_sinks() or self.tf_channel.has_sinks()
+        if scene and not self.scene_watched:
+            self.scene.forget_trails()
+        self.scene_watched = scene
         for topic, channel in self.channels.items():
             wanted = (
-                topic in self.scene_topics
-                or channel.has_sinks()  # type: ignore[attr-defined]
-                or (watched and topic == self.estimate_topic)
+                channel.has_sinks()  # type: ignore[attr-defined]
+                or (scene and topic in self.scene_topics)
+                or (detection and topic == self.estimate_topic)
             )
             if wanted and topic not in self.subs:
                 self.subs[topic] = self._subscribe(topic, channel)
+                self.get_logger().info(f'reading {topic} (a client watches it or what is drawn from it)')
             elif not wanted and topic in self.subs:
                 self.destroy_subscription(self.subs.pop(topic))
+                self.get_logger().info(f'no longer reading {topic} (no client watches it)')
 
     def _subscribe(self, topic: str, channel):
         feed = self.scene_topics.get(topic)

@@ -148,6 +148,12 @@ class SceneState:
         self.trail = Trail(self.trail_points, self.convert)
         self.reference_path = Trail(self.trail_points, self.convert)
 
+    def forget_trails(self) -> None:
+        """Empty trails: the viewer stopped reading while nobody watched, and a trail joining the
+        samples across that gap would draw a path the ball never took."""
+        self.trail = Trail(self.trail_points, self.convert)
+        self.reference_path = Trail(self.trail_points, self.convert)
+
     def on_joints(self, stamp_ns: int, names: tuple, positions: tuple) -> None:
         """A plate/joint_states sample: the angles of plate_x and plate_y (others ignored)."""
         angles = dict(zip(names, positions, strict=False))

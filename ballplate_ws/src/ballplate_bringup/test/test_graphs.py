@@ -456,11 +456,17 @@ def test_cli_prints_the_facts_and_the_table(capsys, tmp_path):
         (lambda out: graphs.sim_graph(out, realtime=True, camera='loop'), []),  # frames need shared memory
         (lambda out: graphs.hw_graph(out, emulated=True), ['emulated_plant', 'driver']),
         (lambda out: graphs.hw_graph(out, camera_device='/dev/video0'), ['driver']),
+        # the viewer (an observer at idle priority, descheduled at any instant) in every graph
+        (lambda out: graphs.sim_graph(out, realtime=True, view='watch'), ['viewer', 'sim']),
+        (lambda out: graphs.sim_graph(out, view='steer'), ['viewer']),
+        (lambda out: graphs.sim_graph(out, realtime=True, camera='loop', view='watch'), ['viewer']),
+        (lambda out: graphs.hw_graph(out, emulated=True, view='watch'), ['viewer', 'emulated_plant', 'driver']),
     ],
 )
 def test_real_time_loops_take_the_profile_without_shared_memory(tmp_path, graph, loops):
-    """The plant of a real-time run and the motors' driver run on config/fastdds_loopback_loop.xml
-    (no shared memory: a stalled reader there blocks the writer's publish); the table says so."""
+    """The plant of a real-time run, the motors' driver and the viewer run on
+    config/fastdds_loopback_loop.xml (no shared memory: a stalled reader there blocks the writer's
+    publish); the table says so."""
     g = graph(str(tmp_path))
     lines = [line for line in graphs.table(g, shlex.quote) if not line.startswith('@')]
     chosen = {line.split('|')[0]: line.split('|')[3] for line in lines}

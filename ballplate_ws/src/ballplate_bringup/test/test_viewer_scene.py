@@ -117,6 +117,21 @@ def test_reference_path_grows_with_each_pair():
     assert np.array(path.points) == pytest.approx(np.array(((0.06, -0.05, 0.001), (0.07, -0.06, 0.001))))
 
 
+def test_forgotten_trails_start_again_from_the_next_sample():
+    state = scene_state()
+    state.on_reference('x', 0.07)
+    state.on_reference('y', -0.06)
+    assert len(state.trail) == 4 and len(state.reference_path) == 2
+    state.forget_trails()  # the viewer stopped reading while nobody watched
+    assert len(state.trail) == 0 and len(state.reference_path) == 0
+    assert state.trail.capacity == 4 and state.ball == (0.05, -0.04)  # the last state stays
+    state.on_ball(30, 0.0, 0.01)
+    assert 'trail' not in {e.id for e in vs.scene_entities(state)}  # one point: no line yet
+    state.on_ball(31, 0.001, 0.011)
+    (trail,) = {e.id: e for e in vs.scene_entities(state)}['trail'].primitives
+    assert np.array(trail.points)[:, :2] == pytest.approx(np.array(((0.0, 0.01), (0.001, 0.011))))
+
+
 def test_transforms_by_hand():
     world_plate, plate_ball = vs.transforms(scene_state())
     assert (world_plate.parent, world_plate.child) == ('world', 'plate')
