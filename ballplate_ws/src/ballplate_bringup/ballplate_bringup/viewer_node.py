@@ -6,9 +6,10 @@ and a 3D scene of the plate (docs/viewer.md).
   its messages pass through as received (raw subscriptions, no decoding or re-encoding).
 * A topic's ROS subscription exists only while a client subscribes to its channel (checked 10
   times a second), or to the scene, the transforms or the detection, which are drawn from joint
-  states, ball state and references: with no client the viewer reads nothing. Every subscription is best-effort, depth 100 (1 s of samples, held by DDS while
-  this process waits for a core): nothing the viewer does can hold a reliable writer (the
-  simulator, in lockstep or real time) back.
+  states, ball state and references: with no client the viewer reads nothing. Every
+  subscription is best-effort, depth 100 (1 s of samples, held by DDS while this process waits
+  for a core), on the UDP-only DDS profile (graphs.dds_profile): nothing the viewer does can
+  hold a writer (the simulator, in lockstep or real time) back.
 * ``/viewer/scene`` (foxglove.SceneUpdate) and ``/viewer/transforms`` (foxglove.FrameTransforms)
   at ``scene_rate`` on a steady timer, while a client watches them.
 * With ``allow_client_publish`` (off by default) a client may publish a goal on
