@@ -30,8 +30,8 @@ bp_script=hw.sh
 # driver starts last and stops first; its parameter files are run_driver_files.
 bp_graph hw "$@"
 out="$bp_out"
+if [ "$run_dry_run" = 1 ]; then bp_dry_run; exit 0; fi  # before anything is removed: a dry run keeps a run that is there
 rm -f "$out/run.mcap" "$run_registers" "$out/metrics.json" "$out/logs/pids" "$out/logs/torque_off.log"
-if [ "$run_dry_run" = 1 ]; then bp_dry_run; exit 0; fi
 bp_check_domain
 echo "ballplate: $run_title, ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($BALLPLATE_ROS ROS), output in $out"
 

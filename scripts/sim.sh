@@ -46,8 +46,8 @@ bp_script=sim.sh
 # it starts, the recorder's topics, start gate and census). The simulator starts last: its end
 # is the run's end.
 bp_graph sim "$@"
+if [ "$run_dry_run" = 1 ]; then bp_dry_run; exit 0; fi  # before anything is removed: a dry run keeps a run that is there
 rm -f "$bp_out/run.mcap" "$bp_out/logs/pids"
-if [ "$run_dry_run" = 1 ]; then bp_dry_run; exit 0; fi
 bp_check_domain
 echo "ballplate: $run_title, ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($BALLPLATE_ROS ROS), output in $bp_out"
 

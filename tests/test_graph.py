@@ -17,6 +17,7 @@ from ballplate_common.testing import graph_env, kill_leftovers, processes_mentio
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
+HW_SH = REPO / 'scripts' / 'hw.sh'
 pytestmark = pytest.mark.integration
 
 
@@ -293,6 +294,18 @@ def test_dry_run_prints_the_graph_description(tmp_path, args, kw):
     out = tmp_path / 'a run'  # a space: the words must survive as they are
     assert_dry_run_is_the_table(dry_run(SIM_SH, *args, out=out), sim_graph(str(out), **kw))
     assert (out / 'logs').is_dir() and not (out / 'run.mcap').exists()
+
+
+@pytest.mark.parametrize('script', [SIM_SH, HW_SH], ids=['sim.sh', 'hw.sh'])
+def test_a_dry_run_keeps_the_run_already_in_its_directory(tmp_path, script):
+    # it removed the bag (and hw.sh the metrics) before printing the command lines
+    out = tmp_path / 'run'
+    (out / 'logs').mkdir(parents=True)
+    kept = {name: f'{name} of an earlier run' for name in ('run.mcap', 'metrics.json', 'logs/pids')}
+    for name, text in kept.items():
+        (out / name).write_text(text)
+    dry_run(script, *(['--emulated'] if script == HW_SH else []), out=out)
+    assert {name: (out / name).read_text() for name in kept} == kept
 
 
 def test_dry_run_of_the_lockstep_graph_is_what_sim_sh_always_started(tmp_path):
