@@ -1,24 +1,30 @@
 """What the viewer costs the real-time loop (issue 16): the simulator's sample -> command latency
-with and without ``--view``, in alternating rounds of one run each.
+with and without the viewer, in alternating windows of one run.
 
-    python bench/bench_viewer.py [--rounds N] [--duration S] [--scenario circle] [--variants plain,all]
+    python bench/bench_viewer.py [--watch layout,all,none] [--windows 6] [--window 10] [--settle 4]
 
-Each round is one real scripts/sim.sh --realtime run per variant, in an order rotated from
-round to round (a drift in the machine's load favours none):
+One real-time ``scripts/sim.sh`` run per watch kind (census off: the viewer comes and goes).
+Within it, windows of ``--window`` seconds alternate: without the viewer, with it, without, ...,
+ending without it. For a window with it, the viewer is started with the command line ``sim.sh
+--view`` gives it (its ``--dry-run``: the same parameters, DDS profile and idle scheduling), and a
+Foxglove-protocol client (package ``websockets``, a process of its own at normal priority)
+connects:
 
-* ``plain``: no viewer;
-* ``view``: ``--view``, no client (the viewer reads only the scene's four topics, draws nothing);
-* ``all``: ``--view`` and a Foxglove-protocol client (package ``websockets``, its own process)
-  subscribed to every channel the viewer advertises for the whole run (the expensive case:
-  every message crosses the bridge);
-* ``all-nice``: the same with the client's process at niceness +10, as the viewer's is (a
-  Foxglove on the same machine started with ``nice``): what the bridge itself costs.
+* ``layout``: subscribed to the channels the shipped layout (docs/viewer_layout.json) shows:
+  what watching a run in Foxglove costs;
+* ``all``: subscribed to every channel the viewer advertises (every message crosses the bridge);
+* ``none``: no client (the viewer alone: it then reads nothing).
 
-The latency is the simulator's own report (``latency_report``: from a sample's stamp to its
-command arriving, every command of the run). Printed: per round each variant's p50 and p99 and
-its p50 ratio to ``plain``'s, then per variant the median over rounds of the p50 and p99 ratios
-(on a shared machine only ratios measured side by side mean anything). The default variants
-(plain, all) are issue 16's figure. Exit 1 when a run fails.
+``--settle`` seconds after each start or stop are not measured (the viewer's imports, the
+client's subscriptions). Why one run and not a run per variant: on this 2-vCPU VM the p50 of
+identical runs differed by up to x1.6 from run to run (how the processes land on the cores),
+far more than the 10 % to resolve; inside one run the same processes are measured on and off.
+
+The latency is the simulator's own series (``latency_report``: from a sample's stamp to its
+command's arrival, every command). Printed per window pair: the p50 with the viewer against the
+mean of the windows before and after without it (a linear drift cancels); then the median of
+those ratios, and the ratio of the pooled p50s (every sample with against every sample without).
+Exit 1 when a run fails.
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ import asyncio
 import json
 import os
 import re
+import shlex
+import signal
 import statistics
 import subprocess
 import sys
@@ -35,30 +43,43 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
-URL = re.compile(r'viewer:\s+(ws://\S+)')
+LAYOUT = REPO / 'docs' / 'viewer_layout.json'
+URL = re.compile(r'viewer: serving (ws://\S+)')
 SUBPROTOCOL = 'foxglove.sdk.v1'  #: the one foxglove-sdk 0.30 accepts (docs/viewer.md)
+WATCH = ('layout', 'all', 'none')
+LEAD_S = 3.0  #: after the run starts, before the first window
+VIEWER_OVERHEAD_S = 10.0
+CONTROL_PERIOD_S = 0.01  #: the simulator's sample period  #: allowed for a viewer's start and stop (run length)
 
 
-VARIANTS = ('plain', 'view', 'all', 'all-nice', 'view-nice', 'all-nice-nice', 'view-none', 'all-none')
-#: the viewer's scheduling parameter in a variant (default: its own default, idle)
-SCHEDULING = {'view-nice': 'nice', 'all-nice-nice': 'nice', 'view-none': 'none', 'all-none': 'none'}
-CLIENT_NICE = 10  #: the all-nice client's niceness, the viewer's own (its parameter nice)
+def layout_topics() -> list[str]:
+    """Every topic the shipped layout's panels name (strings of the layout that are topic names)."""
+
+    def strings(node):
+        if isinstance(node, dict):  # the 3D panel's topics are keys
+            for key, value in node.items():
+                yield key
+                yield from strings(value)
+        elif isinstance(node, list):
+            for value in node:
+                yield from strings(value)
+        elif isinstance(node, str):
+            yield node
+
+    # a panel names a topic alone ('/viewer/scene') or as a message path's start
+    # ('/ball/state.pose.pose.position.x', '/controller/x/internals.position[1]')
+    found = {m.group(0) for t in strings(json.loads(LAYOUT.read_text())) if (m := re.match(r'(/[a-z_]+)+', t))}
+    return sorted(found)
 
 
-def start_client(url: str, nice: int) -> subprocess.Popen:
-    """This script as the client (--client URL), in a process of its own at `nice`."""
-    return subprocess.Popen(
-        [sys.executable, __file__, '--client', url],
-        stdout=subprocess.PIPE,
-        text=True,
-        preexec_fn=(lambda: os.nice(nice)) if nice else None,  # noqa: PLW1509 - only os.nice
-    )
-
-
-def client_main(url: str) -> int:
-    """Watch everything until the server closes the connection; print the message count."""
+# ----------------------------------------------------------------------------- the client
+def client_main(url: str, topics: set[str] | None = None) -> int:
+    """Watch everything (or the channels of `topics`) until the server closes the connection;
+    print the message count."""
     import websockets
     from websockets.typing import Subprotocol
 
@@ -73,7 +94,11 @@ def client_main(url: str) -> int:
                     if isinstance(msg, str):
                         op = json.loads(msg)
                         if op.get('op') == 'advertise':
-                            new = [c['id'] for c in op['channels'] if c['id'] not in subscribed]
+                            new = [
+                                c['id']
+                                for c in op['channels']
+                                if c['id'] not in subscribed and (topics is None or c['topic'] in topics)
+                            ]
                             subscribed.update(new)
                             if new:
                                 subs = [{'id': c, 'channelId': c} for c in new]
@@ -88,94 +113,176 @@ def client_main(url: str) -> int:
     return 0
 
 
-def one_run(opts, out: Path, variant: str) -> dict:
-    report = out / 'latency.json'
-    out.mkdir(parents=True, exist_ok=True)
-    params = out / 'latency.yaml'
-    text = f'sim:\n  ros__parameters:\n    latency_report: {report}\n'
-    if variant in SCHEDULING:
-        text += f'viewer:\n  ros__parameters:\n    scheduling: {SCHEDULING[variant]}\n'
-    params.write_text(text)
-    args = [str(SIM_SH), '--scenario', opts.scenario, '--controller', 'aflnn', '--realtime']
-    args += ['--duration', str(opts.duration), '--params', str(params), '--out', str(out / 'run')]
-    view = variant != 'plain'
-    if view:
-        args.append('--view')
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
-    received = 0
-    lines = []
-    client = None
-    if view:
-        assert proc.stdout is not None
-        deadline = time.monotonic() + 60.0
-        url = None
-        while url is None and time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            match = URL.search(line)
-            url = match.group(1) if match else None
-        if url is None:
-            proc.kill()
-            raise SystemExit('the --view run printed no viewer URL:\n' + ''.join(lines))
-        if variant.startswith('all'):
-            client = start_client(url, CLIENT_NICE if variant.startswith('all-nice') else 0)
-    rest, _ = proc.communicate()
-    if client is not None:
-        try:
-            got, _ = client.communicate(timeout=15)
-            received = int(got.strip() or 0)
-        except (subprocess.TimeoutExpired, ValueError):
-            client.kill()
-            client.communicate()
+# ----------------------------------------------------------------------------- one run
+def viewer_command(args: list[str], out: Path, env: dict) -> list[str]:
+    """The viewer's command line as ``sim.sh ARGS --view`` starts it (its --dry-run line)."""
+    proc = subprocess.run(
+        [str(SIM_SH), *args, '--view', '--out', str(out), '--dry-run'], env=env, capture_output=True, text=True
+    )
     if proc.returncode != 0:
-        raise SystemExit(f'sim.sh failed ({proc.returncode}):\n{"".join(lines)}{rest}')
-    latency = json.loads(report.read_text())
-    latency['client_messages'] = received
-    return latency
+        raise SystemExit(f'sim.sh --dry-run failed:\n{proc.stdout}{proc.stderr}')
+    lines = [line for line in proc.stdout.splitlines() if re.search(r'(/|\s)viewer(\s|$)', line.split('--ros-args')[0])]
+    if len(lines) != 1:
+        raise SystemExit('no single viewer line in the dry run:\n' + proc.stdout)
+    return shlex.split(lines[0])
+
+
+class Viewer:
+    """The viewer (and a client) for one window."""
+
+    def __init__(self, command: list[str], env: dict, log: Path, watch: str):
+        self.log = log
+        self.proc = subprocess.Popen(command, env=env, stdout=log.open('w'), stderr=subprocess.STDOUT)
+        self.client: subprocess.Popen | None = None
+        self.received = 0
+        deadline = time.monotonic() + 30
+        url = None
+        while url is None:
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                raise SystemExit(f'the viewer printed no URL ({log}):\n{log.read_text()[-2000:]}')
+            time.sleep(0.1)
+            match = URL.search(log.read_text(errors='replace'))
+            url = match.group(1) if match else None
+        if watch != 'none':
+            topics = ['--topics', ','.join(layout_topics())] if watch == 'layout' else []
+            self.client = subprocess.Popen(
+                [sys.executable, __file__, '--client', url, *topics], stdout=subprocess.PIPE, text=True
+            )
+
+    def stop(self) -> None:
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        if self.client is not None:
+            try:
+                got, _ = self.client.communicate(timeout=15)
+                self.received = int(got.strip() or 0)
+            except (subprocess.TimeoutExpired, ValueError):
+                self.client.kill()
+                self.client.communicate()
+
+
+def one_run(opts, tmp: Path, watch: str) -> dict:
+    from ballplate_common.testing import graph_env
+
+    env = dict(graph_env(BALLPLATE_EXPECTED_NODES='0'))  # the viewer comes and goes: no census
+    report = tmp / 'latency.json'
+    params = tmp / 'params.yaml'
+    params.write_text(
+        f'sim:\n  ros__parameters:\n    latency_report: {report}\nviewer:\n  ros__parameters:\n    port: 0\n'
+    )
+    windows = 2 * opts.windows + 1  # without, with, ..., without
+    # and for each window with the viewer its start (until its URL) and stop (some seconds each):
+    # the run must outlast the last window (the simulator's end is the run's end)
+    duration = LEAD_S + windows * (opts.settle + opts.window) + opts.windows * VIEWER_OVERHEAD_S + 10.0
+    args = ['--scenario', opts.scenario, '--controller', 'aflnn', '--realtime', '--params', str(params)]
+    command = viewer_command([*args, '--duration', f'{duration:.1f}'], tmp / 'dry', env)
+    out = tmp / 'run'
+    run = subprocess.Popen(
+        [str(SIM_SH), *args, '--duration', f'{duration:.1f}', '--out', str(out)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    sim_log = out / 'logs' / 'sim.log'
+    deadline = time.monotonic() + 90
+    while not (sim_log.exists() and 'graph ready' in sim_log.read_text(errors='replace')):
+        if time.monotonic() > deadline or run.poll() is not None:
+            run.kill()
+            raise SystemExit('the run did not start:\n' + (run.communicate()[0] or ''))
+        time.sleep(0.1)
+    time.sleep(LEAD_S)
+    spans: list[tuple[bool, int, int, int]] = []  # (with the viewer, start ns, end ns, client messages)
+    for k in range(windows):
+        with_viewer = k % 2 == 1
+        viewer = Viewer(command, env, tmp / f'viewer{k}.log', watch) if with_viewer else None
+        time.sleep(opts.settle)
+        start = time.time_ns()
+        time.sleep(opts.window)
+        end = time.time_ns()
+        received = 0
+        if viewer is not None:
+            viewer.stop()
+            received = viewer.received
+        spans.append((with_viewer, start, end, received))
+    text, _ = run.communicate(timeout=duration + 120)
+    if run.returncode != 0:
+        raise SystemExit(f'sim.sh failed ({run.returncode}):\n{text}')
+    series = json.loads(report.read_text())
+    stamps, latencies = np.array(series['stamps_ns']), np.array(series['latencies_ns']) * 1e-6
+    rows = []
+    for with_viewer, start, end, received in spans:
+        inside = latencies[(stamps >= start) & (stamps < end)]
+        expected = 2 * (end - start) / 1e9 / CONTROL_PERIOD_S  # two joints' commands
+        if inside.size < 0.9 * expected:
+            raise SystemExit(f'a window held {inside.size} of {expected:.0f} commands: the run did not cover it')
+        rows.append(
+            dict(
+                viewer=with_viewer,
+                samples=int(inside.size),
+                p50_ms=float(np.percentile(inside, 50)),
+                p99_ms=float(np.percentile(inside, 99)),
+                client_messages=received,
+            )
+        )
+    return {'watch': watch, 'windows': rows, 'spans': spans}
+
+
+def summarise(result: dict) -> dict:
+    rows = result['windows']
+    r50, r99 = [], []
+    for k in range(1, len(rows), 2):  # each window with the viewer against its neighbours without
+        before, on, after = rows[k - 1], rows[k], rows[k + 1]
+        r50.append(on['p50_ms'] / ((before['p50_ms'] + after['p50_ms']) / 2))
+        r99.append(on['p99_ms'] / ((before['p99_ms'] + after['p99_ms']) / 2))
+    return {
+        'p50_ratios': r50,
+        'p99_ratios': r99,
+        'p50_ratio': statistics.median(r50),
+        'p99_ratio': statistics.median(r99),
+        'off_p50_ms': statistics.median(r['p50_ms'] for r in rows if not r['viewer']),
+        'on_p50_ms': statistics.median(r['p50_ms'] for r in rows if r['viewer']),
+        'client_messages': statistics.median(r['client_messages'] for r in rows if r['viewer']),
+    }
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--rounds', type=int, default=3)
-    ap.add_argument('--duration', type=float, default=20.0, help='real-time seconds per run')
+    ap.add_argument('--watch', default='layout,all,none', help=f'comma-separated, of {", ".join(WATCH)}')
+    ap.add_argument('--windows', type=int, default=6, help='windows with the viewer per run')
+    ap.add_argument('--window', type=float, default=10.0, help='measured seconds per window')
+    ap.add_argument('--settle', type=float, default=4.0, help='seconds after each start or stop, not measured')
     ap.add_argument('--scenario', default='circle')
-    ap.add_argument('--variants', default='plain,all', help=f'comma-separated, of {", ".join(VARIANTS)}')
     ap.add_argument('--client', metavar='URL', help=argparse.SUPPRESS)  # this script as the client
+    ap.add_argument('--topics', help=argparse.SUPPRESS)  # the client's channels (default: all)
     opts = ap.parse_args(argv)
     if opts.client:
-        return client_main(opts.client)
-    variants = [v for v in opts.variants.split(',') if v]
-    if 'plain' not in variants or any(v not in VARIANTS for v in variants) or len(set(variants)) != len(variants):
-        ap.error(f'--variants: plain and others of {", ".join(VARIANTS)}, each once')
-    others = [v for v in variants if v != 'plain']
-    ratios: dict[str, tuple[list[float], list[float]]] = {v: ([], []) for v in others}
-    rounds = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for k in range(opts.rounds):
-            # rotate which goes first, so that a drift in the machine's load favours none
-            order = variants[k % len(variants) :] + variants[: k % len(variants)]
-            got = {v: one_run(opts, Path(tmp) / f'r{k}_{v}', v) for v in order}
-            plain = got['plain']
-            parts = [f'plain p50 {plain["p50_ms"]:.2f} ms p99 {plain["p99_ms"]:.2f} ms']
-            for v in others:
-                r50 = got[v]['p50_ms'] / plain['p50_ms']
-                ratios[v][0].append(r50)
-                ratios[v][1].append(got[v]['p99_ms'] / plain['p99_ms'])
-                parts.append(
-                    f'{v} p50 {got[v]["p50_ms"]:.2f} ms p99 {got[v]["p99_ms"]:.2f} ms '
-                    f'({got[v]["client_messages"]} messages to the client) x{r50:.3f}'
-                )
-            rounds.append(got)
-            print(f'round {k + 1} ({", ".join(order)}): ' + '; '.join(parts), flush=True)
-    summary: dict = {'rounds': rounds}
-    for v in others:
-        r50, r99 = statistics.median(ratios[v][0]), statistics.median(ratios[v][1])
-        summary[v] = {'p50_ratio': r50, 'p99_ratio': r99}
+        return client_main(opts.client, set(opts.topics.split(',')) if opts.topics else None)
+    kinds = [w for w in opts.watch.split(',') if w]
+    if not kinds or any(w not in WATCH for w in kinds) or opts.windows < 1:
+        ap.error(f'--watch: some of {", ".join(WATCH)}; --windows >= 1')
+    summary = {}
+    for watch in kinds:
+        with tempfile.TemporaryDirectory() as tmp:
+            result = one_run(opts, Path(tmp), watch)
+        s = summarise(result)
+        summary[watch] = {**s, 'windows': result['windows']}
+        for row in result['windows']:
+            print(
+                f'{watch}: {"with   " if row["viewer"] else "without"} p50 {row["p50_ms"]:.3f} ms '
+                f'p99 {row["p99_ms"]:.3f} ms ({row["samples"]} commands'
+                + (f', {row["client_messages"]} messages to the client)' if row['viewer'] else ')'),
+                flush=True,
+            )
         print(
-            f'{v}: cost, median over {opts.rounds} rounds: p50 x{r50:.3f}, p99 x{r99:.3f} (target: p50 <= x1.10); '
-            f'per round p50 x{min(ratios[v][0]):.2f}-{max(ratios[v][0]):.2f}'
+            f'{watch}: cost, median over {opts.windows} windows: p50 x{s["p50_ratio"]:.3f}, p99 x{s["p99_ratio"]:.3f} '
+            f'(target: p50 <= x1.10); per window p50 x{min(s["p50_ratios"]):.2f}-{max(s["p50_ratios"]):.2f}; '
+            f'p50 {s["off_p50_ms"]:.3f} ms without, {s["on_p50_ms"]:.3f} ms with',
+            flush=True,
         )
     print(json.dumps(summary))
     return 0

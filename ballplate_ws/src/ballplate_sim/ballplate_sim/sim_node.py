@@ -154,6 +154,7 @@ class SimNode(Node):
 
         self.reject_logged: dict[str, float] = {}  # reason -> wall time of the last rejection logged
         self.latencies_ns: list[int] = []
+        self.latency_stamps_ns: list[int] = []  #: the sample stamp of each latency
         self.render_s: list[float] = []  # wall time to render and publish one frame
         self.done = False
         self.exit_code = 0
@@ -439,6 +440,7 @@ class SimNode(Node):
             else:
                 self.scheduler.on_command(name, float(effort), time.monotonic())
                 self.latencies_ns.append(self.ros_now_ns() - stamp_ns)
+                self.latency_stamps_ns.append(stamp_ns)
         if isinstance(self.scheduler, LockstepScheduler):
             self.scheduler.on_commands(accepted)
 
@@ -510,7 +512,7 @@ class SimNode(Node):
     def write_latency_report(self) -> None:
         if self.cfg.latency_report and self.latencies_ns:
             with open(self.cfg.latency_report, 'w', encoding='utf-8') as stream:
-                json.dump(latency_report(self.latencies_ns), stream)
+                json.dump(latency_report(self.latencies_ns, self.latency_stamps_ns), stream)
 
     def _publish_diagnostics(self) -> None:
         level, text = self.status

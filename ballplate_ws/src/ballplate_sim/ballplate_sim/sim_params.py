@@ -223,7 +223,11 @@ def declare_sim_params(node) -> SimConfig:
     )
     seed = declare(node, 'seed', 0, 'Seed of the sensor noise.', (0, 2**31 - 1))
     latency_report = declare(
-        node, 'latency_report', '', 'Realtime: write command latency percentiles (JSON) to this file on exit.'
+        node,
+        'latency_report',
+        '',
+        'Realtime: write command latency percentiles (JSON) to this file on exit, and the series '
+        '(each sample stamp and its latency).',
     )
     camera_enable = declare(
         node,

@@ -35,13 +35,21 @@ def timing_summary(
     return timing
 
 
-def latency_report(latencies_ns: Sequence[int]) -> dict:
-    """Percentiles (ms) of the real-time latencies from a sample's stamp to its command's arrival."""
+def latency_report(latencies_ns: Sequence[int], stamps_ns: Sequence[int] | None = None) -> dict:
+    """Percentiles (ms) of the real-time latencies from a sample's stamp to its command's arrival;
+    with `stamps_ns` (each command's sample stamp) also the series itself, ``stamps_ns`` and
+    ``latencies_ns`` (a benchmark compares stretches of one run: bench/bench_viewer.py)."""
     lat = np.array(latencies_ns) * 1e-6
-    return {
+    report = {
         'samples': int(lat.size),
         'p50_ms': float(np.percentile(lat, 50)),
         'p90_ms': float(np.percentile(lat, 90)),
         'p99_ms': float(np.percentile(lat, 99)),
         'max_ms': float(lat.max()),
     }
+    if stamps_ns is not None:
+        if len(stamps_ns) != len(latencies_ns):
+            raise ValueError(f'{len(stamps_ns)} stamps for {len(latencies_ns)} latencies')
+        report['stamps_ns'] = [int(s) for s in stamps_ns]
+        report['latencies_ns'] = [int(v) for v in latencies_ns]
+    return report

@@ -52,3 +52,8 @@ def test_latency_report_in_ms():
         'p99_ms': pytest.approx(9.76),
         'max_ms': 10.0,
     }
+    # with the stamps, the series as well (integers, in order)
+    series = latency_report([3_000_000, 1_000_000], [20, 10])
+    assert (series['p50_ms'], series['stamps_ns'], series['latencies_ns']) == (2.0, [20, 10], [3_000_000, 1_000_000])
+    with pytest.raises(ValueError, match='1 stamps for 2 latencies'):
+        latency_report([1, 2], [5])
