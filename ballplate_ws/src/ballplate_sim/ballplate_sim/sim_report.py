@@ -40,7 +40,7 @@ def latency_report(latencies_ns: Sequence[int], stamps_ns: Sequence[int] | None 
     with `stamps_ns` (each command's sample stamp) also the series itself, ``stamps_ns`` and
     ``latencies_ns`` (a benchmark compares stretches of one run: bench/bench_viewer.py)."""
     lat = np.array(latencies_ns) * 1e-6
-    report = {
+    report: dict[str, object] = {
         'samples': int(lat.size),
         'p50_ms': float(np.percentile(lat, 50)),
         'p90_ms': float(np.percentile(lat, 90)),
