@@ -1,7 +1,8 @@
 """Controller node: one ball axis's AFL (+ NN-PID) law, one process per axis (``axis`` parameter).
 
-Event-driven on ``plate/joint_states``, read from the first valid reference on (a simulator waits
-for its readers, so a run starts with every controller holding its reference): for each sample it
+Event-driven on ``plate/joint_states``, read in real time from the first valid reference on (a
+simulator waits for its readers, so a run starts with every controller holding its reference;
+synchronised inputs wait for each sample's reference instead): for each sample it
 takes the ball state and reference that ballplate_control.inputs selects, calls the pure
 AxisController, and publishes the command on ``plate/effort_command`` stamped with the sample it
 answers, plus its internals on ``controller/<axis>/internals``. Any bad input -- stale or missing,
@@ -158,10 +159,14 @@ class ControllerNode(Node):
         self.create_subscription(
             JointState, itf.TOPIC_REFERENCE.format(axis=self.axis), self._on_reference, REFERENCE_QOS, raw=True
         )
-        # plate/joint_states is read from the first reference on: a simulator starts once the
-        # controllers read its samples, and in real time a sample before the reference had matched
-        # was answered with zero torque (1.4 s of them in a --view run: a slower discovery)
+        # In real time (latest inputs) plate/joint_states is read from the first reference on: a
+        # simulator starts once the controllers read its samples, and a sample before the
+        # reference had matched was answered with zero torque (1.4 s of them in a --view run: a
+        # slower discovery). Synchronised inputs wait for each sample's reference already, and a
+        # lockstep replay sends nothing, references included, before the samples have readers.
         self.sub_joints: Subscription | None = None
+        if synchronised:
+            self._read_joints()
         # Wall-clock timers: in lockstep, sim time stands still while a sample waits for inputs.
         steady = steady_clock()
         self.create_timer(0.005, self._retry_pending, clock=steady)
@@ -288,11 +293,14 @@ class ControllerNode(Node):
             self._error(f'reference rejected: {exc}')
             return
         if self.sub_joints is None:
-            self.sub_joints = self.create_subscription(
-                JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data, raw=True
-            )
+            self._read_joints()
             self.get_logger().info(f'first reference (t={msg.stamp_ns * 1e-9:.3f}s): reading {itf.TOPIC_JOINT_STATES}')
         self._retry_pending()
+
+    def _read_joints(self) -> None:
+        self.sub_joints = self.create_subscription(
+            JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data, raw=True
+        )
 
     def _on_joints(self, data: bytes) -> None:
         try:
