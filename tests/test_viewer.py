@@ -696,7 +696,8 @@ def test_hw_emulated_view_serves_the_rig(tmp_path):
 
 def test_lockstep_with_a_watching_client_is_the_same_run(tmp_path):
     """In lockstep the viewer (a client watching every channel) changes nothing: the run's
-    metrics are those of the same run without it (the simulator never waits for the viewer).
+    metrics are those of the same run without it, the headless runner's (the simulator never
+    waits for the viewer).
     60 simulated seconds: a lockstep run is 3-5x real time on an idle machine and does not wait
     for the viewer, and a 6 s run ended before the client had subscribed in 3 runs of 3 (a 20 s
     one in 1 of 5)."""
@@ -713,16 +714,20 @@ def test_lockstep_with_a_watching_client_is_the_same_run(tmp_path):
         code, text = run.finish()
     assert code == 0, text[-3000:]
     assert got.get('/plate/joint_states'), sorted(got)
+    # the same run without the graph: the headless runner, which the lockstep graph equals within
+    # 1 % (tests/test_graph.py::test_lockstep_metrics_equal_the_headless_runner)
+    import sys
+
     plain = subprocess.run(
-        [str(SIM_SH), '--scenario', 'stabilize', '--duration', '60', '--seed', '3', '--out', str(tmp_path / 'plain')],
-        env=graph_env(),
+        [sys.executable, '-m', 'ballplate_bringup.experiment', 'stabilize', '--controller', 'aflnn']
+        + ['--duration', '60', '--seed', '3', '--json', '--quiet'],
         capture_output=True,
         text=True,
         timeout=180,
     )
     assert plain.returncode == 0, plain.stdout + plain.stderr
     viewed = json.loads((run.out / 'metrics.json').read_text())
-    reference = json.loads((tmp_path / 'plain' / 'metrics.json').read_text())
+    reference = json.loads(plain.stdout.strip().splitlines()[-1])
     print('lockstep metrics with the viewer', {k: viewed[k] for k in ('rms_tracking_m', 'steady_state_error_m')})
     # 1 % of the run's RMS (the step's transient, millimetres); the offset at rest is micrometres,
     # where two lockstep runs of this graph differ by themselves (seen: 2.4 vs 17.8 um), so 20 um
