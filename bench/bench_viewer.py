@@ -15,6 +15,8 @@ connects:
 * ``all``: subscribed to every channel the viewer advertises (every message crosses the bridge);
 * ``none``: no client (the viewer alone: it then reads nothing).
 
+``--client-idle`` runs the client under SCHED_IDLE, as the viewer runs: what is left is the
+bridge's own cost, without the client's CPU (a Foxglove on another machine, or started idle).
 ``--settle`` seconds after each start or stop are not measured (the viewer's imports, the
 client's subscriptions). Why one run and not a run per variant: on this 2-vCPU VM the p50 of
 identical runs differed by up to x1.6 from run to run (how the processes land on the cores),
@@ -32,6 +34,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import re
 import shlex
 import signal
@@ -126,10 +129,14 @@ def viewer_command(args: list[str], out: Path, env: dict) -> list[str]:
     return shlex.split(lines[0])
 
 
+def _idle() -> None:
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
 class Viewer:
     """The viewer (and a client) for one window."""
 
-    def __init__(self, command: list[str], env: dict, log: Path, watch: str):
+    def __init__(self, command: list[str], env: dict, log: Path, watch: str, client_idle: bool = False):
         self.log = log
         self.proc = subprocess.Popen(command, env=env, stdout=log.open('w'), stderr=subprocess.STDOUT)
         self.client: subprocess.Popen | None = None
@@ -145,7 +152,12 @@ class Viewer:
         if watch != 'none':
             topics = ['--topics', ','.join(layout_topics())] if watch == 'layout' else []
             self.client = subprocess.Popen(
-                [sys.executable, __file__, '--client', url, *topics], stdout=subprocess.PIPE, text=True
+                [sys.executable, __file__, '--client', url, *topics],
+                stdout=subprocess.PIPE,
+                text=True,
+                # --client-idle: the client (what Foxglove would be) under SCHED_IDLE, out of the
+                # loop's way: what is left is the bridge's own cost
+                preexec_fn=_idle if client_idle else None,  # noqa: PLW1509 - one system call
             )
 
     def stop(self) -> None:
@@ -198,7 +210,7 @@ def one_run(opts, tmp: Path, watch: str) -> dict:
     spans: list[tuple[bool, int, int, int]] = []  # (with the viewer, start ns, end ns, client messages)
     for k in range(windows):
         with_viewer = k % 2 == 1
-        viewer = Viewer(command, env, tmp / f'viewer{k}.log', watch) if with_viewer else None
+        viewer = Viewer(command, env, tmp / f'viewer{k}.log', watch, opts.client_idle) if with_viewer else None
         time.sleep(opts.settle)
         start = time.time_ns()
         time.sleep(opts.window)
@@ -256,6 +268,9 @@ def main(argv=None) -> int:
     ap.add_argument('--window', type=float, default=10.0, help='measured seconds per window')
     ap.add_argument('--settle', type=float, default=4.0, help='seconds after each start or stop, not measured')
     ap.add_argument('--scenario', default='circle')
+    ap.add_argument(
+        '--client-idle', action='store_true', help="the client's process under SCHED_IDLE (the bridge's own cost)"
+    )
     ap.add_argument('--client', metavar='URL', help=argparse.SUPPRESS)  # this script as the client
     ap.add_argument('--topics', help=argparse.SUPPRESS)  # the client's channels (default: all)
     opts = ap.parse_args(argv)
