@@ -138,13 +138,15 @@ class Viewer:
 
     def __init__(self, command: list[str], env: dict, log: Path, watch: str, client_idle: bool = False):
         self.log = log
-        self.proc = subprocess.Popen(command, env=env, stdout=log.open('w'), stderr=subprocess.STDOUT)
+        with log.open('w') as stream:  # the child keeps its own descriptor
+            self.proc = subprocess.Popen(command, env=env, stdout=stream, stderr=subprocess.STDOUT)
         self.client: subprocess.Popen | None = None
         self.received = 0
         deadline = time.monotonic() + 30
         url = None
         while url is None:
             if time.monotonic() > deadline or self.proc.poll() is not None:
+                self.proc.kill()
                 raise SystemExit(f'the viewer printed no URL ({log}):\n{log.read_text()[-2000:]}')
             time.sleep(0.1)
             match = URL.search(log.read_text(errors='replace'))
@@ -179,7 +181,8 @@ class Viewer:
 def one_run(opts, tmp: Path, watch: str) -> dict:
     from ballplate_common.testing import graph_env
 
-    env = dict(graph_env(BALLPLATE_EXPECTED_NODES='0'))  # the viewer comes and goes: no census
+    # the viewer comes and goes: no census. Kept as it is: the domain's claim lives as long as it
+    env = graph_env(BALLPLATE_EXPECTED_NODES='0')
     report = tmp / 'latency.json'
     params = tmp / 'params.yaml'
     params.write_text(
@@ -199,6 +202,16 @@ def one_run(opts, tmp: Path, watch: str) -> dict:
         stderr=subprocess.STDOUT,
         text=True,
     )
+    try:
+        return _windows(opts, tmp, watch, env, command, run, out, report, windows, duration)
+    finally:  # a failure leaves no run behind (sim.sh stops its nodes on SIGTERM)
+        if run.poll() is None:
+            run.terminate()
+            run.communicate(timeout=60)
+
+
+def _windows(opts, tmp: Path, watch: str, env, command, run, out: Path, report: Path, windows: int, duration: float):
+    """The windows of one run (one_run's), and their latencies."""
     sim_log = out / 'logs' / 'sim.log'
     deadline = time.monotonic() + 90
     while not (sim_log.exists() and 'graph ready' in sim_log.read_text(errors='replace')):
@@ -211,14 +224,15 @@ def one_run(opts, tmp: Path, watch: str) -> dict:
     for k in range(windows):
         with_viewer = k % 2 == 1
         viewer = Viewer(command, env, tmp / f'viewer{k}.log', watch, opts.client_idle) if with_viewer else None
-        time.sleep(opts.settle)
-        start = time.time_ns()
-        time.sleep(opts.window)
-        end = time.time_ns()
-        received = 0
-        if viewer is not None:
-            viewer.stop()
-            received = viewer.received
+        try:
+            time.sleep(opts.settle)
+            start = time.time_ns()
+            time.sleep(opts.window)
+            end = time.time_ns()
+        finally:
+            if viewer is not None:
+                viewer.stop()
+        received = viewer.received if viewer is not None else 0
         spans.append((with_viewer, start, end, received))
     text, _ = run.communicate(timeout=duration + 120)
     if run.returncode != 0:

@@ -15,6 +15,11 @@ cd "$repo"
 if [ "$#" -gt 0 ]; then exec "$BALLPLATE_PYTHON" -m pytest "$@"; fi
 "$BALLPLATE_PYTHON" tools/warm_kernels.py
 status=0
-"$BALLPLATE_PYTHON" -m pytest -m "not integration" -n "${BALLPLATE_TEST_WORKERS:-auto}" || status=$?
+workers=(-n "${BALLPLATE_TEST_WORKERS:-auto}")
+if ! "$BALLPLATE_PYTHON" -c 'import xdist' 2>/dev/null; then  # a system Python without pytest-xdist
+  echo "test.sh: pytest-xdist is not installed: the first pass runs on one worker" >&2
+  workers=()
+fi
+"$BALLPLATE_PYTHON" -m pytest -m "not integration" "${workers[@]}" || status=$?
 "$BALLPLATE_PYTHON" -m pytest -m integration || status=$?
 exit "$status"

@@ -76,6 +76,13 @@ def test_an_unmet_list_times_out_naming_what_is_missing(ros_args, topic):
     assert f'waiting for {topic}:1 readers, /clock:0 readers, ' in proc.stderr, proc.stderr[-2000:]
 
 
+def run_sim(env, *params: str) -> subprocess.CompletedProcess:
+    """The simulator node with `params` ('name:=value' each), to its end."""
+    return subprocess.run(
+        SIM + [word for param in params for word in ('-p', param)], env=env, capture_output=True, text=True, timeout=120
+    )
+
+
 def test_the_lists_replace_the_reader_counts():
     # One reader of joint_states and no controller at all: the rule of wait_for_subscribers (2
     # readers, 2 command writers by default) would never start; the list starts the run, which
@@ -83,22 +90,12 @@ def test_the_lists_replace_the_reader_counts():
     env = graph_env()
     reader = subprocess.Popen([sys.executable, '-c', READER, '6'], env=env, stdout=subprocess.PIPE, text=True)
     try:
-        sim = subprocess.run(
-            SIM
-            + [
-                '-p',
-                'wait_for.readers:=["plate/joint_states:1"]',
-                '-p',
-                'duration:=0.05',
-                '-p',
-                'on_missing_command:=zero',
-                '-p',
-                'command_timeout:=0.01',
-            ],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
+        sim = run_sim(
+            env,
+            'wait_for.readers:=["plate/joint_states:1"]',
+            'duration:=0.05',
+            'on_missing_command:=zero',
+            'command_timeout:=0.01',
         )
         out = reader.communicate(timeout=60)[0]
     finally:
@@ -118,20 +115,8 @@ def test_an_observer_does_not_stand_in_for_a_reader_waited_for():
         [sys.executable, '-c', READER, '1000', 'viewer'], env=env, stdout=subprocess.PIPE, text=True
     )
     try:
-        sim = subprocess.run(
-            SIM
-            + [
-                '-p',
-                'wait_for.readers:=["plate/joint_states:1"]',
-                '-p',
-                'wait_for.observers:=[viewer]',
-                '-p',
-                'startup_timeout:=3.0',
-            ],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
+        sim = run_sim(
+            env, 'wait_for.readers:=["plate/joint_states:1"]', 'wait_for.observers:=[viewer]', 'startup_timeout:=3.0'
         )
     finally:
         viewer.kill()
