@@ -103,3 +103,48 @@ def test_a_second_signal_breaks_a_callback_that_does_not_return(executor):
     out, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
     assert out.splitlines() == ['on_exit ran'], (out, err)
+
+
+WEDGED = textwrap.dedent("""
+    import sys, time
+    from rclpy.node import Node
+    from ballplate_common.rosutil import run_node
+
+    def wedged_exit_hook(node):
+        print('exit hook entered', flush=True)
+        time.sleep(3600)
+
+    class Idle(Node):
+        def __init__(self):
+            super().__init__('idle')
+            print('spinning', flush=True)
+
+    sys.exit(run_node(Idle, on_exit=wedged_exit_hook))
+""")
+
+SUPERVISE = textwrap.dedent("""
+    set -u
+    source "$REPO/scripts/env.sh"
+    bp_script=test-supervise bp_out="$OUT"
+    source "$REPO/scripts/lib/supervise.sh"
+    mkdir -p "$OUT/logs"
+    bp_start wedged "$BALLPLATE_PYTHON" -u -c "$WEDGED"
+    for _ in $(seq 200); do grep -q spinning "$OUT/logs/wedged.log" && break; sleep 0.1; done
+    bp_stop
+    echo "status ${bp_rc[wedged]}"
+""")
+
+
+def test_a_node_wedged_at_exit_is_killed_and_its_stack_is_printed(tmp_path):
+    # the supervisor's answer to a node that does not exit: name it, dump its Python stacks
+    # (SIGUSR1, faulthandler, registered by run_node) into its log and the script's output, kill it
+    from pathlib import Path
+
+    env = graph_env(REPO=str(Path(__file__).resolve().parents[1]), OUT=str(tmp_path), WEDGED=WEDGED)
+    proc = subprocess.run(['bash', '-c', SUPERVISE], env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert 'status 137' in proc.stdout, (proc.stdout, proc.stderr)
+    assert 'error: wedged did not exit 5 s after SIGTERM' in proc.stderr, proc.stderr
+    stack_lines = [line for line in proc.stderr.splitlines() if line.startswith('  wedged | ')]
+    assert any('in wedged_exit_hook' in line for line in stack_lines), proc.stderr
+    assert 'in wedged_exit_hook' in (tmp_path / 'logs' / 'wedged.log').read_text()

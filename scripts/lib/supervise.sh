@@ -166,12 +166,22 @@ _bp_stop() {
     any=0; for name in "${targets[@]}"; do bp_alive "$name" && any=1; done
     [ "$any" = 0 ] && break; sleep 0.1
   done
+  local hung=()
   for name in "${targets[@]}"; do
     if bp_alive "$name"; then
-      bp_say "error: $name did not exit 5 s after SIGTERM; killing it"
-      kill -KILL -- "-$(bp_pid_of "$name")" 2>/dev/null || true
+      bp_say "error: $name did not exit 5 s after SIGTERM; its stacks go to logs/$name.log (SIGUSR1), then it is killed"
+      kill -USR1 -- "-$(bp_pid_of "$name")" 2>/dev/null || true
+      hung+=("$name")
     fi
   done
+  if [ "${#hung[@]}" -gt 0 ]; then
+    sleep 1                         # faulthandler writes from the signal handler itself
+    for name in "${hung[@]}"; do
+      kill -KILL -- "-$(bp_pid_of "$name")" 2>/dev/null || true
+      # the stacks, in the script's output too (a CI log is often all there is)
+      sed -n '/^\(Current thread\|Thread\) 0x/,$p' "$bp_out/logs/$name.log" 2>/dev/null | head -n 80 | sed "s/^/  $name | /" >&"$bp_stderr" || true
+    done
+  fi
   for name in "${targets[@]}"; do
     pid="$(bp_pid_of "$name")"
     if wait "$pid" 2>/dev/null; then _bp_reaped "$pid" 0; else _bp_reaped "$pid" "$?"; fi

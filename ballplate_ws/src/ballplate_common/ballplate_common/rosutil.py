@@ -6,6 +6,7 @@ it), so the pure modules stay importable without ROS.
 
 from __future__ import annotations
 
+import faulthandler
 import signal
 import sys
 from collections.abc import Callable, Sequence
@@ -199,6 +200,10 @@ def run_node(
         if spinning[0] and len(stop_signals) > 1:
             raise KeyboardInterrupt
 
+    # SIGUSR1 prints every thread's Python stack to the log, from C, so even a process stuck in
+    # native code answers: the supervisor sends it to a node that did not exit after SIGTERM,
+    # before killing it, so the log says where it hung
+    faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
     handled = (signal.SIGINT, signal.SIGTERM)
     previous = {sig: signal.getsignal(sig) for sig in handled}
     for sig in handled:
