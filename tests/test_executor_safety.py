@@ -148,3 +148,42 @@ def test_a_node_wedged_at_exit_is_killed_and_its_stack_is_printed(tmp_path):
     stack_lines = [line for line in proc.stderr.splitlines() if line.startswith('  wedged | ')]
     assert any('in wedged_exit_hook' in line for line in stack_lines), proc.stderr
     assert 'in wedged_exit_hook' in (tmp_path / 'logs' / 'wedged.log').read_text()
+
+
+TEARDOWN = textwrap.dedent("""
+    import sys
+    from rclpy.node import Node
+    from std_msgs.msg import String
+    from ballplate_common.rosutil import run_node
+
+    class Listener(Node):
+        def __init__(self):
+            super().__init__('listener')
+            self.sub = self.create_subscription(String, 'chatter', lambda msg: None, 10)
+            self.pub = self.create_publisher(String, 'chatter', 10)
+            self.ticks = 0
+            self.create_timer(0.02, self.tick)
+
+        def tick(self):
+            self.pub.publish(String(data='x'))
+            self.ticks += 1
+            self.done = self.ticks >= 10
+
+        def destroy_node(self):
+            handles = [self.sub.handle] + [h._EventHandler__event for h in self.sub.event_handlers]
+            super().destroy_node()
+            # an rcl pointer of 0: destroyed now, not deferred because an executor holds it in use
+            print('alive after destroy_node:', sum(h.pointer != 0 for h in handles), 'of', len(handles), flush=True)
+
+    sys.exit(run_node(Listener))
+""")
+
+
+@pytest.mark.parametrize('executor', ['single', 'events'])
+def test_the_executor_lets_go_of_the_node_before_it_is_destroyed(executor):
+    # a subscription (and its QoS event handlers) the executor still held when the node was
+    # destroyed outlived rclpy's shutdown; freeing it with the executor hung nodes at exit
+    env = graph_env(BALLPLATE_EXECUTOR=executor)
+    proc = subprocess.run([sys.executable, '-c', TEARDOWN], env=env, capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    assert 'alive after destroy_node: 0 of 3' in proc.stdout, (proc.stdout, proc.stderr)

@@ -230,6 +230,12 @@ def run_node(
         finally:
             spinning[0] = False
             executor.remove_node(node)
+            # shutdown() detaches the node's entities now. remove_node alone only queues that
+            # for a next spin that never comes: the EventsExecutor kept the subscriptions and
+            # their QoS event handlers in use, destroy_node deferred them, and they were freed
+            # when the executor was, after rclpy's shutdown, where a node hung at exit (in an
+            # event handler's __exit__) about 1 run in 50
+            executor.shutdown(timeout_sec=1.0)
         code = int(getattr(node, 'exit_code', 0) or 0)
     except RefusedToStart as exc:
         print(exc, file=sys.stderr, flush=True)
