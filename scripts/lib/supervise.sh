@@ -153,39 +153,37 @@ _bp_wait_until() {
   "$@"
 }
 
-# bp_stop [NAME...]: SIGTERM to the named nodes (every node left when none is named), together;
-# one still there 5 s later is named and killed. Exit statuses go to bp_rc.
+# bp_stop [NAME...]: stop the named nodes (every node left when none is named, newest first), one
+# at a time: SIGTERM, then the next once it has exited. Stopped together, a node destroying its
+# DDS participant while a peer's leaving reached it hung for good (Fast DDS 2.14: set_listener
+# waits for a discovery callback that waits for it; docs/graph.md, "Teardown"). A node still
+# there 5 s after SIGTERM is named, its Python stacks go to its log (SIGUSR1, faulthandler) and
+# the script's output, and it is killed. Exit statuses go to bp_rc.
 bp_stop() { _bp_stop "$@" 2>/dev/null; }
 _bp_stop() {
   local -; set +e                 # the end of a run must not stop half-way
-  local targets=() name pid any
-  if [ $# = 0 ]; then targets=("${bp_names[@]}"); else for name; do bp_pid_of "$name" >/dev/null && targets+=("$name"); done; fi
-  [ "${#targets[@]}" -gt 0 ] || return 0
-  for name in "${targets[@]}"; do kill -TERM -- "-$(bp_pid_of "$name")" 2>/dev/null || true; done
-  for _ in $(seq 50); do
-    any=0; for name in "${targets[@]}"; do bp_alive "$name" && any=1; done
-    [ "$any" = 0 ] && break; sleep 0.1
-  done
-  local hung=()
-  for name in "${targets[@]}"; do
-    if bp_alive "$name"; then
-      bp_say "error: $name did not exit 5 s after SIGTERM; its stacks go to logs/$name.log (SIGUSR1), then it is killed"
-      kill -USR1 -- "-$(bp_pid_of "$name")" 2>/dev/null || true
-      hung+=("$name")
-    fi
-  done
-  if [ "${#hung[@]}" -gt 0 ]; then
-    sleep 1                         # faulthandler writes from the signal handler itself
-    for name in "${hung[@]}"; do
-      kill -KILL -- "-$(bp_pid_of "$name")" 2>/dev/null || true
-      # the stacks, in the script's output too (a CI log is often all there is)
-      sed -n '/^\(Current thread\|Thread\) 0x/,$p' "$bp_out/logs/$name.log" 2>/dev/null | head -n 80 | sed "s/^/  $name | /" >&"$bp_stderr" || true
-    done
+  local targets=() name i
+  if [ $# = 0 ]; then
+    for (( i = ${#bp_names[@]} - 1; i >= 0; i-- )); do targets+=("${bp_names[$i]}"); done
+  else
+    for name; do bp_pid_of "$name" >/dev/null && targets+=("$name"); done
   fi
-  for name in "${targets[@]}"; do
-    pid="$(bp_pid_of "$name")"
-    if wait "$pid" 2>/dev/null; then _bp_reaped "$pid" 0; else _bp_reaped "$pid" "$?"; fi
-  done
+  for name in "${targets[@]}"; do _bp_stop_one "$name"; done
+}
+_bp_stop_one() {
+  local name="$1" pid _
+  pid="$(bp_pid_of "$name")" || return 0
+  kill -TERM -- "-$pid" 2>/dev/null || true
+  for _ in $(seq 250); do kill -0 "$pid" 2>/dev/null || break; sleep 0.02; done
+  if kill -0 "$pid" 2>/dev/null; then
+    bp_say "error: $name did not exit 5 s after SIGTERM; its stacks go to logs/$name.log (SIGUSR1), then it is killed"
+    kill -USR1 -- "-$pid" 2>/dev/null || true
+    sleep 1                       # faulthandler writes from the signal handler itself
+    kill -KILL -- "-$pid" 2>/dev/null || true
+    # the stacks, in the script's output too (a CI log is often all there is)
+    sed -n '/^\(Current thread\|Thread\) 0x/,$p' "$bp_out/logs/$name.log" 2>/dev/null | head -n 80 | sed "s/^/  $name | /" >&"$bp_stderr" || true
+  fi
+  if wait "$pid" 2>/dev/null; then _bp_reaped "$pid" 0; else _bp_reaped "$pid" "$?"; fi
 }
 
 # bp_check_exits [NAME...]: every node that ended non-zero and is not yet a cause becomes one
