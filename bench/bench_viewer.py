@@ -162,6 +162,11 @@ class Viewer:
                 preexec_fn=_idle if client_idle else None,  # noqa: PLW1509 - one system call
             )
 
+    def cpu_s(self) -> float:
+        """The viewer's CPU time so far (user + system, every thread), s."""
+        fields = Path(f'/proc/{self.proc.pid}/stat').read_text().rsplit(')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
     def stop(self) -> None:
         self.proc.send_signal(signal.SIGINT)
         try:
@@ -220,27 +225,30 @@ def _windows(opts, tmp: Path, watch: str, env, command, run, out: Path, report: 
             raise SystemExit('the run did not start:\n' + (run.communicate()[0] or ''))
         time.sleep(0.1)
     time.sleep(LEAD_S)
-    spans: list[tuple[bool, int, int, int]] = []  # (with the viewer, start ns, end ns, client messages)
+    # (with the viewer, start ns, end ns, client messages, the viewer's CPU in cores)
+    spans: list[tuple[bool, int, int, int, float]] = []
     for k in range(windows):
         with_viewer = k % 2 == 1
         viewer = Viewer(command, env, tmp / f'viewer{k}.log', watch, opts.client_idle) if with_viewer else None
         try:
             time.sleep(opts.settle)
             start = time.time_ns()
+            cpu_start = viewer.cpu_s() if viewer is not None else 0.0
             time.sleep(opts.window)
             end = time.time_ns()
+            cpu = (viewer.cpu_s() - cpu_start) / ((end - start) / 1e9) if viewer is not None else 0.0
         finally:
             if viewer is not None:
                 viewer.stop()
         received = viewer.received if viewer is not None else 0
-        spans.append((with_viewer, start, end, received))
+        spans.append((with_viewer, start, end, received, cpu))
     text, _ = run.communicate(timeout=duration + 120)
     if run.returncode != 0:
         raise SystemExit(f'sim.sh failed ({run.returncode}):\n{text}')
     series = json.loads(report.read_text())
     stamps, latencies = np.array(series['stamps_ns']), np.array(series['latencies_ns']) * 1e-6
     rows = []
-    for with_viewer, start, end, received in spans:
+    for with_viewer, start, end, received, cpu in spans:
         inside = latencies[(stamps >= start) & (stamps < end)]
         expected = 2 * (end - start) / 1e9 / CONTROL_PERIOD_S  # two joints' commands
         if inside.size < 0.9 * expected:
@@ -252,6 +260,7 @@ def _windows(opts, tmp: Path, watch: str, env, command, run, out: Path, report: 
                 p50_ms=float(np.percentile(inside, 50)),
                 p99_ms=float(np.percentile(inside, 99)),
                 client_messages=received,
+                viewer_cpu=cpu,
             )
         )
     return {'watch': watch, 'windows': rows, 'spans': spans}
@@ -272,6 +281,7 @@ def summarise(result: dict) -> dict:
         'off_p50_ms': statistics.median(r['p50_ms'] for r in rows if not r['viewer']),
         'on_p50_ms': statistics.median(r['p50_ms'] for r in rows if r['viewer']),
         'client_messages': statistics.median(r['client_messages'] for r in rows if r['viewer']),
+        'viewer_cpu': statistics.median(r['viewer_cpu'] for r in rows if r['viewer']),
     }
 
 
@@ -303,13 +313,18 @@ def main(argv=None) -> int:
             print(
                 f'{watch}: {"with   " if row["viewer"] else "without"} p50 {row["p50_ms"]:.3f} ms '
                 f'p99 {row["p99_ms"]:.3f} ms ({row["samples"]} commands'
-                + (f', {row["client_messages"]} messages to the client)' if row['viewer'] else ')'),
+                + (
+                    f', {row["client_messages"]} messages to the client, viewer CPU {100 * row["viewer_cpu"]:.1f} %)'
+                    if row['viewer']
+                    else ')'
+                ),
                 flush=True,
             )
         print(
             f'{watch}: cost, median over {opts.windows} windows: p50 x{s["p50_ratio"]:.3f}, p99 x{s["p99_ratio"]:.3f} '
             f'(target: p50 <= x1.10); per window p50 x{min(s["p50_ratios"]):.2f}-{max(s["p50_ratios"]):.2f}; '
-            f'p50 {s["off_p50_ms"]:.3f} ms without, {s["on_p50_ms"]:.3f} ms with',
+            f'p50 {s["off_p50_ms"]:.3f} ms without, {s["on_p50_ms"]:.3f} ms with; '
+            f'viewer CPU {100 * s["viewer_cpu"]:.1f} % of a core',
             flush=True,
         )
     print(json.dumps(summary))

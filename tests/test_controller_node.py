@@ -100,8 +100,19 @@ def test_controller_fed_nan_keeps_running_and_publishes_zero_torque(ros_env):
 
     try:
         deadline = time.monotonic() + 20
-        while pub_joints.get_subscription_count() == 0 or pub_ball.get_subscription_count() == 0:
+        while pub_ball.get_subscription_count() == 0 or pub_ref.get_subscription_count() == 0:
             assert time.monotonic() < deadline, 'controller did not come up'
+            assert proc.poll() is None, proc.stdout.read()
+            spin_for(0.1)
+        # without a reference it does not read the samples (a simulator waiting for its readers
+        # does not start): a sample then was a zero-torque answer
+        spin_for(1.0)
+        assert pub_joints.get_subscription_count() == 0, 'the controller reads samples before it has a reference'
+        ref = JointState(name=list(REFERENCE_NAMES), position=[0.05, 0.0, 0.0, 0.0, 0.0])
+        ref.header.stamp = ns_to_stamp(node.get_clock().now().nanoseconds)
+        pub_ref.publish(ref)
+        while pub_joints.get_subscription_count() == 0:
+            assert time.monotonic() < deadline + 10, 'the controller did not read the samples after its reference'
             assert proc.poll() is None, proc.stdout.read()
             spin_for(0.1)
         spin_for(0.5)

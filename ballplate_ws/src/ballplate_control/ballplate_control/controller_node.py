@@ -1,12 +1,15 @@
 """Controller node: one ball axis's AFL (+ NN-PID) law, one process per axis (``axis`` parameter).
 
-Event-driven on ``plate/joint_states``: for each sample it takes the ball state and reference that
-ballplate_control.inputs selects, calls the pure AxisController, and publishes the command on
-``plate/effort_command`` stamped with the sample it answers, plus its internals on
-``controller/<axis>/internals``. Any bad input -- stale or missing, NaN/inf, a state out of range,
-an exception in the law -- gives zero torque for that sample, a rate-limited error and an ERROR
-diagnostic; the node keeps running. A repeated sample stamp (the lockstep simulator re-sends an
-unanswered sample) is answered with the cached command without running the law again.
+Event-driven on ``plate/joint_states``, read in real time from the first valid reference on (a
+simulator waits for its readers, so a run starts with every controller holding its reference;
+synchronised inputs wait for each sample's reference instead): for each sample it
+takes the ball state and reference that ballplate_control.inputs selects, calls the pure
+AxisController, and publishes the command on ``plate/effort_command`` stamped with the sample it
+answers, plus its internals on ``controller/<axis>/internals``. Any bad input -- stale or missing,
+NaN/inf, a state out of range, an exception in the law -- gives zero torque for that sample, a
+rate-limited error and an ERROR diagnostic; the node keeps running. A repeated sample stamp (the
+lockstep simulator re-sends an unanswered sample) is answered with the cached command without
+running the law again.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState
 
 from ballplate_common import cdr
@@ -155,7 +159,14 @@ class ControllerNode(Node):
         self.create_subscription(
             JointState, itf.TOPIC_REFERENCE.format(axis=self.axis), self._on_reference, REFERENCE_QOS, raw=True
         )
-        self.create_subscription(JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data, raw=True)
+        # In real time (latest inputs) plate/joint_states is read from the first reference on: a
+        # simulator starts once the controllers read its samples, and a sample before the
+        # reference had matched was answered with zero torque (1.4 s of them in a --view run: a
+        # slower discovery). Synchronised inputs wait for each sample's reference already, and a
+        # lockstep replay sends nothing, references included, before the samples have readers.
+        self.sub_joints: Subscription | None = None
+        if synchronised:
+            self._read_joints()
         # Wall-clock timers: in lockstep, sim time stands still while a sample waits for inputs.
         steady = steady_clock()
         self.create_timer(0.005, self._retry_pending, clock=steady)
@@ -281,7 +292,15 @@ class ControllerNode(Node):
             self.counts['rejected_inputs'] += 1
             self._error(f'reference rejected: {exc}')
             return
+        if self.sub_joints is None:
+            self._read_joints()
+            self.get_logger().info(f'first reference (t={msg.stamp_ns * 1e-9:.3f}s): reading {itf.TOPIC_JOINT_STATES}')
         self._retry_pending()
+
+    def _read_joints(self) -> None:
+        self.sub_joints = self.create_subscription(
+            JointState, itf.TOPIC_JOINT_STATES, self._on_joints, qos_profile_sensor_data, raw=True
+        )
 
     def _on_joints(self, data: bytes) -> None:
         try:
