@@ -109,9 +109,9 @@ trap finish EXIT
 # that is allowed (root or CAP_SYS_NICE): a stall of a few hundred ms lets the ball roll off.
 if nice -n "$loop_nice" true 2>/dev/null; then prio=(nice -n "$loop_nice"); else
   prio=(); echo "hw.sh: note: no permission to raise the control loop's priority (nice $loop_nice): running at normal priority" >&2; fi
-# (the viewer, an observer, keeps the normal priority)
+# (the viewer, in the recorder's process, idle-schedules its own thread whatever the process's priority)
 for name in "${bp_nodes[@]}"; do
-  case "$name" in driver) ;; viewer) bp_start_node viewer;; *) bp_start_node "$name" "${prio[@]}";; esac
+  case "$name" in driver) ;; *) bp_start_node "$name" "${prio[@]}";; esac
 done
 [ "$run_emulated" = 0 ] || start_step "the emulated plant did not open its pty $run_port" 30 test -L "$run_port"
 bp_start_node driver "${prio[@]}"

@@ -187,3 +187,72 @@ def test_the_executor_lets_go_of_the_node_before_it_is_destroyed(executor):
     proc = subprocess.run([sys.executable, '-c', TEARDOWN], env=env, capture_output=True, text=True, timeout=30)
     assert proc.returncode == 0, proc.stderr
     assert 'alive after destroy_node: 0 of 3' in proc.stdout, (proc.stdout, proc.stderr)
+
+
+COMPANIONS = textwrap.dedent("""
+    import sys, threading
+    from rclpy.node import Node
+    from ballplate_common.rosutil import RefusedToStart, run_node
+
+    mode = sys.argv[1]
+
+    class Main(Node):
+        def __init__(self):
+            super().__init__('main_node')
+
+    class Companion(Node):
+        def __init__(self):
+            if mode == 'refuse':
+                raise RefusedToStart('companion: error: port 8765 in use')
+            super().__init__('companion')
+            self.ticks = 0
+            self.create_timer(0.05, self.tick)
+
+        def tick(self):
+            self.ticks += 1
+            if self.ticks == 3:
+                names = sorted(n for n, _ in self.get_node_names_and_namespaces())
+                print(f'ticking on {threading.current_thread().name}; nodes seen {names}', flush=True)
+            if mode == 'fail' and self.ticks == 5:
+                raise RuntimeError('boom in the companion')
+
+        def destroy_node(self):
+            print('companion destroyed', flush=True)
+            super().destroy_node()
+
+    sys.exit(run_node(Main, companions=[Companion], on_exit=lambda node: print('on_exit ran', flush=True)))
+""")
+
+
+def _companions(mode: str) -> subprocess.Popen:
+    env = graph_env(PYTHONUNBUFFERED='1')
+    proc = subprocess.Popen(
+        [sys.executable, '-c', COMPANIONS, mode], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    proc.domain_claim = env.claim  # held while the nodes run
+    return proc
+
+
+def test_a_companion_runs_on_its_own_thread_and_stops_before_on_exit():
+    """run_node's companions (the viewer beside the recorder): spun on a thread of their own in
+    the same process; on SIGTERM destroyed before the main node's on_exit (the recorder's file is
+    finished last), exit 0."""
+    proc = _companions('run')
+    first = proc.stdout.readline().strip()
+    assert first.startswith('ticking on companion'), (first, proc.stderr.read() if proc.poll() is not None else '')
+    assert "'companion'" in first and "'main_node'" in first  # one process, both nodes in the graph
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert out.splitlines() == ['companion destroyed', 'on_exit ran'], (out, err)
+
+
+@pytest.mark.parametrize('mode, code, text', [('refuse', 2, 'port 8765 in use'), ('fail', 1, 'boom in the companion')])
+def test_a_companion_that_cannot_start_or_fails_ends_the_process_with_its_code(mode, code, text):
+    """A viewer that cannot serve (its port in use: 2) or fails (1) ends its host's process with
+    that code, visibly, and the host's on_exit still runs (the recorder's file finished)."""
+    proc = _companions(mode)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == code, (out, err)
+    assert text in out + err
+    assert out.splitlines()[-1] == 'on_exit ran', (out, err)

@@ -15,6 +15,7 @@ import asyncio
 import base64
 import json
 import math
+import os
 import re
 import signal
 import struct
@@ -250,6 +251,11 @@ class Run:
         self.proc, self.out, self.url, self.header = proc, out, url, header
 
     def log(self, node: str) -> str:
+        """A node's log; the viewer's: its lines in the log of the recorder's process, which it
+        runs in (ballplate_bringup.observers)."""
+        if node == 'viewer':
+            text = (self.out / 'logs' / 'recorder.log').read_text(errors='replace')
+            return '\n'.join(line for line in text.splitlines() if '[viewer]' in line)
         return (self.out / 'logs' / f'{node}.log').read_text(errors='replace')
 
     def zero_torque(self) -> list[str]:
@@ -570,6 +576,36 @@ def test_parameters_retarget_the_reference_and_bad_ones_change_nothing(steer_run
     # and it ends on the circle of radius 0.04 about the centre (x = R sin wt, y = R cos wt)
     stamp = max(set(series['x']) & set(series['y']))
     assert math.hypot(series['x'][stamp][0], series['y'][stamp][0]) == pytest.approx(0.04, abs=1e-5)
+
+
+def thread_policies(pid: int) -> dict[str, set[int]]:
+    """{thread name: its scheduling policies} of a process (/proc: stat's field 41)."""
+    out: dict[str, set[int]] = {}
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        try:
+            name = (task / 'comm').read_text().strip()
+            policy = int((task / 'stat').read_text().rsplit(')', 1)[1].split()[38])
+        except (OSError, IndexError, ValueError):
+            continue  # a thread that ended meanwhile
+        out.setdefault(name, set()).add(policy)
+    return out
+
+
+def test_the_viewer_runs_in_the_recorders_process_and_idles_only_its_own_threads(steer_run):
+    """One process for the recorder and the viewer (ballplate_bringup.observers): the viewer's
+    readers share the recorder's DDS participant, so it adds no datagram per sample. Its threads
+    (its executor's, the WebSocket server's) are idle-scheduled; the recorder's DDS threads are
+    not (an idle receive thread would hold the writers pushing to it)."""
+    pids = dict(line.split() for line in (steer_run.out / 'logs' / 'pids').read_text().splitlines() if line.strip())
+    assert 'viewer' not in pids and 'recorder' in pids
+    assert 'viewer: serving ws://' in steer_run.log('recorder')
+    policies = thread_policies(int(pids['recorder']))
+    idle = {name for name, kinds in policies.items() if os.SCHED_IDLE in kinds}
+    dds = {name: kinds for name, kinds in policies.items() if name.startswith('dds.')}
+    assert dds and all(os.SCHED_IDLE not in kinds for kinds in dds.values()), policies
+    assert any(name.startswith('tokio') for name in idle), policies  # the server's threads
+    main = int(Path(f'/proc/{pids["recorder"]}/stat').read_text().rsplit(')', 1)[1].split()[38])
+    assert main != os.SCHED_IDLE  # the recorder's own thread
 
 
 def test_the_run_ends_cleanly_with_the_viewer(steer_run):

@@ -69,6 +69,7 @@ NOT_NODES = {
 }  # a node, but configured by its command line (no ROS parameters)
 NOT_NODES |= {'torque_off'}  # ballplate_driver's one-shot torque-off tool, no ROS (docs/hardware.md)
 NOT_NODES |= {'sweep'}  # ballplate_bringup's study tool, configured by its spec (docs/sweeps.md)
+NOT_NODES |= {'observers'}  # the recorder and viewer nodes in one process: their parameters are theirs
 
 
 def _type_name(value) -> str:

@@ -88,17 +88,18 @@ bp_start() {
 }
 
 # bp_viewer_url LEAD: with --view (run_view), print the viewer's URL once it listens (its log says
-# it; at most 15 s); a viewer or LEAD that ends first stops the wait (bp_watch then names it)
+# it; at most 15 s); its process or LEAD ending first stops the wait (bp_watch then names it).
+# The viewer runs in the recorder's process (ballplate_bringup.observers), so in its log.
 bp_viewer_url() {
   [ -n "${run_view[0]:-}" ] || return 0
   local url _
   for _ in $(seq 150); do
-    url="$(grep -o -m1 'viewer: serving ws://[^ ]*' "$bp_out/logs/viewer.log" 2>/dev/null || true)"
+    url="$(grep -o -m1 'viewer: serving ws://[^ ]*' "$bp_out/logs/recorder.log" 2>/dev/null || true)"
     if [ -n "$url" ]; then
       echo "viewer:  ${url#viewer: serving }  (Foxglove: Open connection, Foxglove WebSocket, this URL; docs/viewer.md)"
       return 0
     fi
-    { bp_alive viewer && { [ -z "$1" ] || bp_alive "$1"; }; } || return 0
+    { bp_alive recorder && { [ -z "$1" ] || bp_alive "$1"; }; } || return 0
     sleep 0.1
   done
 }

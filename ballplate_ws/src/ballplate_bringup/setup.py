@@ -22,6 +22,7 @@ setup(
             'emulated_plant = ballplate_bringup.emulated_plant:main',
             'sweep = ballplate_bringup.sweep:main',
             'viewer = ballplate_bringup.viewer_node:main',
+            'observers = ballplate_bringup.observers:main',
         ],
     },
 )

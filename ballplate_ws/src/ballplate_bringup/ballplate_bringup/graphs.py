@@ -149,9 +149,13 @@ class Node:
     #: never shared memory, where a stalled reader blocks a writer (config/fastdds_loopback_loop.xml)
     loop: bool = False
     #: reads best-effort and on demand (the viewer): not among the readers the simulator waits for;
-    #: off shared memory too (dds_profile): it runs at idle priority, and a reader descheduled while
-    #: it holds its shared-memory port's lock blocks every writer pushing to that port
+    #: in a process of its own, off shared memory too (dds_profile): it runs at idle priority, and a
+    #: reader descheduled while it holds its shared-memory port's lock blocks every writer pushing
+    #: to that port
     observer: bool = False
+    #: the node whose process it runs in ('' its own): the viewer in the recorder's
+    #: (ballplate_bringup.observers), whose DDS participant already reads every topic
+    host: str = ''
 
     @property
     def params(self) -> dict[str, str]:
@@ -197,7 +201,16 @@ class Graph:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """The ROS nodes, in start order (a hosted one right after its host)."""
         return tuple(node.name for node in self.nodes)
+
+    @property
+    def processes(self) -> tuple[Node, ...]:
+        """The nodes that have a process of their own (table's lines; the others are hosted)."""
+        return tuple(node for node in self.nodes if not node.host)
+
+    def guests(self, host: Node) -> tuple[Node, ...]:
+        return tuple(node for node in self.nodes if node.host == host.name)
 
     def arguments(self, node: Node) -> tuple[Arg, ...]:
         return (self.common if node.common else ()) + node.args
@@ -381,7 +394,10 @@ def viewer_node(topics: Sequence[str], steer: bool, camera_config: str = '') -> 
     """The viewer (docs/viewer.md): serves `topics` (the graph's, relative) over Foxglove's
     WebSocket protocol; `steer`: its clients may publish goals on reference/goal and set the
     reference node's trajectory parameters. Its own wall
-    clock (steady timers, the samples' stamps) whatever the graph's time."""
+    clock (steady timers, the samples' stamps) whatever the graph's time. It runs in the
+    recorder's process (ballplate_bringup.observers): a process of its own was one more DDS
+    participant reading the samples, one more datagram per write before the controllers'
+    trigger."""
     relative = [t.lstrip('/') for t in topics]
     return Node(
         'viewer',
@@ -398,6 +414,7 @@ def viewer_node(topics: Sequence[str], steer: bool, camera_config: str = '') -> 
         reads=tuple(relative),
         writes=(itf.TOPIC_REFERENCE_GOAL,) if steer else (),
         observer=True,
+        host='recorder',
     )
 
 
@@ -699,17 +716,36 @@ def hw_graph(
 
 # ----------------------------------------------------------------------------- for bash
 def dds_profile(node: Node) -> str:
-    """The file name of the node's Fast DDS profile in ballplate_common/config ('' for the default)."""
-    return LOOP_PROFILE_PATH.name if node.loop or node.observer else ''
+    """The file name of the node's Fast DDS profile in ballplate_common/config ('' for the
+    default); a hosted node takes its host's process, and so its profile."""
+    return LOOP_PROFILE_PATH.name if node.loop or (node.observer and not node.host) else ''
+
+
+#: The process that hosts the viewer beside the recorder (ballplate_bringup.observers), and the
+#: word after which its command line has the viewer's own arguments
+OBSERVERS = ('ballplate_bringup', 'observers')
+GUEST_ARGS = '--viewer'
+
+
+def command(graph: Graph, node: Node) -> tuple[str, str, list[str]]:
+    """(package, executable, argv) of a node's process: its own, or, hosting the viewer, the
+    observers' process with the viewer's arguments after GUEST_ARGS."""
+    guests = graph.guests(node)
+    if not guests:
+        return node.package, node.executable, graph.argv(node)
+    if (node.package, node.executable) != ('ballplate_record', 'recorder') or [g.name for g in guests] != ['viewer']:
+        raise GraphError(f'only the recorder hosts a node, the viewer: not {node.name} {[g.name for g in guests]}')
+    return (*OBSERVERS, graph.argv(node) + [GUEST_ARGS] + graph.argv(guests[0]))
 
 
 def table(graph: Graph, quote) -> list[str]:
-    """One line per node, ``name|package|executable|dds_profile|args``, args quoted by `quote`
+    """One line per process, ``name|package|executable|dds_profile|args``, args quoted by `quote`
     (shlex.quote) so that bash rebuilds the very words: ``eval "argv=($args)"``."""
-    return [
-        f'{n.name}|{n.package}|{n.executable}|{dds_profile(n)}|' + ' '.join(quote(w) for w in graph.argv(n))
-        for n in graph.nodes
-    ]
+    lines = []
+    for n in graph.processes:
+        package, executable, argv = command(graph, n)
+        lines.append(f'{n.name}|{package}|{executable}|{dds_profile(n)}|' + ' '.join(quote(w) for w in argv))
+    return lines
 
 
 if __name__ == '__main__':  # python -m ballplate_bringup.graphs sim|hw OPTION...: the CLI

@@ -233,8 +233,14 @@ class ParameterBridge:
 
 
 class ViewerNode(Node):
-    def __init__(self) -> None:
-        super().__init__('viewer')
+    """`own_process` False: the viewer is a companion in another node's process (the recorder's,
+    ballplate_bringup.observers): it lowers only its own thread, the one it is made on, and the
+    server's threads inherit that; the process's DDS threads, its host's, keep their priority.
+    `node_kwargs` go to rclpy's Node (cli_args, use_global_arguments)."""
+
+    def __init__(self, own_process: bool = True, **node_kwargs: Any) -> None:
+        super().__init__('viewer', **node_kwargs)
+        self.own_process = own_process
         host = declare(
             self,
             'host',
@@ -309,6 +315,16 @@ class ViewerNode(Node):
             (0, 19),
             read_only=True,
         )
+        self.forward_period = declare(
+            self,
+            'forward_period',
+            0.0,
+            'Seconds between the forwarding of what arrived (to the clients, with its arrival as log time, '
+            "and into the scene) in one go: a client wakes then once per period, not per sample, out of the loop's "
+            'way; 0: each message as it arrives.',
+            (0.0, 0.1),
+            read_only=True,
+        )
         camera_config = declare(
             self,
             'camera_config',
@@ -346,6 +362,8 @@ class ViewerNode(Node):
         self.subs: dict[str, Subscription] = {}
         self.scene_watched = False  #: a client watched the scene at the last _reconcile
         self.skipped: set[str] = set()
+        #: (topic, channel's log, scene feed or None, data, arrival ns) not yet forwarded (forward_period > 0)
+        self.pending: list[tuple[str, Any, Any, bytes, int]] = []
         self.refused = 0
         self.goals = 0
         self.goal_pub = (
@@ -354,6 +372,8 @@ class ViewerNode(Node):
             else None
         )
         self.parameters = ParameterBridge(self) if self.allow_parameters else None
+        self.target_nice = min(os.getpriority(os.PRIO_PROCESS, 0) + self.niceness, 19)
+        self._lower_priority()  # before the server: the threads it starts inherit the scheduling
         self.server = self._start_server(host, port)
         from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 
@@ -363,7 +383,8 @@ class ViewerNode(Node):
         self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=steady)
         self.create_timer(RECONCILE_PERIOD_S, self._reconcile, clock=steady)
         self.create_timer(1.0 / scene_rate, self._draw, clock=steady)
-        self.target_nice = min(os.getpriority(os.PRIO_PROCESS, 0) + self.niceness, 19)
+        if self.forward_period > 0:
+            self.create_timer(self.forward_period, self._forward, clock=steady)
         self._discover()
         self.url = f'ws://{host}:{self.server.port}'
         self.get_logger().info(
@@ -421,13 +442,15 @@ class ViewerNode(Node):
         """Each thread of the process at the viewer's `scheduling`: on Linux a niceness and a
         policy are a thread's (os.nice lowers the calling thread only), and DDS's, the executor's
         and the server's threads all carry samples to the client. A thread started by a lowered
-        one inherits it and is left as it is."""
+        one inherits it and is left as it is. A companion (not `own_process`) lowers only the
+        thread it runs on: the others are its host's."""
         if self.scheduling == 'none' or (self.scheduling == 'nice' and self.niceness <= 0):
             return
         try:
-            tids = [int(t) for t in os.listdir('/proc/self/task')]
+            tids = [int(t) for t in os.listdir('/proc/self/task')] if self.own_process else []
         except OSError:
-            tids = [threading.get_native_id()]
+            tids = []
+        tids = tids or [threading.get_native_id()]
         for tid in tids:
             try:
                 if self.scheduling == 'idle':
@@ -497,16 +520,33 @@ class ViewerNode(Node):
         if feed is None and topic == self.estimate_topic:
             feed = self._on_estimate
         log = channel.log
+        pending = self.pending if self.forward_period > 0 else None
 
         def on_message(data: bytes) -> None:
-            log(data)
-            if feed is not None:
-                try:
-                    feed(data)
-                except ValueError as exc:
-                    self.get_logger().warning(f'{topic}: {exc}', throttle_duration_sec=5.0)
+            if pending is not None:
+                pending.append((topic, log, feed, data, time.time_ns()))
+            else:
+                self._deliver(topic, log, feed, data, None)
 
         return self.create_subscription(bytes_type(self.types[topic]), topic, on_message, VIEWER_QOS, raw=True)
+
+    def _deliver(self, topic: str, log, feed, data: bytes, log_time: int | None) -> None:
+        log(data, log_time=log_time)
+        if feed is not None:
+            try:
+                feed(data)
+            except ValueError as exc:
+                self.get_logger().warning(f'{topic}: {exc}', throttle_duration_sec=5.0)
+
+    def _forward(self) -> None:
+        """What arrived since the last call, in arrival order (forward_period > 0; the executor's
+        thread, as the subscriptions' callbacks)."""
+        if not self.pending:
+            return
+        batch = self.pending[:]
+        del self.pending[:]  # the same list the callbacks append to
+        for topic, log, feed, data, arrival in batch:
+            self._deliver(topic, log, feed, data, arrival)
 
     # ------------------------------------------------------------------ the scene
     def _on_joints(self, data: bytes) -> None:
@@ -557,6 +597,7 @@ class ViewerNode(Node):
         return feed
 
     def _draw(self) -> None:
+        self._forward()  # the scene with every sample that arrived
         if self.scene_channel.has_sinks():
             self.scene_channel.log(vs.scene_update(self.scene))
         if self.tf_channel.has_sinks():

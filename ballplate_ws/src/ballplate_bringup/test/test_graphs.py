@@ -456,17 +456,17 @@ def test_cli_prints_the_facts_and_the_table(capsys, tmp_path):
         (lambda out: graphs.sim_graph(out, realtime=True, camera='loop'), []),  # frames need shared memory
         (lambda out: graphs.hw_graph(out, emulated=True), ['emulated_plant', 'driver']),
         (lambda out: graphs.hw_graph(out, camera_device='/dev/video0'), ['driver']),
-        # the viewer (an observer at idle priority, descheduled at any instant) in every graph
-        (lambda out: graphs.sim_graph(out, realtime=True, view='watch'), ['viewer', 'sim']),
-        (lambda out: graphs.sim_graph(out, view='steer'), ['viewer']),
-        (lambda out: graphs.sim_graph(out, realtime=True, camera='loop', view='watch'), ['viewer']),
-        (lambda out: graphs.hw_graph(out, emulated=True, view='watch'), ['viewer', 'emulated_plant', 'driver']),
+        # the viewer runs in the recorder's process, on its profile (its own thread is the idle one;
+        # the DDS threads, which hold the shared-memory ports, are the recorder's)
+        (lambda out: graphs.sim_graph(out, realtime=True, view='watch'), ['sim']),
+        (lambda out: graphs.sim_graph(out, view='steer'), []),
+        (lambda out: graphs.sim_graph(out, realtime=True, camera='loop', view='watch'), []),
+        (lambda out: graphs.hw_graph(out, emulated=True, view='watch'), ['emulated_plant', 'driver']),
     ],
 )
 def test_real_time_loops_take_the_profile_without_shared_memory(tmp_path, graph, loops):
-    """The plant of a real-time run, the motors' driver and the viewer run on
-    config/fastdds_loopback_loop.xml (no shared memory: a stalled reader there blocks the writer's
-    publish); the table says so."""
+    """The plant of a real-time run and the motors' driver run on config/fastdds_loopback_loop.xml
+    (no shared memory: a stalled reader there blocks the writer's publish); the table says so."""
     g = graph(str(tmp_path))
     lines = [line for line in graphs.table(g, shlex.quote) if not line.startswith('@')]
     chosen = {line.split('|')[0]: line.split('|')[3] for line in lines}
@@ -560,6 +560,40 @@ def test_the_viewer_observes_without_changing_the_graph(kw):
     assert viewer.params['allow_client_publish'] == 'false' and viewer.writes == ()
     assert viewer.params['allow_client_parameters'] == 'false'
     assert not viewed.sim_time(viewer)  # its own steady timers, whatever the graph's time
+    # in the recorder's process (one DDS participant: no datagram more per sample): the recorder's
+    # own command line, then the viewer's arguments
+    assert viewer.host == 'recorder' and [n.name for n in viewed.processes] == list(plain.names)
+    lines = {line.split('|')[0]: line.split('|') for line in graphs.table(viewed, shlex.quote)}
+    plain_lines = {line.split('|')[0]: line.split('|') for line in graphs.table(plain, shlex.quote)}
+    assert 'viewer' not in lines and lines['recorder'][1:3] == ['ballplate_bringup', 'observers']
+    words = shlex.split(lines['recorder'][4])
+    at = words.index(graphs.GUEST_ARGS)
+    assert words[:at] == viewed.argv(viewed.node('recorder'))
+    assert words[at + 1 :] == viewed.argv(viewer) and words[at + 1] == '--ros-args'
+    assert lines['recorder'][3] == plain_lines['recorder'][3] == ''  # the recorder's DDS profile
+    for name in ('recorder', 'sim'):  # the two compared above (the sim: wait_for.observers only)
+        del lines[name], plain_lines[name]
+    assert lines == plain_lines
+
+
+def test_observers_split_the_recorders_arguments_from_the_viewers():
+    from ballplate_bringup.observers import split_args
+
+    assert split_args(['observers', '--ros-args', '-p', 'a:=1', '--viewer', '--ros-args', '-p', 'port:=0']) == (
+        ['observers', '--ros-args', '-p', 'a:=1'],
+        ['--ros-args', '-p', 'port:=0'],
+    )
+    with pytest.raises(ValueError, match='--viewer'):
+        split_args(['observers', '--ros-args'])
+
+
+def test_only_the_recorder_hosts_only_the_viewer():
+    from dataclasses import replace
+
+    g = graphs.sim_graph(OUT, view='watch')
+    moved = replace(g, nodes=tuple(replace(n, host='sim') if n.name == 'viewer' else n for n in g.nodes))
+    with pytest.raises(graphs.GraphError, match='only the recorder hosts'):
+        graphs.table(moved, shlex.quote)
 
 
 def test_only_view_steer_lets_clients_publish():
@@ -596,7 +630,10 @@ def test_cli_hw_view(capsys, tmp_path):
     assert code == 0
     facts = _facts(text.splitlines())
     assert facts['view'] == ['watch'] and facts['title'][0].endswith(', viewer')
-    assert [line.split('|')[0] for line in text.splitlines() if not line.startswith('@')][:2] == ['recorder', 'viewer']
+    # one process for the recorder and the viewer (ballplate_bringup.observers)
+    lines = [line.split('|') for line in text.splitlines() if not line.startswith('@')]
+    assert [line[0] for line in lines][:2] == ['recorder', 'reference']
+    assert lines[0][1:3] == ['ballplate_bringup', 'observers'] and '--viewer' in shlex.split(lines[0][4])
 
 
 def _facts(lines) -> dict:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import faulthandler
 import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -161,11 +162,74 @@ def undeclared_overrides(node) -> list[str]:
     ]
 
 
+def _make_executor(kind: str):
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor()
+
+
+def _check_started(node) -> None:
+    """RefusedToStart when a parameter override is unknown or the node reaches beyond loopback."""
+    unknown = undeclared_overrides(node)
+    if unknown:
+        raise UnknownParameters('\n'.join(f'{node.get_name()}: error: {text}' for text in unknown))
+    check_network(node)
+
+
+class _Companion(threading.Thread):
+    """A node sharing the process (and so its DDS participant) with run_node's, made and spun on
+    a thread and an executor of its own; ``code`` is its exit code once it ended."""
+
+    def __init__(self, make_node: Callable[[], Any], executor_kind: str, stop: threading.Event):
+        super().__init__(name='companion', daemon=True)
+        self.make_node, self.executor_kind, self.stop = make_node, executor_kind, stop
+        self.code: int | None = None
+
+    def run(self) -> None:
+        import rclpy
+
+        node = None
+        code = 0
+        try:
+            node = self.make_node()
+            _check_started(node)
+            executor = _make_executor(self.executor_kind)
+            executor.add_node(node)
+            try:
+                while rclpy.ok() and not self.stop.is_set():
+                    executor.spin_once(timeout_sec=0.1)
+            finally:
+                executor.remove_node(node)
+                executor.shutdown(timeout_sec=1.0)  # as run_node's: let go of the node first
+        except RefusedToStart as exc:
+            print(exc, file=sys.stderr, flush=True)
+            code = 2
+        except Exception as exc:  # noqa: BLE001 - the process ends, visibly, with the companion
+            import traceback
+
+            traceback.print_exc()
+            print(f'fatal: {type(exc).__name__}: {exc}', flush=True)
+            code = 1
+        finally:
+            if node is not None:
+                node.destroy_node()
+            self.code = code
+
+
+#: s run_node waits for its companions to end once it stops (the supervisor kills after 5 s)
+COMPANION_STOP_S = 3.0
+
+
 def run_node(
     make_node: Callable[[], Any],
     args=None,
     executor_kind: str | None = None,
     on_exit: Callable[[Any], None] | None = None,
+    companions: Sequence[Callable[[], Any]] = (),
 ) -> int:
     """The Jazzy spin pattern (ros2/demos talker): init, spin in try, destroy, try_shutdown.
 
@@ -181,11 +245,17 @@ def run_node(
     (undeclared_overrides: a misspelt key in a --params file ran with the default, silently) or
     the node's sockets reach beyond loopback although the loopback DDS profile is set
     (check_network).
+
+    ``companions``: makers of further nodes for this process, each made and spun on a thread and an
+    executor of its own once the main node is up (one process shares one DDS participant: a
+    writer sends one datagram to it, whatever number of its nodes read the topic). A companion
+    that ends (refused to start: 2, failed: 1) ends the process with its code; when the process
+    stops, the companions are stopped and destroyed (within COMPANION_STOP_S) before ``on_exit``.
     """
     import os
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
     executor_kind = executor_kind or os.environ.get('BALLPLATE_EXECUTOR', 'events')
@@ -211,21 +281,22 @@ def run_node(
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
+    stop_companions = threading.Event()
+    threads = [_Companion(make, executor_kind, stop_companions) for make in companions]
     try:
         node = make_node()
-        unknown = undeclared_overrides(node)
-        if unknown:
-            raise UnknownParameters('\n'.join(f'{node.get_name()}: error: {text}' for text in unknown))
-        check_network(node)
-        if executor_kind == 'events':
-            from rclpy.experimental import EventsExecutor
-
-            executor = EventsExecutor()
-        else:
-            executor = SingleThreadedExecutor()
+        _check_started(node)
+        executor = _make_executor(executor_kind)
         executor.add_node(node)
+        for thread in threads:
+            thread.start()
         try:
-            while rclpy.ok() and not stop_signals and not getattr(node, 'done', False):
+            while (
+                rclpy.ok()
+                and not stop_signals
+                and not getattr(node, 'done', False)
+                and all(t.code is None for t in threads)
+            ):
                 executor.spin_once(timeout_sec=0.1)
         finally:
             spinning[0] = False
@@ -250,6 +321,15 @@ def run_node(
         code = 1
     finally:
         spinning[0] = False
+        stop_companions.set()
+        for thread in threads:
+            if thread.is_alive():
+                thread.join(COMPANION_STOP_S)
+            if thread.is_alive():
+                print(f'error: a companion node did not stop within {COMPANION_STOP_S:g} s', flush=True)
+                code = code or 1
+            elif thread.code:
+                code = code or thread.code
         if node is not None:
             if on_exit is not None:
                 try:

@@ -494,11 +494,16 @@ def _finish(node: Recorder) -> None:
     node.close()
 
 
-def main(args=None) -> int:
+def run(args=None, companions=()) -> int:
+    """The recorder's process, with `companions` (run_node's: nodes sharing its process)."""
     # run_node turns SIGINT and SIGTERM into the end of the spin; the file is finished in
     # on_exit, whatever ended it. A SIGTERM that arrives before rclpy.init() kills the process
     # before the file exists, so nothing is lost there.
-    return run_node(Recorder, args, on_exit=_finish)
+    return run_node(Recorder, args, on_exit=_finish, companions=companions)
+
+
+def main(args=None) -> int:
+    return run(args)
 
 
 if __name__ == '__main__':
