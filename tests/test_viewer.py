@@ -397,6 +397,15 @@ def test_channels_rates_and_decoded_messages(steer_run):
     assert len(set(stamps)) >= 0.9 * RATE_HZ * window
     gaps = sorted(b - a for a, b in zip(stamps, stamps[1:], strict=False))
     assert gaps[len(gaps) // 2] == pytest.approx(10_000_000, abs=1_000_000)
+    # forwarded in one go every forward_period (33 ms): the client wakes ~30 times a second, not per
+    # sample (bursts: arrivals less than 3 ms apart), each message with its arrival at the viewer as
+    # log time (10 ms apart, as the samples are, not clumped as forwarded)
+    arrivals = sorted(t for topic in ('/ball/state', '/plate/joint_states') for t, _, _ in got[topic])
+    bursts = 1 + sum(1 for a, b in zip(arrivals, arrivals[1:], strict=False) if b - a > 0.003)
+    assert bursts / window <= 2 * SCENE_HZ, (bursts, len(arrivals))  # per sample: >= 2 * 0.9 * RATE_HZ
+    log_times = [log_time for _, log_time, _ in got['/ball/state']]
+    log_gaps = sorted(b - a for a, b in zip(log_times, log_times[1:], strict=False))
+    assert log_gaps[len(log_gaps) // 2] == pytest.approx(10_000_000, abs=3_000_000)
     odom = client.decode('/ball/state', got['/ball/state'][-1][2])
     assert odom.header.frame_id == 'plate' and odom.child_frame_id == 'ball'
     joints = client.decode('/plate/joint_states', got['/plate/joint_states'][-1][2])

@@ -10,6 +10,8 @@ and a 3D scene of the plate (docs/viewer.md).
   subscription is best-effort, depth 100 (1 s of samples, held by DDS while this process waits
   for a core), on the UDP-only DDS profile (graphs.dds_profile): nothing the viewer does can
   hold a writer (the simulator, in lockstep or real time) back.
+* What arrives is forwarded every ``forward_period`` (33 ms) in one go, each message with its
+  arrival as log time: the work runs off the samples' instants, when the loop answers them.
 * ``/viewer/scene`` (foxglove.SceneUpdate) and ``/viewer/transforms`` (foxglove.FrameTransforms)
   at ``scene_rate`` on a steady timer, while a client watches them.
 * With ``allow_client_publish`` (off by default) a client may publish a goal on
@@ -59,6 +61,11 @@ VIEWER_QOS = QoSProfile(
     reliability=ReliabilityPolicy.BEST_EFFORT,
     durability=DurabilityPolicy.VOLATILE,
 )
+#: s between the viewer's forwardings of what arrived (one scene frame): forwarded as each message
+#: arrived, the work (the Python callback's, foxglove-sdk's send, the client's wake-up) ran right
+#: after each sample, while the controllers answer it: p50 x1.10 watching the layout, against
+#: x0.97 forwarded every 33 ms (bench/bench_viewer.py, docs/viewer.md)
+FORWARD_PERIOD_S = 0.033
 #: s the server may take to stop when the node ends (sim.sh kills a node 5 s after SIGTERM)
 STOP_TIMEOUT_S = 2.0
 
@@ -318,10 +325,10 @@ class ViewerNode(Node):
         self.forward_period = declare(
             self,
             'forward_period',
-            0.0,
-            'Seconds between the forwarding of what arrived (to the clients, with its arrival as log time, '
-            "and into the scene) in one go: a client wakes then once per period, not per sample, out of the loop's "
-            'way; 0: each message as it arrives.',
+            FORWARD_PERIOD_S,
+            'Seconds between forwardings of what arrived, in one go: to the clients (each message with its '
+            'arrival as log time) and into the scene. A client then wakes once a period, not per sample, and '
+            "the viewer works out of the control loop's way (docs/viewer.md); 0: each message as it arrives.",
             (0.0, 0.1),
             read_only=True,
         )
@@ -597,7 +604,8 @@ class ViewerNode(Node):
         return feed
 
     def _draw(self) -> None:
-        self._forward()  # the scene with every sample that arrived
+        # the scene as of the last forwarding (at most forward_period behind): forwarding here too
+        # would wake a client twice a period
         if self.scene_channel.has_sinks():
             self.scene_channel.log(vs.scene_update(self.scene))
         if self.tf_channel.has_sinks():
