@@ -1,16 +1,20 @@
 """What the viewer costs the real-time loop (issue 16): the simulator's sample -> command latency
-with and without the viewer, in alternating windows of one run.
+with a Foxglove client watching and without, in alternating windows of one run.
 
-    python bench/bench_viewer.py [--watch layout,all,none] [--windows 6] [--window 10] [--settle 4]
-                                 [--interleave]
+    python bench/bench_viewer.py [--watch layout,all] [--windows 6] [--window 10] [--settle 4]
+                                 [--interleave] [--standalone] [--viewer-param NAME=VALUE]
 
-One real-time ``scripts/sim.sh`` run per watch kind (census off: the viewer comes and goes).
-Within it, windows of ``--window`` seconds alternate: without the viewer, with it, without, ...,
-ending without it. ``--interleave``: one run for all the kinds, whose windows with the viewer
-take turns (without, kind 1, without, kind 2, ...): kinds compared inside one run. For a window
-with it, the viewer is started with the command line ``sim.sh --view`` gives it (its
-``--dry-run``: the same parameters, DDS profile and idle scheduling), and a Foxglove-protocol
-client (package ``websockets``, a process of its own at normal priority) connects:
+One real-time ``scripts/sim.sh --view`` run per watch kind (census off): the viewer runs in the
+recorder's process, as the scripts start it. Within the run, windows of ``--window`` seconds
+alternate: without a client, with one, without, ..., ending without (with no client the viewer
+reads nothing). ``--interleave``: one run for all the kinds, whose windows take turns (without,
+kind 1, without, kind 2, ...): kinds compared inside one run. ``--viewer-param``: a viewer
+parameter for the run (e.g. ``forward_period=0``). ``--standalone``: no viewer in the run; for a
+window with it, a viewer process of its own is started with the arguments ``sim.sh --view``
+gives it (its ``--dry-run`` line) on the observer's DDS profile (graphs.dds_profile): the form
+before the viewer moved into the recorder's process, and the one the ``bare-reader`` kinds and
+``none`` need. The client is a Foxglove-protocol client (package ``websockets``, a process of
+its own at normal priority):
 
 * ``layout``: subscribed to the channels the shipped layout (docs/viewer_layout.json) shows:
   what watching a run in Foxglove costs;
@@ -25,17 +29,18 @@ client (package ``websockets``, a process of its own at normal priority) connect
   message and drops it: what a reader of the samples costs the loop, whatever it does with them;
   ``bare-reader-2nodes``: two such nodes in one process (one DDS participant); ``bare-reader-2procs``:
   two such processes;
-* ``none``: no client (the viewer alone: it then reads nothing).
+* ``none`` (with --standalone): no client (the viewer alone: it then reads nothing).
 
 ``--client-idle`` runs the client under SCHED_IDLE, as the viewer runs: what is left is the
 bridge's own cost, without the client's CPU (a Foxglove on another machine, or started idle).
-``--settle`` seconds after each start or stop are not measured (the viewer's imports, the
-client's subscriptions). Why one run and not a run per variant: on this 2-vCPU VM the p50 of
+``--settle`` seconds after each start or stop are not measured (a viewer's imports, the
+client's subscriptions). CPU: the recorder's process (the viewer in it) over every window, or
+the standalone viewer's process. Why one run and not a run per variant: on this 2-vCPU VM the p50 of
 identical runs differed by up to x1.6 from run to run (how the processes land on the cores),
 far more than the 10 % to resolve; inside one run the same processes are measured on and off.
 
 The latency is the simulator's own series (``latency_report``: from a sample's stamp to its
-command's arrival, every command). Printed per window pair: the p50 with the viewer against the
+command's arrival, every command). Printed per window pair: the p50 with a client against the
 mean of the windows before and after without it (a linear drift cancels); then the median of
 those ratios, and the ratio of the pooled p50s (every sample with against every sample without).
 Exit 1 when a run fails.
