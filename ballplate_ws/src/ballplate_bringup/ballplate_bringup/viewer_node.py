@@ -7,9 +7,13 @@ and a 3D scene of the plate (docs/viewer.md).
 * A topic's ROS subscription exists only while a client subscribes to its channel (checked 10
   times a second), or to the scene, the transforms or the detection, which are drawn from joint
   states, ball state and references: with no client the viewer reads nothing. Every
-  subscription is best-effort, depth 100 (1 s of samples, held by DDS while this process waits
-  for a core), on the UDP-only DDS profile (graphs.dds_profile): nothing the viewer does can
-  hold a writer (the simulator, in lockstep or real time) back.
+  subscription is best-effort, depth 100 (1 s of samples, held by DDS while the viewer's thread
+  waits for a core): nothing the viewer does can hold a writer (the simulator, in lockstep or
+  real time) back.
+* The scripts run it in the recorder's process (ballplate_bringup.observers, ``own_process``
+  False), whose DDS participant reads every topic already: a writer sends nothing more for the
+  viewer. Started alone (console script ``viewer``) it is a participant of its own, best on the
+  UDP-only profile (graphs.dds_profile), since it idles every thread of its process.
 * What arrives is forwarded every ``forward_period`` (33 ms) in one go, each message with its
   arrival as log time: the work runs off the samples' instants, when the loop answers them.
 * ``/viewer/scene`` (foxglove.SceneUpdate) and ``/viewer/transforms`` (foxglove.FrameTransforms)
