@@ -17,8 +17,9 @@ graph                   started by                   nodes, in start order
 ======================  ===========================  ===========================================
 
 ``sim.sh --view`` and ``hw.sh --view`` add the viewer (the Foxglove bridge,
-ballplate_bringup.viewer_node) after the recorder to any graph; ``--view-steer`` lets its clients
-publish goals and set the reference's trajectory parameters as well.
+ballplate_bringup.viewer_node) after the recorder to any graph, hosted in the recorder's process
+(``Node.host``; the table's recorder line starts ballplate_bringup.observers); ``--view-steer``
+lets its clients publish goals and set the reference's trajectory parameters as well.
 
 What each node reads and writes is the one fact typed per node (as its code names the topics;
 remappings applied here). From it are derived, never typed:
