@@ -25,7 +25,6 @@ level and chunk size: the size ratio and the CPU per frame of the compressor alo
 
 import argparse
 import json
-import os
 import random
 import re
 import signal
@@ -37,13 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ballplate_common.testing import loopback_env
+from ballplate_common.testing import cpu_seconds, loopback_env
 from ballplate_record.bag import read_records
-
-
-def cpu_seconds(pid: int) -> float:
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')  # utime + stime
 
 
 def run_once(rate: float, duration: float, workdir: Path, executor: str) -> dict:

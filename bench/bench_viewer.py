@@ -237,15 +237,11 @@ def bare_command(viewer: list[str], nodes: int) -> list[str]:
 def window_cpu_s(viewer: Viewer | None, host_pid: int | None) -> float:
     """The CPU time so far of what a window measures: the window's viewer process, or the
     recorder's process hosting the run's viewer (every window, with a client or without)."""
+    from ballplate_common.testing import cpu_seconds
+
     if host_pid is not None and (viewer is None or viewer.proc is None):
-        return process_cpu_s(host_pid)
+        return cpu_seconds(host_pid)
     return viewer.cpu_s() if viewer is not None else 0.0
-
-
-def process_cpu_s(pid: int) -> float:
-    """A process's CPU time so far (user + system, every thread), s."""
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def _idle() -> None:
@@ -308,7 +304,9 @@ class Viewer:
     def cpu_s(self) -> float:
         """The viewer's process's CPU time so far (0 for the run's own viewer: the window measures
         its host's)."""
-        return process_cpu_s(self.proc.pid) if self.proc is not None else 0.0
+        from ballplate_common.testing import cpu_seconds
+
+        return cpu_seconds(self.proc.pid) if self.proc is not None else 0.0
 
     def stop(self) -> None:
         for proc in [*self.extra, *([self.proc] if self.proc is not None else [])]:

@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 
 from ballplate_common import cdr
-from ballplate_common.testing import graph_env
+from ballplate_common.testing import graph_env, stat_fields
 
 REPO = Path(__file__).resolve().parents[1]
 SIM_SH = REPO / 'scripts' / 'sim.sh'
@@ -593,7 +593,7 @@ def thread_policies(pid: int) -> dict[str, set[int]]:
     for task in Path(f'/proc/{pid}/task').iterdir():
         try:
             name = (task / 'comm').read_text().strip()
-            policy = int((task / 'stat').read_text().rsplit(')', 1)[1].split()[38])
+            policy = int(stat_fields(task / 'stat')[38])
         except (OSError, IndexError, ValueError):
             continue  # a thread that ended meanwhile
         out.setdefault(name, set()).add(policy)
@@ -613,7 +613,7 @@ def test_the_viewer_runs_in_the_recorders_process_and_idles_only_its_own_threads
     dds = {name: kinds for name, kinds in policies.items() if name.startswith('dds.')}
     assert dds and all(os.SCHED_IDLE not in kinds for kinds in dds.values()), policies
     assert any(name.startswith('tokio') for name in idle), policies  # the server's threads
-    main = int(Path(f'/proc/{pids["recorder"]}/stat').read_text().rsplit(')', 1)[1].split()[38])
+    main = int(stat_fields(Path(f'/proc/{pids["recorder"]}/stat'))[38])
     assert main != os.SCHED_IDLE  # the recorder's own thread
 
 

@@ -152,13 +152,26 @@ def processes_mentioning(text: str) -> list:
     return pids
 
 
+def stat_fields(stat: Path) -> list[str]:
+    """The fields of a /proc/<pid>/stat (or .../task/<tid>/stat) after the command name: index 0
+    is field 3 (state), so field N of proc(5) is index N - 3 (ppid 1, utime 11, stime 12,
+    policy 38)."""
+    return stat.read_text().rsplit(')', 1)[1].split()
+
+
+def cpu_seconds(pid: int) -> float:
+    """A process's CPU time so far, every thread, user + system, s."""
+    fields = stat_fields(Path(f'/proc/{pid}/stat'))
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def children(pid: int) -> list[int]:
     """PIDs of the live processes whose parent is ``pid`` (from /proc/<pid>/stat)."""
     out = []
     for proc in Path('/proc').iterdir():
         if proc.name.isdigit():
             try:
-                if int((proc / 'stat').read_text().rsplit(')', 1)[1].split()[1]) == pid:
+                if int(stat_fields(proc / 'stat')[1]) == pid:
                     out.append(int(proc.name))
             except (OSError, IndexError, ValueError):
                 pass
